@@ -1,0 +1,125 @@
+"""Gymnasium environment over the simulator, the renderer and the ASCII encoder.
+
+## Description
+A top-down 2D manipulation workspace (1920x1080 px): a white gripper, red/green/blue objects and
+X targets, and obstacles. An instruction of 1-3 clauses (visit a target; put an object on a target)
+must be carried out, or declared infeasible with the right subtype.
+
+## Action Space
+`Text(max_length=64)`: one DSL command, `MOVE(x,y)` (0<=x<192, 0<=y<108), `GRIP(PICK)`,
+`GRIP(DROP)` or `UNREACHABLE(BLOCKED|NARROW|UNDEFINED)`. Malformed text ends the episode.
+
+## Observation
+`Dict(ascii=Text, instruction=Text[, rgb=Box(54, 96, 3)])`: the 96x54 raster (54 lines joined by
+newlines), the instruction, and with `rgb=True` the frame area-downsampled to 96x54.
+
+## Rewards
+1 when the episode succeeds (all subgoals done; in unreachable scenes, the right UNREACHABLE), else 0.
+
+## Termination
+Success, collision, an UNREACHABLE declaration or an invalid action terminate; the 30-step
+horizon truncates. `info` holds the typed `outcome`, `event`, `success`, and the privileged
+`scene` and `state` (for the teacher and for logging).
+
+## Registered Configurations
+`asciivla/Manip-v0` draws the regime from the paper's per-stage mixture (8:2:2:2:2);
+`asciivla/Manip-{Simple,Complex,Blocked,Narrow,Undefined}-v0` fix it. Keyword `split` picks the seed
+space (train, val, test).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import ascii as ascii_mod
+from . import render, sim
+from .generate import MIXTURE, SPLIT_SIZE, SPLITS, generate_scene
+from .scene import REGIMES
+
+INSTRUCTION_CHARSET = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,.'-"
+ACTION_CHARSET = "ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789(), "
+
+
+class ManipEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 2}
+
+    def __init__(self, regime: str | None = None, split: str = "train", rgb: bool = False,
+                 render_mode: str | None = None, cols: int = ascii_mod.DEFAULT_COLS, rows: int = ascii_mod.DEFAULT_ROWS):
+        if regime is not None and regime not in REGIMES:
+            raise ValueError(f"unknown regime {regime!r}")
+        if split not in SPLITS:
+            raise ValueError(f"unknown split {split!r}")
+        self.regime, self.split, self.use_rgb = regime, split, rgb
+        self.cols, self.rows = cols, rows
+        self.render_mode = render_mode
+        obs = {
+            "ascii": spaces.Text(max_length=rows * (cols + 1), min_length=0, charset=ascii_mod.CHARSET),
+            "instruction": spaces.Text(max_length=512, min_length=0, charset=INSTRUCTION_CHARSET),
+        }
+        if rgb:
+            obs["rgb"] = spaces.Box(0, 255, (rows, cols, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Text(max_length=64, min_length=1, charset=ACTION_CHARSET)
+        self.scene = None
+        self.state = None
+
+    def _obs(self) -> dict:
+        o = {"ascii": render.encode_scene(self.scene, self.state, self.cols, self.rows), "instruction": self.scene.instruction}
+        if self.use_rgb:
+            o["rgb"] = render.downsample(render.render(self.scene, self.state, scale=0.25), self.cols, self.rows)
+        return o
+
+    def _info(self, result: sim.StepResult | None = None) -> dict:
+        info = {"scene": self.scene, "state": self.state, "regime": self.scene.regime, "label": self.scene.label,
+                "seed": self.scene.seed, "outcome": self.state.outcome, "success": sim.is_success(self.scene, self.state)}
+        if result is not None:
+            info.update(event=result.event, error=result.error, action=result.action)
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        regime = options.get("regime", self.regime)
+        if regime is None:
+            names = list(MIXTURE)
+            p = np.array([MIXTURE[k] for k in names], float)
+            regime = names[int(self.np_random.choice(len(names), p=p / p.sum()))]
+        scene_seed = options.get("scene_seed")
+        if scene_seed is None:
+            scene_seed = SPLITS[self.split] + int(self.np_random.integers(SPLIT_SIZE))
+        self.scene = options["scene"] if "scene" in options else generate_scene(int(scene_seed), regime)
+        self.state = sim.initial_state(self.scene)
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        self.state, result = sim.step(self.scene, self.state, action)
+        terminated = self.state.outcome not in (sim.Outcome.RUNNING, sim.Outcome.TIMEOUT)
+        truncated = self.state.outcome is sim.Outcome.TIMEOUT
+        reward = 1.0 if result.success else 0.0
+        return self._obs(), reward, terminated, truncated, self._info(result)
+
+    def render(self):
+        if self.scene is None:
+            return None
+        if self.render_mode == "ansi":
+            return render.encode_scene(self.scene, self.state, self.cols, self.rows) + "\n"
+        if self.render_mode == "rgb_array":
+            return render.render(self.scene, self.state)
+        return None
+
+
+ENV_IDS = {"asciivla/Manip-v0": {}}
+ENV_IDS.update({f"asciivla/Manip-{r.capitalize()}-v0": {"regime": r} for r in REGIMES})
+
+
+def register_envs() -> None:
+    for env_id, kwargs in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="asciivla.env:ManipEnv", kwargs=kwargs, max_episode_steps=None)
+
+
+register_envs()

@@ -1,0 +1,102 @@
+"""The batched policy interface, and the built-in `teacher` and `random` policies."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+import numpy as np
+
+from .. import dsl
+from ..scene import GRID_H, GRID_W, Scene
+from ..sim import State
+
+
+@dataclass
+class Observation:
+    """What a policy gets at one step. `scene`/`state` are privileged: only the teacher reads them."""
+
+    instruction: str
+    ascii: str
+    actions: tuple[str, ...] = ()  # this episode's previous actions (raw text), oldest first
+    frames: tuple[str, ...] = ()  # this episode's previous rasters, oldest first
+    rgb: np.ndarray | None = None  # 54 x 96 x 3 downsampled frame, for VLM policies
+    scene: Scene | None = field(default=None, repr=False)
+    state: State | None = field(default=None, repr=False)
+
+
+class Policy(Protocol):
+    name: str
+
+    def act(self, batch: Sequence[Observation]) -> list[str]:
+        """One raw action text per observation (may be malformed: the env records that)."""
+        ...
+
+
+class TeacherPolicy:
+    """The A* expert, reading the privileged scene and state."""
+
+    name = "teacher"
+
+    def __init__(self, cache: int = 256):
+        self._teachers: OrderedDict[str, object] = OrderedDict()
+        self._cache = cache
+
+    def teacher_for(self, scene: Scene):
+        from ..teacher import Teacher
+
+        key = scene.fingerprint()
+        t = self._teachers.get(key)
+        if t is None:
+            t = self._teachers[key] = Teacher(scene)
+            if len(self._teachers) > self._cache:
+                self._teachers.popitem(last=False)
+        return t
+
+    def act(self, batch: Sequence[Observation]) -> list[str]:
+        out = []
+        for ob in batch:
+            if ob.scene is None or ob.state is None:
+                raise ValueError("the teacher needs the privileged scene and state in each observation")
+            out.append(self.teacher_for(ob.scene).act(ob.state))
+        return out
+
+
+class RandomPolicy:
+    """Uniform over the DSL: MOVE anywhere (80%), a grip (10%), an UNREACHABLE subtype (10%)."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, batch: Sequence[Observation]) -> list[str]:
+        out = []
+        for _ in batch:
+            u = self.rng.random()
+            if u < 0.8:
+                a = dsl.Move(int(self.rng.integers(GRID_W)), int(self.rng.integers(GRID_H)))
+            elif u < 0.9:
+                a = dsl.Grip(str(self.rng.choice(dsl.GRIP_MODES)))
+            else:
+                a = dsl.Unreachable(str(self.rng.choice(dsl.REASONS)))
+            out.append(dsl.format_action(a))
+        return out
+
+
+def load_policy(spec: str, **kwargs) -> Policy:
+    """Build a policy from its spec: teacher | random | hf:RUN_OR_PATH | openai:URL."""
+    if spec == "teacher":
+        return TeacherPolicy()
+    if spec == "random" or spec.startswith("random:"):
+        return RandomPolicy(int(spec.split(":", 1)[1]) if ":" in spec else 0)
+    if spec.startswith("hf:"):
+        from .hf import HFPolicy
+
+        return HFPolicy(spec[3:], **kwargs)
+    if spec.startswith("openai:"):
+        from .openai_api import OpenAIPolicy
+
+        return OpenAIPolicy(spec[7:], **kwargs)
+    raise ValueError(f"unknown policy {spec!r}: use teacher, random, hf:RUN_OR_PATH or openai:URL")
