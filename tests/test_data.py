@@ -1,0 +1,208 @@
+"""Stage-0 datasets: records, loading with `datasets`, determinism, kill/resume, leak checks."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from asciivla import data, dsl, prompts
+from asciivla.generate import split_of
+from asciivla.rollout import EpisodeSpec, run_episodes
+
+MIX = "simple=4,blocked=2,undefined=2"
+
+
+def _gen(out: Path, **kw) -> dict:
+    kw = {"mix": MIX, "shard_episodes": 3, "workers": 1, "progress": False, **kw}
+    return data.generate(data.GenerateConfig(out=out, **kw))
+
+
+def _snapshot(d: Path) -> dict:
+    """Every shard's bytes plus the manifest without its execution settings."""
+    snap = {p.name: p.read_bytes() for p in sorted((d / data.DATA_DIR).glob("*.parquet"))}
+    manifest = json.loads((d / data.MANIFEST).read_text())
+    manifest.pop("execution")
+    snap["manifest"] = manifest
+    return snap
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny")
+    _gen(out)
+    return out
+
+
+def test_records_load_with_datasets(tiny, tmp_path):
+    import datasets
+
+    manifest = data.read_manifest(tiny)
+    assert manifest["format_version"] == data.FORMAT_VERSION and manifest["history"] == "actions"
+    assert manifest["config"]["mix"] == MIX and len(manifest["shards"]) == 4  # simple 3+1, blocked 2, undefined 2
+    ds = datasets.load_dataset("parquet", data_dir=str(tiny), cache_dir=str(tmp_path / "hf"))["train"]
+    assert len(ds) == manifest["totals"]["rows"]
+    assert {r: c["episodes"] for r, c in manifest["counts"].items()} == {"simple": 4, "blocked": 2, "undefined": 2}
+    by_episode: dict[str, list[dict]] = {}
+    for r in ds:
+        by_episode.setdefault(r["episode_id"], []).append(r)
+        assert split_of(r["seed"]) == "train" and r["stage"] == 0 and r["split"] == "train"
+        assert [m["role"] for m in r["prompt"]] == ["system", "user"]
+        assert r["prompt"][0]["content"] == prompts.SYSTEM_PROMPT
+        assert r["completion"] == [{"role": "assistant", "content": r["action"]}]
+        assert dsl.format_action(dsl.parse(r["action"])) == r["action"]
+        assert r["policy_action"] == r["action"] and r["label_source"] == "teacher_rollout"
+        lines = r["ascii"].split("\n")
+        assert len(lines) == 54 and all(len(x) == 96 for x in lines)
+        assert r["prompt"][1]["content"].endswith("Image:\n" + r["ascii"])
+        img = cv2.imdecode(np.frombuffer(r["rgb96_png"], np.uint8), cv2.IMREAD_COLOR)
+        assert img.shape == (54, 96, 3)
+    assert len(by_episode) == 8
+    for eid, rows in by_episode.items():
+        regime = rows[0]["regime"]
+        assert eid.startswith(f"stage0-{regime}-")
+        assert [r["step"] for r in rows] == list(range(len(rows)))
+        assert len({r["seed"] for r in rows}) == 1 and len({r["success"] for r in rows}) == 1
+        assert rows[0]["success"]  # the teacher solves or correctly declares every certified scene
+        for i, r in enumerate(rows):  # the default history is the episode's previous actions
+            prev = " ".join(x["action"] for x in rows[:i]) or "none"
+            assert f"Previous actions: {prev}\n" in r["prompt"][1]["content"]
+        if regime != "simple":
+            assert [r["action"] for r in rows] == [f"UNREACHABLE({rows[0]['label']})"]
+
+
+def test_load_records_checks_format_version(tiny, tmp_path):
+    ds = data.load_records(tiny, columns=["prompt", "completion"], cache_dir=str(tmp_path / "hf"))
+    assert ds.column_names == ["prompt", "completion"]
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny, bad)
+    m = json.loads((bad / data.MANIFEST).read_text())
+    m["format_version"] = data.FORMAT_VERSION + 1
+    (bad / data.MANIFEST).write_text(json.dumps(m))
+    with pytest.raises(data.DataFormatError, match="format_version"):
+        data.load_records(bad)
+    (bad / data.MANIFEST).unlink()
+    with pytest.raises(data.DataFormatError, match="manifest"):
+        data.load_records(bad)
+
+
+def test_seeds_follow_the_stage_offsets():
+    assert data.episode_seed("train", 0, 5) == 5
+    assert data.episode_seed("train", 2, 5) == 2 * data.STAGE_OFFSET + 5
+    assert data.episode_seed("test", 1, 0) == 2 * 10**9 + data.STAGE_OFFSET
+    assert data.episode_id(1, "simple", data.episode_seed("val", 1, 7)) == "stage1-simple-000007"
+    jobs = data.shard_jobs(data.GenerateConfig(out=Path("x"), mix="narrow=5,simple=2", shard_episodes=2))
+    assert [(j.regime, j.start, j.count) for j in jobs] == [("narrow", 0, 2), ("narrow", 2, 2), ("narrow", 4, 1), ("simple", 0, 2)]
+    with pytest.raises(ValueError):
+        data.parse_mix("simple=3,bogus=1")
+
+
+def test_same_bytes_for_any_worker_count(tiny, tmp_path):
+    _gen(tmp_path / "w2", workers=2)
+    assert _snapshot(tmp_path / "w2") == _snapshot(tiny)
+    data.verify(tmp_path / "w2")
+
+
+def test_same_bytes_on_ray(tiny, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        m = _gen(tmp_path / "ray", ray="local")
+    finally:
+        ray.shutdown()
+    assert m["execution"]["ray"] == "local"
+    assert _snapshot(tmp_path / "ray") == _snapshot(tiny)
+
+
+def test_killed_run_resumes_to_the_same_dataset(tmp_path):
+    mix, out = "simple=24,blocked=8", tmp_path / "killed"
+    argv = [sys.executable, "-m", "asciivla.cli", "generate", "--out", str(out), "--mix", mix,
+            "--shard-episodes", "2", "--workers", "1", "--no-progress"]
+    proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sidecars = out / data.SIDECAR_DIR
+    deadline = time.time() + 60
+    while len(list(sidecars.glob("*.parquet.json"))) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.005)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole group: no worker outlives the run
+    proc.wait()
+    done = len(list(sidecars.glob("*.parquet.json")))
+    assert not (out / data.MANIFEST).exists() and 2 <= done < 16, f"the kill missed the run ({done} shards done)"
+    resumed = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    _gen(tmp_path / "clean", mix=mix, shard_episodes=2)
+    assert _snapshot(out) == _snapshot(tmp_path / "clean")
+    ds = data.load_records(out, columns=["episode_id", "step"], cache_dir=str(tmp_path / "hf"))
+    keys = list(zip(ds["episode_id"], ds["step"]))
+    assert len(keys) == len(set(keys)) and len(set(ds["episode_id"])) == 32
+
+
+def test_damaged_shards_are_redone_and_configs_not_mixed(tiny, tmp_path):
+    d = tmp_path / "damaged"
+    shutil.copytree(tiny, d)
+    shards = sorted((d / data.DATA_DIR).glob("*.parquet"))
+    shards[0].write_bytes(shards[0].read_bytes()[:100])  # a torn write
+    shards[1].unlink()
+    (d / data.SIDECAR_DIR / f"{shards[2].name}.json").unlink()  # killed between shard and sidecar
+    (d / data.MANIFEST).unlink()
+    with pytest.raises(data.DataFormatError):
+        data.verify(d)
+    _gen(d)
+    assert _snapshot(d) == _snapshot(tiny)
+    with pytest.raises(ValueError, match="another config"):
+        _gen(d, history="none")
+
+
+def test_history_modes():
+    (log,) = run_episodes(data.EpisodeTeacher(), [EpisodeSpec("simple", 0)], want_rgb=False)
+    assert len(log.steps) >= 3
+    none = data.episode_rows(log, 0, "none", rgb=False)
+    frames = data.episode_rows(log, 0, "frames:2", rgb=False)
+    assert "Previous actions" not in none[2]["prompt"][1]["content"] and none[2]["history"] == "none"
+    user = frames[2]["prompt"][1]["content"]
+    assert "Earlier image 2:\n" + log.steps[1].raster in user and "Earlier image 1:\n" + log.steps[0].raster in user
+    assert frames[0]["prompt"][1]["content"].count("Image:") == 1
+
+
+def test_dagger_records_take_the_teacher_label(tmp_path):
+    from asciivla.policies.base import RandomPolicy
+
+    specs = [EpisodeSpec("simple", data.episode_seed("train", 1, k)) for k in range(3)] + [EpisodeSpec("narrow", data.episode_seed("train", 1, 0))]
+    logs = run_episodes(RandomPolicy(3), specs, label_with_teacher=True, want_rgb=True)
+    m = data.write_dataset(tmp_path / "s1", logs, stage=1, shard_episodes=2, source="policy:random", extra={"policy": "random"})
+    assert m["source"] == "policy:random" and m["config"]["policy"] == "random" and len(m["shards"]) == 2
+    assert m["counts"] == {"simple": {"episodes": 3, "rows": sum(len(x.steps) for x in logs[:3])}, "narrow": {"episodes": 1, "rows": len(logs[3].steps)}}
+    ds = data.load_records(tmp_path / "s1", cache_dir=str(tmp_path / "hf"))
+    steps = [s for log in logs for s in log.steps]
+    assert ds["action"] == [s.teacher for s in steps] and ds["policy_action"] == [s.raw for s in steps]
+    assert set(ds["label_source"]) == {"teacher_relabel"} and ds["episode_id"][0] == "stage1-simple-000000"
+    assert all(c == [{"role": "assistant", "content": s.teacher}] for c, s in zip(ds["completion"], steps))
+    data.verify(tmp_path / "s1")
+
+
+def test_no_test_seed_reaches_training_data(tiny, tmp_path):
+    test_dir = tmp_path / "test"
+    _gen(test_dir, split="test", mix="simple=2,undefined=1")
+    data.check_no_leak(tiny, test_dir)
+    with pytest.raises(data.LeakError, match="not train"):
+        data.check_no_leak(test_dir)
+    with pytest.raises(data.LeakError, match="share"):
+        data.check_no_leak(tiny, tiny)
+    logs = run_episodes(data.EpisodeTeacher(), [EpisodeSpec("undefined", data.episode_seed("test", 0, 0))])
+    with pytest.raises(data.LeakError):
+        data.write_dataset(tmp_path / "leaky", logs, split="train", rgb=False)
+    forged = tmp_path / "forged"  # a train manifest whose shard holds a test seed
+    shutil.copytree(tiny, forged)
+    m = json.loads((forged / data.MANIFEST).read_text())
+    m["shards"][0]["seed_max"] = data.episode_seed("test", 0, 0)
+    (forged / data.MANIFEST).write_text(json.dumps(m))
+    with pytest.raises(data.LeakError):
+        data.check_no_leak(forged)
