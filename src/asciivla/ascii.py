@@ -109,15 +109,18 @@ def _get_kernel():
 
         @njit(cache=True, nogil=True, boundscheck=False)
         def count_kernel(img, xcell, ycell, rows, cols):  # pragma: no cover - compiled
-            counts = np.zeros((rows, cols, 6), np.int32)
+            counts = np.zeros((rows, cols * 6), np.int32)
             height, width = img.shape[0], img.shape[1]
+            flat = img.reshape(height, width * 3)
+            xoff = xcell * 6
             pr, pg, pb, k = -1, -1, -1, 0
             for y in range(height):
-                cy = ycell[y]
+                row = counts[ycell[y]]
+                line = flat[y]
                 for x in range(width):
-                    r = np.int32(img[y, x, 0])
-                    g = np.int32(img[y, x, 1])
-                    b = np.int32(img[y, x, 2])
+                    r = np.int32(line[3 * x])
+                    g = np.int32(line[3 * x + 1])
+                    b = np.int32(line[3 * x + 2])
                     if r != pr or g != pg or b != pb:  # runs of one colour are classified once
                         pr, pg, pb = r, g, b
                         mx = max(r, g, b)
@@ -144,8 +147,8 @@ def _get_kernel():
                                 k = 4
                             else:
                                 k = 5
-                    counts[cy, xcell[x], k] += 1
-            return counts
+                    row[xoff[x] + k] += 1
+            return counts.reshape(rows, cols, 6)
 
         @njit(cache=True, nogil=True, boundscheck=False)
         def count_ids_kernel(ids, words, xcell, ycell, rows, cols):  # pragma: no cover - compiled
@@ -233,7 +236,10 @@ def edge_codes(cells: np.ndarray) -> np.ndarray:
     code[diag & (gx * gy < 0)] = 3
     flat = diag & (gx * gy == 0)  # balanced pocket (e.g. entities on both sides)
     code[flat] = np.where((e + w)[flat] > (n + s)[flat], 1, 0)
-    code[~touched | (cells != BACKGROUND)] = -1
+    # A pocket between two arms of one shape (entity on opposite sides) stays blank, so an X keeps
+    # its open shape instead of filling up with outline characters.
+    pocket = ((n & s) | (e & w) | (ne & sw) | (nw & se)).astype(bool)
+    code[~touched | pocket | (cells != BACKGROUND)] = -1
     return code
 
 

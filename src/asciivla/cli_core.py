@@ -70,7 +70,7 @@ def render_main(argv: list[str]) -> int:
 class EncodeArgs:
     """Print the ASCII raster of any image file (PNG, JPEG, ...)."""
 
-    image: Path
+    image: tyro.conf.Positional[Path]
     """image to encode"""
     cols: int = ascii_mod.DEFAULT_COLS
     """raster width in characters"""

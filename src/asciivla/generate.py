@@ -54,7 +54,7 @@ GRIPPER_RGB = (240, 240, 240)
 
 ENTITY_CLEAR = GRIPPER_RADIUS + pl.REACH_MARGIN + 15.0  # obstacle-free radius around every entity centre
 START_CLEAR = GRIPPER_RADIUS + pl.REACH_MARGIN + 10.0
-ENTITY_SEP = 140.0  # minimum distance between entity centres
+ENTITY_SEP = 160.0  # minimum distance between entity centres
 MAX_TRIES = 200
 
 
@@ -257,7 +257,7 @@ def _sample_layout(rng: np.random.Generator) -> Scene:
                 c,
                 x,
                 y,
-                size=round(float(rng.uniform(44, 60)), 2),
+                size=round(float(rng.uniform(55, 70)), 2),
                 thickness=round(float(rng.uniform(8, 11)), 2),
                 angle=round(float(rng.uniform(0, 90)), 2),
                 rgb=_jitter(NOMINAL_RGB[c], rng, 18),

@@ -1,0 +1,199 @@
+"""The paper's metric suite from closed-loop episodes, and `asciivla eval`.
+
+Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted keys in metrics.json:
+- reachable.success: reachable episodes that complete the whole instruction (no collision, no UNREACHABLE);
+- reachable.collision: reachable episodes that end in a collision;
+- reachable.steps_all: mean number of steps over all reachable episodes;
+- reachable.fp_unreachable: reachable episodes in which the policy declared UNREACHABLE(*);
+- unreachable.detect: unreachable episodes with an UNREACHABLE(*) before any collision or timeout;
+- unreachable.subtype_acc: among the detected ones, the share with the exact subtype;
+- per_regime.<regime>.success for the five regimes (unreachable: UNREACHABLE with the right subtype);
+- macro_success: unweighted mean of the per-regime successes;
+- invalid_action_rate: share of all policy outputs that were not one valid DSL action;
+- counts.<regime> and counts.episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .generate import split_seed
+from .rollout import EpisodeLog, EpisodeSpec, run_episodes
+from .scene import REGIME_NAMES, REGIMES
+
+PAPER_COLUMNS = (
+    ("reachable.success", "Reachable Success (%) ↑"),
+    ("reachable.collision", "Reachable Collision (%) ↓"),
+    ("reachable.steps_all", "Reachable Steps (all) ↓"),
+    ("unreachable.detect", "Unreach. Detect (%) ↑"),
+    ("unreachable.subtype_acc", "Unreach. Subtype Acc. (%) ↑"),
+    ("reachable.fp_unreachable", "Reachable FP Unreach. (%) ↓"),
+)
+
+# Stage-20 test rows of the paper's table, for side-by-side reading.
+PAPER_ROWS = {
+    "Qwen3-0.6B": (77.4, 13.1, 8.43, 94.9, 93.9, 5.7),
+    "Qwen3-4B": (80.9, 13.1, 7.72, 97.4, 97.3, 5.4),
+    "Qwen3-14B": (81.2, 12.3, 7.68, 97.8, 96.7, 6.2),
+    "Qwen3-VL-4B-Instruct": (83.6, 8.6, 8.51, 97.4, 99.2, 6.0),
+    "Llama-3.2-1B-Instruct": (63.9, 21.0, 7.81, 97.0, 93.6, 12.8),
+    "Llama-3.2-3B-Instruct": (73.0, 18.1, 8.07, 97.9, 95.4, 5.8),
+}
+
+
+def _pct(xs) -> float:
+    xs = list(xs)
+    return float(100.0 * np.mean(xs)) if xs else float("nan")
+
+
+def compute_metrics(episodes: list[EpisodeLog]) -> dict:
+    reach = [e for e in episodes if e.scene.label == "REACHABLE"]
+    unreach = [e for e in episodes if e.scene.label != "REACHABLE"]
+    detected = [e for e in unreach if e.outcome == "unreachable"]
+    m = {
+        "reachable.success": _pct(e.outcome == "success" for e in reach),
+        "reachable.collision": _pct(e.outcome == "collision" for e in reach),
+        "reachable.steps_all": float(np.mean([e.final.t for e in reach])) if reach else float("nan"),
+        "reachable.fp_unreachable": _pct(e.outcome == "unreachable" for e in reach),
+        "unreachable.detect": _pct(e in detected for e in unreach),
+        "unreachable.subtype_acc": _pct(e.declared == e.scene.label for e in detected),
+    }
+    per = []
+    for r in REGIMES:
+        eps = [e for e in episodes if e.spec.regime == r]
+        m[f"counts.{r}"] = len(eps)
+        if eps:
+            m[f"per_regime.{r}.success"] = _pct(e.success for e in eps)
+            per.append(m[f"per_regime.{r}.success"])
+    m["macro_success"] = float(np.mean(per)) if per else float("nan")
+    n_steps = sum(len(e.steps) for e in episodes)
+    m["invalid_action_rate"] = 100.0 * sum(e.n_invalid for e in episodes) / max(n_steps, 1)
+    m["counts.episodes"] = len(episodes)
+    m["counts.steps"] = n_steps
+    return m
+
+
+def _fmt(v: float, key: str) -> str:
+    return "n/a" if v != v else (f"{v:.2f}" if key.endswith("steps_all") else f"{v:.1f}")
+
+
+def markdown_table(rows: dict[str, dict], with_paper: bool = True) -> str:
+    """Rows {name: metrics} in the paper's column order, optionally under the paper's own rows."""
+    head = "| Model | " + " | ".join(c for _, c in PAPER_COLUMNS) + " |"
+    lines = [head, "|" + "---|" * (len(PAPER_COLUMNS) + 1)]
+    for name, m in rows.items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k, float("nan")), k) for k, _ in PAPER_COLUMNS) + " |")
+    if with_paper:
+        for name, vals in PAPER_ROWS.items():
+            lines.append(f"| paper: {name} | " + " | ".join(_fmt(v, k) for (k, _), v in zip(PAPER_COLUMNS, vals)) + " |")
+    return "\n".join(lines)
+
+
+def regime_table(m: dict) -> str:
+    lines = ["| Regime | Episodes | Success (%) |", "|---|---|---|"]
+    for r in REGIMES:
+        if f"per_regime.{r}.success" in m:
+            lines.append(f"| {REGIME_NAMES[r]} | {m[f'counts.{r}']} | {m[f'per_regime.{r}.success']:.1f} |")
+    lines.append(f"| macro | {m['counts.episodes']} | {m['macro_success']:.1f} |")
+    return "\n".join(lines)
+
+
+def episode_record(e: EpisodeLog) -> dict:
+    return {
+        "regime": e.spec.regime,
+        "seed": e.spec.seed,
+        "label": e.scene.label,
+        "instruction": e.scene.instruction,
+        "outcome": e.outcome,
+        "success": e.success,
+        "declared": e.declared,
+        "n_steps": len(e.steps),
+        "steps": [
+            {"t": s.t, "raw": s.raw, "action": s.action, "error": s.error, "event": s.event, "teacher": s.teacher,
+             "gripper": [round(s.state.gripper[0], 1), round(s.state.gripper[1], 1)], "held": s.state.held}
+            for s in e.steps
+        ],
+    }
+
+
+def episode_specs(split: str, per_regime: int, regimes=REGIMES, start: int = 0) -> list[EpisodeSpec]:
+    return [EpisodeSpec(r, split_seed(split, start + i)) for r in regimes for i in range(per_regime)]
+
+
+def write_results(out: Path, episodes: list[EpisodeLog], name: str, extra: dict | None = None) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    m = compute_metrics(episodes)
+    (out / "metrics.json").write_text(json.dumps({**m, **(extra or {})}, indent=2, sort_keys=True))
+    (out / "metrics.md").write_text(f"{markdown_table({name: m})}\n\n{regime_table(m)}\n")
+    with open(out / "episodes.jsonl", "w") as f:
+        for e in episodes:
+            f.write(json.dumps(episode_record(e)) + "\n")
+    return m
+
+
+@dataclass
+class EvalArgs:
+    """Closed-loop evaluation with the paper's metric suite (metrics.json, metrics.md, episodes.jsonl)."""
+
+    policy: str = "default"
+    """teacher | random | hf:RUN_OR_PATH | openai:URL | default (the shipped adapter if present, else teacher)"""
+    episodes_per_regime: int = 100
+    """episodes for each regime"""
+    split: str = "test"
+    """seed split: train | val | test"""
+    regimes: tuple[str, ...] = REGIMES
+    """which regimes to run"""
+    out: Path | None = None
+    """output directory (default runs/eval__<policy>__<split>__<time>)"""
+    batch_size: int = 32
+    """episodes stepped together (one policy call per step)"""
+    start: int = 0
+    """index of the first seed in the split"""
+    watch: bool = False
+    """show the first episodes live in the terminal"""
+    model: str | None = None
+    """openai: model name to send (default: whatever the server reports first)"""
+
+
+def resolve_policy(spec: str, **kw):
+    from .policies import load_policy
+
+    if spec == "default":
+        from .policies.shipped import default_policy_spec
+
+        spec = default_policy_spec()
+    return spec, load_policy(spec, **kw)
+
+
+def cli_main(argv: list[str]) -> int:
+    import tyro
+
+    a = tyro.cli(EvalArgs, args=argv, prog="asciivla eval")
+    kw = {"model": a.model} if a.model and a.policy.startswith("openai:") else {}
+    spec, policy = resolve_policy(a.policy, **kw)
+    safe = spec.replace("/", "_").replace(":", "-")[-60:]
+    out = a.out or Path("runs") / f"eval__{safe}__{a.split}__{time.strftime('%Y%m%d-%H%M%S')}"
+    specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
+    t0 = time.time()
+    on_episode = None
+    if a.watch:
+        from .demo import show_episode
+
+        def on_episode(i, log):  # noqa: F811 - the live view of finished episodes
+            if i < 5:
+                show_episode(log)
+
+    episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
+                            on_episode=on_episode, progress="eval")
+    wall = time.time() - t0
+    m = write_results(out, episodes, spec, {"policy": spec, "split": a.split, "wall_s": round(wall, 1)})
+    print(markdown_table({spec: m}, with_paper=False))
+    print()
+    print(regime_table(m))
+    print(f"\n{len(episodes)} episodes in {wall:.1f} s; results in {out}")
+    return 0

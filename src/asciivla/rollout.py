@@ -1,0 +1,159 @@
+"""Closed-loop rollouts of many episodes in lockstep, so each policy call is one batch.
+
+`run_episodes` keeps up to `batch_size` episodes alive; whenever one ends the next spec takes its
+slot (continuous batching). Every step is logged with the observation the policy saw, its raw output,
+the parsed action or the parse error, the simulator's event, and optionally the teacher's action for
+the very same state (DAgger relabeling). Malformed outputs are recorded failures, never exceptions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import dsl, render, sim
+from .generate import generate_scene, split_of
+from .policies.base import Observation, Policy, TeacherPolicy
+from .scene import Scene
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    regime: str
+    seed: int
+
+    @property
+    def split(self) -> str:
+        return split_of(self.seed)
+
+
+@dataclass
+class StepLog:
+    t: int  # index of this decision in the episode (0-based)
+    raster: str
+    actions_before: tuple[str, ...]
+    raw: str  # the policy's raw output
+    action: str | None  # canonical text of the parsed action, None if it did not parse
+    error: str | None
+    event: str
+    outcome: str  # episode outcome after this step ("running" while it goes on)
+    state: sim.State  # the state the policy saw (privileged; for relabeling and replays)
+    teacher: str | None = None  # the teacher's action for this state, when asked for
+    rgb96: np.ndarray | None = None  # the 54x96 frame the policy could see, when asked for
+
+
+@dataclass
+class EpisodeLog:
+    spec: EpisodeSpec
+    scene: Scene
+    steps: list[StepLog] = field(default_factory=list)
+    final: sim.State | None = None
+
+    @property
+    def outcome(self) -> str:
+        return self.final.outcome.value
+
+    @property
+    def success(self) -> bool:
+        return sim.is_success(self.scene, self.final)
+
+    @property
+    def declared(self) -> str | None:
+        return self.final.declared
+
+    @property
+    def n_invalid(self) -> int:
+        return sum(1 for s in self.steps if s.action is None)
+
+
+def _observe(scene: Scene, state: sim.State, log: EpisodeLog, want_rgb: bool) -> tuple[str, Observation]:
+    raster = render.encode_scene(scene, state)
+    rgb = render.downsample(render.render(scene, state, scale=0.25)) if want_rgb else None
+    actions = tuple(s.raw.strip() if s.action is None else s.action for s in log.steps)
+    frames = tuple(s.raster for s in log.steps)
+    return raster, Observation(scene.instruction, raster, actions, frames, rgb, scene, state)
+
+
+def run_episodes(
+    policy: Policy,
+    specs: Sequence[EpisodeSpec],
+    *,
+    batch_size: int = 32,
+    label_with_teacher: bool = False,
+    want_rgb: bool = False,
+    on_episode: Callable[[int, EpisodeLog], None] | None = None,
+    progress: bool | str = False,
+) -> list[EpisodeLog]:
+    """Roll `policy` out on every spec; returns the episode logs in spec order.
+
+    Args:
+        policy: any batched policy (`act(list[Observation]) -> list[str]`).
+        specs: which (regime, seed) episodes to run.
+        batch_size: how many episodes step together (one policy call per lockstep step).
+        label_with_teacher: also record the teacher's action for every visited state (DAgger).
+        want_rgb: also give policies (and logs) the 54x96 RGB frame.
+        on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
+        progress: show a tqdm bar (a string is its description).
+    """
+    teacher = TeacherPolicy() if label_with_teacher else None
+    results: list[EpisodeLog | None] = [None] * len(specs)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(specs), desc=progress if isinstance(progress, str) else "episodes", unit="ep")
+    pending = iter(range(len(specs)))
+    active: list[tuple[int, EpisodeLog, sim.State]] = []
+
+    def refill():
+        while len(active) < batch_size:
+            i = next(pending, None)
+            if i is None:
+                return
+            sp = specs[i]
+            scene = generate_scene(sp.seed, sp.regime)
+            active.append((i, EpisodeLog(sp, scene), sim.initial_state(scene)))
+
+    refill()
+    while active:
+        views = [_observe(log.scene, st, log, want_rgb) for _, log, st in active]
+        obs = [o for _, o in views]
+        raws = policy.act(obs)
+        if len(raws) != len(obs):
+            raise RuntimeError(f"policy {getattr(policy, 'name', policy)} returned {len(raws)} actions for {len(obs)} observations")
+        labels = teacher.act(obs) if teacher is not None else [None] * len(obs)
+        still = []
+        for (i, log, st), (raster, ob), raw, lab in zip(active, views, raws, labels):
+            raw = raw if isinstance(raw, str) else ""
+            new, res = sim.step(log.scene, st, raw)
+            log.steps.append(
+                StepLog(
+                    t=st.t,
+                    raster=raster,
+                    actions_before=ob.actions,
+                    raw=raw,
+                    action=dsl.format_action(res.action) if res.action is not None else None,
+                    error=res.error,
+                    event=res.event.value,
+                    outcome=new.outcome.value,
+                    state=st,
+                    teacher=lab,
+                    rgb96=ob.rgb,
+                )
+            )
+            if new.done:
+                log.final = new
+                results[i] = log
+                if on_episode is not None:
+                    on_episode(i, log)
+                if bar is not None:
+                    bar.update(1)
+            else:
+                still.append((i, log, new))
+        active[:] = still
+        refill()
+    if bar is not None:
+        bar.close()
+    return results  # type: ignore[return-value]

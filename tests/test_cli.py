@@ -1,0 +1,53 @@
+"""Smoke-test every core command with tiny budgets, through the real entry point."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+
+from asciivla.cli import COMMANDS, main
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "asciivla.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_help_lists_every_command(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in COMMANDS)
+    assert main(["nope"]) == 2
+
+
+def test_scene_json_and_ascii():
+    r = run("scene", "--seed", "4", "--regime", "narrow", "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["format_version"] == 1 and d["label"] == "NARROW"
+    r = run("scene", "--seed", "4")
+    assert r.returncode == 0 and "@" in r.stdout
+
+
+def test_render_then_encode(tmp_path):
+    png = tmp_path / "f.png"
+    r = run("render", "--seed", "2", "--out", str(png))
+    assert r.returncode == 0, r.stderr
+    assert cv2.imread(str(png)).shape == (1080, 1920, 3)
+    r = run("encode", str(png), "--cols", "48", "--rows", "27")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.rstrip("\n").split("\n")
+    assert len(lines) == 27 and all(len(x) == 48 for x in lines)
+    r = run("encode", str(tmp_path / "missing.png"))
+    assert r.returncode == 2 and "cannot read" in r.stderr
+
+
+def test_eval_and_demo(tmp_path):
+    r = run("eval", "--policy", "teacher", "--episodes-per-regime", "2", "--out", str(tmp_path / "ev"))
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert m["macro_success"] == 100.0 and m["counts.episodes"] == 10
+    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo"), "--no-color")
+    assert r.returncode == 0, r.stderr
+    assert "5/5 episodes succeeded" in r.stdout
+    assert len(list((tmp_path / "demo").glob("*/step00.png"))) == 5

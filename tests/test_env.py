@@ -1,0 +1,66 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import asciivla.env  # noqa: F401  (registers the IDs)
+from asciivla.env import ENV_IDS
+from asciivla.policies.base import Observation, TeacherPolicy
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_check_env(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+def test_check_env_with_rgb():
+    env = gym.make("asciivla/Manip-v0", rgb=True)
+    check_env(env.unwrapped)
+    obs, _ = env.reset(seed=1)
+    assert obs["rgb"].shape == (54, 96, 3) and obs["rgb"].dtype == np.uint8
+
+
+def _rollout(env_id, seed):
+    env = gym.make(env_id, split="test")
+    obs, info = env.reset(seed=seed)
+    teacher = TeacherPolicy()
+    trace = [obs["ascii"]]
+    done = False
+    while not done:
+        a = teacher.act([Observation(obs["instruction"], obs["ascii"], scene=info["scene"], state=info["state"])])[0]
+        obs, rew, term, trunc, info = env.step(a)
+        trace += [a, obs["ascii"], rew]
+        done = term or trunc
+    return trace, info
+
+
+@pytest.mark.parametrize("env_id", ["asciivla/Manip-v0", "asciivla/Manip-Complex-v0"])
+def test_same_seed_same_episode(env_id):
+    t1, i1 = _rollout(env_id, 123)
+    t2, i2 = _rollout(env_id, 123)
+    assert t1 == t2 and i1["seed"] == i2["seed"]
+    t3, i3 = _rollout(env_id, 124)
+    assert i3["seed"] != i1["seed"]
+
+
+def test_split_keeps_seed_space():
+    for split, lo in [("train", 0), ("val", 10**9), ("test", 2 * 10**9)]:
+        env = gym.make("asciivla/Manip-Simple-v0", split=split)
+        _, info = env.reset(seed=0)
+        assert lo <= info["seed"] < lo + 10**9
+
+
+def test_reward_and_termination_on_success():
+    trace, info = _rollout("asciivla/Manip-Simple-v0", 5)
+    assert trace[-1] == 1.0 and info["success"] and info["outcome"].value == "success"
+
+
+def test_render_modes():
+    env = gym.make("asciivla/Manip-v0", render_mode="ansi")
+    env.reset(seed=0)
+    assert len(env.render().split("\n")) >= 54
+    env = gym.make("asciivla/Manip-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    assert env.render().shape == (1080, 1920, 3)

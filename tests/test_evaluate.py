@@ -1,0 +1,69 @@
+import json
+import math
+
+import pytest
+
+from asciivla import evaluate as ev
+from asciivla.policies.base import RandomPolicy, TeacherPolicy
+from asciivla.rollout import EpisodeSpec, run_episodes
+
+
+class Scripted:
+    """A policy that replays fixed outputs per episode, to pin the metric definitions."""
+
+    name = "scripted"
+
+    def __init__(self, by_instruction):
+        self.by = by_instruction
+
+    def act(self, batch):
+        return [self.by[o.instruction][len(o.actions)] for o in batch]
+
+
+def test_teacher_scores_perfectly():
+    specs = ev.episode_specs("test", 6)
+    eps = run_episodes(TeacherPolicy(), specs, batch_size=7)
+    m = ev.compute_metrics(eps)
+    assert m["reachable.success"] == 100.0 and m["reachable.collision"] == 0.0
+    assert m["unreachable.detect"] == 100.0 and m["unreachable.subtype_acc"] == 100.0
+    assert m["reachable.fp_unreachable"] == 0.0 and m["macro_success"] == 100.0
+    assert m["invalid_action_rate"] == 0.0 and m["counts.episodes"] == 30
+    assert [e.spec for e in eps] == specs  # results come back in spec order
+
+
+def test_metric_definitions_on_scripted_outcomes():
+    from asciivla.generate import generate_scene, split_seed
+
+    sp = [EpisodeSpec("simple", split_seed("test", i)) for i in range(2)] + [
+        EpisodeSpec("blocked", split_seed("test", 10 + i)) for i in range(3)]
+    scripts = {}
+    outs = [["UNREACHABLE(BLOCKED)"], ["garbage"], ["UNREACHABLE(NARROW)"], ["UNREACHABLE(BLOCKED)"], ["GRIP(DROP)"] * 30]
+    for s, o in zip(sp, outs):
+        scripts[generate_scene(s.seed, s.regime).instruction] = o
+    if len(scripts) < 5:
+        pytest.skip("instruction collision in the chosen seeds")
+    m = ev.compute_metrics(run_episodes(Scripted(scripts), sp))
+    assert m["reachable.success"] == 0.0
+    assert m["reachable.fp_unreachable"] == 50.0  # one of two reachable episodes declared
+    assert m["unreachable.detect"] == pytest.approx(200 / 3)  # two declared, one timed out
+    assert m["unreachable.subtype_acc"] == 50.0  # of the detected: NARROW wrong, BLOCKED right
+    assert m["per_regime.blocked.success"] == pytest.approx(100 / 3)
+    assert m["invalid_action_rate"] == pytest.approx(100 * 1 / (1 + 1 + 1 + 1 + 30))
+    assert math.isclose(m["macro_success"], (0.0 + 100 / 3) / 2)
+
+
+def test_random_policy_is_bad_and_never_crashes():
+    eps = run_episodes(RandomPolicy(0), ev.episode_specs("test", 10), batch_size=16)
+    m = ev.compute_metrics(eps)
+    assert m["reachable.success"] < 20 and m["counts.episodes"] == 50
+
+
+def test_write_results(tmp_path):
+    eps = run_episodes(TeacherPolicy(), ev.episode_specs("val", 2))
+    ev.write_results(tmp_path, eps, "teacher")
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["reachable.success"] == 100.0
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 10 and json.loads(lines[0])["steps"][0]["raw"]
+    md = (tmp_path / "metrics.md").read_text()
+    assert "Reachable Success" in md and "paper: Qwen3-0.6B" in md

@@ -1,0 +1,102 @@
+"""The expert solves every task, from the start and from perturbed learner states."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from asciivla import dsl, sim
+from asciivla.generate import generate_scene, split_seed
+from asciivla.scene import REGIME_LABEL, REGIMES, grid_to_px
+from asciivla.teacher import Teacher
+
+SEEDS = [split_seed("test", i) for i in range(40)]
+
+
+def run(scene, state=None, teacher=None):
+    teacher = teacher or Teacher(scene)
+    st = state or sim.initial_state(scene)
+    moves = []
+    while not st.done:
+        a = teacher.act(st)
+        prev = st
+        st, res = sim.step(scene, st, a)
+        if isinstance(res.action, dsl.Move):
+            # every teacher MOVE clears obstacles by the gripper radius + the verify margin
+            assert not sim.swept_collides(scene, prev.gripper, st.gripper, scene.gripper.radius + 3.9)
+            moves.append(a)
+    return st, res, moves
+
+
+@pytest.mark.parametrize("regime", REGIMES)
+def test_teacher_solves_every_seed(regime):
+    for seed in SEEDS:
+        s = generate_scene(seed, regime)
+        st, res, _ = run(s)
+        assert res.success, (regime, seed, st.outcome)
+        if REGIME_LABEL[regime] != "REACHABLE":
+            assert st.t == 1 and st.declared == REGIME_LABEL[regime]  # declared at the first step
+
+
+def test_teacher_uses_few_moves():
+    counts = []
+    for seed in SEEDS[:20]:
+        s = generate_scene(seed, "complex")
+        _, _, moves = run(s)
+        legs = sum(2 if g.kind == "place" else 1 for g in s.plan)
+        counts.append(len(moves) / legs)
+    assert np.mean(counts) < 2.5  # shortcut paths: one MOVE per free leg, a few around clutter
+
+
+def _random_free_point(scene, rng, clearance):
+    for _ in range(1000):
+        gx, gy = int(rng.integers(5, 187)), int(rng.integers(5, 103))
+        p = grid_to_px(gx, gy)
+        if not sim.swept_collides(scene, p, p, clearance):
+            return p
+    raise AssertionError("no free point")
+
+
+@pytest.mark.parametrize("regime", ["simple", "complex"])
+def test_recovers_from_perturbed_states(regime):
+    rng = np.random.default_rng(0)
+    checked = 0
+    for seed in SEEDS[:25]:
+        s = generate_scene(seed, regime)
+        t = Teacher(s)
+        st = sim.initial_state(s)
+        # walk a few teacher steps, then perturb like a learner would
+        for _ in range(int(rng.integers(0, 4))):
+            if st.done:
+                break
+            st, _ = sim.step(s, st, t.act(st))
+        if st.done:
+            continue
+        kind = rng.integers(4)
+        objs = dict(st.objects)
+        if kind == 0:  # wandered off mid-path (also close to obstacles)
+            st = replace(st, gripper=_random_free_point(s, rng, s.gripper.radius + 1))
+            if st.held:
+                objs[st.held] = st.gripper
+        elif kind == 1 and objs:  # holding the wrong object
+            wrong = [c for c in objs if all(g.obj != c for g in s.plan[st.progress:])] or list(objs)
+            c = wrong[0]
+            st = replace(st, held=c, gripper=objs[c])
+        elif kind == 2 and objs:  # an object dropped off target somewhere else
+            c = list(objs)[int(rng.integers(len(objs)))]
+            objs[c] = _random_free_point(s, rng, s.gripper.radius + 1)
+            st = replace(st, held=None)
+        else:  # a failed grasp: next to the object but not within reach
+            st = replace(st, held=None)
+        st = replace(st, objects=tuple(objs.items()))
+        final, res, _ = run(s, st, t)
+        assert res.success, (regime, seed, kind, final.outcome)
+        checked += 1
+    assert checked >= 15
+
+
+def test_teacher_rejects_finished_episode():
+    s = generate_scene(1, "blocked")
+    st, _ = sim.step(s, sim.initial_state(s), "UNREACHABLE(BLOCKED)")
+    with pytest.raises(ValueError):
+        Teacher(s).act(st)
