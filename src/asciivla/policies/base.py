@@ -40,19 +40,19 @@ class TeacherPolicy:
     name = "teacher"
 
     def __init__(self, cache: int = 256):
-        self._teachers: OrderedDict[str, object] = OrderedDict()
+        self._teachers: OrderedDict[int, tuple] = OrderedDict()
         self._cache = cache
 
     def teacher_for(self, scene: Scene):
         from ..teacher import Teacher
 
-        key = scene.fingerprint()
-        t = self._teachers.get(key)
-        if t is None:
-            t = self._teachers[key] = Teacher(scene)
+        key = id(scene)  # scenes are immutable; the entry keeps its scene alive, so ids stay unique
+        hit = self._teachers.get(key)
+        if hit is None or hit[0] is not scene:
+            hit = self._teachers[key] = (scene, Teacher(scene))
             if len(self._teachers) > self._cache:
                 self._teachers.popitem(last=False)
-        return t
+        return hit[1]
 
     def act(self, batch: Sequence[Observation]) -> list[str]:
         out = []
