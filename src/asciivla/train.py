@@ -1,0 +1,368 @@
+"""`asciivla train`: LoRA supervised fine-tuning of an LLM (ASCII prompts) or a VLM (`--vision`, 96x54 image).
+
+The data are the conversational prompt-completion records of `asciivla generate` (Parquet shards, one
+row per decision step). The loss covers the assistant action only: each row is tokenized as the chat
+template's generation prompt followed by the completion, with the prompt's labels masked, so the
+tokens trained on are exactly those the policy generates after the same prompt at inference.
+
+Run directory:
+    RUN/adapter_model.safetensors, adapter_config.json, tokenizer files    the final LoRA adapter
+    RUN/meta.json                  model, data manifest sha256, config, versions (also in each checkpoint)
+    RUN/checkpoint-N/              periodic checkpoints (optimizer, scheduler, RNG: exact resume)
+    RUN/train_log.jsonl, loss.png  one line per optimizer step: step, loss, lr
+
+Multi-GPU needs no code change: `accelerate launch -m asciivla.cli train ...` or `torchrun` (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import tyro
+
+from . import models, prompts
+
+META_VERSION = 1
+
+
+@dataclass
+class TrainConfig:
+    """LoRA fine-tuning of an LLM (or a VLM with --vision) on an asciivla dataset."""
+
+    model: str = models.SMOLLM2
+    """hub ID, local path, or short name: smollm2-135m (embedded), tiny-qwen3, tiny-llama, tiny-qwen2-vl"""
+    data: Path = Path("data")
+    """dataset directory of *.parquet shards (and manifest.json)"""
+    out: Path = Path("runs/train")
+    """run directory (adapter, checkpoints, meta.json, train_log.jsonl, loss.png)"""
+    vision: bool = False
+    """VLM mode: the 96x54 RGB frame replaces the ASCII raster in the prompt"""
+    max_steps: int = -1
+    """optimizer steps (-1: train for --epochs)"""
+    epochs: float = 1.0
+    """passes over the data when --max-steps is -1"""
+    batch_size: int = 4
+    """examples per device per micro-batch"""
+    grad_accum: int = 1
+    """micro-batches per optimizer step"""
+    lr: float = 2e-4
+    """peak learning rate (cosine decay after warmup)"""
+    warmup_steps: int = 0
+    """linear warmup steps"""
+    lora_r: int = 16
+    """LoRA rank"""
+    lora_alpha: int = 32
+    """LoRA scaling numerator"""
+    lora_dropout: float = 0.05
+    """dropout on the LoRA branch"""
+    target_modules: str = "all-linear"
+    """modules to adapt: all-linear, or a comma-separated list of names (q_proj,v_proj)"""
+    max_length: int = 4096
+    """longest tokenized example (longer ones keep their last tokens and a warning is printed)"""
+    gradient_checkpointing: bool = False
+    """recompute activations in the backward pass (less memory, ~30% slower)"""
+    save_steps: int = 500
+    """save a checkpoint every N optimizer steps"""
+    save_total_limit: int | None = 3
+    """keep at most this many checkpoints (None: all)"""
+    resume: bool = False
+    """continue from the last checkpoint in --out (also automatic when --out already has checkpoints)"""
+    history: str | None = None
+    """prompt history mode to record for inference (default: the dataset manifest's, else 'actions')"""
+    seed: int = 0
+    """seed of LoRA init, data order and dropout"""
+    progress: bool = True
+    """show a progress bar"""
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    steps: int
+    losses: list[float]
+    seconds: float
+    trainer: object = field(default=None, repr=False)
+
+
+# --- data -----------------------------------------------------------------------------------------
+
+def shards(data: Path) -> list[Path]:
+    files = sorted(Path(data).rglob("*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"no *.parquet files under {data}")
+    return files
+
+
+def read_manifest(data: Path) -> tuple[dict, str | None]:
+    """(manifest, sha256 of its bytes), or ({}, None) when the dataset has no manifest.json."""
+    path = Path(data) / "manifest.json"
+    if not path.exists():
+        return {}, None
+    raw = path.read_bytes()
+    return json.loads(raw), hashlib.sha256(raw).hexdigest()
+
+
+def load_records(data: Path, vision: bool):
+    import datasets
+
+    ds = datasets.load_dataset("parquet", data_files=[str(f) for f in shards(data)], split="train")
+    need = ["prompt", "completion"] + (["rgb96_png"] if vision else [])
+    missing = [c for c in need if c not in ds.column_names]
+    if missing:
+        raise ValueError(f"{data}: the dataset lacks the column(s) {missing}")
+    return ds.select_columns(need)
+
+
+def chat_kwargs() -> dict:
+    # Qwen3's template: no thinking block before the action (other templates ignore the flag).
+    return {"enable_thinking": False}
+
+
+def split_prompt_completion(tok, prompt: list[dict], completion: list[dict]) -> tuple[str, str]:
+    """(generation-prompt text, completion text) such that prompt + completion is the full chat."""
+    p = tok.apply_chat_template(prompt, tokenize=False, add_generation_prompt=True, **chat_kwargs())
+    full = tok.apply_chat_template(prompt + completion, tokenize=False, **chat_kwargs())
+    if not full.startswith(p):
+        raise ValueError("the chat template renders the prompt differently with and without the answer")
+    return p, full[len(p):]
+
+
+class TextCollator:
+    """Tokenize prompt and completion separately and mask the prompt's labels."""
+
+    def __init__(self, tok, max_length: int):
+        self.tok, self.max_length = tok, max_length
+        self.truncated = 0
+
+    def encode(self, prompt: list[dict], completion: list[dict]) -> tuple[list[int], list[int]]:
+        p, c = split_prompt_completion(self.tok, prompt, completion)
+        pi = self.tok(p, add_special_tokens=False)["input_ids"]
+        ci = self.tok(c, add_special_tokens=False)["input_ids"]
+        ids, labels = pi + ci, [-100] * len(pi) + ci
+        if len(ids) > self.max_length:
+            self.truncated += 1
+            ids, labels = ids[-self.max_length:], labels[-self.max_length:]
+        return ids, labels
+
+    def __call__(self, rows: list[dict]) -> dict:
+        import torch
+
+        enc = [self.encode(r["prompt"], r["completion"]) for r in rows]
+        n = max(len(i) for i, _ in enc)
+        pad = self.tok.pad_token_id
+        ids = torch.full((len(enc), n), pad, dtype=torch.long)
+        labels = torch.full((len(enc), n), -100, dtype=torch.long)
+        mask = torch.zeros((len(enc), n), dtype=torch.long)
+        for k, (i, l) in enumerate(enc):
+            ids[k, :len(i)], labels[k, :len(l)], mask[k, :len(i)] = torch.tensor(i), torch.tensor(l), 1
+        return {"input_ids": ids, "attention_mask": mask, "labels": labels}
+
+
+def png_to_image(data: bytes):
+    from PIL import Image
+
+    return Image.open(io.BytesIO(data)).convert("RGB")
+
+
+class VisionCollator:
+    """Chat with an image part in place of the raster; the processor expands the image tokens."""
+
+    def __init__(self, processor, max_length: int):
+        self.proc, self.max_length = processor, max_length
+        self.proc.tokenizer.padding_side = "right"
+
+    def __call__(self, rows: list[dict]) -> dict:
+        images = [png_to_image(r["rgb96_png"]) for r in rows]
+        texts, prompt_lens = [], []
+        for r, img in zip(rows, images):
+            prompt = models.vision_messages(r["prompt"])
+            p, c = split_prompt_completion(self.proc, prompt, r["completion"])
+            texts.append(p + c)
+            prompt_lens.append(int(self.proc([p], images=[img])["input_ids"].shape[1]))
+        enc = self.proc(texts, images=images, padding=True)
+        labels = enc["input_ids"].clone()
+        labels[enc["attention_mask"] == 0] = -100
+        for k, n in enumerate(prompt_lens):
+            labels[k, :n] = -100
+        enc["labels"] = labels
+        if enc["input_ids"].shape[1] > self.max_length:
+            raise ValueError(f"a vision example has {enc['input_ids'].shape[1]} tokens > --max-length {self.max_length}")
+        return dict(enc)
+
+
+# --- run directory --------------------------------------------------------------------------------
+
+def versions() -> dict:
+    import peft
+    import torch
+    import transformers
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "transformers": transformers.__version__, "peft": peft.__version__}
+
+
+def write_meta(path: Path, meta: dict, step: int) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "meta.json").write_text(json.dumps({**meta, "step": step}, indent=2, default=str) + "\n")
+
+
+def plot_losses(out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines() if x.strip()]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
+    ax.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "loss.png", dpi=100)
+    plt.close(fig)
+
+
+def last_checkpoint(out: Path) -> Path | None:
+    ckpts = sorted(Path(out).glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]) if p.name.split("-")[1].isdigit() else -1)
+    return ckpts[-1] if ckpts else None
+
+
+def _callback(out: Path, meta: dict):
+    from transformers import TrainerCallback
+
+    class RunFiles(TrainerCallback):
+        """train_log.jsonl on each log, meta.json + loss.png beside each checkpoint."""
+
+        def on_log(self, args, state, control, logs=None, **kw):
+            if state.is_world_process_zero and logs and "loss" in logs:
+                row = {"step": state.global_step, "loss": float(logs["loss"]), "lr": float(logs.get("learning_rate", 0.0))}
+                with open(out / "train_log.jsonl", "a") as f:
+                    f.write(json.dumps(row) + "\n")
+
+        def on_save(self, args, state, control, **kw):
+            if state.is_world_process_zero:
+                write_meta(out / f"checkpoint-{state.global_step}", meta, state.global_step)
+                plot_losses(out)
+
+    return RunFiles()
+
+
+def _trim_log(out: Path, step: int) -> None:
+    """On resume, drop log lines past the checkpoint (they are about to be trained again)."""
+    log = out / "train_log.jsonl"
+    if log.exists():
+        keep = [x for x in log.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
+        log.write_text("".join(k + "\n" for k in keep))
+
+
+# --- training -------------------------------------------------------------------------------------
+
+def load_base(path: str, vision: bool, dtype=None):
+    """Base model (bf16 on CUDA, fp32 on CPU) and its tokenizer or processor."""
+    import torch
+    from transformers import AutoModelForCausalLM, AutoModelForImageTextToText, AutoTokenizer
+
+    if dtype is None:
+        dtype = torch.bfloat16 if torch.cuda.is_available() else torch.float32
+    if vision:
+        model = AutoModelForImageTextToText.from_pretrained(path, dtype=dtype)
+        proc = models.load_processor(path)
+        tok = proc.tokenizer
+    else:
+        model = AutoModelForCausalLM.from_pretrained(path, dtype=dtype)
+        proc = tok = AutoTokenizer.from_pretrained(path)
+    if tok.pad_token_id is None:
+        tok.pad_token = tok.eos_token
+    return model, proc
+
+
+def _checkpointing_args(on: bool) -> dict:
+    """Activation checkpointing, under whichever name this transformers version uses."""
+    import inspect
+
+    from transformers import TrainingArguments
+
+    if not on:
+        return {}
+    name = "activation_checkpointing" if "activation_checkpointing" in inspect.signature(TrainingArguments).parameters \
+        else "gradient_checkpointing"
+    return {name: True, f"{name}_kwargs": {"use_reentrant": False}}
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Fine-tune a LoRA adapter; returns the run directory, steps and the logged losses."""
+    import torch
+    from peft import LoraConfig, get_peft_model
+    from transformers import Trainer, TrainingArguments, set_seed
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest, manifest_sha = read_manifest(cfg.data)
+    history = cfg.history or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
+    prompts.HistorySpec.parse(history)
+    base_path = models.resolve_model(cfg.model)
+    vision = cfg.vision
+    if vision != models.is_vision_model(base_path):
+        raise ValueError(f"{cfg.model} is {'a VLM: add' if not vision else 'not a VLM: drop'} --vision")
+    meta = {"format_version": META_VERSION, "model": cfg.model, "base_path": base_path, "vision": vision,
+            "history": history, "prompt_version": prompts.PROMPT_VERSION, "data": str(cfg.data),
+            "data_manifest_sha256": manifest_sha, "data_shards": [f.name for f in shards(cfg.data)],
+            "config": asdict(cfg), "versions": versions()}
+
+    set_seed(cfg.seed)
+    model, proc = load_base(base_path, vision)
+    targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
+    lora = LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
+                      target_modules=targets, task_type="CAUSAL_LM")
+    model = get_peft_model(model, lora)
+    records = load_records(cfg.data, vision)
+    collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
+
+    cuda = torch.cuda.is_available()
+    args = TrainingArguments(
+        output_dir=str(out), max_steps=cfg.max_steps, num_train_epochs=cfg.epochs,
+        per_device_train_batch_size=cfg.batch_size, gradient_accumulation_steps=cfg.grad_accum,
+        learning_rate=cfg.lr, lr_scheduler_type="cosine", warmup_steps=cfg.warmup_steps,
+        logging_steps=1, save_strategy="steps", save_steps=cfg.save_steps, save_total_limit=cfg.save_total_limit,
+        bf16=cuda and torch.cuda.is_bf16_supported(), use_cpu=not cuda,
+        **_checkpointing_args(cfg.gradient_checkpointing),
+        remove_unused_columns=False, report_to="none", seed=cfg.seed, data_seed=cfg.seed,
+        disable_tqdm=not cfg.progress, dataloader_num_workers=0,
+    )
+    trainer = Trainer(model=model, args=args, train_dataset=records, data_collator=collator,
+                      processing_class=proc, callbacks=[_callback(out, meta)])
+    resume = last_checkpoint(out)
+    if cfg.resume and resume is None:
+        raise FileNotFoundError(f"--resume: no checkpoint-* in {out}")
+    if resume is not None:
+        _trim_log(out, int(resume.name.split("-")[1]))
+        print(f"resuming from {resume}")
+    elif (out / "train_log.jsonl").exists():
+        (out / "train_log.jsonl").unlink()
+    t0 = time.perf_counter()
+    trainer.train(resume_from_checkpoint=str(resume) if resume else None)
+    seconds = time.perf_counter() - t0
+    if getattr(collator, "truncated", 0):
+        print(f"warning: {collator.truncated} examples were longer than --max-length {cfg.max_length} and were cut")
+    step = trainer.state.global_step
+    if trainer.is_world_process_zero():
+        trainer.save_model(str(out))
+        proc.save_pretrained(str(out))
+        write_meta(out, {**meta, "train_seconds": seconds}, step)
+        plot_losses(out)
+    log = out / "train_log.jsonl"
+    losses = [json.loads(x)["loss"] for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+    return TrainResult(out=out, steps=step, losses=losses, seconds=seconds, trainer=trainer)
+
+
+def cli_main(argv: list[str]) -> int:
+    cfg = tyro.cli(TrainConfig, args=argv, prog="asciivla train")
+    res = train(cfg)
+    print(f"{res.steps} steps in {res.seconds:.1f} s, final loss {res.losses[-1] if res.losses else float('nan'):.4f}: {res.out}")
+    return 0

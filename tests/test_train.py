@@ -1,0 +1,166 @@
+"""LoRA training on tiny random models: losses logged, LoRA weights move, base weights stay, exact resume."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+pytest.importorskip("torch")
+pytest.importorskip("peft")
+
+from asciivla import prompts, render, sim  # noqa: E402
+from asciivla.generate import generate_scene  # noqa: E402
+from asciivla.teacher import Teacher  # noqa: E402
+
+
+def make_dataset(out: Path, seeds=(0, 1, 2), regimes=("simple", "blocked"), rgb: bool = False, max_steps: int = 4) -> Path:
+    """Teacher rollouts -> one Parquet shard of TRL prompt-completion records (+ 96x54 PNG frames)."""
+    import cv2
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    rows = []
+    for regime in regimes:
+        for seed in seeds:
+            scene = generate_scene(seed, regime)
+            st, teacher, prev = sim.initial_state(scene), Teacher(scene), []
+            for _ in range(max_steps):
+                a = teacher.act(st)
+                row = prompts.record(prompts.messages(scene.instruction, render.encode_scene(scene, st), "actions",
+                                                      tuple(prev)), a)
+                row["id"] = f"{regime}-{seed}-{st.t}"
+                if rgb:
+                    small = render.downsample(render.render(scene, st, scale=0.25))
+                    row["rgb96_png"] = cv2.imencode(".png", small[..., ::-1])[1].tobytes()
+                rows.append(row)
+                prev.append(a)
+                st, _ = sim.step(scene, st, a)
+                if st.done:
+                    break
+    out.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pylist(rows), out / "train-00000-of-00001.parquet")
+    (out / "manifest.json").write_text(json.dumps({"format_version": 1, "config": {"history": "actions"}}))
+    return out
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """Tiny presets are built once per module in a private cache (smollm2 keeps the shared one)."""
+    d = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("ASCIIVLA_CACHE")
+    os.environ["ASCIIVLA_CACHE"] = str(d)
+    yield d
+    if old is None:
+        os.environ.pop("ASCIIVLA_CACHE", None)
+    else:
+        os.environ["ASCIIVLA_CACHE"] = old
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("data"))
+
+
+def _split_params(model):
+    lora = {n: p.detach().clone() for n, p in model.named_parameters() if "lora_" in n}
+    base = {n: p.detach().clone() for n, p in model.named_parameters() if "lora_" not in n}
+    return lora, base
+
+
+@pytest.mark.parametrize("preset", ["tiny-qwen3", "tiny-llama"])
+def test_lora_trains_only_adapter(preset, cache, data, tmp_path):
+    import torch
+
+    from asciivla.train import TrainConfig, load_base, train
+    from asciivla import models
+
+    base_model, _ = load_base(models.resolve_model(preset), vision=False)
+    base_before = {n: p.detach().clone() for n, p in base_model.named_parameters()}
+    cfg = TrainConfig(model=preset, data=data, out=tmp_path / "run", max_steps=3, batch_size=2, lr=5e-3,
+                      save_steps=100, progress=False)
+    res = train(cfg)
+    assert res.steps == 3 and len(res.losses) == 3
+    assert all(0 < x < 20 for x in res.losses)
+    model = res.trainer.model
+    lora, base = _split_params(model)
+    assert lora, "no LoRA parameters"
+    # lora_B starts at zero: training must have moved it.
+    assert max(float(p.abs().max()) for n, p in lora.items() if "lora_B" in n) > 1e-4
+    for n, p in base.items():
+        key = n.replace("base_model.model.", "").replace(".base_layer", "")
+        assert torch.equal(p, base_before[key]), f"base weight {n} changed"
+    run = tmp_path / "run"
+    meta = json.loads((run / "meta.json").read_text())
+    assert meta["model"] == preset and meta["history"] == "actions" and meta["step"] == 3
+    assert len(meta["data_manifest_sha256"]) == 64
+    assert (run / "adapter_model.safetensors").exists() and (run / "loss.png").stat().st_size > 1000
+    log = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3] and all("lr" in r for r in log)
+
+
+def test_loss_masks_prompt(cache, data):
+    """Only the action (and the end-of-turn token) carry labels."""
+    import datasets
+
+    from asciivla import models
+    from asciivla.train import TextCollator
+
+    tok = models.load_tokenizer(models.resolve_model("tiny-qwen3"))
+    row = datasets.load_dataset("parquet", data_dir=str(data), split="train")[0]
+    batch = TextCollator(tok, 4096)([row])
+    labelled = batch["labels"][0][batch["labels"][0] != -100].tolist()
+    assert tok.decode(labelled).strip() == row["completion"][0]["content"] + "<|im_end|>"
+    assert batch["input_ids"].shape[1] > 300  # the raster is in the prompt
+
+
+def test_exact_resume(cache, data, tmp_path):
+    from asciivla.train import TrainConfig, train
+
+    full = train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "a", max_steps=4, batch_size=2,
+                             lr=5e-3, save_steps=2, save_total_limit=None, progress=False))
+    assert (tmp_path / "a" / "checkpoint-2" / "meta.json").exists()
+    # A run that was stopped after its step-2 checkpoint: same dir, later checkpoints gone.
+    import shutil
+
+    part = tmp_path / "b"
+    shutil.copytree(tmp_path / "a" / "checkpoint-2", part / "checkpoint-2")
+    lines = (tmp_path / "a" / "train_log.jsonl").read_text().splitlines()[:3]  # one line past the checkpoint
+    (part / "train_log.jsonl").write_text("\n".join(lines) + "\n")
+    resumed = train(TrainConfig(model="tiny-qwen3", data=data, out=part, max_steps=4, batch_size=2, lr=5e-3,
+                                save_steps=2, save_total_limit=None, resume=True, progress=False))
+    assert resumed.steps == 4
+    assert len(resumed.losses) == 4
+    assert resumed.losses == pytest.approx(full.losses, rel=1e-5, abs=1e-6)
+
+
+def test_vision_trains_a_step(cache, tmp_path):
+    from asciivla.train import TrainConfig, train
+
+    data = make_dataset(tmp_path / "vdata", seeds=(0,), regimes=("simple",), rgb=True, max_steps=2)
+    res = train(TrainConfig(model="tiny-qwen2-vl", data=data, out=tmp_path / "vrun", vision=True, max_steps=1,
+                            batch_size=2, save_steps=100, progress=False))
+    assert res.steps == 1 and len(res.losses) == 1 and res.losses[0] > 0
+    meta = json.loads((tmp_path / "vrun" / "meta.json").read_text())
+    assert meta["vision"] is True
+
+
+def test_vision_flag_must_match_model(cache, data, tmp_path):
+    from asciivla.train import TrainConfig, train
+
+    with pytest.raises(ValueError, match="--vision"):
+        train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "x", vision=True, max_steps=1))
+
+
+def test_cli_help_and_smoke(cache, data, tmp_path, capsys):
+    from asciivla.train import cli_main
+
+    with pytest.raises(SystemExit):
+        cli_main(["--help"])
+    assert "--gradient-checkpointing" in capsys.readouterr().out
+    assert cli_main(["--model", "tiny-llama", "--data", str(data), "--out", str(tmp_path / "c"), "--max-steps", "2",
+                     "--batch-size", "1", "--gradient-checkpointing", "--no-progress"]) == 0
+    assert json.loads((tmp_path / "c" / "meta.json").read_text())["config"]["gradient_checkpointing"] is True
