@@ -1,0 +1,136 @@
+"""Workspace from four AprilTags (tag36h11): detect, check, and warp to the 1920x1080 canvas.
+
+Placement (see docs/real_world.md): tag 0 at the top-left workspace corner, 1 top-right,
+2 bottom-right, 3 bottom-left, "top-left" meaning canvas pixel (0, 0) (x right, y down). Each tag lies
+outside the 144 cm x 81 cm region, diagonally off its corner, with one of its own corners touching
+the workspace corner. That touching corner is found as the tag corner nearest the centre of the four
+tags, so a tag may be printed in any rotation. A missing or duplicated tag is a `WorkspaceError`:
+the caller must not move the robot on such a frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..scene import HEIGHT, WIDTH
+
+CORNERS = ("top_left", "top_right", "bottom_right", "bottom_left")
+# pixel centres are integers, so the workspace corners are the outer edges of the corner pixels
+CANVAS_CORNERS = np.array([[-0.5, -0.5], [WIDTH - 0.5, -0.5], [WIDTH - 0.5, HEIGHT - 0.5], [-0.5, HEIGHT - 0.5]], np.float32)
+
+
+class PerceptionError(RuntimeError):
+    """A frame the pipeline cannot turn into a trustworthy raster (no motion may follow)."""
+
+
+class WorkspaceError(PerceptionError):
+    """The four workspace AprilTags are not each seen exactly once."""
+
+
+@dataclass
+class WorkspaceConfig:
+    width_cm: float = 144.0
+    height_cm: float = 81.0
+    tag_family: str = "tag36h11"
+    tag_ids: dict = field(default_factory=lambda: {"top_left": 0, "top_right": 1, "bottom_right": 2, "bottom_left": 3})
+    tag_size_cm: float = 8.0
+
+    def ids(self) -> list[int]:
+        return [int(self.tag_ids[c]) for c in CORNERS]
+
+
+_detectors: dict[str, object] = {}
+
+
+def _detector(family: str):
+    if family != "tag36h11":
+        raise WorkspaceError(f"tag family {family!r} is not supported (use tag36h11)")
+    if family not in _detectors:
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementWinSize = 4
+        dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+        _detectors[family] = cv2.aruco.ArucoDetector(dictionary, params)
+    return _detectors[family]
+
+
+def detect_tags(rgb: np.ndarray, family: str = "tag36h11") -> list[tuple[int, np.ndarray]]:
+    """All AprilTags in an image: (id, 4 x 2 corner pixels) each, in detection order."""
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+    corners, ids, _ = _detector(family).detectMarkers(gray)
+    if ids is None:
+        return []
+    return [(int(i), c.reshape(4, 2).astype(np.float64)) for i, c in zip(ids.ravel(), corners)]
+
+
+def locate_tags(rgb: np.ndarray, cfg: WorkspaceConfig) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Image pixels of the four workspace corners (TL, TR, BR, BL), 4 x 2, and the four tag quads.
+
+    Raises:
+        WorkspaceError: a corner tag is missing or seen more than once.
+    """
+    found = detect_tags(rgb, cfg.tag_family)
+    want = cfg.ids()
+    by_id: dict[int, list[np.ndarray]] = {}
+    for i, c in found:
+        by_id.setdefault(i, []).append(c)
+    problems = []
+    for name, i in zip(CORNERS, want):
+        n = len(by_id.get(i, []))
+        if n == 0:
+            problems.append(f"tag {i} ({name}) not found")
+        elif n > 1:
+            problems.append(f"tag {i} ({name}) seen {n} times")
+    if problems:
+        seen = sorted(i for i, _ in found)
+        raise WorkspaceError("workspace tags: " + "; ".join(problems) + f" (detected ids: {seen or 'none'})")
+    tags = [by_id[i][0] for i in want]
+    centre = np.mean([t.mean(axis=0) for t in tags], axis=0)
+    # the corner of each tag that touches the workspace is the one nearest the workspace centre
+    out = np.array([t[np.argmin(np.linalg.norm(t - centre, axis=1))] for t in tags])
+    return out, tags
+
+
+def workspace_homography(corners: np.ndarray, tags: list[np.ndarray] | None = None, cfg: WorkspaceConfig | None = None) -> np.ndarray:
+    """3x3 homography from image pixels to the 1920x1080 canvas.
+
+    From the four workspace corners; with `tags` and `cfg` (the printed tag size), refined by a
+    least-squares fit over all 16 tag corners, whose canvas positions follow from the placement rule.
+    """
+    H = cv2.getPerspectiveTransform(np.asarray(corners, np.float32), CANVAS_CORNERS)
+    if tags is None or cfg is None:
+        return H
+    sx, sy = WIDTH / cfg.width_cm, HEIGHT / cfg.height_cm
+    s = cfg.tag_size_cm
+    # each tag square lies diagonally outside its workspace corner
+    outward = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+    src, dst = [], []
+    for quad, corner, (ox, oy) in zip(tags, CANVAS_CORNERS, outward):
+        ideal = np.array([corner + (dx * ox * s * sx, dy * oy * s * sy) for dx in (0, 1) for dy in (0, 1)])
+        seen = cv2.perspectiveTransform(quad.reshape(1, 4, 2), H)[0]
+        for p_img, p_seen in zip(quad, seen):
+            src.append(p_img)
+            dst.append(ideal[np.argmin(np.linalg.norm(ideal - p_seen, axis=1))])
+    H2, _ = cv2.findHomography(np.array(src), np.array(dst), 0)
+    return H if H2 is None else H2
+
+
+def warp_workspace(rgb: np.ndarray, H: np.ndarray, pad: int = 0) -> np.ndarray:
+    """The AprilTag-bounded region resampled to 1920x1080 (the simulator's canvas), `pad` px wider
+    on every side (canvas pixel (0, 0) then sits at (pad, pad))."""
+    T = np.array([[1, 0, pad], [0, 1, pad], [0, 0, 1]], float)
+    return cv2.warpPerspective(rgb, T @ H, (WIDTH + 2 * pad, HEIGHT + 2 * pad), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def tag_mask(tags: list[np.ndarray], H: np.ndarray, shape: tuple[int, int], pad: int = 0, grow: float = 1.8) -> np.ndarray:
+    """Canvas-space mask (with `pad`) of the tags and their white quiet zones, each quad grown by `grow`."""
+    m = np.zeros(shape, np.uint8)
+    T = np.array([[1, 0, pad], [0, 1, pad], [0, 0, 1]], float)
+    for quad in tags:
+        c = quad.mean(axis=0)
+        q = cv2.perspectiveTransform((c + grow * (quad - c)).reshape(1, 4, 2), T @ H)[0]
+        cv2.fillConvexPoly(m, np.round(q).astype(np.int32), 1)
+    return m.astype(bool)
