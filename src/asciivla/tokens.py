@@ -1,0 +1,97 @@
+"""`asciivla tokens`: prompt+completion token counts of a dataset under a model's chat template.
+
+Each record is rendered exactly as training sees it (`tokenizer.apply_chat_template` over the
+prompt messages plus the assistant completion) and counted; the command reports mean, p50, p99 and
+max and fails when any record exceeds the context budget (the paper trains with 4096 tokens).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .data import read_manifest
+
+PAPER_MAX_LENGTH = 4096
+
+
+@dataclass
+class TokensConfig:
+    """Prompt+completion token statistics of a dataset."""
+
+    data: Path
+    """dataset directory (from `asciivla generate`)"""
+    tokenizer: str = "qwen3"
+    """tokenizer: a short name (qwen3, smollm2-135m, tiny), a hub ID or a local path"""
+    max_length: int = PAPER_MAX_LENGTH
+    """context budget every record must fit (exit status 1 otherwise)"""
+    limit: int = 0
+    """count only the first N records (0: all)"""
+
+
+def record_texts(data_dir: Path, limit: int = 0):
+    """(prompt, completion) message lists of a dataset, in shard order, reading only those columns."""
+    import pyarrow.parquet as pq
+
+    manifest = read_manifest(data_dir)
+    n = 0
+    for s in manifest["shards"]:
+        t = pq.read_table(Path(data_dir) / s["file"], columns=["prompt", "completion"])
+        for p, c in zip(t.column("prompt").to_pylist(), t.column("completion").to_pylist()):
+            yield p, c
+            n += 1
+            if limit and n >= limit:
+                return
+
+
+def token_lengths(data_dir: Path, tokenizer, limit: int = 0, batch: int = 512) -> np.ndarray:
+    """Token count of every record's full chat (prompt + completion) under `tokenizer`'s template."""
+    lengths: list[int] = []
+    texts: list[str] = []
+
+    def count():
+        enc = tokenizer(texts, add_special_tokens=False)["input_ids"]
+        lengths.extend(len(x) for x in enc)
+        texts.clear()
+
+    for prompt, completion in record_texts(data_dir, limit):
+        texts.append(tokenizer.apply_chat_template(prompt + completion, tokenize=False))
+        if len(texts) >= batch:
+            count()
+    if texts:
+        count()
+    return np.asarray(lengths, np.int64)
+
+
+def summarize(lengths: np.ndarray, max_length: int = PAPER_MAX_LENGTH) -> dict:
+    if len(lengths) == 0:
+        raise ValueError("no records")
+    return {
+        "records": int(len(lengths)),
+        "mean": float(lengths.mean()),
+        "p50": float(np.percentile(lengths, 50)),
+        "p99": float(np.percentile(lengths, 99)),
+        "max": int(lengths.max()),
+        "over_budget": int((lengths > max_length).sum()),
+        "max_length": max_length,
+    }
+
+
+def cli_main(argv: list[str]) -> int:
+    import tyro
+
+    from .models import load_tokenizer
+
+    cfg = tyro.cli(TokensConfig, args=argv, prog="asciivla tokens")
+    manifest = read_manifest(cfg.data)
+    tok = load_tokenizer(cfg.tokenizer)
+    s = summarize(token_lengths(cfg.data, tok, cfg.limit), cfg.max_length)
+    print(f"{cfg.data} (history {manifest['history']}), tokenizer {cfg.tokenizer}: {s['records']} records, "
+          f"prompt+completion tokens mean {s['mean']:.1f}  p50 {s['p50']:.0f}  p99 {s['p99']:.0f}  max {s['max']}")
+    if s["over_budget"]:
+        print(f"{s['over_budget']} records exceed {cfg.max_length} tokens")
+        return 1
+    print(f"all records fit {cfg.max_length} tokens")
+    return 0
