@@ -46,9 +46,11 @@ def test_all_background_is_spaces():
 
 def test_kernel_matches_numpy_reference_on_random_images():
     rng = np.random.default_rng(0)
-    for shape in [(54, 96), (200, 300), (1080, 1920)]:
+    for shape in [(54, 96), (200, 300), (1080, 1920), (540, 960), (333, 517)]:
         img = rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
-        assert np.array_equal(A.cell_counts(img), A.cell_counts_reference(img))
+        img[: shape[0] // 2, : shape[1] // 3] = (215, 45, 45)  # uniform runs exercise the row-reuse path
+        img[shape[0] // 2 :: 7] = 128
+        assert np.array_equal(A.cell_counts(img), A.cell_counts_reference(img)), shape
 
 
 def test_palette_rules_on_nominal_colours():

@@ -107,6 +107,31 @@ def _get_kernel():
     if _kernel is None:
         from numba import njit
 
+        @njit(cache=True, nogil=True, inline="always")
+        def classify(r, g, b):  # pragma: no cover - compiled; same integer rules as classify_pixels
+            mx = max(r, g, b)
+            mn = min(r, g, b)
+            d = mx - mn
+            if mx < 77:
+                return 5
+            if 100 * d < 35 * mx:
+                return 1 if (100 * d < 25 * mx and mx >= 204) else 0
+            if mx == r:
+                h = 60 * (g - b)
+            elif mx == g:
+                h = 60 * (b - r) + 120 * d
+            else:
+                h = 60 * (r - g) + 240 * d
+            if h < 0:
+                h += 360 * d
+            if h < 20 * d or h >= 335 * d:
+                return 2
+            if h >= 85 * d and h < 160 * d:
+                return 3
+            if h >= 200 * d and h < 260 * d:
+                return 4
+            return 5
+
         @njit(cache=True, nogil=True, boundscheck=False)
         def count_kernel(img, xcell, ycell, rows, cols):  # pragma: no cover - compiled
             counts = np.zeros((rows, cols * 6), np.int32)
@@ -123,32 +148,41 @@ def _get_kernel():
                     b = np.int32(line[3 * x + 2])
                     if r != pr or g != pg or b != pb:  # runs of one colour are classified once
                         pr, pg, pb = r, g, b
-                        mx = max(r, g, b)
-                        mn = min(r, g, b)
-                        d = mx - mn
-                        if mx < 77:
-                            k = 5
-                        elif 100 * d < 35 * mx:
-                            k = 1 if (100 * d < 25 * mx and mx >= 204) else 0
-                        else:
-                            if mx == r:
-                                h = 60 * (g - b)
-                            elif mx == g:
-                                h = 60 * (b - r) + 120 * d
-                            else:
-                                h = 60 * (r - g) + 240 * d
-                            if h < 0:
-                                h += 360 * d
-                            if h < 20 * d or h >= 335 * d:
-                                k = 2
-                            elif h >= 85 * d and h < 160 * d:
-                                k = 3
-                            elif h >= 200 * d and h < 260 * d:
-                                k = 4
-                            else:
-                                k = 5
+                        k = classify(r, g, b)
                     row[xoff[x] + k] += 1
             return counts.reshape(rows, cols, 6)
+
+        @njit(cache=True, nogil=True, boundscheck=False)
+        def count_tiled_kernel(flat, words, rows, cols, ch, cw):  # pragma: no cover - compiled
+            # Exact tiling (H = rows*ch, W = cols*cw, 3*cw divisible by 4): a cell segment of a row
+            # that is byte-identical to the same segment one row up adds that row's counts again.
+            counts = np.zeros((rows, cols, 6), np.int32)
+            prev = np.zeros((cols, 6), np.int32)
+            wps = 3 * cw // 4
+            pr, pg, pb, k = -1, -1, -1, 0
+            for y in range(rows * ch):
+                cy = y // ch
+                for c in range(cols):
+                    same = y > 0
+                    if same:
+                        for w in range(c * wps, (c + 1) * wps):
+                            if words[y, w] != words[y - 1, w]:
+                                same = False
+                                break
+                    if not same:
+                        for j in range(6):
+                            prev[c, j] = 0
+                        for x in range(c * cw, (c + 1) * cw):
+                            r = np.int32(flat[y, 3 * x])
+                            g = np.int32(flat[y, 3 * x + 1])
+                            b = np.int32(flat[y, 3 * x + 2])
+                            if r != pr or g != pg or b != pb:
+                                pr, pg, pb = r, g, b
+                                k = classify(r, g, b)
+                            prev[c, k] += 1
+                    for j in range(6):
+                        counts[cy, c, j] += prev[c, j]
+            return counts
 
         @njit(cache=True, nogil=True, boundscheck=False)
         def count_ids_kernel(ids, words, xcell, ycell, rows, cols):  # pragma: no cover - compiled
@@ -165,7 +199,7 @@ def _get_kernel():
                             counts[cy, xcell[x], k] += 1
             return counts
 
-        _kernel = (count_kernel, count_ids_kernel)
+        _kernel = (count_kernel, count_ids_kernel, count_tiled_kernel)
     return _kernel
 
 
@@ -175,7 +209,11 @@ _cell_maps: dict[tuple[int, int, int, int], tuple[np.ndarray, np.ndarray]] = {}
 def cell_counts(rgb: np.ndarray, cols: int = DEFAULT_COLS, rows: int = DEFAULT_ROWS) -> np.ndarray:
     """Per-cell pixel counts of each class, full resolution, fused compiled kernel."""
     rgb = _check_image(rgb, cols, rows)
-    xs, ys = _maps(rgb.shape[0], rgb.shape[1], rows, cols)
+    h, w = rgb.shape[:2]
+    if h % rows == 0 and w % cols == 0 and (3 * (w // cols)) % 4 == 0:
+        flat = rgb.reshape(h, w * 3)
+        return _get_kernel()[2](flat, flat.view(np.uint32), rows, cols, h // rows, w // cols)
+    xs, ys = _maps(h, w, rows, cols)
     return _get_kernel()[0](rgb, xs, ys, rows, cols)
 
 
