@@ -101,3 +101,15 @@ def test_training_run_with_only_a_loss_png(tmp_path):
 def test_missing_run_dir(tmp_path, capsys):
     assert cli_main([str(tmp_path / "nope")]) == 2
     assert "no run directory" in capsys.readouterr().err
+
+
+def test_eval_cli_then_report_cli(tmp_path, capsys):
+    from asciivla.evaluate import cli_main as eval_main
+
+    run = tmp_path / "eval"
+    assert eval_main(["--policy", "teacher", "--episodes-per-regime", "1", "--regimes", "simple", "narrow",
+                      "--out", str(run)]) == 0
+    assert cli_main([str(run), "--gallery", "1", "--scale", "0.2"]) == 0
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    doc = (run / "report.html").read_text()
+    assert printed.endswith("report.html") and "<td>teacher</td>" in doc and len(_images(doc)["replay"]) == 1

@@ -217,11 +217,12 @@ def draw_frame(rep: Replay, i: int, scale: float = 0.5) -> np.ndarray:
     st = rep.states[i]
     frame = render.render(scene, st, scale=scale)
     th = max(1, int(round(4 * scale)))
-    if len(rep.teacher_path) > 1:
-        _polyline(frame, rep.teacher_path, scale, TEACHER_RGB, th, dashed=True)
     path = [s.gripper for s in rep.states[: i + 1]]
     if len(path) > 1:
-        _polyline(frame, path, scale, POLICY_RGB, th + 1)
+        _polyline(frame, path, scale, POLICY_RGB, th + 2)
+    if len(rep.teacher_path) > 1:
+        # Thin dashes over the thick policy line: where both agree, both stay visible.
+        _polyline(frame, rep.teacher_path, scale, TEACHER_RGB, th, dashed=True)
     if i < n:
         act = rep.actions[i]
         parsed = dsl.parse(act) if act else None
