@@ -210,7 +210,7 @@ def _tiny_config(preset: str, vocab_size: int, tok):
     common = dict(vocab_size=vocab_size, hidden_size=64, intermediate_size=128, num_hidden_layers=2,
                   num_attention_heads=4, num_key_value_heads=2, max_position_embeddings=8192,
                   bos_token_id=None, eos_token_id=tok.eos_token_id, pad_token_id=tok.pad_token_id,
-                  tie_word_embeddings=True)
+                  tie_word_embeddings=True, initializer_range=0.1)
     if preset == "tiny-qwen3":
         return Qwen3Config(head_dim=16, **common)
     if preset == "tiny-llama":

@@ -1,0 +1,151 @@
+"""`hf:RUN_OR_PATH`: a transformers model (base + LoRA adapter of an `asciivla train` run) as a batched policy.
+
+Each `act` call is one left-padded greedy `generate` over the whole batch (KV cache on), so a lockstep
+rollout of N episodes costs one forward pass per token for all N. The outputs are returned raw: the
+simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
+makes every output a canonical action (report those results separately: the paper counts malformed
+outputs as failures).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Sequence
+
+from .. import models, prompts
+from .base import Observation
+
+
+def _image(rgb):
+    from PIL import Image
+
+    return Image.fromarray(rgb)
+
+
+class HFPolicy:
+    """A local model as a policy.
+
+    Args:
+        path: an `asciivla train` run directory or one of its checkpoints (meta.json + LoRA adapter),
+            a bare adapter directory, a plain model path, a hub ID or a short name (`smollm2-135m`).
+        max_new_tokens: generation budget per action (the longest action is 14 characters).
+        constrained: grammar-constrained decoding (always a valid action).
+        history: prompt history mode; default: the run's meta.json, else "actions".
+        batch_size: most observations per `generate` call (larger batches are split).
+        device: "cuda", "cpu", ...; default CUDA when available.
+        merge: fold the LoRA weights into the base for faster inference.
+    """
+
+    def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
+                 batch_size: int = 64, device: str | None = None, merge: bool = True, **_ignored):
+        import torch
+
+        self.name = f"hf:{path}"
+        self.path = path
+        self.max_new_tokens, self.constrained, self.batch_size = max_new_tokens, constrained, batch_size
+        self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        dtype = torch.bfloat16 if self.device.startswith("cuda") else torch.float32
+        p = Path(path)
+        self.meta: dict = json.loads((p / "meta.json").read_text()) if (p / "meta.json").exists() else {}
+        adapter = (p / "adapter_config.json").exists()
+        if adapter:
+            base = self.meta.get("base_path")
+            if not base or not Path(base).exists():
+                base = self.meta.get("model") or json.loads((p / "adapter_config.json").read_text())["base_model_name_or_path"]
+            base = models.resolve_model(base)
+        else:
+            base = models.resolve_model(path)
+        self.vision = bool(self.meta.get("vision", models.is_vision_model(base)))
+        self.wants_rgb = self.vision
+        self.history = history or self.meta.get("history") or prompts.DEFAULT_HISTORY
+        prompts.HistorySpec.parse(self.history)
+
+        from ..train import load_base
+
+        model, proc = load_base(base, self.vision, dtype=dtype)
+        if adapter:
+            from peft import PeftModel
+
+            model = PeftModel.from_pretrained(model, str(p))
+            if merge:
+                model = model.merge_and_unload()
+            # The run dir's tokenizer (identical to the base's) is the one training used.
+            proc = models.load_processor(str(p)) if self.vision else _tokenizer(str(p))
+        self.model = model.to(self.device).eval()
+        self.proc = proc
+        self.tok = proc.tokenizer if self.vision else proc
+        self.tok.padding_side = "left"
+        if self.tok.pad_token_id is None:
+            self.tok.pad_token = self.tok.eos_token
+
+    # -- prompts -----------------------------------------------------------------------------------
+
+    def messages(self, ob: Observation) -> list[dict]:
+        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames))
+        return models.vision_messages(msgs) if self.vision else msgs
+
+    def act(self, batch: Sequence[Observation]) -> list[str]:
+        """One raw action text per observation."""
+        if self.vision and any(ob.rgb is None for ob in batch):
+            raise ValueError("a vision policy needs Observation.rgb (roll out with want_rgb=True)")
+        images = [_image(ob.rgb) for ob in batch] if self.vision else None
+        return [text for text, _, _ in self.generate([self.messages(ob) for ob in batch], images)]
+
+    # -- generation --------------------------------------------------------------------------------
+
+    def generate(self, chats: list[list[dict]], images: list | None = None,
+                 max_new_tokens: int | None = None) -> list[tuple[str, int, int]]:
+        """Greedy completions of chats: (text, prompt tokens, completion tokens) each, in order."""
+        out = []
+        for i in range(0, len(chats), self.batch_size):
+            sub_images = images[i:i + self.batch_size] if images is not None else None
+            out += self._generate(chats[i:i + self.batch_size], sub_images, max_new_tokens or self.max_new_tokens)
+        return out
+
+    def _generate(self, chats, images, max_new_tokens: int):
+        import torch
+        from transformers import LogitsProcessorList
+
+        from ..constrained import LONGEST
+        from ..train import chat_kwargs
+
+        if not chats:
+            return []
+        texts = [self.tok.apply_chat_template(c, tokenize=False, add_generation_prompt=True, **chat_kwargs()) for c in chats]
+        if self.vision:
+            enc = self.proc(texts, images=images, padding=True)
+        else:
+            enc = self.tok(texts, return_tensors="pt", padding=True, add_special_tokens=False)
+        enc = {k: v.to(self.device) for k, v in enc.items()}
+        n = enc["input_ids"].shape[1]
+        kw = {}
+        if self.constrained:
+            kw["logits_processor"] = LogitsProcessorList([self._dsl_processor(n)])
+            max_new_tokens = max(max_new_tokens, LONGEST + 2)
+        with torch.inference_mode():
+            gen = self.model.generate(**enc, do_sample=False, max_new_tokens=max_new_tokens, use_cache=True,
+                                      pad_token_id=self.tok.pad_token_id, eos_token_id=self.tok.eos_token_id,
+                                      temperature=None, top_p=None, top_k=None, **kw)
+        new = gen[:, n:]
+        prompt_lens = enc["attention_mask"].sum(dim=1).tolist()
+        res = []
+        for row, plen in zip(new, prompt_lens):
+            done = [j for j, t in enumerate(row.tolist()) if t in (self.tok.eos_token_id, self.tok.pad_token_id)]
+            used = done[0] + 1 if done else len(row)
+            res.append((self.tok.decode(row, skip_special_tokens=True).strip(), int(plen), int(used)))
+        return res
+
+    def _dsl_processor(self, prompt_len: int):
+        from ..constrained import DSLLogitsProcessor
+
+        if not hasattr(self, "_dsl"):
+            self._dsl = DSLLogitsProcessor(self.tok, prompt_len)
+        self._dsl.prompt_len = prompt_len
+        return self._dsl
+
+
+def _tokenizer(path: str):
+    from transformers import AutoTokenizer
+
+    return AutoTokenizer.from_pretrained(path)
