@@ -14,7 +14,7 @@ import tyro
 class CameraCalibArgs:
     """Checkerboard calibration from a folder of photos -> intrinsics/distortion JSON."""
 
-    images: Path
+    images: tyro.conf.Positional[Path]
     """folder of checkerboard photos (10-20, varied poses, whole board visible)"""
     out: Path = Path("camera.json")
     """output JSON"""
@@ -34,7 +34,7 @@ class PairsCalibArgs:
     is (canvas px). robot: src = workspace metres, dst = robot base metres.
     """
 
-    pairs: Path
+    pairs: tyro.conf.Positional[Path]
     """CSV of correspondences"""
     out: Path = Path("transform.json")
     """output JSON"""
@@ -75,7 +75,7 @@ def calibrate_main(argv: list[str]) -> int:
 class PerceiveArgs:
     """Print the 96x54 raster of one raw camera photo (and, with --debug, each stage's image)."""
 
-    image: Path
+    image: tyro.conf.Positional[Path]
     """raw camera photo"""
     config: Path | None = None
     """perception YAML (default: the packaged configs/real.yaml)"""
