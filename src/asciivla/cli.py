@@ -53,7 +53,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"asciivla {name}: needs the optional package {e.name!r} (pip install 'asciivla[all]')", file=sys.stderr)
             return 2
         raise
-    result = fn(rest)
+    try:
+        result = fn(rest)
+    except BrokenPipeError:  # e.g. `asciivla demo | head`: the reader left, nothing is wrong
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        print(f"\nasciivla {name}: interrupted", file=sys.stderr)
+        return 130
     return int(result or 0)
 
 

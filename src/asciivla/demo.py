@@ -12,7 +12,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import ascii as ascii_mod
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 
@@ -33,31 +32,22 @@ class DemoArgs:
     """run directory (default runs/demo__<time>)"""
     no_color: bool = False
     """plain characters, no ANSI colours"""
-    delay: float = 0.0
-    """seconds to pause after each shown step (e.g. 0.5 to watch)"""
+    delay: float | None = None
+    """seconds to pause after each step (default: 0.4 on a terminal, 0 when piped)"""
     frames: bool = True
     """save every step's RGB frame as PNG"""
 
 
-def _print_step(raster: str, header: str, color: bool, stream=sys.stdout) -> None:
-    stream.write(header + "\n")
-    stream.write((ascii_mod.colorize_ansi(raster) if color else raster) + "\n")
-    stream.flush()
+def show_episode(log: EpisodeLog, color: bool | None = None, delay: float = 0.0, stream=None) -> None:
+    """Play an episode in the terminal: in place on a TTY (animated), plain sequential frames elsewhere."""
+    from .live import LiveView
 
-
-def show_episode(log: EpisodeLog, color: bool | None = None, delay: float = 0.0, stream=sys.stdout) -> None:
-    """Print an episode: instruction, then each step's raster, raw output, parsed action and event."""
-    color = stream.isatty() if color is None else color
-    stream.write(f"\n=== {REGIME_NAMES[log.spec.regime]}  seed {log.spec.seed}  label {log.scene.label}\n")
-    stream.write(f"instruction: {log.scene.instruction}\n")
-    for s in log.steps:
-        act = s.action if s.action is not None else f"INVALID ({s.error})"
-        _print_step(s.raster, f"--- step {s.t}: output {s.raw!r} -> {act}  [{s.event}]", color, stream)
-        if delay:
-            time.sleep(delay)
+    view = LiveView(stream=stream, color=color, no_color=color is False)
+    view.show_episode(log, delay=delay)
+    out = view.stream
     verdict = "SUCCESS" if log.success else "FAILURE"
-    stream.write(f"=== outcome: {log.outcome} ({verdict}) after {len(log.steps)} steps\n")
-    stream.flush()
+    out.write(f"=== {REGIME_NAMES[log.spec.regime]}: {log.outcome} ({verdict}) after {len(log.steps)} steps\n")
+    out.flush()
 
 
 def save_episode(log: EpisodeLog, out: Path, frames: bool = True) -> None:
@@ -90,10 +80,12 @@ def cli_main(argv: list[str]) -> int:
     specs = [EpisodeSpec(r, split_seed(a.split, a.start + i)) for r in REGIMES for i in range(a.episodes)]
     print(f"asciivla demo: policy {spec}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False))
-    color = (not a.no_color) and sys.stdout.isatty()
+    tty = sys.stdout.isatty()
+    color = (not a.no_color) and tty
+    delay = a.delay if a.delay is not None else (0.4 if tty else 0.0)
     wins = 0
     for log in logs:
-        show_episode(log, color=color, delay=a.delay)
+        show_episode(log, color=color, delay=delay)
         save_episode(log, out, a.frames)
         wins += log.success
     print(f"\n{wins}/{len(logs)} episodes succeeded with policy {spec}. Frames and rasters: {out}")

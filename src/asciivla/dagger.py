@@ -1,0 +1,304 @@
+"""`asciivla dagger`: the paper's staged training, Stage 0 (teacher demonstrations) then DAgger.
+
+Stage 0: generate teacher data with the per-stage mixture, LoRA-train the model, evaluate.
+Stage k >= 1: roll the current policy out on fresh training seeds (same mixture); the teacher labels
+every state the learner visits until the episode ends; the stage's training set holds all DAgger
+rows of stages 1..k plus a deterministic sample of the teacher rows, sized so that DAgger rows are
+`dagger_fraction` of it (0.25 by default, the paper's choice; 0.5 for Gemma); the adapter keeps
+training from the previous stage's weights; then both splits are evaluated.
+
+Run layout (resumable at stage granularity, and inside a stage through data and training resume):
+
+    RUN/config.json
+    RUN/stage00/data/          teacher dataset (asciivla generate)
+    RUN/stage00/adapter/       LoRA run dir (meta.json, checkpoints, loss.png)
+    RUN/stage00/eval_train/    metrics.json, metrics.md, episodes.jsonl
+    RUN/stage00/eval_test/
+    RUN/stage00/done.json      written last: the stage's summary
+    RUN/stageKK/dagger_data/   learner rollouts relabelled by the teacher
+    RUN/stageKK/mix/           the stage's training mixture
+    RUN/stages.json, RUN/stages.md, RUN/stages.png
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from . import data as data_mod
+from .evaluate import compute_metrics, markdown_table, write_results
+from .generate import split_seed
+from .rollout import EpisodeSpec, run_episodes
+from .scene import REGIME_NAMES, REGIMES
+
+PRESETS = {
+    # 20 stages of 16,000 episodes, as in the paper
+    "paper": dict(stages=20, mix=data_mod.DEFAULT_MIX, eval_episodes=200, epochs=1.0, batch_size=16, lr=2e-4),
+    # stage 0 plus two DAgger stages of smollm2-135m in about 10 minutes on one H100
+    "gpu-small": dict(stages=2, mix="simple=800,complex=200,blocked=200,narrow=200,undefined=200",
+                      eval_episodes=50, epochs=1.0, batch_size=32, lr=3e-4),
+    # a tiny model, a few minutes on a laptop CPU: what the tests run
+    "cpu-smoke": dict(model="tiny-qwen3", stages=1, mix="simple=4,complex=2,blocked=2,narrow=2,undefined=2",
+                      eval_episodes=2, max_steps=3, batch_size=4, lr=1e-3, workers=1, rgb=False),
+}
+
+
+@dataclass
+class DaggerConfig:
+    """Stage 0 (teacher data + LoRA SFT) then K DAgger stages, each evaluated on train and test seeds."""
+
+    out: Path = Path("runs/dagger")
+    """run directory (re-running the same command resumes it)"""
+    model: str = "smollm2-135m"
+    """base model: hub ID, local path, or short name (smollm2-135m, tiny-qwen3, ...)"""
+    preset: str | None = None
+    """paper | gpu-small | cpu-smoke: sets the fields below (explicit flags still win)"""
+    stages: int = 2
+    """DAgger stages after stage 0"""
+    mix: str = data_mod.DEFAULT_MIX
+    """episodes per regime and stage"""
+    dagger_fraction: float = 0.25
+    """share of DAgger-labelled rows in each stage's training mixture (paper: 0.25; 0.5 for Gemma)"""
+    eval_episodes: int = 50
+    """evaluation episodes per regime and split after every stage"""
+    epochs: float = 1.0
+    """passes over each stage's training mixture"""
+    max_steps: int = -1
+    """optimizer steps per stage (-1: use --epochs)"""
+    batch_size: int = 8
+    """training examples per micro-batch"""
+    lr: float = 2e-4
+    """learning rate"""
+    rollout_batch: int = 64
+    """episodes stepped together when the learner acts"""
+    workers: int = 0
+    """processes for teacher data (0: one per core)"""
+    ray: str | None = None
+    """Ray address for the teacher data jobs"""
+    history: str = "actions"
+    """prompt history: none | actions | frames:K"""
+    rgb: bool = True
+    """store the 96x54 frames (needed for --vision models)"""
+    vision: bool = False
+    """train a VLM on the frames instead of the raster"""
+    seed: int = 0
+    """seed for training and the mixture sampling"""
+
+    def __post_init__(self):
+        self.out = Path(self.out)
+        if not 0 < self.dagger_fraction < 1:
+            raise ValueError("--dagger-fraction must lie strictly between 0 and 1")
+        data_mod.parse_mix(self.mix)
+
+
+def apply_preset(cfg: DaggerConfig, given: set[str]) -> DaggerConfig:
+    """Fill the preset's values into every field the user did not set explicitly."""
+    if cfg.preset is None:
+        return cfg
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"unknown preset {cfg.preset!r}: {', '.join(PRESETS)}")
+    vals = {k: v for k, v in PRESETS[cfg.preset].items() if k not in given}
+    return replace(cfg, **vals)
+
+
+def _stage_dir(cfg: DaggerConfig, k: int) -> Path:
+    return cfg.out / f"stage{k:02d}"
+
+
+def _train(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | None):
+    from .train import TrainConfig, train
+
+    tc = TrainConfig(model=cfg.model, data=data_dir, out=out, vision=cfg.vision, max_steps=cfg.max_steps,
+                     epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, history=cfg.history,
+                     init_adapter=init_adapter, save_steps=200)
+    return train(tc)
+
+
+def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
+    from .policies import load_policy
+
+    policy = load_policy(f"hf:{adapter}")
+    result = {}
+    for split in ("train", "test"):
+        out = stage_dir / f"eval_{split}"
+        if (out / "metrics.json").exists():
+            result[split] = json.loads((out / "metrics.json").read_text())
+            continue
+        # train: scenes of the stage-0 training data; test: held-out seeds
+        seeds = [data_mod.episode_seed("train", 0, i) if split == "train" else split_seed("test", i) for i in range(cfg.eval_episodes)]
+        specs = [EpisodeSpec(r, s) for r in REGIMES for s in seeds]
+        logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, want_rgb=cfg.vision, progress=f"eval {split}")
+        result[split] = write_results(out, logs, f"{cfg.model} {stage_dir.name} ({split})")
+    return result
+
+
+def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
+    from .policies import load_policy
+
+    out = _stage_dir(cfg, k) / "dagger_data"
+    if (out / data_mod.MANIFEST).exists():
+        return out
+    if out.exists():
+        shutil.rmtree(out)  # an interrupted write: greedy rollouts are deterministic, so redo them
+    policy = load_policy(f"hf:{prev_adapter}")
+    mix = data_mod.parse_mix(cfg.mix)
+    specs = [EpisodeSpec(r, data_mod.episode_seed("train", k, i)) for r, n in mix.items() for i in range(n)]
+    logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, label_with_teacher=True, want_rgb=cfg.rgb,
+                        progress=f"stage {k} rollouts")
+    data_mod.write_dataset(out, logs, split="train", stage=k, history=cfg.history, rgb=cfg.rgb,
+                           source=f"policy:hf:{prev_adapter}", extra={"dagger_stage": k})
+    return out
+
+
+def build_mixture(out: Path, teacher_dir: Path, dagger_dirs: list[Path], fraction: float, seed: int) -> dict:
+    """Write a dataset holding every DAgger row plus a seeded sample of teacher rows.
+
+    The teacher sample has n_dagger * (1 - fraction) / fraction rows (all of them if fewer exist),
+    so DAgger rows make up `fraction` of the mixture. Returns the mixture's manifest.
+    """
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if (out / data_mod.MANIFEST).exists():
+        return data_mod.read_manifest(out)
+    if out.exists():
+        shutil.rmtree(out)
+    read = lambda d: pa.concat_tables([pq.read_table(Path(d) / s["file"]) for s in data_mod.read_manifest(d)["shards"]])  # noqa: E731
+    dag = pa.concat_tables([read(d) for d in dagger_dirs])
+    teach = read(teacher_dir)
+    want = int(round(dag.num_rows * (1 - fraction) / fraction))
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.permutation(teach.num_rows)[: min(want, teach.num_rows)])
+    table = pa.concat_tables([teach.take(idx), dag])
+    (out / data_mod.DATA_DIR).mkdir(parents=True, exist_ok=True)
+    rows = table.to_pylist()
+    data = data_mod.shard_bytes(rows)
+    name = "train-00000-of-00001.parquet"
+    data_mod._atomic_write(out / data_mod.DATA_DIR / name, data)
+    import hashlib
+
+    meta = {"file": f"{data_mod.DATA_DIR}/{name}", "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data),
+            "first_episode": 0, **data_mod._stats(rows)}
+    config = {"split": "train", "stage": max(int(r["stage"]) for r in rows), "history": rows[0]["history"],
+              "mixture": {"teacher": str(teacher_dir), "dagger": [str(d) for d in dagger_dirs],
+                          "teacher_rows": int(len(idx)), "dagger_rows": dag.num_rows,
+                          "dagger_fraction": dag.num_rows / max(table.num_rows, 1), "seed": seed}}
+    manifest = data_mod._manifest(config, {}, [meta], "mixture")
+    data_mod.check_split(manifest)
+    data_mod._atomic_write(out / data_mod.MANIFEST, data_mod._json_bytes(manifest))
+    return manifest
+
+
+def plot_stages(stages: list[dict], path: Path) -> None:
+    """The paper's figure: a 2x5 grid (train/test x regimes) of success rate against stage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 5, figsize=(16, 6), sharex=True, sharey=True)
+    xs = [s["stage"] for s in stages]
+    for i, split in enumerate(("train", "test")):
+        for j, r in enumerate(REGIMES):
+            ax = axes[i, j]
+            ys = [s[split].get(f"per_regime.{r}.success", float("nan")) for s in stages]
+            ax.plot(xs, ys, marker="o")
+            ax.set_ylim(-2, 102)
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(REGIME_NAMES[r], fontsize=10)
+            if j == 0:
+                ax.set_ylabel(f"{split}\nsuccess (%)")
+            if i == 1:
+                ax.set_xlabel("stage")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
+    (cfg.out / "stages.json").write_text(json.dumps(stages, indent=2))
+    lines = ["| Stage | Split | Macro success (%) | " + " | ".join(REGIME_NAMES[r] for r in REGIMES) + " |",
+             "|---|---|---|" + "---|" * len(REGIMES)]
+    for s in stages:
+        for split in ("train", "test"):
+            m = s[split]
+            lines.append(f"| {s['stage']} | {split} | {m['macro_success']:.1f} | "
+                         + " | ".join(f"{m.get(f'per_regime.{r}.success', float('nan')):.1f}" for r in REGIMES) + " |")
+    last = stages[-1]
+    table = markdown_table({f"{cfg.model} stage {last['stage']} (test)": last["test"]})
+    (cfg.out / "stages.md").write_text("\n".join(lines) + "\n\n" + table + "\n")
+    plot_stages(stages, cfg.out / "stages.png")
+
+
+def run(cfg: DaggerConfig) -> list[dict]:
+    """Run (or resume) every stage; returns the per-stage summaries written to stages.json."""
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    conf_path = cfg.out / "config.json"
+    conf = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    if conf_path.exists():
+        old = json.loads(conf_path.read_text())
+        changed = {k for k in conf if k not in ("stages",) and old.get(k) != conf[k]}
+        if changed:
+            raise ValueError(f"{cfg.out} was started with other settings ({', '.join(sorted(changed))}); use a new --out")
+    conf_path.write_text(json.dumps(conf, indent=2))
+
+    stages: list[dict] = []
+    teacher_dir = _stage_dir(cfg, 0) / "data"
+    prev_adapter: Path | None = None
+    dagger_dirs: list[Path] = []
+    for k in range(cfg.stages + 1):
+        sd = _stage_dir(cfg, k)
+        adapter = sd / "adapter"
+        if (sd / "done.json").exists():
+            summary = json.loads((sd / "done.json").read_text())
+            stages.append(summary)
+            prev_adapter = adapter
+            if k > 0:
+                dagger_dirs.append(sd / "dagger_data")
+            print(f"stage {k}: done earlier (test macro success {summary['test']['macro_success']:.1f}%)")
+            continue
+        t0 = time.time()
+        sd.mkdir(parents=True, exist_ok=True)
+        if k == 0:
+            data_mod.generate(data_mod.GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix,
+                                                      history=cfg.history, rgb=cfg.rgb, workers=cfg.workers, ray=cfg.ray))
+            train_dir = teacher_dir
+            info = {"teacher_rows": data_mod.read_manifest(teacher_dir)["totals"]["rows"], "dagger_rows": 0, "dagger_fraction": 0.0}
+        else:
+            dagger_dirs.append(_dagger_data(cfg, k, prev_adapter))
+            train_dir = sd / "mix"
+            man = build_mixture(train_dir, teacher_dir, dagger_dirs, cfg.dagger_fraction, cfg.seed + k)
+            info = man["config"]["mixture"]
+        res = _train(cfg, train_dir, adapter, prev_adapter)
+        metrics = _evaluate(cfg, adapter, sd)
+        summary = {"stage": k, "train": metrics["train"], "test": metrics["test"], "data": info,
+                   "train_steps": res.steps, "final_loss": res.losses[-1] if res.losses else None,
+                   "seconds": round(time.time() - t0, 1)}
+        (sd / "done.json").write_text(json.dumps(summary, indent=2))
+        stages.append(summary)
+        _summaries(cfg, stages)
+        prev_adapter = adapter
+        print(f"stage {k}: test macro success {summary['test']['macro_success']:.1f}%, "
+              f"train {summary['train']['macro_success']:.1f}% ({summary['seconds']:.0f} s)")
+    _summaries(cfg, stages)
+    return stages
+
+
+def cli_main(argv: list[str]) -> int:
+    import tyro
+
+    cfg = tyro.cli(DaggerConfig, args=argv, prog="asciivla dagger")
+    given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
+    cfg = apply_preset(cfg, given)
+    stages = run(cfg)
+    print((cfg.out / "stages.md").read_text())
+    print(f"{len(stages)} stages; figure {cfg.out / 'stages.png'}")
+    return 0
+
+
+__all__ = ["DaggerConfig", "run", "build_mixture", "plot_stages", "compute_metrics"]

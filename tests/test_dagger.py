@@ -1,0 +1,106 @@
+"""DAgger: on-policy relabeling, the cpu-smoke preset end to end, and resume after a kill."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pyarrow.parquet as pq
+import pytest
+
+from asciivla import data as data_mod
+from asciivla import render, sim
+from asciivla.dagger import DaggerConfig, apply_preset, build_mixture
+from asciivla.generate import generate_scene
+from asciivla.policies.base import RandomPolicy
+from asciivla.rollout import EpisodeSpec, run_episodes
+from asciivla.teacher import Teacher
+
+
+def _rows(d):
+    man = data_mod.read_manifest(d)
+    return [r for s in man["shards"] for r in pq.read_table(d / s["file"]).to_pylist()]
+
+
+def test_relabeling_is_on_policy(tmp_path):
+    """Every stored state is one the learner visited, labelled with the teacher's action for it."""
+    specs = [EpisodeSpec(r, data_mod.episode_seed("train", 1, i)) for r in ("simple", "complex", "blocked") for i in range(3)]
+    learner = RandomPolicy(7)
+    logs = run_episodes(learner, specs, label_with_teacher=True, want_rgb=False)
+    data_mod.write_dataset(tmp_path / "d", logs, split="train", stage=1, rgb=False, source="policy:random")
+    rows = _rows(tmp_path / "d")
+    assert len(rows) == sum(len(l.steps) for l in logs) and rows
+    by_ep = {}
+    for r in rows:
+        by_ep.setdefault(r["seed"] * 10 + ["simple", "complex", "blocked"].index(r["regime"]), []).append(r)
+    differs = 0
+    for eps in by_ep.values():
+        eps.sort(key=lambda r: r["step"])
+        scene = generate_scene(eps[0]["seed"], eps[0]["regime"])
+        st = sim.initial_state(scene)
+        teacher = Teacher(scene)
+        for r in eps:
+            # the stored observation is the state reached by the LEARNER's own actions
+            assert r["ascii"] == render.encode_scene(scene, st)
+            assert r["completion"][0]["content"] == teacher.act(st) == r["action"]
+            assert r["label_source"] == "teacher_relabel"
+            differs += r["policy_action"] != r["action"]
+            st, _ = sim.step(scene, st, r["policy_action"])
+        assert st.done
+    assert differs > 0  # the learner did not simply follow the teacher
+
+
+def test_mixture_fraction(tmp_path):
+    teacher = tmp_path / "t"
+    data_mod.generate(data_mod.GenerateConfig(out=teacher, mix="simple=6,complex=2", rgb=False, workers=1, progress=False))
+    logs = run_episodes(RandomPolicy(1), [EpisodeSpec("simple", data_mod.episode_seed("train", 1, i)) for i in range(4)],
+                        label_with_teacher=True)
+    data_mod.write_dataset(tmp_path / "d1", logs, stage=1, rgb=False)
+    man = build_mixture(tmp_path / "mix", teacher, [tmp_path / "d1"], 0.25, seed=0)
+    mx = man["config"]["mixture"]
+    n_t = data_mod.read_manifest(teacher)["totals"]["rows"]
+    assert mx["teacher_rows"] == min(round(mx["dagger_rows"] * 3), n_t)
+    assert len(_rows(tmp_path / "mix")) == mx["teacher_rows"] + mx["dagger_rows"]
+    again = build_mixture(tmp_path / "mix2", teacher, [tmp_path / "d1"], 0.25, seed=0)
+    assert again["shards"][0]["sha256"] == man["shards"][0]["sha256"]  # deterministic
+
+
+def test_presets_fill_only_unset_fields():
+    cfg = apply_preset(DaggerConfig(preset="cpu-smoke", stages=3), {"stages"})
+    assert cfg.stages == 3 and cfg.model == "tiny-qwen3" and cfg.eval_episodes == 2
+    with pytest.raises(ValueError):
+        DaggerConfig(dagger_fraction=1.5)
+
+
+def _cmd(out):
+    return [sys.executable, "-m", "asciivla.cli", "dagger", "--preset", "cpu-smoke", "--out", str(out)]
+
+
+@pytest.mark.slow
+def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
+    out = tmp_path / "run"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.Popen(_cmd(out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    # kill it once stage 0 is finished, while stage 1 runs
+    deadline = time.time() + 400
+    while time.time() < deadline and not (out / "stage00" / "done.json").exists() and proc.poll() is None:
+        time.sleep(0.5)
+    assert (out / "stage00" / "done.json").exists(), "stage 0 did not finish"
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    stamp = (out / "stage00" / "done.json").stat().st_mtime
+    r = subprocess.run(_cmd(out), capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "stage 0: done earlier" in r.stdout
+    assert (out / "stage00" / "done.json").stat().st_mtime == stamp  # stage 0 was not redone
+    stages = json.loads((out / "stages.json").read_text())
+    assert [s["stage"] for s in stages] == [0, 1]
+    for s in stages:
+        for split in ("train", "test"):
+            assert s[split]["counts.episodes"] == 10 and 0 <= s[split]["macro_success"] <= 100
+    assert stages[1]["data"]["dagger_rows"] > 0
+    assert abs(stages[1]["data"]["dagger_fraction"] - 0.25) < 0.2
+    assert (out / "stages.png").stat().st_size > 5000
