@@ -23,7 +23,7 @@ from ..render import downsample
 from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
 from .pipeline import load_config, perceive
-from .robot import Robot, RobotConfig, RobotError, SimRobot
+from .robot import Robot, RobotConfig, RobotError, RobotUnavailable, SimRobot
 from .transform import Transform2D, grid_to_workspace, in_grid
 from .workspace import PerceptionError
 
@@ -198,6 +198,8 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
         stop = "interrupted"
         record(event="interrupted")
         log("interrupted: robot stopped")
+    except RobotUnavailable:
+        raise  # an adapter whose library is missing: a setup error, not a run
     except RobotError as e:
         stop = "robot_error"
         record(event="robot_error", error=str(e))

@@ -1,0 +1,159 @@
+"""The closed loop: synthetic camera -> perception -> policy -> sim robot, and its safety stops."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from asciivla.generate import generate_scene
+from asciivla.real.camera import CameraConfig, CameraError, FolderCamera, SyntheticCamera, VideoCamera, open_camera
+from asciivla.real.deploy import DeployConfig, run_deploy
+from asciivla.real.robot import FlexivRobot, RobotConfig, RobotUnavailable, ROS2Robot, SimRobot
+from asciivla.real.synthetic import SyntheticRig
+
+
+def _config(tmp_path, seed: int):
+    """A perception YAML whose parallax model is the synthetic rig's (what a user fits once)."""
+    SyntheticRig(seed=seed).true_parallax().save(tmp_path / "parallax.json")
+    (tmp_path / "real.yaml").write_text(yaml.safe_dump({"format_version": 1, "parallax": "parallax.json"}))
+    return tmp_path / "real.yaml"
+
+
+def _cfg(tmp_path, seed=8, regime="simple", **kw):
+    return DeployConfig(camera="synthetic", robot="sim", policy="teacher", config=_config(tmp_path, seed), log_dir=tmp_path / "run", seed=seed, regime=regime, **kw)
+
+
+def _robot_and_camera(cfg):
+    robot = SimRobot(generate_scene(cfg.seed, cfg.regime))
+    return robot, SyntheticCamera(robot, seed=cfg.seed)
+
+
+def test_teacher_completes_a_pick_and_place_episode(tmp_path):
+    cfg = _cfg(tmp_path)  # seed 8: put the red object on the red target
+    robot, cam = _robot_and_camera(cfg)
+    res = run_deploy(cfg, camera=cam, robot=robot, log=lambda *_: None)
+    assert res.stop == "episode_over" and res.outcome == "success"
+    assert "GRIP(PICK)" in res.actions and "GRIP(DROP)" in res.actions
+    steps = [json.loads(line) for line in (tmp_path / "run" / "steps.jsonl").read_text().splitlines()]
+    assert len(steps) == res.steps
+    assert all(s["event"] == "executed" and len(s["raster"].split("\n")) == 54 and s["raw"] for s in steps)
+    assert len(list((tmp_path / "run" / "frames").glob("*_camera.jpg"))) == res.steps
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["outcome"] == "success"
+
+
+def test_unreachable_scene_is_declared(tmp_path):
+    cfg = _cfg(tmp_path, seed=7, regime="blocked")
+    robot, cam = _robot_and_camera(cfg)
+    res = run_deploy(cfg, camera=cam, robot=robot, log=lambda *_: None)
+    assert res.stop in ("unreachable", "episode_over") and res.outcome == "success"
+    assert res.actions == ["UNREACHABLE(BLOCKED)"]
+
+
+class _BlankCamera:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        pass
+
+    def read(self):
+        return np.full((480, 640, 3), 128, np.uint8)
+
+
+def test_perception_failure_stops_before_any_motion(tmp_path):
+    cfg = _cfg(tmp_path)
+    robot = SimRobot(generate_scene(8))
+    res = run_deploy(cfg, camera=_BlankCamera(), robot=robot, log=lambda *_: None)
+    assert res.stop == "perception_failure" and robot.results == [] and res.steps == 0
+    assert "perception_failure" in (tmp_path / "run" / "steps.jsonl").read_text()
+
+
+class _Scripted:
+    def __init__(self, actions):
+        self.actions = list(actions)
+
+    def act(self, batch):
+        return [self.actions.pop(0)]
+
+
+@pytest.mark.parametrize(
+    "actions, kw, stop, moved",
+    [
+        (["MOVE(5,5)"], dict(confirm=True), "declined", 0),  # the operator says no
+        (["MOVE(100,50)", "hello"], {}, "invalid_action", 1),
+        (["MOVE(1,50)"], dict(margin_cells=3), "out_of_bounds", 0),
+        (["MOVE(100,50)"] * 3, dict(horizon=3), "horizon", 3),
+        (["MOVE(100,50)"] * 2, dict(dry_run=True, horizon=2), "horizon", 0),
+    ],
+)
+def test_safety_stops(tmp_path, actions, kw, stop, moved):
+    cfg = _cfg(tmp_path, seed=6, **kw)
+    robot, cam = _robot_and_camera(cfg)
+    res = run_deploy(cfg, camera=cam, robot=robot, policy=_Scripted(actions), input_fn=lambda _: "n", log=lambda *_: None)
+    assert res.stop == stop
+    assert len(robot.results) == moved
+
+
+def test_ctrl_c_stops_the_robot(tmp_path):
+    cfg = _cfg(tmp_path, seed=6)
+    robot, cam = _robot_and_camera(cfg)
+
+    class Interrupt:
+        def act(self, batch):
+            raise KeyboardInterrupt
+
+    res = run_deploy(cfg, camera=cam, robot=robot, policy=Interrupt(), log=lambda *_: None)
+    assert res.stop == "interrupted" and robot.results == []
+
+
+def test_folder_and_video_cameras_replay(tmp_path):
+    frames = [np.full((60, 80, 3), v, np.uint8) for v in (10, 120, 240)]
+    for i, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), f)
+    with open_camera(CameraConfig(str(tmp_path))) as cam:
+        assert isinstance(cam, FolderCamera)
+        assert [int(cam.read()[0, 0, 0]) for _ in range(3)] == [10, 120, 240]
+        with pytest.raises(CameraError, match="end of image folder"):
+            cam.read()
+    video = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 5, (80, 60))
+    for f in frames:
+        w.write(f)
+    w.release()
+    with open_camera(CameraConfig(str(video), loop=True)) as cam:
+        assert isinstance(cam, VideoCamera)
+        got = [cam.read() for _ in range(4)]  # the fourth frame loops back to the first
+        assert got[0].shape == (60, 80, 3) and abs(int(got[3].mean()) - int(got[0].mean())) < 5
+    with pytest.raises(CameraError, match="not a device index"):
+        open_camera(CameraConfig(str(tmp_path / "nothing.xyz")))
+    with pytest.raises(CameraError, match="needs the simulated robot"):
+        open_camera(CameraConfig("synthetic"))
+
+
+def test_hardware_adapters_fail_clearly_without_their_libraries():
+    try:
+        import rclpy  # noqa: F401
+    except ImportError:
+        with pytest.raises(RobotUnavailable, match="rclpy"):
+            ROS2Robot(RobotConfig()).connect()
+    try:
+        import flexivrdk  # noqa: F401
+    except ImportError:
+        with pytest.raises(RobotUnavailable, match="flexivrdk"):
+            with FlexivRobot(RobotConfig(flexiv_serial="Rizon4-000000")):
+                pass
+
+
+def test_deploy_cli_smoke(tmp_path, capsys):
+    from asciivla.real.cli import deploy_main
+
+    cfg = _config(tmp_path, 3)
+    rc = deploy_main(["--robot", "sim", "--camera", "synthetic", "--policy", "teacher", "--seed", "3", "--config", str(cfg), "--log-dir", str(tmp_path / "cli"), "--no-save-frames"])
+    assert rc == 0
+    assert "outcome: success" in capsys.readouterr().out
+    assert deploy_main(["--robot", "flexiv", "--camera", str(tmp_path), "--instruction", "go", "--log-dir", str(tmp_path / "fx")]) == 2
+    assert "flexivrdk" in capsys.readouterr().err
