@@ -141,8 +141,9 @@ def figure(stages: dict[str, np.ndarray], width: int = 640) -> np.ndarray:
     tiles = []
     for img in stages.values():
         h = int(round(img.shape[0] * width / img.shape[1]))
-        t = cv2.resize(img, (width, h), interpolation=cv2.INTER_AREA)
-        tiles.append(cv2.copyMakeBorder(t, 0, max(0, 360 - h), 0, 0, cv2.BORDER_CONSTANT)[:360] if h != 360 else t)
+        tiles.append(cv2.resize(img, (width, h), interpolation=cv2.INTER_AREA))
+    th = max(t.shape[0] for t in tiles)
+    tiles = [cv2.copyMakeBorder(t, 0, th - t.shape[0], 0, 0, cv2.BORDER_CONSTANT) for t in tiles]
     while len(tiles) % 3:
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.hstack(tiles[i : i + 3]) for i in range(0, len(tiles), 3)]

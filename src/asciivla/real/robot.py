@@ -37,20 +37,24 @@ class RobotConfig:
     """Cartesian speed"""
     home_xy_m: tuple[float, float] | None = None
     """home position in the base frame (None: the robot's own home)"""
-    # ROS 2
     ros_node: str = "asciivla_bridge"
+    """ROS 2: node name"""
     ros_frame: str = "base_link"
+    """ROS 2: frame of the published poses (the robot base frame of the fitted transform)"""
     ros_pose_topic: str = "/asciivla/target_pose"
+    """ROS 2: geometry_msgs/PoseStamped topic for target poses"""
     ros_gripper_topic: str = "/asciivla/gripper"
+    """ROS 2: std_msgs/Bool topic for the gripper (true closes)"""
     ros_moveit: bool = False
-    """plan each move with MoveIt's /compute_cartesian_path and execute it (else: publish the pose)"""
+    """ROS 2: plan each move with MoveIt's /compute_cartesian_path and execute it (else: publish the pose)"""
     ros_group: str = "manipulator"
+    """ROS 2 MoveIt: planning group"""
     ros_ee_link: str = "tool0"
-    # Flexiv
+    """ROS 2 MoveIt: end-effector link"""
     flexiv_serial: str = ""
-    """robot serial number, e.g. Rizon4-123456"""
+    """Flexiv: robot serial number, e.g. Rizon4-123456"""
     flexiv_gripper: str = ""
-    """gripper name for flexivrdk.Gripper.Enable (empty: no gripper)"""
+    """Flexiv: gripper name for flexivrdk.Gripper.Enable (empty: no gripper)"""
 
 
 class Robot:
