@@ -314,9 +314,12 @@ def load_processor(path: str):
     from transformers import AutoImageProcessor, AutoProcessor, AutoTokenizer
 
     try:
-        return AutoProcessor.from_pretrained(path)
+        proc = AutoProcessor.from_pretrained(path)
+        if hasattr(proc, "image_processor") and hasattr(proc, "tokenizer"):
+            return proc
     except Exception:  # noqa: BLE001 - any failure here means: build the minimal processor instead
-        return ImageTextProcessor(AutoTokenizer.from_pretrained(path), AutoImageProcessor.from_pretrained(path))
+        pass
+    return ImageTextProcessor(AutoTokenizer.from_pretrained(path), AutoImageProcessor.from_pretrained(path))
 
 
 def resolve_model(name: str) -> str:
