@@ -156,3 +156,18 @@ def test_perceive_debug_stages_and_cli(tmp_path, cfg, runs, capsys):
 def test_perceive_time_per_frame(runs):
     secs = sorted(p.seconds for *_, p, _ in runs)
     assert secs[len(secs) // 2] < 3.0  # median, generous for a shared 2-core machine
+
+
+def test_previous_frame_restores_obstacles_hidden_by_the_gripper(cfg):
+    """Seed 10 undefined: the gripper, seen displaced towards the edge, hides an obstacle."""
+    scene = generate_scene(10, "undefined")
+    state = initial_state(scene)
+    rig = SyntheticRig(seed=10)
+    c = replace(cfg, parallax=rig.true_parallax())
+    truth = encode_scene(scene, state)
+    alone = perceive(rig.photo(scene, state), c)
+    earlier = perceive(rig.photo(scene, replace(state, gripper=(900.0, 500.0))), c)  # gripper elsewhere
+    helped = perceive(rig.photo(scene, state), c, prior=earlier)
+    h0, n = _truth_agreement(alone.raster, truth)
+    h1, _ = _truth_agreement(helped.raster, truth)
+    assert h0 / n < 0.93 and h1 / n >= 0.95, (h0 / n, h1 / n)

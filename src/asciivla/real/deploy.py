@@ -111,6 +111,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     actions: list[str] = []
     frames: list[str] = []
     stop, t = "horizon", 0
+    prior = None  # previous perception: static obstacles hidden by the raised gripper
     sim_robot = isinstance(robot, SimRobot)
     # a dry run never moves: real robots are not even connected
     use_robot = not cfg.dry_run or sim_robot
@@ -135,12 +136,13 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                     log(f"[{t}] camera: {e}")
                     break
                 try:
-                    per = perceive(frame, pcfg)
+                    per = perceive(frame, pcfg, prior=prior)
                 except PerceptionError as e:
                     stop = "perception_failure"
                     record(event="perception_failure", error=str(e))
                     log(f"[{t}] perception failure, no motion: {e}")
                     break
+                prior = per
                 if cfg.save_frames:
                     _write_image(log_dir / "frames" / f"{t:03d}_camera.jpg", frame)
                     _write_image(log_dir / "frames" / f"{t:03d}_canvas.jpg", per.canvas)

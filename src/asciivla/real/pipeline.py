@@ -92,10 +92,15 @@ class Perception:
     homography: np.ndarray  # image (undistorted) pixels -> canvas pixels
     stages: dict[str, np.ndarray] = field(default_factory=dict)  # only with debug=True
     seconds: float = 0.0
+    obstacles: np.ndarray | None = field(default=None, repr=False)  # denoised obstacle mask (canvas)
 
 
-def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False) -> Perception:
+def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior: Perception | None = None) -> Perception:
     """One raw RGB camera photo -> raster (and, with `debug`, each stage's image).
+
+    The raised gripper hides the table under where it is SEEN, which after the parallax correction
+    is no longer where it is drawn. Obstacles are static, so with `prior` (the previous frame's
+    result) the obstacle mask inside that hidden disk is taken from the previous frame.
 
     Raises:
         PerceptionError: tags missing/duplicated (`WorkspaceError`), or no gripper found.
@@ -118,6 +123,12 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False) -> Per
     grip = mk.detect_gripper(white, cfg.denoise, cfg.parallax, cfg.scale_radius_by_model, offset=(-PAD, -PAD))
     if grip is None and cfg.require_gripper:
         raise PerceptionError("no gripper: no white component large enough in the workspace")
+    if prior is not None and prior.obstacles is not None and grip is not None:
+        import cv2
+
+        hidden = np.zeros(ws.shape[:2], np.uint8)
+        cv2.circle(hidden, (int(round(grip.seen[0])), int(round(grip.seen[1]))), int(round(grip.radius_seen + 8)), 1, -1)
+        clean["obstacle"] = clean["obstacle"] | (prior.obstacles & hidden.astype(bool))
     canvas = mk.recompose(clean, grip, cfg.colors, ws.shape[:2])
     raster = ascii_mod.encode(canvas)
     if debug:
@@ -131,7 +142,7 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False) -> Per
             "7_obstacle_mask": (np.repeat(clean["obstacle"][..., None], 3, axis=2) * 200).astype(np.uint8),
             "8_recomposed": canvas,
         }
-    return Perception(raster, canvas, grip, H, stages, time.perf_counter() - t0)
+    return Perception(raster, canvas, grip, H, stages, time.perf_counter() - t0, clean["obstacle"])
 
 
 def figure(stages: dict[str, np.ndarray], width: int = 640) -> np.ndarray:
