@@ -10,7 +10,6 @@ Malformed, unsupported or oversized requests get a 4xx with an OpenAI-style JSON
 can take the server down. For GPU serving at scale use vLLM instead (docs/serving.md).
 """
 
-from __future__ import annotations
 
 import base64
 import io

@@ -1,0 +1,149 @@
+"""`asciivla serve`: the real `openai` client against a local server; bad requests get 4xx JSON errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+pytest.importorskip("torch")
+pytest.importorskip("fastapi")
+pytest.importorskip("openai")
+
+from test_policies_hf import observations, train_tiny  # noqa: E402
+from test_train import cache, make_dataset  # noqa: E402,F401
+
+from asciivla.policies.base import load_policy  # noqa: E402
+
+
+class Server:
+    """uvicorn on 127.0.0.1 in a thread, stopped at exit."""
+
+    def __init__(self, app):
+        import uvicorn
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            self.port = s.getsockname()[1]
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        for _ in range(200):
+            if self.server.started:
+                return
+            time.sleep(0.05)
+        raise RuntimeError("server did not start")
+
+    def stop(self):
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+
+
+def serve(policy, **kw) -> Server:
+    from asciivla.serve import make_app
+
+    return Server(make_app(policy, "asciivla-test", **kw))
+
+
+@pytest.fixture(scope="module")
+def served(cache, tmp_path_factory):
+    d = tmp_path_factory.mktemp("s")
+    train_tiny(d / "run", make_dataset(d / "data"))
+    policy = load_policy(f"hf:{d / 'run'}")
+    srv = serve(policy, max_request_bytes=200_000)
+    yield policy, srv
+    srv.stop()
+
+
+def post(url: str, data: bytes, headers=None) -> tuple[int, dict]:
+    req = urllib.request.Request(url + "/v1/chat/completions", data=data, method="POST",
+                                 headers={"Content-Type": "application/json", **(headers or {})})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())
+
+
+def test_openai_client_matches_in_process_policy(served):
+    import openai
+
+    policy, srv = served
+    client = openai.OpenAI(base_url=srv.url + "/v1", api_key="EMPTY", max_retries=0, timeout=30)
+    assert [m.id for m in client.models.list().data] == ["asciivla-test"]
+    obs = observations(4)
+    r = client.chat.completions.create(model="asciivla-test", messages=policy.messages(obs[0]), temperature=0,
+                                       max_tokens=12)
+    assert r.choices[0].message.content == policy.act([obs[0]])[0]
+    assert r.usage.prompt_tokens > 300 and 1 <= r.usage.completion_tokens <= 12
+    remote = load_policy(f"openai:{srv.url}")  # concurrent requests: the server batches them
+    assert remote.model == "asciivla-test"
+    assert remote.act(obs) == policy.act(obs)
+
+
+@pytest.mark.parametrize("body,status", [
+    (b"{not json", 400),
+    (b"[1, 2]", 400),
+    (json.dumps({"model": "m"}).encode(), 400),
+    (json.dumps({"messages": [{"role": "robot", "content": "x"}]}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": 5}]}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": "x"}], "n": 3}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": "x"}], "stream": True}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": "x"}], "max_tokens": 100000}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": [{"type": "image_url", "image_url": {"url": "data:,"}}]}]}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": "x" * 300_000}]}).encode(), 413),
+])
+def test_bad_requests_get_json_4xx(served, body, status):
+    _, srv = served
+    code, payload = post(srv.url, body)
+    assert code == status
+    assert payload["error"]["type"] == "invalid_request_error" and payload["error"]["message"]
+    # ... and the server still answers.
+    code, ok = post(srv.url, json.dumps({"messages": [{"role": "user", "content": "hi"}], "max_tokens": 3}).encode())
+    assert code == 200 and isinstance(ok["choices"][0]["message"]["content"], str)
+
+
+def test_openai_policy_survives_malformed_replies(served):
+    """A reply that is not an action comes back raw (the env records it invalid)."""
+    _, srv = served
+    pol = load_policy(f"openai:{srv.url}", max_tokens=2)
+    out = pol.act(observations(2))
+    assert len(out) == 2 and all(isinstance(a, str) for a in out)
+
+
+def test_unreachable_endpoint_raises_after_retries():
+    import openai
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    pol = load_policy(f"openai:http://127.0.0.1:{port}", model="m", timeout=1, max_retries=1)
+    with pytest.raises(openai.APIConnectionError):
+        pol.act(observations(1))
+
+
+def test_serve_cli_help(capsys):
+    from asciivla.serve import cli_main
+
+    with pytest.raises(SystemExit):
+        cli_main(["--help"])
+    assert "--max-batch" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_smollm2_served_equals_in_process():
+    policy = load_policy("hf:smollm2-135m")
+    srv = serve(policy)
+    try:
+        obs = observations(2)
+        assert load_policy(f"openai:{srv.url}").act(obs) == policy.act(obs)
+    finally:
+        srv.stop()
