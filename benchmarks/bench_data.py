@@ -97,7 +97,9 @@ def breakdown(logs) -> dict[str, float]:
 
 def run_generate(out: Path, mix: str, workers: int) -> float:
     shutil.rmtree(out, ignore_errors=True)
-    _, dt = timed(data.generate, data.GenerateConfig(out=out, mix=mix, workers=workers, progress=False))
+    # shards of 25 episodes, so a scaled-down mix still spreads evenly over the workers
+    cfg = data.GenerateConfig(out=out, mix=mix, workers=workers, shard_episodes=25, progress=False)
+    _, dt = timed(data.generate, cfg)
     return dt
 
 

@@ -52,6 +52,7 @@ def test_records_load_with_datasets(tiny, tmp_path):
     ds = datasets.load_dataset("parquet", data_dir=str(tiny), cache_dir=str(tmp_path / "hf"))["train"]
     assert len(ds) == manifest["totals"]["rows"]
     assert {r: c["episodes"] for r, c in manifest["counts"].items()} == {"simple": 4, "blocked": 2, "undefined": 2}
+    assert manifest["totals"]["failed"] == 0
     by_episode: dict[str, list[dict]] = {}
     for r in ds:
         by_episode.setdefault(r["episode_id"], []).append(r)
@@ -139,7 +140,7 @@ def test_killed_run_resumes_to_the_same_dataset(tmp_path):
     resumed = subprocess.run(argv, capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
     _gen(tmp_path / "clean", mix=mix, shard_episodes=2)
-    assert _snapshot(out) == _snapshot(tmp_path / "clean")
+    assert _snapshot(out) == _snapshot(tmp_path / "clean") and not list(out.rglob("*.tmp*"))
     ds = data.load_records(out, columns=["episode_id", "step"], cache_dir=str(tmp_path / "hf"))
     keys = list(zip(ds["episode_id"], ds["step"]))
     assert len(keys) == len(set(keys)) and len(set(ds["episode_id"])) == 32
@@ -151,12 +152,13 @@ def test_damaged_shards_are_redone_and_configs_not_mixed(tiny, tmp_path):
     shards = sorted((d / data.DATA_DIR).glob("*.parquet"))
     shards[0].write_bytes(shards[0].read_bytes()[:100])  # a torn write
     shards[1].unlink()
+    (d / data.DATA_DIR / f".{shards[1].name}.tmp123").write_bytes(b"PAR1")  # killed mid-write
     (d / data.SIDECAR_DIR / f"{shards[2].name}.json").unlink()  # killed between shard and sidecar
     (d / data.MANIFEST).unlink()
     with pytest.raises(data.DataFormatError):
         data.verify(d)
     _gen(d)
-    assert _snapshot(d) == _snapshot(tiny)
+    assert _snapshot(d) == _snapshot(tiny) and not list(d.rglob("*.tmp*"))
     with pytest.raises(ValueError, match="another config"):
         _gen(d, history="none")
 
@@ -179,7 +181,8 @@ def test_dagger_records_take_the_teacher_label(tmp_path):
     logs = run_episodes(RandomPolicy(3), specs, label_with_teacher=True, want_rgb=True)
     m = data.write_dataset(tmp_path / "s1", logs, stage=1, shard_episodes=2, source="policy:random", extra={"policy": "random"})
     assert m["source"] == "policy:random" and m["config"]["policy"] == "random" and len(m["shards"]) == 2
-    assert m["counts"] == {"simple": {"episodes": 3, "rows": sum(len(x.steps) for x in logs[:3])}, "narrow": {"episodes": 1, "rows": len(logs[3].steps)}}
+    assert m["counts"] == {"simple": {"episodes": 3, "rows": sum(len(x.steps) for x in logs[:3]), "failed": sum(not x.success for x in logs[:3])},
+                           "narrow": {"episodes": 1, "rows": len(logs[3].steps), "failed": int(not logs[3].success)}}
     ds = data.load_records(tmp_path / "s1", cache_dir=str(tmp_path / "hf"))
     steps = [s for log in logs for s in log.steps]
     assert ds["action"] == [s.teacher for s in steps] and ds["policy_action"] == [s.raw for s in steps]

@@ -23,7 +23,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
@@ -269,11 +269,15 @@ def _stats(rows: list[dict]) -> dict:
     """Shard metadata from its rows: counts per regime and the seed range (for the leak check)."""
     regimes: dict[str, dict[str, int]] = {}
     eps: dict[str, set] = {}
+    failed: dict[str, set] = {}
     for r in rows:
-        regimes.setdefault(r["regime"], {"episodes": 0, "rows": 0})["rows"] += 1
+        regimes.setdefault(r["regime"], {"episodes": 0, "rows": 0, "failed": 0})["rows"] += 1
         eps.setdefault(r["regime"], set()).add(r["episode_id"])
+        if not r["success"]:  # a teacher failure (a bug, or a learner's failed DAgger episode)
+            failed.setdefault(r["regime"], set()).add(r["episode_id"])
     for k, e in eps.items():
         regimes[k]["episodes"] = len(e)
+        regimes[k]["failed"] = len(failed.get(k, ()))
     return {"rows": len(rows), "episodes": sum(len(e) for e in eps.values()), "regimes": regimes,
             "seed_min": min(r["seed"] for r in rows), "seed_max": max(r["seed"] for r in rows)}
 
@@ -368,9 +372,9 @@ def _manifest(config: dict, execution: dict, shard_metas: list[dict], source: st
     counts: dict[str, dict[str, int]] = {}
     for m in shard_metas:
         for r, c in m["regimes"].items():
-            t = counts.setdefault(r, {"episodes": 0, "rows": 0})
-            t["episodes"] += c["episodes"]
-            t["rows"] += c["rows"]
+            t = counts.setdefault(r, {"episodes": 0, "rows": 0, "failed": 0})
+            for k in t:
+                t[k] += c[k]
     return {
         "format_version": FORMAT_VERSION,
         "prompt_version": prompts.PROMPT_VERSION,
@@ -383,7 +387,7 @@ def _manifest(config: dict, execution: dict, shard_metas: list[dict], source: st
         "config": config,
         "execution": execution,
         "counts": counts,
-        "totals": {"episodes": sum(c["episodes"] for c in counts.values()), "rows": sum(c["rows"] for c in counts.values())},
+        "totals": {k: sum(c[k] for c in counts.values()) for k in ("episodes", "rows", "failed")},
         "shards": shard_metas,
     }
 
@@ -436,6 +440,8 @@ def generate(cfg: GenerateConfig) -> dict:
             raise ValueError(f"{out} holds a run with another config {prev}; use a new --out (or delete it)")
     else:
         _atomic_write(started, _json_bytes(config))
+    for stale in [*(out / DATA_DIR).glob(".*.tmp*"), *(out / SIDECAR_DIR).glob(".*.tmp*")]:
+        stale.unlink()  # half-written files of a killed run
     metas: dict[int, dict] = {}
     for job in jobs:
         m = _done_meta(out, job)
@@ -640,5 +646,6 @@ def cli_main(argv: list[str]) -> int:
     print(f"{cfg.out}: {tot['episodes']} episodes, {tot['rows']} records, {len(manifest['shards'])} shards, "
           f"{size / 1e6:.1f} MB in {dt:.1f}s ({tot['episodes'] / max(dt, 1e-9):.1f} episodes/s this run)")
     for r, c in manifest["counts"].items():
-        print(f"  {r:<10} {c['episodes']:>6} episodes {c['rows']:>7} records")
+        print(f"  {r:<10} {c['episodes']:>6} episodes {c['rows']:>7} records"
+              + (f"  ({c['failed']} episodes the teacher failed: filter on `success`)" if c["failed"] else ""))
     return 0
