@@ -1,0 +1,80 @@
+"""Model/tokenizer resolution: qwen3 vocabulary offline, tiny presets, the embedded smollm2 GGUF."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+pytest.importorskip("transformers")
+
+from test_train import cache  # noqa: E402,F401
+
+from asciivla import models, prompts, render  # noqa: E402
+from asciivla.generate import generate_scene  # noqa: E402
+
+
+def _prompt():
+    s = generate_scene(0, "simple")
+    return prompts.messages(s.instruction, render.encode_scene(s), "actions", ("MOVE(10,20)",))
+
+
+def test_qwen3_tokenizer_offline(cache):
+    tok = models.load_tokenizer("qwen3")
+    assert len(tok) == 151669
+    assert tok("hello world")["input_ids"] == [14990, 1879]
+    assert tok.convert_tokens_to_ids(["<|im_start|>", "<|im_end|>", "</think>"]) == [151644, 151645, 151668]
+    assert tok.tokenize("MOVE(123,45)")[:2] == ["MO", "VE"] or "1" in tok.tokenize("MOVE(123,45)")
+    text = tok.apply_chat_template(_prompt(), tokenize=False, add_generation_prompt=True)
+    assert text.startswith("<|im_start|>system\n") and text.endswith("<|im_start|>assistant\n")
+    assert 300 < len(tok(text)["input_ids"]) < 1500
+    assert tok.decode(tok(text)["input_ids"]) == text
+
+
+def test_tiny_tokenizer_and_presets(cache):
+    tok = models.load_tokenizer("tiny")
+    assert len(tok) == 2048 and tok.eos_token == "<|im_end|>" and tok.pad_token == "<|endoftext|>"
+    assert len(tok("MOVE(191,107)")["input_ids"]) <= 8
+    text = tok.apply_chat_template(_prompt(), tokenize=False, add_generation_prompt=True)
+    assert tok.decode(tok(text, add_special_tokens=False)["input_ids"]) == text
+    from transformers import AutoConfig
+
+    for preset, kind in (("tiny-qwen3", "qwen3"), ("tiny-llama", "llama"), ("tiny-qwen2-vl", "qwen2_vl")):
+        cfg = AutoConfig.from_pretrained(models.resolve_model(preset))
+        assert cfg.model_type == kind
+    assert models.is_vision_model(models.resolve_model("tiny-qwen2-vl"))
+    assert not models.is_vision_model(models.resolve_model("tiny-qwen3"))
+    assert models.resolve_model("Qwen/Qwen3-0.6B") == "Qwen/Qwen3-0.6B"  # hub IDs pass through
+
+
+def test_vision_messages_replace_the_raster():
+    msgs = models.vision_messages(_prompt())
+    assert msgs[0]["content"] == prompts.SYSTEM_PROMPT
+    text, image = msgs[1]["content"]
+    assert image == {"type": "image"} and text["text"].endswith("Image:") and "#" not in text["text"].split("actions:")[-1]
+
+
+@pytest.mark.slow
+def test_smollm2_loads_offline_and_is_cached():
+    from transformers import AutoModelForCausalLM
+
+    path = models.resolve_model("smollm2-135m")  # converts on the first run, then reuses
+    t0 = time.perf_counter()
+    assert models.resolve_model("smollm2-135m") == path and time.perf_counter() - t0 < 1.0
+    model = AutoModelForCausalLM.from_pretrained(path)
+    assert model.config.model_type == "llama" and model.config.num_hidden_layers == 30
+    assert 130e6 < sum(p.numel() for p in model.parameters()) < 140e6
+    tok = models.load_tokenizer("smollm2-135m")
+    assert tok.eos_token == "<|im_end|>"
+    import torch
+
+    ids = tok("The capital of France is Paris. The capital of Germany is Berlin.", return_tensors="pt")["input_ids"]
+    with torch.no_grad():
+        nll = float(model(ids, labels=ids).loss)
+    assert nll < 4.0, nll  # the dequantized weights still model English (uniform would be ~10.8 nats)
+    enc = tok.apply_chat_template([{"role": "user", "content": "What is 2+2?"}], add_generation_prompt=True,
+                                  return_tensors="pt", return_dict=True)
+    out = model.generate(**enc, max_new_tokens=4, do_sample=False)
+    assert tok.decode(out[0, enc["input_ids"].shape[1]:], skip_special_tokens=True).strip()
