@@ -100,3 +100,11 @@ def test_teacher_rejects_finished_episode():
     st, _ = sim.step(s, sim.initial_state(s), "UNREACHABLE(BLOCKED)")
     with pytest.raises(ValueError):
         Teacher(s).act(st)
+
+
+def test_obstacles_beyond_the_workspace_edge_count():
+    """Regression: seed 673 (complex) has an obstacle just above the top edge that the overhanging
+    gripper disk would touch; the teacher once looped on a no-progress MOVE there."""
+    s = generate_scene(673, "complex")
+    st, res, _ = run(s)
+    assert res.success and st.t < 15

@@ -18,6 +18,7 @@ from .scene import CELL_PX, GRID_H, GRID_W, GRIPPER_RADIUS, Scene, grid_to_px
 from .sim import swept_collides_many
 
 FIELD_PX = 4  # resolution of the distance field, in workspace pixels
+FIELD_PAD = 160.0  # obstacles this far outside the workspace still count (> gripper radius + margins)
 
 # Margins (workspace pixels) that keep every label away from its decision boundary.
 PLAN_MARGIN = 10.0  # the teacher plans with the gripper radius + this
@@ -40,19 +41,23 @@ class CSpace:
 
     @classmethod
     def of(cls, scene: Scene) -> CSpace:
+        # Obstacles may reach beyond the workspace edge while the gripper disk still overhangs it,
+        # so the field is computed on a canvas padded by FIELD_PAD and then cropped.
         h, w = scene.height // FIELD_PX, scene.width // FIELD_PX
-        free = np.full((h, w), 255, np.uint8)
+        pad = int(FIELD_PAD // FIELD_PX)
+        free = np.full((h + 2 * pad, w + 2 * pad), 255, np.uint8)
         s = 1.0 / FIELD_PX
         for ob in scene.obstacles:
             geom = ob.polygon
-            contours = [np.round((np.asarray(geom.exterior.coords)[:-1] * s - 0.5) * 16).astype(np.int32)]
-            contours += [np.round((np.asarray(r.coords)[:-1] * s - 0.5) * 16).astype(np.int32) for r in geom.interiors]
+            rings = [np.asarray(geom.exterior.coords)[:-1]] + [np.asarray(r.coords)[:-1] for r in geom.interiors]
+            contours = [np.round((r * s - 0.5 + pad) * 16).astype(np.int32) for r in rings]
             cv2.fillPoly(free, contours, 0, cv2.LINE_8, 4)
         if scene.obstacles:
             dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * FIELD_PX
+            dist = dist[pad : pad + h, pad : pad + w]
         else:
             dist = np.full((h, w), 1e6, np.float32)
-        return cls(scene, dist.astype(np.float32))
+        return cls(scene, np.ascontiguousarray(dist, dtype=np.float32))
 
     # ---- components ------------------------------------------------------------------------
     def labels(self, radius: float) -> np.ndarray:
@@ -122,7 +127,8 @@ def shortcut_first(scene: Scene, start_px: tuple[float, float], path_rc: np.ndar
     pts = np.stack([path_rc[:, 1] * CELL_PX + CELL_PX / 2, path_rc[:, 0] * CELL_PX + CELL_PX / 2], axis=1)
     hits = swept_collides_many(scene, start_px, pts, radius)
     ok = np.flatnonzero(~hits)
-    ok = ok[ok > 0] if len(ok) > 1 else ok
+    if len(path_rc) > 1:
+        ok = ok[ok > 0]  # staying on the start cell is no progress
     return int(ok.max()) if len(ok) else None
 
 
