@@ -184,8 +184,8 @@ class VisionCollator:
             prompt = models.vision_messages(r["prompt"])
             p, c = split_prompt_completion(self.proc, prompt, r["completion"])
             texts.append(p + c)
-            prompt_lens.append(int(self.proc([p], images=[img])["input_ids"].shape[1]))
-        enc = self.proc(texts, images=images, padding=True)
+            prompt_lens.append(int(self.proc(text=[p], images=[img], return_tensors="pt")["input_ids"].shape[1]))
+        enc = self.proc(text=texts, images=images, padding=True, return_tensors="pt")
         labels = enc["input_ids"].clone()
         labels[enc["attention_mask"] == 0] = -100
         for k, n in enumerate(prompt_lens):

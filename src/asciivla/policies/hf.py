@@ -41,7 +41,7 @@ class HFPolicy:
                  batch_size: int = 64, device: str | None = None, merge: bool = True, **_ignored):
         import torch
 
-        self.name = f"hf:{path}"
+        self.name = f"hf:{path}" + ("+constrained" if constrained else "")  # reported apart from raw decoding
         self.path = path
         self.max_new_tokens, self.constrained, self.batch_size = max_new_tokens, constrained, batch_size
         self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -114,7 +114,7 @@ class HFPolicy:
             return []
         texts = [self.tok.apply_chat_template(c, tokenize=False, add_generation_prompt=True, **chat_kwargs()) for c in chats]
         if self.vision:
-            enc = self.proc(texts, images=images, padding=True)
+            enc = self.proc(text=texts, images=images, padding=True, return_tensors="pt")
         else:
             enc = self.tok(texts, return_tensors="pt", padding=True, add_special_tokens=False)
         enc = {k: v.to(self.device) for k, v in enc.items()}
