@@ -147,3 +147,19 @@ def test_smollm2_served_equals_in_process():
         assert load_policy(f"openai:{srv.url}").act(obs) == policy.act(obs)
     finally:
         srv.stop()
+
+
+def test_vision_policy_served(cache, tmp_path):
+    """A --vision run behind the server: the frame travels as a PNG data URL, the actions match."""
+    data = make_dataset(tmp_path / "vdata", seeds=(0,), regimes=("simple",), rgb=True, max_steps=2)
+    train_tiny(tmp_path / "vrun", data, steps=1, model="tiny-qwen2-vl", vision=True)
+    policy = load_policy(f"hf:{tmp_path / 'vrun'}")
+    srv = serve(policy)
+    try:
+        obs = observations(3, rgb=True)
+        remote = load_policy(f"openai:{srv.url}", vision=True)
+        assert remote.wants_rgb and remote.act(obs) == policy.act(obs)
+        code, payload = post(srv.url, json.dumps({"messages": [{"role": "user", "content": "no image"}]}).encode())
+        assert code == 400 and "image" in payload["error"]["message"]
+    finally:
+        srv.stop()
