@@ -164,3 +164,25 @@ def test_cli_help_and_smoke(cache, data, tmp_path, capsys):
     assert cli_main(["--model", "tiny-llama", "--data", str(data), "--out", str(tmp_path / "c"), "--max-steps", "2",
                      "--batch-size", "1", "--gradient-checkpointing", "--no-progress"]) == 0
     assert json.loads((tmp_path / "c" / "meta.json").read_text())["config"]["gradient_checkpointing"] is True
+
+
+def test_init_adapter_continues_the_same_weights(cache, data, tmp_path):
+    """DAgger's continued training: stage k starts from stage k-1's adapter, not a fresh one."""
+    from safetensors.torch import load_file
+
+    from asciivla.train import TrainConfig, train
+
+    first = train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "a", max_steps=2, batch_size=2, lr=5e-3,
+                              save_steps=100, progress=False))
+    a = load_file(str(first.out / "adapter_model.safetensors"))
+    # lr 0: the continued run must save exactly the weights it started from
+    same = train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "b", max_steps=1, batch_size=2, lr=0.0,
+                             init_adapter=first.out, save_steps=100, progress=False))
+    b = load_file(str(same.out / "adapter_model.safetensors"))
+    assert a.keys() == b.keys() and all(bool((a[k] == b[k]).all()) for k in a)
+    moved = train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "c", max_steps=1, batch_size=2, lr=5e-3,
+                              init_adapter=first.out, save_steps=100, progress=False))
+    c = load_file(str(moved.out / "adapter_model.safetensors"))
+    assert any(not bool((a[k] == c[k]).all()) for k in a)
+    # and it did not start from scratch: lora_B is non-zero from the first step on
+    assert moved.losses[0] < first.losses[0]

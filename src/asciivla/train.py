@@ -75,6 +75,8 @@ class TrainConfig:
     """continue from the last checkpoint in --out (also automatic when --out already has checkpoints)"""
     history: str | None = None
     """prompt history mode to record for inference (default: the dataset manifest's, else 'actions')"""
+    init_adapter: Path | None = None
+    """start from this LoRA adapter (a run dir or adapter dir) instead of a fresh one: how DAgger continues"""
     seed: int = 0
     """seed of LoRA init, data order and dropout"""
     progress: bool = True
@@ -320,7 +322,13 @@ def train(cfg: TrainConfig) -> TrainResult:
     targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
     lora = LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
                       target_modules=targets, task_type="CAUSAL_LM")
-    model = get_peft_model(model, lora)
+    if cfg.init_adapter is not None:
+        from peft import PeftModel
+
+        # the adapter's own rank and targets win, so a later stage continues the same weights
+        model = PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
+    else:
+        model = get_peft_model(model, lora)
     records = load_records(cfg.data, vision)
     collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
 
