@@ -158,6 +158,10 @@ class EvalArgs:
     """show the first episodes live in the terminal"""
     model: str | None = None
     """openai: model name to send (default: whatever the server reports first)"""
+    constrained: bool = False
+    """hf: grammar-constrained decoding (always a valid action; reported apart, the paper counts malformed outputs)"""
+    no_color: bool = False
+    """with --watch: plain characters"""
 
 
 def resolve_policy(spec: str, **kw):
@@ -175,7 +179,10 @@ def cli_main(argv: list[str]) -> int:
 
     a = tyro.cli(EvalArgs, args=argv, prog="asciivla eval")
     kw = {"model": a.model} if a.model and a.policy.startswith("openai:") else {}
+    if a.constrained:
+        kw["constrained"] = True
     spec, policy = resolve_policy(a.policy, **kw)
+    spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
     safe = spec.replace("/", "_").replace(":", "-")[-60:]
     out = a.out or Path("runs") / f"eval__{safe}__{a.split}__{time.strftime('%Y%m%d-%H%M%S')}"
     specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
@@ -186,7 +193,7 @@ def cli_main(argv: list[str]) -> int:
 
         def on_episode(i, log):  # noqa: F811 - the live view of finished episodes
             if i < 5:
-                show_episode(log)
+                show_episode(log, color=False if a.no_color else None)
 
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
                             on_episode=on_episode, progress="eval")
