@@ -13,7 +13,7 @@ start=$(date +%s)
 .venv/bin/asciivla generate --out "$OUT/data" --split train --stage 0 \
   --mix simple=400,complex=100,blocked=100,narrow=100,undefined=100 --no-rgb --no-progress
 .venv/bin/asciivla train --model smollm2-135m --data "$OUT/data" --out "$OUT/adapter" --max-steps "$STEPS" \
-  --batch-size 4 --lr 5e-4 --warmup-steps 10 --lora-r 8 --lora-alpha 16 --save-steps 50 --save-total-limit 2 --no-progress
+  --batch-size 4 --lr 5e-4 --warmup-steps 10 --lora-r 8 --lora-alpha 16 --save-steps 25 --save-total-limit 2 --no-progress
 train_done=$(date +%s)
 .venv/bin/asciivla eval --policy "hf:$OUT/adapter" --episodes-per-regime "$EVAL_EPISODES" --split test \
   --batch-size 32 --out "$OUT/eval_test"
