@@ -104,3 +104,4 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
     assert stages[1]["data"]["dagger_rows"] > 0
     assert abs(stages[1]["data"]["dagger_fraction"] - 0.25) < 0.2
     assert (out / "stages.png").stat().st_size > 5000
+

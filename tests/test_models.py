@@ -78,3 +78,11 @@ def test_smollm2_loads_offline_and_is_cached():
                                   return_tensors="pt", return_dict=True)
     out = model.generate(**enc, max_new_tokens=4, do_sample=False)
     assert tok.decode(out[0, enc["input_ids"].shape[1]:], skip_special_tokens=True).strip()
+
+
+def test_vision_prompt_describes_the_image():
+    from asciivla import models, prompts
+
+    msgs = models.vision_messages(prompts.messages("Visit the red target.", "R" * 10, "actions"))
+    assert msgs[0]["content"] == prompts.SYSTEM_PROMPT_VISION and "ASCII" not in msgs[0]["content"]
+    assert msgs[1]["content"][-1] == {"type": "image"}

@@ -299,9 +299,13 @@ def vision_messages(messages: list[dict]) -> list[dict]:
 
     The frame itself travels separately (the processor's `images`), one per prompt.
     """
+    from . import prompts
+
     out = []
     for m in messages:
         content = m["content"]
+        if m["role"] == "system" and content == prompts.SYSTEM_PROMPT:
+            content = prompts.SYSTEM_PROMPT_VISION
         if m["role"] == "user" and isinstance(content, str) and "Image:\n" in content:
             head = content[: content.rindex("Image:\n")]
             content = [{"type": "text", "text": head + "Image:"}, {"type": "image"}]

@@ -22,12 +22,33 @@ from .scene import GRID_H, GRID_W
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
 
-SYSTEM_PROMPT = f"""You control a robot gripper seen from above. Each turn you get an instruction and an ASCII image of the {DEFAULT_COLS}x{DEFAULT_ROWS} workspace: '@' is the white gripper, 'R' 'G' 'B' are red, green and blue entities (small filled blobs are objects, larger X shapes are targets), '#' are obstacles, '-' '|' '/' '\\' outline entities, spaces are free floor.
-Answer with exactly one action:
-MOVE(x,y) moves the gripper in a straight line to grid cell x,y (0<=x<{GRID_W}, 0<=y<{GRID_H}; one ASCII column is 2 grid cells, one row is 2 grid cells);
-GRIP(PICK) grasps the object under the gripper; GRIP(DROP) releases it;
-UNREACHABLE(BLOCKED) if obstacles cut off a needed entity, UNREACHABLE(NARROW) if the only way is a gap narrower than the gripper, UNREACHABLE(UNDEFINED) if the instruction names an entity that is not there.
-Touching an obstacle ends the episode."""
+_SEEN_ASCII = (
+    f"You control a robot gripper seen from above. Each turn you get an instruction and an ASCII image of the "
+    f"{DEFAULT_COLS}x{DEFAULT_ROWS} workspace: '@' is the white gripper, 'R' 'G' 'B' are red, green and blue entities "
+    "(small filled blobs are objects, larger X shapes are targets), '#' are obstacles, '-' '|' '/' '\\' outline "
+    "entities, spaces are free floor."
+)
+# The VLM variant sees the 96x54 frame instead (paper: "standardize the effective visual resolution").
+_SEEN_IMAGE = (
+    f"You control a robot gripper seen from above. Each turn you get an instruction and a {DEFAULT_COLS}x{DEFAULT_ROWS} "
+    "colour image of the workspace: the large white disk is the gripper, small red, green and blue disks are objects, "
+    "red, green and blue X shapes are targets, other colours are obstacles, grey is free floor."
+)
+
+
+def _rules(scale: str) -> str:
+    return (
+        "Answer with exactly one action:\n"
+        f"MOVE(x,y) moves the gripper in a straight line to grid cell x,y (0<=x<{GRID_W}, 0<=y<{GRID_H}; {scale});\n"
+        "GRIP(PICK) grasps the object under the gripper; GRIP(DROP) releases it;\n"
+        "UNREACHABLE(BLOCKED) if obstacles cut off a needed entity, UNREACHABLE(NARROW) if the only way is a gap "
+        "narrower than the gripper, UNREACHABLE(UNDEFINED) if the instruction names an entity that is not there.\n"
+        "Touching an obstacle ends the episode."
+    )
+
+
+SYSTEM_PROMPT = _SEEN_ASCII + "\n" + _rules("one ASCII column is 2 grid cells, one row is 2 grid cells")
+SYSTEM_PROMPT_VISION = _SEEN_IMAGE + "\n" + _rules("one image pixel is 2x2 grid cells")
 
 
 @dataclass(frozen=True)

@@ -114,6 +114,10 @@ def load_records(data: Path, vision: bool):
     import datasets
 
     ds = datasets.load_dataset("parquet", data_files=[str(f) for f in shards(data)], split="train")
+    if {"label_source", "success"} <= set(ds.column_names):
+        # a teacher rollout that failed (a teacher bug) is no demonstration; relabelled learner
+        # rollouts keep every row, failed or not, since each label is the teacher's for that state
+        ds = ds.filter(lambda src, ok: src != "teacher_rollout" or ok, input_columns=["label_source", "success"])
     need = ["prompt", "completion"] + (["rgb96_png"] if vision else [])
     missing = [c for c in need if c not in ds.column_names]
     if missing:
