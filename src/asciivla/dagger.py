@@ -199,6 +199,7 @@ def plot_stages(stages: list[dict], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(2, 5, figsize=(16, 6), sharex=True, sharey=True)
     xs = [s["stage"] for s in stages]
@@ -208,6 +209,7 @@ def plot_stages(stages: list[dict], path: Path) -> None:
             ys = [s[split].get(f"per_regime.{r}.success", float("nan")) for s in stages]
             ax.plot(xs, ys, marker="o")
             ax.set_ylim(-2, 102)
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.set_title(REGIME_NAMES[r], fontsize=10)
@@ -215,6 +217,7 @@ def plot_stages(stages: list[dict], path: Path) -> None:
                 ax.set_ylabel(f"{split}\nsuccess (%)")
             if i == 1:
                 ax.set_xlabel("stage")
+    fig.suptitle("Stage-wise success rates (rows: train / test seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
