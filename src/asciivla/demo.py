@@ -79,7 +79,11 @@ def cli_main(argv: list[str]) -> int:
 
     specs = [EpisodeSpec(r, split_seed(a.split, a.start + i)) for r in REGIMES for i in range(a.episodes)]
     print(f"asciivla demo: policy {spec}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
-    logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False))
+    if spec.startswith("hf:"):
+        print("  an LLM reads every 96x54 raster; on a CPU each decision takes a few seconds "
+              "(`asciivla demo --policy teacher` shows the A* expert instantly)")
+    logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False),
+                        progress="demo episodes" if not spec == "teacher" else False)
     tty = sys.stdout.isatty()
     color = (not a.no_color) and tty
     delay = a.delay if a.delay is not None else (0.4 if tty else 0.0)
