@@ -51,7 +51,7 @@ def test_tiny_tokenizer_and_presets(cache):
 
 def test_vision_messages_replace_the_raster():
     msgs = models.vision_messages(_prompt())
-    assert msgs[0]["content"] == prompts.SYSTEM_PROMPT
+    assert msgs[0]["content"] == prompts.SYSTEM_PROMPT_VISION  # the VLM is told about an image, not a raster
     text, image = msgs[1]["content"]
     assert image == {"type": "image"} and text["text"].endswith("Image:") and "#" not in text["text"].split("actions:")[-1]
 
