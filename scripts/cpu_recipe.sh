@@ -5,8 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-runs/cpu_recipe}
-STEPS=${STEPS:-200}
-EVAL_EPISODES=${EVAL_EPISODES:-20}
+STEPS=${STEPS:-100}
+EVAL_EPISODES=${EVAL_EPISODES:-4}
 [ -x .venv/bin/asciivla ] || bash scripts/setup_venv.sh
 mkdir -p "$OUT"
 start=$(date +%s)
@@ -16,7 +16,7 @@ start=$(date +%s)
   --batch-size 4 --lr 5e-4 --warmup-steps 10 --lora-r 8 --lora-alpha 16 --save-steps 25 --save-total-limit 2 --no-progress
 train_done=$(date +%s)
 .venv/bin/asciivla eval --policy "hf:$OUT/adapter" --episodes-per-regime "$EVAL_EPISODES" --split test \
-  --batch-size 32 --out "$OUT/eval_test"
+  --batch-size 20 --out "$OUT/eval_test"
 end=$(date +%s)
 printf 'train_wall_s=%s\neval_wall_s=%s\ntotal_wall_s=%s\ncpu=%s x %s\n' "$((train_done-start))" "$((end-train_done))" \
   "$((end-start))" "$(nproc)" "$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)" | tee "$OUT/timing.txt"

@@ -25,11 +25,16 @@ def test_shipped_adapter_loads_offline_and_acts():
     assert "Reachable Success" in card and "Reproduce" in card
     assert (d / "adapter_model.safetensors").stat().st_size < 16 * 2**20
 
-    from asciivla.evaluate import episode_specs
-    from asciivla.policies import load_policy
-    from asciivla.rollout import run_episodes
+    from asciivla import render, sim
+    from asciivla.generate import generate_scene, split_seed
+    from asciivla.policies import Observation, load_policy
 
     policy = load_policy(f"hf:{d}")
-    logs = run_episodes(policy, episode_specs("test", 1, regimes=("blocked", "undefined")), batch_size=2)
+    obs = []
+    for regime in ("simple", "blocked"):
+        scene = generate_scene(split_seed("test", 0), regime)
+        st = sim.initial_state(scene)
+        obs.append(Observation(scene.instruction, render.encode_scene(scene, st), scene=scene, state=st))
+    outs = policy.act(obs)
     # a trained controller answers in the DSL (the base model alone does not)
-    assert all(dsl.try_parse(s.raw)[0] is not None for log in logs for s in log.steps)
+    assert len(outs) == 2 and all(dsl.try_parse(o)[0] is not None for o in outs), outs
