@@ -21,7 +21,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import ascii as ascii_mod
 from . import dsl, render, sim
 from .generate import generate_scene
 from .scene import Scene, grid_to_px
