@@ -5,7 +5,7 @@
 Target (issue 4): the paper's full stage (16,000 episodes) on a 2-core machine in <= 10 minutes,
 i.e. >= 26.7 episodes/s. Prints episodes/s for 1 and 2 workers on the paper's mixture (scaled
 down), the naive baseline (one process, full-resolution RGB render -> HSV ASCII encode, the
-content-hashed `TeacherPolicy`), their ratio, and the per-step cost of each stage. `--full DIR`
+`TeacherPolicy`), their ratio, and the per-step cost of each stage. `--full DIR`
 also generates the whole 16,000-episode stage into DIR and reports its wall time and size.
 """
 
@@ -24,7 +24,8 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import cv2  # noqa: E402
 
 from asciivla import ascii as A  # noqa: E402
-from asciivla import data, dsl, render, sim  # noqa: E402
+from asciivla import data  # noqa: E402
+from asciivla import dsl, render, sim  # noqa: E402
 from asciivla.generate import MIXTURE, generate_scene  # noqa: E402
 from asciivla.policies.base import Observation, TeacherPolicy  # noqa: E402
 from asciivla.rollout import EpisodeLog, StepLog, run_episodes  # noqa: E402
@@ -146,7 +147,7 @@ def main() -> None:
     size = sum(s["bytes"] for s in m["shards"])
     print(f"size on disk {size / n / 1e3:.1f} kB/episode -> ~{size / n * 16000 / 1e6:.0f} MB per stage")
 
-    logs = run_episodes(data.EpisodeTeacher(), jobs[0].specs() + [sp for j in jobs[1:] for sp in j.specs()], want_rgb=True)
+    logs = run_episodes(TeacherPolicy(), jobs[0].specs() + [sp for j in jobs[1:] for sp in j.specs()], want_rgb=True)
     t = breakdown(logs)
     n_steps = sum(len(x.steps) for x in logs)
     total = sum(t.values())

@@ -15,7 +15,9 @@ import cv2
 import numpy as np
 import pytest
 
-from asciivla import data, dsl, prompts
+from asciivla import data
+from asciivla import dsl, prompts
+from asciivla.policies.base import TeacherPolicy
 from asciivla.generate import split_of
 from asciivla.rollout import EpisodeSpec, run_episodes
 
@@ -164,7 +166,7 @@ def test_damaged_shards_are_redone_and_configs_not_mixed(tiny, tmp_path):
 
 
 def test_history_modes():
-    (log,) = run_episodes(data.EpisodeTeacher(), [EpisodeSpec("simple", 0)], want_rgb=False)
+    (log,) = run_episodes(TeacherPolicy(), [EpisodeSpec("simple", 0)], want_rgb=False)
     assert len(log.steps) >= 3
     none = data.episode_rows(log, 0, "none", rgb=False)
     frames = data.episode_rows(log, 0, "frames:2", rgb=False)
@@ -199,7 +201,7 @@ def test_no_test_seed_reaches_training_data(tiny, tmp_path):
         data.check_no_leak(test_dir)
     with pytest.raises(data.LeakError, match="share"):
         data.check_no_leak(tiny, tiny)
-    logs = run_episodes(data.EpisodeTeacher(), [EpisodeSpec("undefined", data.episode_seed("test", 0, 0))])
+    logs = run_episodes(TeacherPolicy(), [EpisodeSpec("undefined", data.episode_seed("test", 0, 0))])
     with pytest.raises(data.LeakError):
         data.write_dataset(tmp_path / "leaky", logs, split="train", rgb=False)
     forged = tmp_path / "forged"  # a train manifest whose shard holds a test seed

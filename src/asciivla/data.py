@@ -282,31 +282,6 @@ def _stats(rows: list[dict]) -> dict:
             "seed_min": min(r["seed"] for r in rows), "seed_max": max(r["seed"] for r in rows)}
 
 
-class EpisodeTeacher:
-    """The A* expert as a batched policy, one `Teacher` per live episode.
-
-    Same actions as `policies.base.TeacherPolicy`, which looks its teachers up by the scene's
-    content hash on every step (~1 ms of JSON per step); here the key is the scene object itself.
-    """
-
-    name = "teacher"
-
-    def __init__(self):
-        self._live: dict[int, object] = {}
-
-    def act(self, batch) -> list[str]:
-        from .teacher import Teacher
-
-        live, out = {}, []
-        for ob in batch:
-            # a Teacher holds its scene, so an id in `_live` is never reused by a new scene
-            t = self._live.get(id(ob.scene)) or Teacher(ob.scene)
-            live[id(ob.scene)] = t
-            out.append(t.act(ob.state))
-        self._live = live
-        return out
-
-
 def run_shard(job: ShardJob, policy=None) -> tuple[bytes, dict]:
     """Roll the teacher out on a job's episodes; returns (Parquet bytes, shard metadata)."""
     from .rollout import run_episodes
@@ -315,7 +290,9 @@ def run_shard(job: ShardJob, policy=None) -> tuple[bytes, dict]:
     for sp in specs:  # the leak guard at the source: a job only ever draws seeds of its own split
         if split_of(sp.seed) != job.split:
             raise LeakError(f"seed {sp.seed} of split {split_of(sp.seed)} in a {job.split} job")
-    logs = run_episodes(policy or EpisodeTeacher(), specs, batch_size=len(specs), want_rgb=job.rgb)
+    from .policies.base import TeacherPolicy
+
+    logs = run_episodes(policy or TeacherPolicy(), specs, batch_size=len(specs), want_rgb=job.rgb)
     rows = [r for log in logs for r in episode_rows(log, job.stage, job.history, job.rgb)]
     data = shard_bytes(rows)
     meta = {"file": f"{DATA_DIR}/{job.name}", "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data),
