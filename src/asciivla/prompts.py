@@ -10,6 +10,16 @@ gripper holds the object under it):
 - "none": the paper's single-step formulation;
 - "actions" (default): the episode's previous actions, oldest first;
 - "frames:K": the previous actions plus the last K earlier rasters.
+
+Prompt profiles (how the raster and the rules are shown; a fine-tuned adapter records its profile in
+meta.json, and eval, serve, play and deploy apply the same one):
+- "paper" (default): the system prompt with the DSL and legend, then the 96x54 raster as 54 lines;
+- "compact": the same raster without the constant system prompt (236 tokens fewer per step): a
+  fine-tuned model has learnt the rules and the legend from its data;
+- "sparse": no system prompt; the raster as its non-blank rows, each labelled with its action-grid y
+  and listing each run of one class character with the action-grid x of its first cell (edge
+  characters are left out: they follow from the classes). It holds exactly the raster's class map,
+  so it is lossless; it lets a small model copy coordinates instead of counting columns.
 """
 
 from __future__ import annotations
@@ -21,6 +31,8 @@ from .scene import GRID_H, GRID_W
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
+PROFILES = ("paper", "compact", "sparse")
+DEFAULT_PROFILE = "paper"
 
 _SEEN_ASCII = (
     f"You control a robot gripper seen from above. Each turn you get an instruction and an ASCII image of the "
@@ -68,10 +80,59 @@ class HistorySpec:
         return f"frames:{self.frames}" if self.mode == "frames" else self.mode
 
 
+def check_profile(profile: str) -> str:
+    if profile not in PROFILES:
+        raise ValueError(f"prompt profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    return profile
+
+
+_EDGE = set("-|/\\")
+_CELLS_X = GRID_W // DEFAULT_COLS  # action-grid cells per raster column (2)
+_CELLS_Y = GRID_H // DEFAULT_ROWS
+
+
+def sparse_raster(raster: str) -> str:
+    """The "sparse" view of a raster: `y<Y>: <X>=<run> ...` for each row that holds an entity.
+
+    X and Y are action-grid coordinates of the run's first cell (raster column c -> x = 2c, row r ->
+    y = 2r), so a MOVE to an entity copies numbers read off the prompt. Blank rows are left out, and
+    so are edge characters (background cells that touch an entity)."""
+    out = []
+    for r, line in enumerate(raster.split("\n")):
+        runs, c, n = [], 0, len(line)
+        while c < n:
+            ch = line[c]
+            if ch == " " or ch in _EDGE:
+                c += 1
+                continue
+            e = c
+            while e < n and line[e] == ch:
+                e += 1
+            runs.append(f"{c * _CELLS_X}={line[c:e]}")
+            c = e
+        if runs:
+            out.append(f"y{r * _CELLS_Y}: " + " ".join(runs))
+    return "\n".join(out) if out else "(empty)"
+
+
+def history_entry(raw: object) -> str:
+    """How one earlier model output appears in "Previous actions": its canonical DSL text when it
+    parses (`move( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. Rollouts, play and deploy
+    all build their history with this, so a state gets the same prompt on every path."""
+    from . import dsl
+
+    action, _ = dsl.try_parse(raw)
+    if action is not None:
+        return dsl.format_action(action)
+    return raw.strip() if isinstance(raw, str) else ""
+
+
 def user_message(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
-                 actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
+                 actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
+    if check_profile(profile) == "sparse":
+        raster, frames = sparse_raster(raster), tuple(sparse_raster(f) for f in frames)
     parts = [f"Instruction: {instruction}"]
     if spec.mode != "none":
         parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))
@@ -83,12 +144,13 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
 
 
 def messages(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
-             actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> list[dict]:
-    """System + user messages of one decision step (the prompt)."""
-    return [
-        {"role": "system", "content": SYSTEM_PROMPT},
-        {"role": "user", "content": user_message(instruction, raster, history, actions, frames)},
-    ]
+             actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> list[dict]:
+    """The messages of one decision step (the prompt): system + user, or user only for the
+    profiles without the system prompt. Every path that prompts a model builds it here."""
+    user = {"role": "user", "content": user_message(instruction, raster, history, actions, frames, profile)}
+    if profile == "paper":
+        return [{"role": "system", "content": SYSTEM_PROMPT}, user]
+    return [user]
 
 
 def record(prompt: list[dict], action: str) -> dict:

@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import dsl, render, sim
+from . import dsl, prompts, render, sim
 from .generate import generate_scene, split_of
 from .policies.base import Observation, Policy, TeacherPolicy
 from .scene import Scene
@@ -71,7 +71,7 @@ class EpisodeLog:
 def _observe(scene: Scene, state: sim.State, log: EpisodeLog, want_rgb: bool) -> tuple[str, Observation]:
     raster = render.encode_scene(scene, state)
     rgb = render.downsample(render.render(scene, state, scale=0.25)) if want_rgb else None
-    actions = tuple(s.raw.strip() if s.action is None else s.action for s in log.steps)
+    actions = tuple(prompts.history_entry(s.raw) for s in log.steps)
     frames = tuple(s.raster for s in log.steps)
     return raster, Observation(scene.instruction, raster, actions, frames, rgb, scene, state)
 

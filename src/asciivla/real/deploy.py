@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import dsl
+from ..prompts import history_entry
 from ..policies.base import Observation, load_policy
 from ..render import downsample
 from ..sim import HORIZON
@@ -153,7 +154,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                 raw = policy.act([obs])[0]
                 base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
                             gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
-                actions.append(raw)
+                actions.append(history_entry(raw))
                 frames.append(per.raster)
                 try:
                     act = dsl.parse(raw)
