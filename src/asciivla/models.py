@@ -49,6 +49,16 @@ TINY_SPECIALS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|
                  "<|image_pad|>", "<|video_pad|>")
 
 
+def cpu_has_bf16() -> bool:
+    """True on a CPU with bf16 matrix units (AMX-BF16 or AVX512-BF16): bf16 matmuls run 3-9x fp32 there."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), [])
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
 def cache_dir() -> Path:
     """Root of asciivla's caches: `$ASCIIVLA_CACHE` or `~/.cache/asciivla`."""
     return Path(os.environ.get("ASCIIVLA_CACHE") or Path.home() / ".cache" / "asciivla")

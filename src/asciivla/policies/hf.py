@@ -35,17 +35,21 @@ class HFPolicy:
         batch_size: most observations per `generate` call (larger batches are split).
         device: "cuda", "cpu", ...; default CUDA when available.
         merge: fold the LoRA weights into the base for faster inference.
+        profile: prompt profile (paper | compact | sparse); default: the run's meta.json, else paper.
+        dtype: "auto" (bf16 where supported) or "fp32".
     """
 
     def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
-                 batch_size: int = 64, device: str | None = None, merge: bool = True, **_ignored):
+                 batch_size: int = 64, device: str | None = None, merge: bool = True, profile: str | None = None,
+                 dtype: str = "auto", **_ignored):
         import torch
 
         self.name = f"hf:{path}" + ("+constrained" if constrained else "")  # reported apart from raw decoding
         self.path = path
         self.max_new_tokens, self.constrained, self.batch_size = max_new_tokens, constrained, batch_size
         self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-        dtype = torch.bfloat16 if self.device.startswith("cuda") else torch.float32
+        # bf16 where the hardware has bf16 units (CUDA, or a CPU with AMX / AVX512-BF16): ~3x faster prefill
+        dtype = torch.bfloat16 if (self.device.startswith("cuda") or models.cpu_has_bf16()) and dtype != "fp32" else torch.float32
         p = Path(path)
         self.meta: dict = json.loads((p / "meta.json").read_text()) if (p / "meta.json").exists() else {}
         adapter = (p / "adapter_config.json").exists()
@@ -60,6 +64,7 @@ class HFPolicy:
         self.wants_rgb = self.vision
         self.history = history or self.meta.get("history") or prompts.DEFAULT_HISTORY
         prompts.HistorySpec.parse(self.history)
+        self.profile = prompts.check_profile(profile or self.meta.get("profile") or prompts.DEFAULT_PROFILE)
 
         from ..train import load_base
 
@@ -82,7 +87,7 @@ class HFPolicy:
     # -- prompts -----------------------------------------------------------------------------------
 
     def messages(self, ob: Observation) -> list[dict]:
-        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames))
+        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames), self.profile)
         return models.vision_messages(msgs) if self.vision else msgs
 
     def act(self, batch: Sequence[Observation]) -> list[str]:
@@ -113,6 +118,8 @@ class HFPolicy:
         if not chats:
             return []
         texts = [self.tok.apply_chat_template(c, tokenize=False, add_generation_prompt=True, **chat_kwargs()) for c in chats]
+        if not self.vision and not self.constrained:
+            return self._generate_fast(texts, max_new_tokens)
         if self.vision:
             enc = self.proc(text=texts, images=images, padding=True, return_tensors="pt")
         else:
@@ -134,6 +141,20 @@ class HFPolicy:
             done = [j for j, t in enumerate(row.tolist()) if t in (self.tok.eos_token_id, self.tok.pad_token_id)]
             used = done[0] + 1 if done else len(row)
             res.append((self.tok.decode(row, skip_special_tokens=True).strip(), int(plen), int(used)))
+        return res
+
+    def _generate_fast(self, texts: list[str], max_new_tokens: int):
+        """Text models: right-padded unmasked prefill + per-row decode (`asciivla.decode`), same tokens as
+        running each prompt alone, 1.5-3x faster than `generate` on CPU."""
+        from ..decode import greedy_ids
+
+        enc = self.tok(texts, add_special_tokens=False)["input_ids"]
+        eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
+        gen = greedy_ids(self.model, enc, max_new_tokens=max_new_tokens, eos_ids=eos, pad_id=self.tok.pad_token_id)
+        res = []
+        for ids, g in zip(enc, gen):
+            used = len(g) + (1 if len(g) < max_new_tokens else 0)
+            res.append((self.tok.decode(g, skip_special_tokens=True).strip(), len(ids), used))
         return res
 
     def _dsl_processor(self, prompt_len: int):

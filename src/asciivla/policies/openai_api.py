@@ -44,11 +44,12 @@ class OpenAIPolicy:
         history: prompt history mode (must match what the model was trained with).
         vision: send the 96x54 frame as an image part instead of the ASCII raster.
         concurrency: requests in flight at once.
+        profile: prompt profile the served model was fine-tuned with (paper | compact | sparse).
     """
 
     def __init__(self, url: str, *, model: str | None = None, api_key: str | None = None, timeout: float = 60.0,
                  max_retries: int = 3, max_tokens: int = 12, history: str = prompts.DEFAULT_HISTORY,
-                 vision: bool = False, concurrency: int = 16, **_ignored):
+                 vision: bool = False, concurrency: int = 16, profile: str = prompts.DEFAULT_PROFILE, **_ignored):
         import openai
 
         self.name = f"openai:{url}"
@@ -58,6 +59,7 @@ class OpenAIPolicy:
         self.max_tokens, self.history, self.vision = max_tokens, history, vision
         self.wants_rgb = vision
         prompts.HistorySpec.parse(history)
+        self.profile = prompts.check_profile(profile)
         self.pool = ThreadPoolExecutor(max_workers=concurrency)
 
     @property
@@ -67,7 +69,7 @@ class OpenAIPolicy:
         return self._model
 
     def messages(self, ob: Observation) -> list[dict]:
-        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames))
+        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames), self.profile)
         if not self.vision:
             return msgs
         if ob.rgb is None:
