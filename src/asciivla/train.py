@@ -81,6 +81,34 @@ class TrainConfig:
     """seed of LoRA init, data order and dropout"""
     progress: bool = True
     """show a progress bar"""
+    engine: str = "trainer"
+    """trainer: the Hugging Face Trainer (GPUs, accelerate/torchrun, --vision); fast: the lean CPU loop
+    (bf16 base where supported, LM head at label positions only, length-grouped batches, probes)"""
+    profile: str = prompts.DEFAULT_PROFILE
+    """prompt profile (fast engine): paper (system prompt + raster), compact (raster, no system prompt),
+    sparse (labelled rows of class runs, no system prompt); recorded in meta.json for eval/serve/deploy"""
+    extra_data: tuple[Path, ...] = ()
+    """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
+    dtype: str = "auto"
+    """fast engine: auto (bf16 where the CPU/GPU has bf16 units, else fp32), bf16, fp32"""
+    threads: int = 0
+    """fast engine: torch CPU threads (0: torch's default, one per core)"""
+    probe_every: int = 0
+    """fast engine: score the held-out probe states every N optimizer steps (0: never)"""
+    probe_at_start: bool = True
+    """fast engine: also probe before the first step (the baseline point of the curve)"""
+    probe_states: int = 300
+    """fast engine: number of held-out teacher states (test-split seeds) in the probe"""
+    max_minutes: float | None = None
+    """fast engine: stop (and save) after this much training time; rerunning resumes"""
+    save_minutes: float = 5.0
+    """fast engine: save the adapter and resume state this often"""
+    schedule: str = "cosine"
+    """fast engine: cosine (to 10% of --lr over the run) or constant after warmup"""
+    fresh: bool = False
+    """fast engine: ignore a resumable state.pt in --out and start over"""
+    keep_state: bool = False
+    """fast engine: keep state.pt (optimizer) after the run finishes"""
 
 
 @dataclass
@@ -303,6 +331,14 @@ def _checkpointing_args(on: bool) -> dict:
 
 def train(cfg: TrainConfig) -> TrainResult:
     """Fine-tune a LoRA adapter; returns the run directory, steps and the logged losses."""
+    if cfg.engine == "fast":
+        from .fast_train import train_fast
+
+        return train_fast(cfg)
+    if cfg.engine != "trainer":
+        raise ValueError(f"--engine must be trainer or fast, got {cfg.engine!r}")
+    if cfg.profile != "paper":
+        raise ValueError("--engine trainer reads the prompts stored in the dataset (profile paper); use --engine fast for other profiles")
     import torch
     from peft import LoraConfig, get_peft_model
     from transformers import Trainer, TrainingArguments, set_seed

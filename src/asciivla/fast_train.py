@@ -1,0 +1,500 @@
+"""`asciivla train --engine fast`: a lean LoRA training loop for CPUs (and a single GPU).
+
+What it does differently from the Hugging Face `Trainer` path (`--engine trainer`), each measured in
+`benchmarks/bench_train.py`:
+- the base model runs in bf16 where the CPU has bf16 units (AMX / AVX512-BF16) or on CUDA, with the
+  LoRA weights and the optimizer kept in fp32 (autocast);
+- the LM head runs only at the positions whose next token is a label (the action), not over the whole
+  prompt: over a 49k vocabulary that head is about a fifth of the forward FLOPs and most of the memory;
+- a prompt profile without the constant system prompt (`--profile compact|sparse`), recorded in the
+  run's meta.json and applied the same way by eval, serve, play and deploy;
+- batches grouped by length (little padding), examples tokenized once up front;
+- learning probes: every `--probe-every` optimizer steps, greedy decoding on a fixed set of held-out
+  teacher states (test-split seeds), logged in train_log.jsonl and plotted beside the loss.
+
+The run directory has the same layout as the Trainer path (adapter, meta.json, train_log.jsonl,
+loss.png), plus `state.pt` (optimizer, step, data position) for exact resume and `probe.png`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import time
+from pathlib import Path
+
+from . import models, prompts
+
+PROBE_START = 500_000_000  # probe states come from test seeds far from the evaluation's (which start at 0)
+
+
+# --- hardware ---------------------------------------------------------------------------------------
+
+def bf16_supported() -> bool:
+    """True when bf16 matmuls are fast here: CUDA with bf16, or a CPU with AMX or AVX512-BF16."""
+    import torch
+
+    if torch.cuda.is_available():
+        return torch.cuda.is_bf16_supported()
+    return models.cpu_has_bf16()
+
+
+def pick_dtype(name: str):
+    import torch
+
+    if name == "auto":
+        return torch.bfloat16 if bf16_supported() else torch.float32
+    return {"bf16": torch.bfloat16, "fp32": torch.float32}[name]
+
+
+# --- examples ---------------------------------------------------------------------------------------
+
+def previous_actions(user_text: str) -> tuple[str, ...]:
+    """The history actions written in a stored user message ("Previous actions: a b c" or "none")."""
+    for line in user_text.split("\n"):
+        if line.startswith("Previous actions: "):
+            rest = line[len("Previous actions: "):].strip()
+            return () if rest == "none" else tuple(rest.split(" "))
+    return ()
+
+
+def prompt_text(tok, instruction: str, raster: str, history: str, actions: tuple[str, ...], profile: str,
+                frames: tuple[str, ...] = ()) -> str:
+    """The exact text the model reads before its action (chat template with the generation prompt)."""
+    from .train import chat_kwargs
+
+    msgs = prompts.messages(instruction, raster, history, actions, frames, profile)
+    return tok.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True, **chat_kwargs())
+
+
+def completion_text(tok, action: str) -> str:
+    """What follows the prompt in training: the action and the end-of-turn token."""
+    return action + tok.eos_token
+
+
+def parse_user_message(text: str) -> tuple[str, tuple[str, ...], str]:
+    """(instruction, previous actions, raster) of a stored paper/compact user message."""
+    head, sep, raster = text.partition("\nImage:\n")
+    if not sep:
+        raise ValueError("a stored prompt without an 'Image:' raster (vision or sparse records cannot be re-rendered)")
+    lines = head.split("\n")
+    if not lines[0].startswith("Instruction: "):
+        raise ValueError("a stored prompt without an 'Instruction:' line")
+    return lines[0][len("Instruction: "):], previous_actions(head), raster
+
+
+def read_rows(data_dirs: list[Path]) -> list[dict]:
+    """Training rows (instruction, raster, previous actions, label) of one or more datasets: the
+    raw fields, so any prompt profile can be built from them."""
+    import pyarrow.parquet as pq
+
+    rows = []
+    for d in data_dirs:
+        files = sorted(Path(d).rglob("*.parquet"))
+        if not files:
+            raise FileNotFoundError(f"no *.parquet files under {d}")
+        for f in files:
+            names = set(pq.read_schema(f).names)
+            if not {"prompt", "completion"} <= names:
+                raise ValueError(f"{f}: not an asciivla dataset (no prompt/completion columns)")
+            t = pq.read_table(f, columns=[c for c in ("prompt", "completion", "label_source", "success", "regime")
+                                          if c in names]).to_pylist()
+            for k, r in enumerate(t):
+                if r.get("label_source") == "teacher_rollout" and r.get("success") is False:
+                    continue  # a failed teacher rollout is no demonstration
+                user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
+                instruction, actions, raster = parse_user_message(user)
+                action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
+                rows.append({"instruction": instruction, "ascii": raster, "actions": actions, "action": action,
+                             "regime": r.get("regime"), "id": f"{f.name}:{k}"})
+    return rows
+
+
+def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096) -> list[tuple[list[int], int]]:
+    """(token ids, number of completion tokens) per row; the completion is the last n tokens."""
+    texts = [prompt_text(tok, r["instruction"], r["ascii"], history, r["actions"], profile) for r in rows]
+    comps = [completion_text(tok, r["action"]) for r in rows]
+    p_ids = tok(texts, add_special_tokens=False)["input_ids"]
+    c_ids = tok(comps, add_special_tokens=False)["input_ids"]
+    out = []
+    for p, c in zip(p_ids, c_ids):
+        ids = (p + c)[-max_length:]
+        out.append((ids, len(c)))
+    return out
+
+
+def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group: int = 32) -> list[list[int]]:
+    """Shuffled batches of similar-length examples: shuffle, sort within windows of group*batch, cut."""
+    rng = random.Random(seed)
+    order = list(range(len(lengths)))
+    rng.shuffle(order)
+    batches = []
+    w = batch_size * group
+    for i in range(0, len(order), w):
+        win = sorted(order[i:i + w], key=lambda k: lengths[k])
+        batches += [win[j:j + batch_size] for j in range(0, len(win), batch_size)]
+    rng.shuffle(batches)
+    return batches
+
+
+def collate(examples: list[tuple[list[int], int]], pad_id: int):
+    """Right-padded ids, attention mask, and (row, position, target) of every label token."""
+    import torch
+
+    n = max(len(ids) for ids, _ in examples)
+    ids = torch.full((len(examples), n), pad_id, dtype=torch.long)
+    mask = torch.zeros((len(examples), n), dtype=torch.long)
+    rows, pos, tgt = [], [], []
+    for k, (x, nc) in enumerate(examples):
+        ids[k, :len(x)] = torch.tensor(x)
+        mask[k, :len(x)] = 1
+        for j in range(len(x) - nc, len(x)):
+            rows.append(k)
+            pos.append(j - 1)  # the hidden state at j-1 predicts token j
+            tgt.append(x[j])
+    return ids, mask, torch.tensor(rows), torch.tensor(pos), torch.tensor(tgt)
+
+
+# --- model ------------------------------------------------------------------------------------------
+
+def backbone_and_head(model):
+    """(decoder without LM head, LM head) of a causal LM, with or without a PEFT wrapper."""
+    inner = model.get_base_model() if hasattr(model, "get_base_model") else model
+    return inner.get_decoder() if hasattr(inner, "get_decoder") else inner.model, inner.get_output_embeddings()
+
+
+def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
+    """Mean cross-entropy over label tokens, computing logits at those positions only.
+
+    The batch is right-padded, so under causal attention no real token ever sees a pad: the mask can
+    be left out, which keeps attention on the fused causal kernel (a padding mask forces a slower
+    masked path, ~1.5x on the forward pass here). `mask` only documents the real lengths."""
+    import torch
+    import torch.nn.functional as F
+
+    body, head = backbone_and_head(model)
+    ctx = torch.autocast(ids.device.type, dtype=autocast_dtype) if autocast_dtype is not None else _null()
+    with ctx:
+        h = body(input_ids=ids).last_hidden_state
+        logits = head(h[rows, pos])
+    return F.cross_entropy(logits.float(), tgt)
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+
+# --- probes -----------------------------------------------------------------------------------------
+
+def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
+    """A fixed set of >= n held-out teacher states: every step of teacher episodes on test seeds,
+    regimes in turn (reachable episodes give several states each, unreachable ones one)."""
+    from .generate import split_seed
+    from .policies.base import TeacherPolicy
+    from .rollout import EpisodeSpec, run_episodes
+
+    regimes = ("simple", "complex", "blocked", "narrow", "undefined")
+    states: list[dict] = []
+    i = 0
+    while len(states) < n:
+        specs = [EpisodeSpec(regimes[k % 5], split_seed("test", start + k)) for k in range(i, i + 20)]
+        i += 20
+        for log in run_episodes(TeacherPolicy(), specs, batch_size=20):
+            for st in log.steps:
+                states.append({"instruction": log.scene.instruction, "ascii": st.raster, "actions": st.actions_before,
+                               "action": st.action, "regime": log.scene.regime})
+    return states[:max(n, 0)] if len(states) > n else states
+
+
+def probe_metrics(preds: list[str], states: list[dict]) -> dict:
+    """Action-type accuracy, MOVE coordinate error (grid cells), grip and UNREACHABLE-subtype accuracy."""
+    import numpy as np
+
+    from . import dsl
+
+    kind_ok, move_err, move_nonmove, grip_ok, grip_n, unr_ok, unr_n, invalid = 0, [], 0, 0, 0, 0, 0, 0
+    for p, s in zip(preds, states):
+        want = dsl.parse(s["action"])
+        got, err = dsl.try_parse(p)
+        if got is None:
+            invalid += 1
+        if got is not None and type(got) is type(want):
+            kind_ok += 1
+        if isinstance(want, dsl.Move):
+            if isinstance(got, dsl.Move):
+                move_err.append(math.hypot(got.x - want.x, got.y - want.y))
+            else:
+                move_nonmove += 1
+        elif isinstance(want, dsl.Grip):
+            grip_n += 1
+            grip_ok += int(got == want)
+        else:
+            unr_n += 1
+            unr_ok += int(got == want)
+    n = len(states)
+    n_move = len(move_err) + move_nonmove
+    e = np.array(move_err) if move_err else np.array([float("nan")])
+    nan_none = lambda v: None if v != v else round(float(v), 3)  # noqa: E731 (JSON has no NaN)
+    return {
+        "probe/n": n,
+        "probe/type_acc": round(kind_ok / n, 4) if n else None,
+        "probe/invalid": round(invalid / n, 4) if n else None,
+        "probe/move_err_median": nan_none(float(np.median(e))),
+        "probe/move_err_p90": nan_none(float(np.percentile(e, 90))),
+        "probe/move_within2": round(float((e <= 2).mean()), 4) if move_err else None,
+        "probe/move_nonmove": round(move_nonmove / n_move, 4) if n_move else None,
+        "probe/grip_acc": round(grip_ok / grip_n, 4) if grip_n else None,
+        "probe/unreachable_acc": round(unr_ok / unr_n, 4) if unr_n else None,
+    }
+
+
+def greedy(model, tok, texts: list[str], max_new_tokens: int = 12, batch_size: int = 16, autocast_dtype=None) -> list[str]:
+    """Greedy completions of raw prompt texts; see `decode.greedy_texts`."""
+    from .decode import greedy_texts
+
+    return greedy_texts(model, tok, texts, max_new_tokens=max_new_tokens, batch_size=batch_size,
+                        autocast_dtype=autocast_dtype)
+
+
+def plot_run(out: Path) -> None:
+    """loss.png (loss per step) and probe.png (probe curves vs examples seen)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines() if x.strip()]
+    steps = [r for r in rows if "loss" in r]
+    probes = [r for r in rows if "probe/n" in r]
+    fig, axes = plt.subplots(1, 3 if probes else 1, figsize=(13 if probes else 6, 3.5), squeeze=False)
+    ax = axes[0][0]
+    if steps:
+        ax.plot([r["examples"] for r in steps], [r["loss"] for r in steps], lw=0.6, alpha=0.5)
+        k = 20
+        if len(steps) > k:
+            sm = [sum(r["loss"] for r in steps[i - k:i]) / k for i in range(k, len(steps) + 1)]
+            ax.plot([r["examples"] for r in steps[k - 1:]], sm, lw=1.5)
+    ax.set(xlabel="examples seen", ylabel="loss (action tokens)", yscale="log", title="training loss")
+    ax.grid(alpha=0.3)
+    if probes:
+        x = [r["examples"] for r in probes]
+        ax = axes[0][1]
+        for key, lab in (("probe/move_err_median", "median"), ("probe/move_err_p90", "p90")):
+            ax.plot(x, [r[key] if r[key] is not None else float("nan") for r in probes], marker="o", label=lab)
+        ax.axhline(2, color="k", lw=0.8, ls="--")
+        ax.set(xlabel="examples seen", ylabel="MOVE error (grid cells)", yscale="log", title="held-out MOVE error")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        ax = axes[0][2]
+        for key, lab in (("probe/type_acc", "action type"), ("probe/grip_acc", "grip"),
+                         ("probe/unreachable_acc", "UNREACHABLE subtype"), ("probe/move_within2", "MOVE within 2 cells")):
+            ax.plot(x, [r[key] if r.get(key) is not None else float("nan") for r in probes], marker="o", label=lab)
+        ax.set(xlabel="examples seen", ylabel="accuracy", ylim=(0, 1.02), title="held-out accuracy")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
+    if probes:
+        fig2, ax2 = plt.subplots(figsize=(6, 3.5))
+        if steps:
+            ax2.plot([r["step"] for r in steps], [r["loss"] for r in steps], lw=1)
+        ax2.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
+        ax2.grid(alpha=0.3)
+        fig2.tight_layout()
+        fig2.savefig(out / "loss.png", dpi=100)
+        plt.close(fig2)
+    plt.close(fig)
+
+
+# --- the loop ---------------------------------------------------------------------------------------
+
+def _adapter_files(model, tok, out: Path, meta: dict) -> None:
+    tmp = out.with_name(out.name + ".saving")
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    model.save_pretrained(str(tmp))
+    tok.save_pretrained(str(tmp))
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    for f in tmp.iterdir():
+        os.replace(f, out / f.name)
+    tmp.rmdir()
+
+
+def train_fast(cfg) -> "object":
+    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train.TrainResult`."""
+    import torch
+    from peft import LoraConfig, PeftModel, get_peft_model
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from .train import TrainResult, read_manifest, versions
+
+    if cfg.vision:
+        raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
+    manifest, manifest_sha = read_manifest(data_dirs[0])
+    history = cfg.history or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
+    prompts.HistorySpec.parse(history)
+    profile = prompts.check_profile(cfg.profile)
+    dtype = pick_dtype(cfg.dtype)
+    base_path = models.resolve_model(cfg.model)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+
+    tok = AutoTokenizer.from_pretrained(base_path)
+    if tok.pad_token_id is None:
+        tok.pad_token = tok.eos_token
+    model = AutoModelForCausalLM.from_pretrained(base_path, dtype=dtype).to(device)
+    torch.manual_seed(cfg.seed)  # here, not earlier: building a model preset on first use draws random numbers
+    if cfg.init_adapter is not None:
+        model = PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
+    else:
+        targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
+        model = get_peft_model(model, LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
+                                                 target_modules=targets, task_type="CAUSAL_LM"))
+    for p in model.parameters():
+        if p.requires_grad and p.dtype != torch.float32:
+            p.data = p.data.float()  # LoRA weights and their optimizer state stay fp32
+    autocast = dtype if dtype != torch.float32 else None
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0, betas=(0.9, 0.99))
+
+    t_load = time.perf_counter()
+    rows = read_rows(data_dirs)
+    examples = encode_rows(tok, rows, history, profile, cfg.max_length)
+    lengths = [len(x) for x, _ in examples]
+    epochs = max(1, math.ceil(cfg.epochs))
+    batches = []
+    for e in range(epochs):
+        batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e)
+    if cfg.epochs < epochs:
+        batches = batches[:int(len(batches) / epochs * cfg.epochs)]
+    total = len(batches) if cfg.max_steps < 0 else min(cfg.max_steps, len(batches))
+    print(f"{len(examples)} examples ({sum(lengths) / max(1, len(lengths)):.0f} tokens mean), {total} steps of "
+          f"{cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
+          f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
+
+    probe = probe_states(cfg.probe_states) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
+    probe_texts = [prompt_text(tok, s["instruction"], s["ascii"], history, s["actions"], profile) for s in probe]
+
+    meta = {"format_version": 1, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
+            "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,
+            "data": [str(d) for d in data_dirs], "data_manifest_sha256": manifest_sha,
+            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
+            "dtype": str(dtype).replace("torch.", ""), "versions": versions()}
+    log_path = out / "train_log.jsonl"
+    state_path = out / "state.pt"
+    step, seen, prior_seconds = 0, 0, 0.0
+    if state_path.exists() and not cfg.fresh:
+        st = torch.load(state_path, weights_only=False)
+        if st["n_batches"] != len(batches) or st["profile"] != profile:
+            raise ValueError(f"{out} holds a run over other data or another profile; use another --out or --fresh")
+        from peft import set_peft_model_state_dict
+        from safetensors.torch import load_file
+
+        set_peft_model_state_dict(model, load_file(str(out / "adapter_model.safetensors")))
+        opt.load_state_dict(st["optimizer"])
+        torch.set_rng_state(st["rng"])  # LoRA dropout continues the same random stream
+        step, seen, prior_seconds = st["step"], st["seen"], st["seconds"]
+        if log_path.exists():
+            keep = [x for x in log_path.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
+            log_path.write_text("".join(k + "\n" for k in keep))
+        print(f"resuming at step {step} ({seen} examples)", flush=True)
+    elif log_path.exists():
+        log_path.unlink()
+
+    def lr_at(s: int) -> float:
+        if s < cfg.warmup_steps:
+            return cfg.lr * (s + 1) / cfg.warmup_steps
+        if cfg.schedule == "constant":
+            return cfg.lr
+        frac = (s - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
+        return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
+
+    def log(row: dict) -> None:
+        with open(log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def run_probe() -> dict:
+        model.eval()
+        t = time.perf_counter()
+        preds = greedy(model, tok, probe_texts, autocast_dtype=autocast)
+        m = probe_metrics(preds, probe)
+        m["probe/seconds"] = round(time.perf_counter() - t, 1)
+        model.train()
+        return m
+
+    def save(final: bool = False) -> None:
+        m = {**meta, "step": step, "examples_seen": seen, "train_seconds": round(prior_seconds + time.perf_counter() - t0, 1)}
+        _adapter_files(model, tok, out, m)
+        if not final or cfg.keep_state:
+            tmp = state_path.with_suffix(".tmp")
+            torch.save({"step": step, "seen": seen, "optimizer": opt.state_dict(), "n_batches": len(batches),
+                        "profile": profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state()}, tmp)
+            os.replace(tmp, state_path)
+        plot_run(out)
+
+    t0 = time.perf_counter()
+    deadline = t0 + cfg.max_minutes * 60 if cfg.max_minutes else None
+    last_save = time.perf_counter()
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, initial=step, desc="train", unit="step", dynamic_ncols=True)
+    model.train()
+    if probe and step == 0 and cfg.probe_at_start:
+        m = run_probe()
+        log({"step": 0, "examples": 0, **m})
+        print(json.dumps(m), flush=True)
+    while step < total:
+        batch = [examples[i] for i in batches[step]]
+        ids, mask, rws, pos, tgt = collate(batch, tok.pad_token_id)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        ts = time.perf_counter()
+        loss = label_loss(model, ids.to(device), mask.to(device), rws, pos, tgt.to(device), autocast)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        step += 1
+        seen += len(batch)
+        dt = time.perf_counter() - ts
+        log({"step": step, "examples": seen, "loss": round(loss.item(), 5), "lr": lr_at(step - 1),
+             "seconds": round(dt, 3), "tokens": int(mask.sum())})
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss.item():.3f}", ex_s=f"{len(batch) / dt:.2f}")
+        if probe and step % cfg.probe_every == 0:
+            m = run_probe()
+            log({"step": step, "examples": seen, **m})
+            print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
+        if time.perf_counter() - last_save > cfg.save_minutes * 60:
+            save()
+            last_save = time.perf_counter()
+        if deadline is not None and time.perf_counter() > deadline:
+            print(f"time budget of {cfg.max_minutes} min reached at step {step}", flush=True)
+            break
+    if bar is not None:
+        bar.close()
+    if probe and step % cfg.probe_every != 0:
+        m = run_probe()
+        log({"step": step, "examples": seen, **m})
+        print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
+    save(final=step >= total)
+    if step >= total and state_path.exists() and not cfg.keep_state:
+        state_path.unlink()
+    seconds = time.perf_counter() - t0
+    losses = [json.loads(x)["loss"] for x in log_path.read_text().splitlines() if '"loss"' in x]
+    return TrainResult(out=out, steps=step, losses=losses, seconds=seconds)

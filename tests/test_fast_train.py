@@ -1,0 +1,173 @@
+"""The fast CPU training engine, prompt profiles and the batched greedy decoder.
+
+Each exactness claim of the fast path is checked against the plain computation it replaces: the
+label-only loss without a padding mask against the Hugging Face full-logits loss, the unmasked
+right-padded decoder against `generate` one prompt at a time, and a resumed run against an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+pytest.importorskip("torch")
+pytest.importorskip("peft")
+
+from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtures and data builder
+
+from asciivla import prompts, render, sim  # noqa: E402
+from asciivla.ascii import CLASS_CHARS  # noqa: E402
+from asciivla.generate import generate_scene  # noqa: E402
+
+
+def _from_sparse(text: str, cols: int = 96, rows: int = 54) -> list[str]:
+    """Invert `sparse_raster` into the class map (edge characters as blanks)."""
+    grid = [[" "] * cols for _ in range(rows)]
+    if text == "(empty)":
+        return ["".join(r) for r in grid]
+    for line in text.split("\n"):
+        label, _, runs = line.partition(": ")
+        r = int(label[1:]) // 2
+        for run in runs.split(" "):
+            x, _, chars = run.partition("=")
+            c = int(x) // 2
+            for k, ch in enumerate(chars):
+                grid[r][c + k] = ch
+    return ["".join(r) for r in grid]
+
+
+@pytest.mark.parametrize("regime,seed", [("simple", 0), ("complex", 5), ("blocked", 7), ("narrow", 3), ("undefined", 2)])
+def test_sparse_profile_is_lossless_on_classes(regime, seed):
+    scene = generate_scene(seed, regime)
+    raster = render.encode_scene(scene, sim.initial_state(scene))
+    classes = ["".join(ch if ch in CLASS_CHARS else " " for ch in line) for line in raster.split("\n")]
+    sparse = prompts.sparse_raster(raster)
+    assert _from_sparse(sparse) == classes
+    assert "-" not in sparse.replace("y", "") or all(set(run.partition("=")[2]) <= set(CLASS_CHARS) for line in sparse.split("\n")
+                                                        for run in line.partition(": ")[2].split(" "))
+
+
+def test_profiles_share_one_builder():
+    scene = generate_scene(1, "simple")
+    raster = render.encode_scene(scene)
+    paper = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",))
+    compact = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="compact")
+    sparse = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="sparse")
+    assert paper[0] == {"role": "system", "content": prompts.SYSTEM_PROMPT} and paper[1] == compact[0]
+    assert len(sparse) == 1 and prompts.sparse_raster(raster) in sparse[0]["content"]
+    assert "Previous actions: MOVE(1,2)" in sparse[0]["content"]
+    with pytest.raises(ValueError, match="profile"):
+        prompts.messages(scene.instruction, raster, profile="bogus")
+
+
+@pytest.fixture(scope="module")
+def data(cache, tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("fd") / "data", seeds=(0, 1, 2, 3), regimes=("simple", "blocked", "undefined"))
+
+
+def _cfg(data, out, **kw):
+    from asciivla.train import TrainConfig
+
+    base = dict(model="tiny-qwen3", data=data, out=out, engine="fast", profile="sparse", batch_size=4, lr=5e-3,
+                progress=False, save_minutes=1e9, dtype="fp32", epochs=3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_label_loss_matches_full_logits_loss(data):
+    """Logits at label positions only and no padding mask give exactly the HF loss on a padded batch."""
+    import torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from asciivla import fast_train as ft
+    from asciivla import models
+
+    path = models.resolve_model("tiny-qwen3")
+    tok = AutoTokenizer.from_pretrained(path)
+    model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
+    ex = ft.encode_rows(tok, ft.read_rows([data])[:4], "actions", "sparse")
+    assert len({len(i) for i, _ in ex}) > 1, "the batch must need padding for this test to mean anything"
+    ids, mask, rows, pos, tgt = ft.collate(ex, tok.pad_token_id)
+    labels = torch.full_like(ids, -100)
+    labels[rows, pos + 1] = tgt
+    with torch.no_grad():
+        ref = model(input_ids=ids, attention_mask=mask, labels=labels).loss
+        got = ft.label_loss(model, ids, mask, rows, pos, tgt, None)
+    assert torch.allclose(ref, got, atol=1e-5), (ref, got)
+
+
+def test_greedy_decoder_matches_generate_one_at_a_time(data):
+    import torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from asciivla import decode
+    from asciivla import fast_train as ft
+    from asciivla import models
+
+    path = models.resolve_model("tiny-qwen3")
+    tok = AutoTokenizer.from_pretrained(path)
+    model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
+    rows = ft.read_rows([data])[:6]
+    texts = [ft.prompt_text(tok, r["instruction"], r["ascii"], "actions", r["actions"], "sparse") for r in rows]
+    texts[1] = texts[1][:len(texts[1]) // 3]  # very different lengths in one batch
+    ref = []
+    for t in texts:
+        enc = tok(t, return_tensors="pt", add_special_tokens=False)
+        g = model.generate(**enc, do_sample=False, max_new_tokens=8, pad_token_id=tok.pad_token_id,
+                           eos_token_id=tok.eos_token_id, temperature=None, top_p=None, top_k=None)
+        ref.append(tok.decode(g[0, enc["input_ids"].shape[1]:], skip_special_tokens=True).strip())
+    assert decode.greedy_texts(model, tok, texts, max_new_tokens=8, batch_size=4) == ref
+
+
+def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
+    from asciivla.train import train
+
+    full = train(_cfg(data, tmp_path / "full", max_steps=6, probe_every=3, probe_states=12))
+    assert full.steps == 6 and len(full.losses) == 6
+    assert sum(full.losses[-2:]) < sum(full.losses[:2]), full.losses
+    log = [json.loads(x) for x in (tmp_path / "full" / "train_log.jsonl").read_text().splitlines()]
+    probes = [r for r in log if "probe/n" in r]
+    assert [r["step"] for r in probes] == [0, 3, 6] and all(r["probe/n"] == 12 for r in probes)
+    assert {"probe/type_acc", "probe/move_err_median", "probe/move_err_p90", "probe/unreachable_acc"} <= set(probes[0])
+    meta = json.loads((tmp_path / "full" / "meta.json").read_text())
+    assert meta["profile"] == "sparse" and meta["engine"] == "fast"
+    assert meta["examples_seen"] == [r for r in log if "loss" in r][-1]["examples"] > 18  # a second epoch started
+    assert (tmp_path / "full" / "probe.png").stat().st_size > 0 and not (tmp_path / "full" / "state.pt").exists()
+
+    # stopped by its time budget after the first step (the state stays), then continued: the same
+    # losses as the straight run, and no step logged twice
+    first = train(_cfg(data, tmp_path / "part", max_steps=6, probe_every=0, max_minutes=1e-9))
+    assert first.steps == 1 and (tmp_path / "part" / "state.pt").exists()
+    rest = train(_cfg(data, tmp_path / "part", max_steps=6, probe_every=0))
+    steps = [json.loads(x)["step"] for x in (tmp_path / "part" / "train_log.jsonl").read_text().splitlines()]
+    assert steps == [1, 2, 3, 4, 5, 6]
+    assert rest.losses == pytest.approx(full.losses, rel=1e-4)
+
+
+def test_hf_policy_applies_the_run_profile(data, tmp_path):
+    from asciivla.policies.base import Observation, load_policy
+    from asciivla.train import train
+
+    train(_cfg(data, tmp_path / "run", max_steps=2))
+    pol = load_policy(f"hf:{tmp_path / 'run'}")
+    assert pol.profile == "sparse"
+    scene = generate_scene(0, "simple")
+    ob = Observation(scene.instruction, render.encode_scene(scene), ("MOVE(3,4)",))
+    assert pol.messages(ob) == prompts.messages(scene.instruction, ob.ascii, "actions", ("MOVE(3,4)",), profile="sparse")
+    out = pol.act([ob, ob])
+    assert len(out) == 2 and out[0] == out[1] and isinstance(out[0], str)
+
+
+def test_probe_metrics_count_what_they_say():
+    from asciivla.fast_train import probe_metrics
+
+    states = [{"action": "MOVE(10,10)"}, {"action": "MOVE(50,50)"}, {"action": "GRIP(PICK)"},
+              {"action": "UNREACHABLE(NARROW)"}, {"action": "UNREACHABLE(BLOCKED)"}]
+    m = probe_metrics(["MOVE(13,14)", "GRIP(DROP)", "GRIP(PICK)", "UNREACHABLE(NARROW)", "nonsense"], states)
+    assert m["probe/type_acc"] == pytest.approx(3 / 5) and m["probe/invalid"] == pytest.approx(1 / 5)
+    assert m["probe/move_err_median"] == pytest.approx(5.0) and m["probe/move_nonmove"] == pytest.approx(0.5)
+    assert m["probe/grip_acc"] == 1.0 and m["probe/unreachable_acc"] == 0.5
