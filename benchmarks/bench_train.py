@@ -1,0 +1,212 @@
+"""Training examples/s and policy decisions/s for smollm2-135m on real prompts: today's configuration
+and the new default side by side in one run, each lever added one at a time.
+
+    python benchmarks/bench_train.py [--steps 3] [--quick] [--json out.json]
+
+Training (LoRA all-linear, AdamW, forward + backward + step on stage-0 teacher prompts; each
+configuration in its own process so its peak RSS is its own):
+  baseline   fp32, paper profile (system prompt + raster), logits over every position, padding mask,
+             batch 4, LoRA r=16: what `asciivla train --engine trainer` runs on a CPU today
+  +bf16      bf16 base weights, fp32 LoRA under autocast
+  +labels    the LM head only at label positions
+  +nomask    right padding without an attention mask (exact under causal attention)
+  +compact   no system prompt (the "compact" profile)
+  +sparse    the "sparse" profile (row-labelled class runs)
+  new        +sparse with batch 8 in length-grouped batches, LoRA r=8 (`--engine fast` defaults used
+             for the shipped controller)
+Inference (greedy, one decision = one action):
+  baseline   HFPolicy as before: fp32, `generate`, paper profile
+  new        bf16 + merged LoRA + the unmasked right-padded decoder, sparse profile; single and batched
+
+Every figure is printed with its ratio to the baseline measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+TRAIN_CONFIGS = {
+    "baseline": dict(dtype="fp32", profile="paper", labels_only=False, mask=True, batch=4, r=16),
+    "+bf16": dict(dtype="bf16", profile="paper", labels_only=False, mask=True, batch=4, r=16),
+    "+labels": dict(dtype="bf16", profile="paper", labels_only=True, mask=True, batch=4, r=16),
+    "+nomask": dict(dtype="bf16", profile="paper", labels_only=True, mask=False, batch=4, r=16),
+    "+compact": dict(dtype="bf16", profile="compact", labels_only=True, mask=False, batch=4, r=16),
+    "+sparse": dict(dtype="bf16", profile="sparse", labels_only=True, mask=False, batch=4, r=16),
+    "new": dict(dtype="bf16", profile="sparse", labels_only=True, mask=False, batch=8, r=8, grouped=True),
+}
+QUICK = ("baseline", "+bf16", "+labels", "new")
+
+
+def real_rows(n: int, seed0: int = 0) -> list[dict]:
+    """Stage-0 teacher states of train-split episodes in the paper's regime mix (every step)."""
+    from asciivla.policies.base import TeacherPolicy
+    from asciivla.rollout import EpisodeSpec, run_episodes
+
+    regimes = ("simple",) * 4 + ("complex", "blocked", "narrow", "undefined")
+    rows, k = [], 0
+    while len(rows) < n:
+        specs = [EpisodeSpec(regimes[(k + i) % len(regimes)], 7_000_000 + seed0 + k + i) for i in range(16)]
+        k += 16
+        for log in run_episodes(TeacherPolicy(), specs, batch_size=16):
+            for st in log.steps:
+                rows.append({"instruction": log.scene.instruction, "ascii": st.raster, "actions": st.actions_before,
+                             "action": st.action})
+    return rows[:n]
+
+
+def _model(dtype: str, r: int):
+    import torch
+    from peft import LoraConfig, get_peft_model
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from asciivla import models
+
+    path = models.resolve_model("smollm2-135m")
+    tok = AutoTokenizer.from_pretrained(path)
+    model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.bfloat16 if dtype == "bf16" else torch.float32)
+    model = get_peft_model(model, LoraConfig(r=r, lora_alpha=2 * r, lora_dropout=0.0, target_modules="all-linear",
+                                             task_type="CAUSAL_LM"))
+    for p in model.parameters():
+        if p.requires_grad:
+            p.data = p.data.float()
+    return model, tok
+
+
+def train_one(name: str, steps: int) -> dict:
+    """One training configuration: warm-up step, then `steps` timed steps; examples/s and peak RSS."""
+    import torch
+
+    from asciivla import fast_train as ft
+
+    c = TRAIN_CONFIGS[name]
+    model, tok = _model(c["dtype"], c["r"])
+    model.train()
+    rows = real_rows(c["batch"] * (steps + 1) * (4 if c.get("grouped") else 1))
+    ex = ft.encode_rows(tok, rows, "actions", c["profile"])
+    if c.get("grouped"):
+        batches = ft.length_grouped_batches([len(i) for i, _ in ex], c["batch"], seed=0, group=4)[:steps + 1]
+    else:
+        batches = [list(range(k * c["batch"], (k + 1) * c["batch"])) for k in range(steps + 1)]
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=1e-4)
+    autocast = torch.bfloat16 if c["dtype"] == "bf16" else None
+    times, toks = [], []
+    for k, b in enumerate(batches):
+        ids, mask, rws, pos, tgt = ft.collate([ex[i] for i in b], tok.pad_token_id)
+        t = time.perf_counter()
+        if c["labels_only"]:
+            if c["mask"]:
+                body, head = ft.backbone_and_head(model)
+                with torch.autocast("cpu", dtype=autocast) if autocast else ft._null():
+                    h = body(input_ids=ids, attention_mask=mask).last_hidden_state
+                    loss = torch.nn.functional.cross_entropy(head(h[rws, pos]).float(), tgt)
+            else:
+                loss = ft.label_loss(model, ids, mask, rws, pos, tgt, autocast)
+        else:
+            labels = torch.full_like(ids, -100)
+            labels[rws, pos + 1] = tgt
+            with torch.autocast("cpu", dtype=autocast) if autocast else ft._null():
+                loss = model(input_ids=ids, attention_mask=mask, labels=labels).loss
+        loss.backward()
+        opt.step()
+        opt.zero_grad(set_to_none=True)
+        if k:  # the first step is warm-up
+            times.append(time.perf_counter() - t)
+            toks.append(int(mask.sum()) / len(b))
+    per_step = statistics.median(times)
+    return {"name": name, "examples_per_s": c["batch"] / per_step, "step_s": per_step, "batch": c["batch"],
+            "tokens_per_example": statistics.mean(toks), "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def infer_one(name: str, n: int) -> dict:
+    """Decision latency (one prompt at a time) and batched decisions/s."""
+    import torch
+
+    from asciivla import fast_train as ft
+    from asciivla.decode import greedy_texts
+
+    new = name == "new"
+    model, tok = _model("bf16" if new else "fp32", 8)
+    model = model.merge_and_unload().eval()
+    rows = real_rows(n, seed0=10_000)
+    profile = "sparse" if new else "paper"
+    texts = [ft.prompt_text(tok, r["instruction"], r["ascii"], "actions", r["actions"], profile) for r in rows]
+
+    def hf_generate(batch: list[str]) -> list[str]:
+        tok.padding_side = "left"
+        enc = tok(batch, return_tensors="pt", padding=True, add_special_tokens=False)
+        with torch.inference_mode():
+            g = model.generate(**enc, do_sample=False, max_new_tokens=12, pad_token_id=tok.pad_token_id,
+                               eos_token_id=tok.eos_token_id, temperature=None, top_p=None, top_k=None)
+        return [tok.decode(x, skip_special_tokens=True) for x in g[:, enc["input_ids"].shape[1]:]]
+
+    def run(batch: list[str]) -> list[str]:
+        return greedy_texts(model, tok, batch, max_new_tokens=12, batch_size=len(batch)) if new else hf_generate(batch)
+
+    run(texts[:1])  # warm-up
+    single = []
+    for t in texts[:8]:
+        s = time.perf_counter()
+        run([t])
+        single.append(time.perf_counter() - s)
+    bs = min(16, n)
+    s = time.perf_counter()
+    for k in range(0, n, bs):
+        run(texts[k:k + bs])
+    batched = n / (time.perf_counter() - s)
+    return {"name": name, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
+            "batched_per_s": batched, "batch": bs}
+
+
+def _subprocess(kind: str, name: str, steps: int) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--one", kind, name, "--steps", str(steps)], capture_output=True,
+                         text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=3, help="timed training steps per configuration (after one warm-up)")
+    ap.add_argument("--quick", action="store_true", help=f"training configurations {', '.join(QUICK)} only")
+    ap.add_argument("--json", default=None, help="also write the figures here")
+    ap.add_argument("--one", nargs=2, metavar=("KIND", "NAME"), help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.one:
+        kind, name = a.one
+        res = train_one(name, a.steps) if kind == "train" else infer_one(name, 32)
+        print(json.dumps(res))
+        return
+    import torch
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, smollm2-135m, real stage-0 prompts")
+    names = QUICK if a.quick else tuple(TRAIN_CONFIGS)
+    train = [_subprocess("train", n, a.steps) for n in names]
+    base = train[0]["examples_per_s"]
+    print("\n| training config | examples/s | x baseline | s/step | batch | tokens/example | peak RSS GB |")
+    print("|---|---|---|---|---|---|---|")
+    for r in train:
+        print(f"| {r['name']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | {r['step_s']:.2f} | "
+              f"{r['batch']} | {r['tokens_per_example']:.0f} | {r['peak_rss_gb']:.1f} |")
+    inf = [_subprocess("infer", n, a.steps) for n in ("baseline", "new")]
+    b0 = inf[0]
+    print("\n| inference | one decision (s) | x baseline | batched decisions/s | batched / single |")
+    print("|---|---|---|---|---|")
+    for r in inf:
+        print(f"| {r['name']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
+              f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x |")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"train": train, "inference": inf}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
