@@ -80,10 +80,17 @@ def cli_main(argv: list[str]) -> int:
     specs = [EpisodeSpec(r, split_seed(a.split, a.start + i)) for r in REGIMES for i in range(a.episodes)]
     print(f"asciivla demo: policy {spec}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
-        print("  an LLM reads every 96x54 raster; on a CPU each decision takes a few seconds "
-              "(`asciivla demo --policy teacher` shows the A* expert instantly)")
+        print(f"  an LLM reads every 96x54 raster ({getattr(policy, 'profile', 'paper')} prompt profile) and writes "
+              "one DSL action per step; all episodes step together in one batch "
+              "(`asciivla demo --policy teacher` shows the A* expert)")
+    t0 = time.perf_counter()
     logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False),
                         progress="demo episodes" if not spec == "teacher" else False)
+    wall = time.perf_counter() - t0
+    n_steps = sum(len(log.steps) for log in logs)
+    if spec.startswith("hf:"):
+        print(f"  {n_steps} decisions in {wall:.1f} s: {wall / max(1, n_steps):.2f} s per decision "
+              f"({len(specs)} episodes batched), rendering and simulation included")
     tty = sys.stdout.isatty()
     color = (not a.no_color) and tty
     delay = a.delay if a.delay is not None else (0.4 if tty else 0.0)

@@ -168,9 +168,13 @@ def resolve_policy(spec: str, **kw):
     from .policies import load_policy
 
     if spec == "default":
-        from .policies.shipped import default_policy_spec
+        import sys
 
-        spec = default_policy_spec()
+        from .policies.shipped import default_policy
+
+        spec, why = default_policy()
+        if why:
+            print(f"policy default: falling back to the A* teacher ({why})", file=sys.stderr)
     return spec, load_policy(spec, **kw)
 
 

@@ -18,9 +18,17 @@ def shipped_dir() -> Path | None:
     return None
 
 
+def default_policy() -> tuple[str, str | None]:
+    """(`hf:<shipped adapter>`, None) when it can run here, else ("teacher", why not)."""
+    d = shipped_dir()
+    if d is None:
+        return "teacher", f"no trained controller in models/{SHIPPED_NAME}/"
+    missing = [m for m in ("torch", "transformers", "peft") if importlib.util.find_spec(m) is None]
+    if missing:
+        return "teacher", f"the shipped controller needs {', '.join(missing)} (pip install 'asciivla[train]')"
+    return f"hf:{d}", None
+
+
 def default_policy_spec() -> str:
     """`hf:<shipped adapter>` when it exists and torch is importable, else the teacher."""
-    d = shipped_dir()
-    if d is not None and importlib.util.find_spec("torch") is not None and importlib.util.find_spec("peft") is not None:
-        return f"hf:{d}"
-    return "teacher"
+    return default_policy()[0]
