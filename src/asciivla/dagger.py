@@ -86,6 +86,12 @@ class DaggerConfig:
     """train a VLM on the frames instead of the raster"""
     seed: int = 0
     """seed for training and the mixture sampling"""
+    engine: str = "trainer"
+    """training engine of each stage: trainer (HF Trainer; GPUs, --vision) or fast (the lean CPU loop)"""
+    profile: str = "paper"
+    """prompt profile with --engine fast: paper, compact or sparse (the learner's rollouts use the same)"""
+    init_adapter: Path | None = None
+    """continue this LoRA adapter in stage 0 instead of starting a fresh one (e.g. models/smollm2-135m-ascii)"""
 
     def __post_init__(self):
         self.out = Path(self.out)
@@ -113,7 +119,8 @@ def _train(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | No
 
     tc = TrainConfig(model=cfg.model, data=data_dir, out=out, vision=cfg.vision, max_steps=cfg.max_steps,
                      epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, history=cfg.history,
-                     init_adapter=init_adapter, save_steps=200)
+                     init_adapter=init_adapter if init_adapter is not None else cfg.init_adapter, save_steps=200,
+                     engine=cfg.engine, profile=cfg.profile)
     return train(tc)
 
 
