@@ -139,11 +139,16 @@ def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group
     return batches
 
 
-def collate(examples: list[tuple[list[int], int]], pad_id: int):
-    """Right-padded ids, attention mask, and (row, position, target) of every label token."""
+def collate(examples: list[tuple[list[int], int]], pad_id: int, multiple: int = 32):
+    """Right-padded ids, attention mask, and (row, position, target) of every label token.
+
+    The padded length is rounded up to `multiple`: with a new shape at every step the CPU allocator
+    and oneDNN's kernel cache grew without bound (a run was OOM-killed at 24 GB); a few dozen shapes
+    keep memory flat, and the extra pads cost nothing in exactness (causal, right-padded)."""
     import torch
 
     n = max(len(ids) for ids, _ in examples)
+    n = -(-n // multiple) * multiple
     ids = torch.full((len(examples), n), pad_id, dtype=torch.long)
     mask = torch.zeros((len(examples), n), dtype=torch.long)
     rows, pos, tgt = [], [], []
@@ -155,6 +160,26 @@ def collate(examples: list[tuple[list[int], int]], pad_id: int):
             pos.append(j - 1)  # the hidden state at j-1 predicts token j
             tgt.append(x[j])
     return ids, mask, torch.tensor(rows), torch.tensor(pos), torch.tensor(tgt)
+
+
+def rss_gb() -> float:
+    """Resident memory of this process in GiB (Linux), else 0."""
+    try:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**30
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def release_memory() -> None:
+    """Hand freed heap pages back to the OS (glibc keeps them after large, varied allocations)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 # --- model ------------------------------------------------------------------------------------------
@@ -404,7 +429,8 @@ def train_fast(cfg) -> "object":
 
         set_peft_model_state_dict(model, load_file(str(out / "adapter_model.safetensors")))
         opt.load_state_dict(st["optimizer"])
-        torch.set_rng_state(st["rng"])  # LoRA dropout continues the same random stream
+        if "rng" in st:  # LoRA dropout continues the same random stream
+            torch.set_rng_state(st["rng"])
         step, seen, prior_seconds = st["step"], st["seen"], st["seconds"]
         if log_path.exists():
             keep = [x for x in log_path.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
@@ -463,19 +489,23 @@ def train_fast(cfg) -> "object":
         for g in opt.param_groups:
             g["lr"] = lr_at(step)
         ts = time.perf_counter()
-        loss = label_loss(model, ids.to(device), mask.to(device), rws, pos, tgt.to(device), autocast)
-        loss.backward()
+        loss_t = label_loss(model, ids.to(device), mask.to(device), rws, pos, tgt.to(device), autocast)
+        loss_t.backward()
+        loss_v = loss_t.item()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         opt.zero_grad(set_to_none=True)
         step += 1
         seen += len(batch)
         dt = time.perf_counter() - ts
-        log({"step": step, "examples": seen, "loss": round(loss.item(), 5), "lr": lr_at(step - 1),
-             "seconds": round(dt, 3), "tokens": int(mask.sum())})
+        del loss_t
+        if step % 10 == 0:
+            release_memory()
+        log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(step - 1),
+             "seconds": round(dt, 3), "tokens": int(mask.sum()), "rss_gb": round(rss_gb(), 2)})
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.3f}", ex_s=f"{len(batch) / dt:.2f}")
+            bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")
         if probe and step % cfg.probe_every == 0:
             m = run_probe()
             log({"step": step, "examples": seen, **m})
