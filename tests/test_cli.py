@@ -38,6 +38,9 @@ def test_render_then_encode(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = r.stdout.rstrip("\n").split("\n")
     assert len(lines) == 27 and all(len(x) == 48 for x in lines)
+    assert any(c in r.stdout for c in "-|/\\")
+    r = run("encode", str(png), "--cols", "48", "--rows", "27", "--no-edges")
+    assert r.returncode == 0 and not any(c in r.stdout for c in "-|/\\")
     r = run("encode", str(tmp_path / "missing.png"))
     assert r.returncode == 2 and "cannot read" in r.stderr
 
@@ -51,3 +54,9 @@ def test_eval_and_demo(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "5/5 episodes succeeded" in r.stdout
     assert len(list((tmp_path / "demo").glob("*/step00.png"))) == 5
+    # piped: one line per step, no rasters; --full-frames prints every frame
+    steps = [ln for ln in r.stdout.splitlines() if ln.startswith("step ")]
+    assert len(steps) == sum(len(json.loads(p.read_text())["actions"]) for p in (tmp_path / "demo").glob("*/episode.json"))
+    assert len(r.stdout.splitlines()) < 2 * len(steps) + 20
+    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo2"), "--no-frames", "--full-frames")
+    assert r.returncode == 0 and r.stdout.count(" frame ") > len(steps) and "@" in r.stdout

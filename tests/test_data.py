@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -96,6 +97,38 @@ def test_load_records_checks_format_version(tiny, tmp_path):
     (bad / data.MANIFEST).unlink()
     with pytest.raises(data.DataFormatError, match="manifest"):
         data.load_records(bad)
+
+
+def test_damaged_or_foreign_data_is_refused_by_file_before_reading(tiny, tmp_path):
+    """verify, both record loaders and `asciivla data verify` name the bad file; nothing is read first."""
+    from asciivla.train import load_records as trainer_records
+
+    assert data.verify(tiny)["format_version"] == data.FORMAT_VERSION
+    cut = tmp_path / "cut"
+    shutil.copytree(tiny, cut)
+    shard = cut / data.read_manifest(cut)["shards"][2]["file"]
+    shard.write_bytes(shard.read_bytes()[:-1])  # one byte short: pyarrow would say only "magic bytes not found"
+    for read in (data.verify, data.load_records, lambda d: trainer_records(d, vision=False)):
+        with pytest.raises(data.DataFormatError, match=re.escape(f"{shard}: ") + ".*truncated"):
+            read(cut)
+    flipped = tmp_path / "flipped"  # same size, one byte changed: only the hash sees it
+    shutil.copytree(tiny, flipped)
+    shard = flipped / data.read_manifest(flipped)["shards"][0]["file"]
+    raw = bytearray(shard.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    shard.write_bytes(bytes(raw))
+    with pytest.raises(data.DataFormatError, match=re.escape(f"{shard}: sha256")):
+        data.verify(flipped)
+    old = tmp_path / "old"
+    shutil.copytree(tiny, old)
+    m = json.loads((old / data.MANIFEST).read_text())
+    m["format_version"] = 0
+    (old / data.MANIFEST).write_text(json.dumps(m))
+    with pytest.raises(data.DataFormatError, match=re.escape(f"{old / data.MANIFEST}: dataset format_version 0")):
+        trainer_records(old, vision=False)
+    assert data.data_main(["verify", str(tiny)]) == 0
+    with pytest.raises(data.DataFormatError, match=re.escape(str(shard))):
+        data.data_main(["verify", str(tiny), str(flipped)])
 
 
 def test_seeds_follow_the_stage_offsets():

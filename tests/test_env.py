@@ -64,3 +64,24 @@ def test_render_modes():
     env = gym.make("asciivla/Manip-v0", render_mode="rgb_array")
     env.reset(seed=0)
     assert env.render().shape == (1080, 1920, 3)
+
+
+@pytest.mark.parametrize("action", [None, 7, 3.5, b"MOVE(40,60)", ["MOVE(40,60)"], "MOVE(40,60) GRIP(PICK)"],
+                         ids=["None", "int", "float", "bytes", "list", "two-commands"])
+def test_non_dsl_action_is_the_invalid_outcome(action):
+    """Anything that is not one DSL command, strings or not, ends the episode as `invalid` (no exception)."""
+    from asciivla import sim
+
+    env = gym.make("asciivla/Manip-Simple-v0")
+    env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(action)
+    assert terminated and not truncated and reward == 0.0
+    assert info["outcome"] is sim.Outcome.INVALID and info["action"] is None
+    assert info["error"].startswith("MalformedAction")
+    assert env.observation_space.contains(obs)
+
+
+def test_make_imports_the_module_itself():
+    env = gym.make("asciivla.env:asciivla/Manip-Narrow-v0")
+    _, info = env.reset(seed=2)
+    assert info["regime"] == "narrow"

@@ -42,8 +42,13 @@ def make_dataset(out: Path, seeds=(0, 1, 2), regimes=("simple", "blocked"), rgb:
                 if st.done:
                     break
     out.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(rows), out / "train-00000-of-00001.parquet")
-    (out / "manifest.json").write_text(json.dumps({"format_version": 1, "config": {"history": "actions"}}))
+    shard = out / "train-00000-of-00001.parquet"
+    pq.write_table(pa.Table.from_pylist(rows), shard)
+    from asciivla import data
+
+    (out / "manifest.json").write_text(json.dumps({
+        "format_version": data.FORMAT_VERSION, "split": "train", "history": "actions", "config": {"history": "actions"},
+        "shards": [{"file": shard.name, "sha256": data.sha256_file(shard), "bytes": shard.stat().st_size}]}))
     return out
 
 

@@ -51,6 +51,8 @@ class EncodeError(ValueError):
 
 
 def _check_image(rgb: np.ndarray, cols: int, rows: int) -> np.ndarray:
+    if cols < 1 or rows < 1:
+        raise EncodeError(f"a raster needs at least 1 column and 1 row, got {cols}x{rows}")
     if not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise EncodeError(f"expected an HxWx3 RGB array, got {getattr(rgb, 'shape', type(rgb))}")
     if rgb.dtype != np.uint8:

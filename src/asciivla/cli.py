@@ -1,12 +1,16 @@
 """`asciivla <command> [options]`: one entry point, each command a module with `cli_main(argv)`.
 
-Commands are imported only when run, so `asciivla scene` never imports torch.
+Commands are imported only when run, so `asciivla scene` never imports torch. Bad input ends with
+one line on stderr naming the value and exit status 2, never a traceback (see `errors.py`).
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+from .errors import InputError
 
 COMMANDS = {
     "scene": ("asciivla.cli_core:scene_main", "print a generated scene (JSON or ASCII)"),
@@ -15,6 +19,7 @@ COMMANDS = {
     "demo": ("asciivla.demo:cli_main", "closed-loop episodes across the regimes, shown in the terminal"),
     "eval": ("asciivla.evaluate:cli_main", "closed-loop evaluation with the paper's metric suite"),
     "generate": ("asciivla.data:cli_main", "teacher rollouts -> versioned Parquet dataset (stage 0)"),
+    "data": ("asciivla.data:data_main", "dataset checks: `data verify DIR` (manifest, format version, every shard's sha256)"),
     "tokens": ("asciivla.tokens:cli_main", "prompt+completion token statistics of a dataset"),
     "train": ("asciivla.train:cli_main", "LoRA fine-tuning of an LLM/VLM on a dataset"),
     "serve": ("asciivla.serve:cli_main", "OpenAI-compatible /v1/chat/completions for a policy"),
@@ -35,8 +40,26 @@ def usage() -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+def _expected_errors() -> tuple[type[BaseException], ...]:
+    """Errors that mean bad input or an unreachable service, not a bug. Evaluated only when an
+    exception reaches `main`, so the CLI itself imports no optional package."""
+    errors: list[type[BaseException]] = [InputError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
+                                         PermissionError]
+    openai = sys.modules.get("openai")
+    if openai is not None:  # an endpoint that went away mid-run, after the client's retries
+        errors.append(openai.APIConnectionError)
+    return tuple(errors)
+
+
+def _one_line(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.filename is not None:
+        return f"{e.filename}: {e.strerror}"
+    text = " ".join(str(e).split()) or type(e).__name__
+    url = getattr(getattr(e, "request", None), "url", None)  # openai's connection errors keep the URL here
+    return f"{text} ({url})" if url is not None else text
+
+
+def _run(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
         return 0
@@ -54,14 +77,27 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         raise
     try:
-        result = fn(rest)
-    except BrokenPipeError:  # e.g. `asciivla demo | head`: the reader left, nothing is wrong
-        sys.stderr.close()
-        return 0
+        return int(fn(rest) or 0)
+    except _expected_errors() as e:
+        print(f"asciivla {name}: {_one_line(e)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"\nasciivla {name}: interrupted", file=sys.stderr)
         return 130
-    return int(result or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; bad input (`errors.InputError`, a missing file, ...) is one line on stderr and exit 2."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        try:
+            return _run(argv)
+        finally:
+            sys.stdout.flush()  # a reader that left early (`| head`) shows up here, also after tyro's --help exit
+    except BrokenPipeError:
+        # Nothing is wrong: point stdout at /dev/null so the interpreter's own flush at exit stays quiet.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

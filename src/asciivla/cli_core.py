@@ -10,7 +10,32 @@ import tyro
 
 from . import ascii as ascii_mod
 from . import render as render_mod
-from .generate import generate_scene
+from .errors import InputError, require
+from .generate import SPLIT_SIZE, generate_scene
+from .scene import REGIMES
+
+MAX_SCALE = 4.0  # 7680x4320: larger frames only exhaust memory
+
+
+def check_scene_args(seed: int, regime: str) -> None:
+    """Refuse a seed outside the three splits or an unknown regime (before anything is generated)."""
+    require(0 <= seed < 3 * SPLIT_SIZE, f"--seed {seed}: a seed lies in [0, {3 * SPLIT_SIZE}) "
+                                        "(train [0, 1e9), val [1e9, 2e9), test [2e9, 3e9))")
+    require(regime in REGIMES, f"--regime {regime!r}: choose one of {', '.join(REGIMES)}")
+
+
+def read_rgb(path: Path):
+    """An image file as an RGB uint8 array; `InputError` naming the file when it is missing or not an image."""
+    import cv2
+    import numpy as np
+
+    path = Path(path)
+    require(path.exists(), f"cannot read {path}: no such file")
+    require(path.is_file(), f"cannot read {path}: not a file")
+    raw = np.fromfile(path, np.uint8)  # decoded from memory: no OpenCV warning line for a bad path
+    bgr = cv2.imdecode(raw, cv2.IMREAD_COLOR) if raw.size else None
+    require(bgr is not None, f"cannot read {path}: not an image file OpenCV can decode")
+    return bgr[..., ::-1].copy()
 
 
 @dataclass
@@ -25,6 +50,9 @@ class SceneArgs:
     """print the scene as versioned JSON instead of its ASCII raster"""
     color: bool = False
     """colour the raster with ANSI codes"""
+
+    def __post_init__(self):
+        check_scene_args(self.seed, self.regime)
 
 
 def scene_main(argv: list[str]) -> int:
@@ -50,18 +78,25 @@ class RenderArgs:
     regime: str = "simple"
     """simple | complex | blocked | narrow | undefined"""
     scale: float = 1.0
-    """output size relative to 1920x1080"""
+    """output size relative to 1920x1080 (0 < scale <= 4)"""
+
+    def __post_init__(self):
+        check_scene_args(self.seed, self.regime)
+        require(0 < self.scale <= MAX_SCALE, f"--scale {self.scale}: must be > 0 and at most {MAX_SCALE:g}")
 
 
 def render_main(argv: list[str]) -> int:
     import cv2
 
     a = tyro.cli(RenderArgs, args=argv, prog="asciivla render")
+    require(cv2.haveImageWriter(str(a.out)), f"--out {a.out}: OpenCV writes no {a.out.suffix or 'extension-less'} "
+                                             "images; use .png (or .jpg, .bmp, .tif)")
+    try:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {a.out}: cannot create the folder {a.out.parent} ({e.strerror})") from e
     img = render_mod.render(generate_scene(a.seed, a.regime), scale=a.scale)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(a.out), img[..., ::-1]):
-        print(f"could not write {a.out}", file=sys.stderr)
-        return 1
+    require(bool(cv2.imwrite(str(a.out), img[..., ::-1])), f"--out {a.out}: could not write the image there")
     print(a.out)
     return 0
 
@@ -80,20 +115,19 @@ class EncodeArgs:
     """colour the raster with ANSI codes"""
     html: Path | None = None
     """also write a colourised HTML view here"""
-    no_edges: bool = False
-    """leave out the four edge characters"""
+    edges: bool = True
+    """draw the four edge characters around entities (--no-edges leaves them out)"""
+
+    def __post_init__(self):
+        require(self.cols >= 1, f"--cols {self.cols}: the raster needs at least 1 column")
+        require(self.rows >= 1, f"--rows {self.rows}: the raster needs at least 1 row")
 
 
 def encode_main(argv: list[str]) -> int:
-    import cv2
-
     a = tyro.cli(EncodeArgs, args=argv, prog="asciivla encode")
-    bgr = cv2.imread(str(a.image), cv2.IMREAD_COLOR)
-    if bgr is None:
-        print(f"asciivla encode: cannot read an image from {a.image}", file=sys.stderr)
-        return 2
+    rgb = read_rgb(a.image)
     try:
-        raster = ascii_mod.encode(bgr[..., ::-1].copy(), a.cols, a.rows, edges=not a.no_edges)
+        raster = ascii_mod.encode(rgb, a.cols, a.rows, edges=a.edges)
     except ascii_mod.EncodeError as e:
         print(f"asciivla encode: {e}", file=sys.stderr)
         return 2

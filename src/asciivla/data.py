@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
 from . import prompts
+from .errors import InputError
 from .generate import MIXTURE, SPLIT_SIZE, SPLITS, split_of, split_seed
 from .scene import REGIMES
 
@@ -45,11 +46,11 @@ DEFAULT_MIX = ",".join(f"{r}={n}" for r, n in MIXTURE.items())
 EXECUTION_FIELDS = ("out", "workers", "ray", "progress")
 
 
-class DataFormatError(ValueError):
+class DataFormatError(InputError, ValueError):
     """A dataset directory that this asciivla cannot read (wrong version, damaged or incomplete)."""
 
 
-class LeakError(ValueError):
+class LeakError(InputError, ValueError):
     """Seeds of another split found where they must not be (e.g. test seeds in training data)."""
 
 
@@ -525,28 +526,46 @@ def write_dataset(out: Path, episodes: Iterable, *, split: str = "train", stage:
 
 
 def read_manifest(data_dir: Path) -> dict:
-    """The manifest of a complete dataset; raises `DataFormatError` on a missing or foreign one."""
-    path = Path(data_dir) / MANIFEST
+    """The manifest of a complete dataset (format version and shard list checked, shard bytes not:
+    see `verify`); raises `DataFormatError` naming the directory or file on a missing or foreign one."""
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise DataFormatError(f"{data_dir}: no such dataset directory")
+    path = data_dir / MANIFEST
     if not path.exists():
         raise DataFormatError(f"{data_dir} has no {MANIFEST} (not a dataset, or its generation did not finish)")
-    manifest = json.loads(path.read_text())
-    version = manifest.get("format_version")
+    try:
+        manifest = json.loads(path.read_text())
+    except ValueError as e:
+        raise DataFormatError(f"{path}: not valid JSON ({e})") from e
+    version = manifest.get("format_version") if isinstance(manifest, dict) else None
     if version != FORMAT_VERSION:
-        raise DataFormatError(f"{data_dir}: dataset format_version {version!r}, this asciivla reads {FORMAT_VERSION}; regenerate it")
+        raise DataFormatError(f"{path}: dataset format_version {version!r}, this asciivla reads {FORMAT_VERSION}; regenerate it")
+    shards = manifest.get("shards")
+    if not isinstance(shards, list) or not all(isinstance(s, dict) and {"file", "sha256"} <= s.keys() for s in shards):
+        raise DataFormatError(f"{path}: no list of shards with file and sha256 (not written by asciivla)")
     return manifest
 
 
 def verify(data_dir: Path) -> dict:
-    """Check every shard's sha256 against the manifest; returns the manifest."""
+    """Check the manifest (format version) and every shard it lists: present, of the recorded size,
+    and of the recorded sha256 (hashed in 1 MiB blocks). Returns the manifest; raises
+    `DataFormatError` naming the first bad file."""
     manifest = read_manifest(data_dir)
     for s in manifest["shards"]:
-        if sha256_file(Path(data_dir) / s["file"]) != s["sha256"]:
-            raise DataFormatError(f"{data_dir}/{s['file']}: sha256 mismatch (damaged shard)")
+        path = Path(data_dir) / s["file"]
+        if not path.is_file():
+            raise DataFormatError(f"{path}: shard listed in {MANIFEST} is missing")
+        size = path.stat().st_size
+        if "bytes" in s and size != s["bytes"]:  # a truncated copy fails here without hashing
+            raise DataFormatError(f"{path}: {size} bytes, {MANIFEST} says {s['bytes']} (truncated or damaged shard)")
+        if sha256_file(path) != s["sha256"]:
+            raise DataFormatError(f"{path}: sha256 differs from {MANIFEST} (damaged shard)")
     return manifest
 
 
 def load_records(data_dir: Path, columns: Sequence[str] | None = None, cache_dir: str | None = None):
-    """The dataset as one `datasets.Dataset` (format version checked), ready for `SFTTrainer`.
+    """The dataset as one `datasets.Dataset` (format version and shard hashes verified), ready for `SFTTrainer`.
 
     Args:
         data_dir: a dataset directory.
@@ -555,7 +574,7 @@ def load_records(data_dir: Path, columns: Sequence[str] | None = None, cache_dir
     """
     import datasets
 
-    manifest = read_manifest(data_dir)
+    manifest = verify(data_dir)
     files = [str(Path(data_dir) / s["file"]) for s in manifest["shards"]]
     ds = datasets.load_dataset("parquet", data_files={manifest["split"]: files}, split=manifest["split"],
                                columns=list(columns) if columns else None, cache_dir=cache_dir)
@@ -625,4 +644,31 @@ def cli_main(argv: list[str]) -> int:
     for r, c in manifest["counts"].items():
         print(f"  {r:<10} {c['episodes']:>6} episodes {c['rows']:>7} records"
               + (f"  ({c['failed']} episodes the teacher failed: filter on `success`)" if c["failed"] else ""))
+    return 0
+
+
+
+DATA_USAGE = """usage: asciivla data verify DIR [DIR ...]
+
+Check datasets before use (train and tokens run the same check): the manifest's format_version, and
+every shard it lists is present, of the recorded size and of the recorded sha256."""
+
+
+def data_main(argv: list[str]) -> int:
+    """`asciivla data verify DIR [DIR ...]`: exit 0 when every dataset checks out, else 2 naming the bad file."""
+    if not argv:
+        print(DATA_USAGE, file=sys.stderr)
+        return 2
+    if argv[0] in ("-h", "--help") or argv[1:2] in (["-h"], ["--help"]):
+        print(DATA_USAGE)
+        return 0
+    if argv[0] != "verify":
+        raise InputError(f"unknown data command {argv[0]!r}: use `asciivla data verify DIR`")
+    if len(argv) < 2:
+        raise InputError("data verify: give at least one dataset directory")
+    for d in map(Path, argv[1:]):
+        m = verify(d)
+        size = sum(s.get("bytes", 0) for s in m["shards"])
+        print(f"{d}: ok (format_version {m['format_version']}, {len(m['shards'])} shards, "
+              f"{m.get('totals', {}).get('rows', '?')} records, {size / 1e6:.1f} MB, sha256 verified)")
     return 0

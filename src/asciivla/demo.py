@@ -1,7 +1,8 @@
 """`asciivla demo`: a few closed-loop episodes across the five regimes, shown in the terminal.
 
 The policy is the shipped LLM controller when the checkout has one (models/), else the A* teacher.
-Every step's frame (PNG) and raster (text) is saved under the run directory.
+Every step's frame (PNG) and raster (text) is saved under the run directory. On a terminal each
+episode animates in place; piped or logged, each step is one line (`--full-frames` prints whole frames).
 """
 
 from __future__ import annotations
@@ -30,12 +31,19 @@ class DemoArgs:
     """first seed index in the split"""
     out: Path | None = None
     """run directory (default runs/demo__<time>)"""
-    no_color: bool = False
-    """plain characters, no ANSI colours"""
+    color: bool = True
+    """ANSI colours on a terminal (--no-color: plain characters)"""
     delay: float | None = None
     """seconds to pause after each step (default: 0.4 on a terminal, 0 when piped)"""
     frames: bool = True
     """save every step's RGB frame as PNG"""
+    full_frames: bool = False
+    """when stdout is not a terminal, print every step's whole frame (default there: one line per step)"""
+
+    def __post_init__(self):
+        from .evaluate import check_run_args
+
+        check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
 
 
 def show_episode(log: EpisodeLog, color: bool | None = None, delay: float = 0.0, stream=None) -> None:
@@ -45,6 +53,20 @@ def show_episode(log: EpisodeLog, color: bool | None = None, delay: float = 0.0,
     view = LiveView(stream=stream, color=color, no_color=color is False)
     view.show_episode(log, delay=delay)
     out = view.stream
+    verdict = "SUCCESS" if log.success else "FAILURE"
+    out.write(f"=== {REGIME_NAMES[log.spec.regime]}: {log.outcome} ({verdict}) after {len(log.steps)} steps\n")
+    out.flush()
+
+
+def print_steps(log: EpisodeLog, stream=None) -> None:
+    """An episode as one line per step (for logs and pipes), then its verdict line."""
+    out = sys.stdout if stream is None else stream
+    head = f"{REGIME_NAMES[log.spec.regime]} seed {log.spec.seed}"
+    out.write(f"--- {head}: {log.scene.instruction}\n")
+    for s in log.steps:
+        raw = (s.raw or "").strip().replace("\n", "\\n")
+        action = s.action if s.action is not None else f"INVALID ({s.error or 'did not parse'})"
+        out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{s.event}]  {s.outcome}\n")
     verdict = "SUCCESS" if log.success else "FAILURE"
     out.write(f"=== {REGIME_NAMES[log.spec.regime]}: {log.outcome} ({verdict}) after {len(log.steps)} steps\n")
     out.flush()
@@ -92,11 +114,14 @@ def cli_main(argv: list[str]) -> int:
         print(f"  {n_steps} decisions in {wall:.1f} s: {wall / max(1, n_steps):.2f} s per decision "
               f"({len(specs)} episodes batched), rendering and simulation included")
     tty = sys.stdout.isatty()
-    color = (not a.no_color) and tty
+    color = a.color and tty
     delay = a.delay if a.delay is not None else (0.4 if tty else 0.0)
     wins = 0
     for log in logs:
-        show_episode(log, color=color, delay=delay)
+        if tty or a.full_frames:
+            show_episode(log, color=color, delay=delay)
+        else:  # a pipe or a log file: whole frames would be thousands of lines
+            print_steps(log)
         save_episode(log, out, a.frames)
         wins += log.success
     print(f"\n{wins}/{len(logs)} episodes succeeded with policy {spec}. Frames and rasters: {out}")

@@ -7,7 +7,9 @@ must be carried out, or declared infeasible with the right subtype.
 
 ## Action Space
 `Text(max_length=64)`: one DSL command, `MOVE(x,y)` (0<=x<192, 0<=y<108), `GRIP(PICK)`,
-`GRIP(DROP)` or `UNREACHABLE(BLOCKED|NARROW|UNDEFINED)`. Malformed text ends the episode.
+`GRIP(DROP)` or `UNREACHABLE(BLOCKED|NARROW|UNDEFINED)`. Malformed text, or an action that is not
+a string at all (None, a number, bytes, a list), is an invalid action: the episode terminates with
+outcome `invalid`, reward 0 and `info["error"]` naming what was wrong; `step` never raises on it.
 
 ## Observation
 `Dict(ascii=Text, instruction=Text[, rgb=Box(54, 96, 3)])`: the 96x54 raster (54 lines joined by
@@ -24,7 +26,8 @@ horizon truncates. `info` holds the typed `outcome`, `event`, `success`, and the
 ## Registered Configurations
 `asciivla/Manip-v0` draws the regime from the paper's per-stage mixture (8:2:2:2:2);
 `asciivla/Manip-{Simple,Complex,Blocked,Narrow,Undefined}-v0` fix it. Keyword `split` picks the seed
-space (train, val, test).
+space (train, val, test). The IDs exist once `asciivla.env` is imported; `gym.make("asciivla.env:asciivla/Manip-v0")`
+imports it itself.
 """
 
 from __future__ import annotations

@@ -16,13 +16,15 @@ Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted k
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .generate import split_seed
+from .errors import require
+from .generate import SPLIT_SIZE, SPLITS, split_seed
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 
@@ -125,10 +127,16 @@ def episode_specs(split: str, per_regime: int, regimes=REGIMES, start: int = 0) 
     return [EpisodeSpec(r, split_seed(split, start + i)) for r in regimes for i in range(per_regime)]
 
 
+def json_metrics(m: dict) -> dict:
+    """Metrics for JSON: an undefined rate (NaN, e.g. unreachable.detect of a reachable-only run) is null."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in m.items()}
+
+
 def write_results(out: Path, episodes: list[EpisodeLog], name: str, extra: dict | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     m = compute_metrics(episodes)
-    (out / "metrics.json").write_text(json.dumps({**m, **(extra or {})}, indent=2, sort_keys=True))
+    (out / "metrics.json").write_text(json.dumps(json_metrics({**m, **(extra or {})}), indent=2, sort_keys=True,
+                                                 allow_nan=False))
     (out / "metrics.md").write_text(f"{markdown_table({name: m})}\n\n{regime_table(m)}\n")
     with open(out / "episodes.jsonl", "w") as f:
         for e in episodes:
@@ -160,8 +168,27 @@ class EvalArgs:
     """openai: model name to send (default: whatever the server reports first)"""
     constrained: bool = False
     """hf: grammar-constrained decoding (always a valid action; reported apart, the paper counts malformed outputs)"""
-    no_color: bool = False
-    """with --watch: plain characters"""
+    color: bool = True
+    """with --watch: ANSI colours on a terminal (--no-color: plain characters)"""
+
+    def __post_init__(self):
+        check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
+        require(bool(self.regimes), "--regimes: give at least one regime")
+        bad = [r for r in self.regimes if r not in REGIMES]
+        require(not bad, f"--regimes {' '.join(bad)}: choose from {', '.join(REGIMES)}")
+        require(self.batch_size >= 1, f"--batch-size {self.batch_size}: must be at least 1")
+
+
+def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
+    """The checks `eval` and `demo` share: a known policy spec, split, seed range and episode count."""
+    from .policies.base import check_spec
+
+    require(split in SPLITS, f"--split {split!r}: choose one of {', '.join(SPLITS)}")
+    require(episodes >= 1, f"{episodes_flag} {episodes}: must be at least 1")
+    require(0 <= start and start + episodes <= SPLIT_SIZE,
+            f"--start {start}: seed indices run from 0 to {SPLIT_SIZE - 1} within a split")
+    if policy != "default":
+        check_spec(policy)
 
 
 def resolve_policy(spec: str, **kw):
@@ -186,6 +213,8 @@ def cli_main(argv: list[str]) -> int:
     if a.constrained:
         kw["constrained"] = True
     spec, policy = resolve_policy(a.policy, **kw)
+    if hasattr(policy, "check_endpoint"):
+        policy.check_endpoint()  # an openai:URL with no server fails now, in one short try
     spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
     safe = spec.replace("/", "_").replace(":", "-")[-60:]
     out = a.out or Path("runs") / f"eval__{safe}__{a.split}__{time.strftime('%Y%m%d-%H%M%S')}"
@@ -197,7 +226,7 @@ def cli_main(argv: list[str]) -> int:
 
         def on_episode(i, log):  # noqa: F811 - the live view of finished episodes
             if i < 5:
-                show_episode(log, color=False if a.no_color else None)
+                show_episode(log, color=None if a.color else False)
 
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
                             on_episode=on_episode, progress="eval")

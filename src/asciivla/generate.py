@@ -71,6 +71,8 @@ def split_of(seed: int) -> str:
 
 def split_seed(split: str, index: int) -> int:
     """The `index`-th seed of a split."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
     if not 0 <= index < SPLIT_SIZE:
         raise ValueError(f"index {index} out of range")
     return SPLITS[split] + index

@@ -20,9 +20,14 @@ import re
 import shutil
 from pathlib import Path
 
+from .errors import InputError
+
 SMOLLM2 = "smollm2-135m"
 SMOLLM2_GGUF = "SmolLM2-135M-Instruct.Q4_1.gguf"
 TINY_PRESETS = ("tiny-qwen3", "tiny-llama", "tiny-qwen2-vl")
+TOKENIZER_NAMES = ("qwen3", "tiny", SMOLLM2)
+# The shape of a hub repo id: NAME or OWNER/NAME, each starting with a letter or digit, no "--" or "..".
+_HUB_ID = re.compile(r"(?!.*(--|\.\.))[A-Za-z0-9][\w.-]*(/[A-Za-z0-9][\w.-]*)?")
 VISION_PRESETS = ("tiny-qwen2-vl",)
 
 # ChatML, the format of Qwen and SmolLM2. `enable_thinking` is accepted and ignored.
@@ -209,7 +214,12 @@ def load_tokenizer(name_or_path: str):
             AutoTokenizer.from_pretrained(gguf.parent, gguf_file=gguf.name).save_pretrained(tmp)
             _publish(tmp, out)
         return AutoTokenizer.from_pretrained(out)
-    return AutoTokenizer.from_pretrained(resolve_model(name_or_path))
+    path = resolve_model(name_or_path)
+    try:
+        return AutoTokenizer.from_pretrained(path)
+    except OSError as e:  # transformers' "not a local folder / couldn't connect to the hub"
+        raise InputError(f"tokenizer {name_or_path!r}: not a short name ({', '.join(TOKENIZER_NAMES)}), a tiny preset, "
+                         f"a local model directory or a hub model available here ({_first_line(e)})") from e
 
 
 # --- tiny from-scratch models ---------------------------------------------------------------------
@@ -336,8 +346,22 @@ def load_processor(path: str):
     return ImageTextProcessor(AutoTokenizer.from_pretrained(path), AutoImageProcessor.from_pretrained(path))
 
 
+def check_model_ref(name: str) -> None:
+    """Refuse, before anything is loaded, a MODEL argument that can only be a local path and is missing.
+
+    A short name, an existing path, or something shaped like a hub ID (`Qwen/Qwen3-0.6B`) passes; an
+    absolute or dotted path, or `runs/x` where `runs/` exists here, is a local path and must exist.
+    """
+    if name in (SMOLLM2, *TINY_PRESETS) or Path(name).expanduser().exists():
+        return
+    first = Path(name).parts[0] if Path(name).parts else ""
+    if not _HUB_ID.fullmatch(name) or ("/" in name and Path(first).is_dir()):
+        raise InputError(f"{name}: no such run or model directory")
+
+
 def resolve_model(name: str) -> str:
     """A loadable path or hub ID for a MODEL argument (short names are built or converted on first use)."""
+    check_model_ref(name)
     if name == SMOLLM2:
         return str(ensure_smollm2())
     if name in TINY_PRESETS:
@@ -352,4 +376,12 @@ def is_vision_model(path: str) -> bool:
     """Whether a checkpoint is an image-text-to-text model (it has a vision config)."""
     from transformers import AutoConfig
 
-    return hasattr(AutoConfig.from_pretrained(path), "vision_config")
+    try:
+        config = AutoConfig.from_pretrained(path)
+    except OSError as e:  # a folder without config.json, or a hub ID that is not reachable from here
+        raise InputError(f"model {path!r}: cannot load its config ({_first_line(e)})") from e
+    return hasattr(config, "vision_config")
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).strip().splitlines() or [type(e).__name__])[0]

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from tyro.conf import Positional
 
+from .errors import InputError
 from .evaluate import PAPER_COLUMNS, PAPER_ROWS
 from .scene import REGIME_NAMES, REGIMES
 
@@ -298,7 +299,8 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
     """Write one self-contained HTML report of `run_dir` (default `run_dir/report.html`); returns its path.
 
     Args:
-        run_dir: an eval, training or DAgger run directory (anything missing is left out).
+        run_dir: an eval, training or DAgger run directory (anything missing is left out; a directory
+            with none of their files is refused with `InputError`, and no page is written).
         out: the HTML file to write.
         gallery: at most this many episodes get a replay (failures first).
         scale: replay frame size relative to the 1920x1080 workspace (0.3: 576x324, raster beside it).
@@ -377,7 +379,8 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
             + "".join(episode_card(r, scale, fps) for r in chosen))
 
     if not sections:
-        sections.append("<p>Nothing to report: no metrics.json, episodes.jsonl, stages.json, train_log.jsonl or meta.json here.</p>")
+        raise InputError(f"{run_dir}: not an eval, training or DAgger run (no metrics.json, episodes.jsonl, "
+                         "stages.json, train_log.jsonl, loss.png or meta.json found)")
     title = f"asciivla report: {run_dir.name}"
     doc = (f"<!doctype html><html><head><meta charset=utf-8><title>{html.escape(title)}</title><style>{CSS}</style></head>"
            f"<body><h1>{html.escape(title)}</h1><div class=muted>{html.escape(str(run_dir.resolve()))}</div>"
@@ -409,7 +412,7 @@ def cli_main(argv: list[str]) -> int:
     a = tyro.cli(ReportArgs, args=argv, prog="asciivla report")
     try:
         path = build_report(a.run_dir, a.out, a.gallery, a.scale, a.fps)
-    except FileNotFoundError as e:
+    except (FileNotFoundError, InputError) as e:
         print(f"asciivla report: {e}", file=sys.stderr)
         return 2
     print(path)

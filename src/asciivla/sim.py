@@ -121,11 +121,12 @@ def _finish(scene: Scene, state: State, result_kw: dict) -> tuple[State, StepRes
 
 
 def step(scene: Scene, state: State, action: str | dsl.Action) -> tuple[State, StepResult]:
-    """Apply one action (DSL text or a parsed action) to a running state."""
+    """Apply one action (DSL text or a parsed action) to a running state. Anything else (malformed
+    text, None, a number, bytes, a list) is an invalid action: the episode ends with outcome INVALID."""
     if state.done:
         raise ValueError("step() on a finished episode")
     t = state.t + 1
-    if isinstance(action, str):
+    if not isinstance(action, (dsl.Move, dsl.Grip, dsl.Unreachable)):
         try:
             act = dsl.parse(action)
         except dsl.DSLError as e:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import read_manifest
+from .data import read_manifest, verify
+from .errors import require
 
 PAPER_MAX_LENGTH = 4096
 
@@ -30,12 +31,17 @@ class TokensConfig:
     limit: int = 0
     """count only the first N records (0: all)"""
 
+    def __post_init__(self):
+        require(self.max_length >= 1, f"--max-length {self.max_length}: must be at least 1")
+        require(self.limit >= 0, f"--limit {self.limit}: must be >= 0 (0 counts every record)")
+
 
 def record_texts(data_dir: Path, limit: int = 0):
-    """(prompt, completion) message lists of a dataset, in shard order, reading only those columns."""
+    """(prompt, completion) message lists of a dataset, in shard order, reading only those columns
+    (after `data.verify`: a damaged shard is refused by name before any is read)."""
     import pyarrow.parquet as pq
 
-    manifest = read_manifest(data_dir)
+    manifest = verify(data_dir)
     n = 0
     for s in manifest["shards"]:
         t = pq.read_table(Path(data_dir) / s["file"], columns=["prompt", "completion"])
@@ -85,7 +91,7 @@ def cli_main(argv: list[str]) -> int:
     from .models import load_tokenizer
 
     cfg = tyro.cli(TokensConfig, args=argv, prog="asciivla tokens")
-    manifest = read_manifest(cfg.data)
+    manifest = read_manifest(cfg.data)  # a missing or foreign dataset is refused before the tokenizer loads
     tok = load_tokenizer(cfg.tokenizer)
     s = summarize(token_lengths(cfg.data, tok, cfg.limit), cfg.max_length)
     print(f"{cfg.data} (history {manifest['history']}), tokenizer {cfg.tokenizer}: {s['records']} records, "

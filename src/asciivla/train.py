@@ -26,6 +26,7 @@ from pathlib import Path
 
 import tyro
 
+from . import data as data_mod
 from . import models, prompts
 
 META_VERSION = 1
@@ -123,25 +124,27 @@ class TrainResult:
 # --- data -----------------------------------------------------------------------------------------
 
 def shards(data: Path) -> list[Path]:
-    files = sorted(Path(data).rglob("*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"no *.parquet files under {data}")
-    return files
+    """The shard files the dataset's manifest lists (format version checked; `data.verify` checks their bytes)."""
+    return [Path(data) / s["file"] for s in data_mod.read_manifest(data)["shards"]]
 
 
 def read_manifest(data: Path) -> tuple[dict, str | None]:
-    """(manifest, sha256 of its bytes), or ({}, None) when the dataset has no manifest.json."""
+    """(manifest, sha256 of its bytes), or ({}, None) when the dataset has no manifest.json; a manifest
+    of another format version is refused (`data.DataFormatError`)."""
     path = Path(data) / "manifest.json"
     if not path.exists():
         return {}, None
     raw = path.read_bytes()
+    data_mod.read_manifest(data)
     return json.loads(raw), hashlib.sha256(raw).hexdigest()
 
 
 def load_records(data: Path, vision: bool):
+    """The dataset's rows for the Trainer, after `data.verify` (a damaged or foreign shard is refused by name)."""
     import datasets
 
-    ds = datasets.load_dataset("parquet", data_files=[str(f) for f in shards(data)], split="train")
+    files = [str(Path(data) / s["file"]) for s in data_mod.verify(data)["shards"]]
+    ds = datasets.load_dataset("parquet", data_files=files, split="train")
     if {"label_source", "success"} <= set(ds.column_names):
         # a teacher rollout that failed (a teacher bug) is no demonstration; relabelled learner
         # rollouts keep every row, failed or not, since each label is the teacher's for that state
@@ -411,6 +414,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 
 def cli_main(argv: list[str]) -> int:
     cfg = tyro.cli(TrainConfig, args=argv, prog="asciivla train")
+    for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
+        data_mod.verify(d)
     res = train(cfg)
     print(f"{res.steps} steps in {res.seconds:.1f} s, final loss {res.losses[-1] if res.losses else float('nan'):.4f}: {res.out}")
     return 0

@@ -9,6 +9,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from .. import dsl
+from ..errors import InputError
 from ..scene import GRID_H, GRID_W, Scene
 from ..sim import State
 
@@ -85,8 +86,30 @@ class RandomPolicy:
         return out
 
 
+def check_spec(spec: str) -> None:
+    """Refuse a policy spec that names no policy, or an `hf:` path that is missing, before anything loads."""
+    if spec in ("teacher", "random"):
+        return
+    if spec.startswith("random:"):
+        if not spec[7:].isdigit():
+            raise InputError(f"policy {spec!r}: random:SEED takes a non-negative integer seed")
+        return
+    if spec.startswith("hf:") and spec[3:]:
+        from ..models import check_model_ref
+
+        try:
+            check_model_ref(spec[3:])
+        except InputError as e:
+            raise InputError(f"policy {spec!r}: {e}") from None
+        return
+    if spec.startswith("openai:") and spec[7:].startswith(("http://", "https://")):
+        return
+    raise InputError(f"unknown policy {spec!r}: use teacher, random, random:SEED, hf:RUN_OR_PATH or openai:http(s)://HOST:PORT")
+
+
 def load_policy(spec: str, **kwargs) -> Policy:
     """Build a policy from its spec: teacher | random | hf:RUN_OR_PATH | openai:URL."""
+    check_spec(spec)
     if spec == "teacher":
         return TeacherPolicy()
     if spec == "random" or spec.startswith("random:"):
@@ -99,4 +122,4 @@ def load_policy(spec: str, **kwargs) -> Policy:
         from .openai_api import OpenAIPolicy
 
         return OpenAIPolicy(spec[7:], **kwargs)
-    raise ValueError(f"unknown policy {spec!r}: use teacher, random, hf:RUN_OR_PATH or openai:URL")
+    raise AssertionError(f"check_spec let {spec!r} through")

@@ -17,6 +17,7 @@ from typing import Sequence
 from urllib.parse import urlparse
 
 from .. import models, prompts
+from ..errors import InputError
 from .base import Observation
 
 
@@ -61,6 +62,20 @@ class OpenAIPolicy:
         prompts.HistorySpec.parse(history)
         self.profile = prompts.check_profile(profile)
         self.pool = ThreadPoolExecutor(max_workers=concurrency)
+
+    def check_endpoint(self, timeout: float = 5.0) -> None:
+        """Fail fast, with one try and a short timeout, when no server answers at the URL (before a run,
+        rather than after the first batch's retries). Resolves the model name on the way when unset."""
+        import openai
+
+        try:
+            listed = self.client.with_options(max_retries=0, timeout=timeout).models.list()
+        except openai.APIConnectionError as e:  # refused, unresolvable or timed out
+            raise InputError(f"{self.name}: no server answers at {self.client.base_url} ({e})") from e
+        except openai.APIStatusError:
+            return  # it answers, only not /models: fine when the model name is given
+        if self._model is None and listed.data:
+            self._model = listed.data[0].id
 
     @property
     def model(self) -> str:

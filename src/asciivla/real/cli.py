@@ -86,21 +86,17 @@ class PerceiveArgs:
 
 
 def perceive_main(argv: list[str]) -> int:
-    import cv2
-
     from .. import ascii as ascii_mod
+    from ..cli_core import read_rgb
     from .pipeline import load_config, perceive, write_debug
     from .workspace import PerceptionError
 
     a = tyro.cli(PerceiveArgs, args=argv, prog="asciivla perceive")
-    bgr = cv2.imread(str(a.image), cv2.IMREAD_COLOR)
-    if bgr is None:
-        print(f"asciivla perceive: cannot read an image from {a.image}", file=sys.stderr)
-        return 2
+    rgb = read_rgb(a.image)  # a missing or undecodable file: one line naming it, exit 2
     cfg = load_config(a.config)
     cfg.require_gripper = False
     try:
-        p = perceive(bgr[..., ::-1].copy(), cfg, debug=a.debug is not None)
+        p = perceive(rgb, cfg, debug=a.debug is not None)
     except PerceptionError as e:
         print(f"asciivla perceive: {e}", file=sys.stderr)
         return 1
