@@ -110,6 +110,8 @@ def main() -> None:
     ap.add_argument("--hardware", required=True)
     ap.add_argument("--stage", default="0", help="stage of this increment's data (0: teacher rollouts; k: DAgger)")
     ap.add_argument("--notes", default="")
+    ap.add_argument("--examples-before", type=int, default=0,
+                    help="examples the run's --init-adapter had seen that no ledger row counts yet")
     a = ap.parse_args()
 
     dest = Path("models") / a.name
@@ -126,7 +128,7 @@ def main() -> None:
 
     ledger_path = dest / "ledger.jsonl"
     ledger = [json.loads(x) for x in ledger_path.read_text().splitlines() if x.strip()] if ledger_path.exists() else []
-    examples = int(meta.get("examples_seen") or meta["step"] * meta["config"]["batch_size"])
+    examples = int(meta.get("examples_seen") or meta["step"] * meta["config"]["batch_size"]) + a.examples_before
     ledger.append({
         "increment": len(ledger) + 1, "date": time.strftime("%Y-%m-%d"), "stage": a.stage,
         "init_adapter": meta["config"].get("init_adapter"), "examples": examples,

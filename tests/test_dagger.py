@@ -105,3 +105,16 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
     assert abs(stages[1]["data"]["dagger_fraction"] - 0.25) < 0.2
     assert (out / "stages.png").stat().st_size > 5000
 
+
+
+def test_stages_train_with_the_chosen_engine_and_profile(tmp_path, monkeypatch):
+    """--engine/--profile/--init-adapter reach every stage's TrainConfig (stage 0 continues the init adapter)."""
+    from asciivla import dagger, train
+
+    seen = []
+    monkeypatch.setattr(train, "train", lambda tc: seen.append(tc) or tc)
+    cfg = DaggerConfig(out=tmp_path, model="tiny-qwen3", engine="fast", profile="sparse", init_adapter=tmp_path / "a")
+    dagger._train(cfg, tmp_path / "d0", tmp_path / "s0", None)
+    dagger._train(cfg, tmp_path / "d1", tmp_path / "s1", tmp_path / "s0")
+    assert [(t.engine, t.profile) for t in seen] == [("fast", "sparse")] * 2
+    assert [t.init_adapter for t in seen] == [tmp_path / "a", tmp_path / "s0"]

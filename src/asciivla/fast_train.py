@@ -125,8 +125,13 @@ def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: i
     return out
 
 
-def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group: int = 32) -> list[list[int]]:
-    """Shuffled batches of similar-length examples: shuffle, sort within windows of group*batch, cut."""
+def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group: int = 32,
+                           max_tokens: int | None = None) -> list[list[int]]:
+    """Shuffled batches of similar-length examples: shuffle, sort within windows of group*batch, cut.
+
+    With `max_tokens`, a batch also stops growing once its padded size (examples x longest) would
+    pass it: activations take ~1.3 MB per token for smollm2-135m, so eight of the longest prompts
+    (1,200+ tokens) in one batch took 19 GB and got a run OOM-killed."""
     rng = random.Random(seed)
     order = list(range(len(lengths)))
     rng.shuffle(order)
@@ -134,7 +139,15 @@ def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group
     w = batch_size * group
     for i in range(0, len(order), w):
         win = sorted(order[i:i + w], key=lambda k: lengths[k])
-        batches += [win[j:j + batch_size] for j in range(0, len(win), batch_size)]
+        cur: list[int] = []
+        for k in win:
+            longest = max(lengths[k], max((lengths[j] for j in cur), default=0))
+            if cur and (len(cur) >= batch_size or (max_tokens and (len(cur) + 1) * longest > max_tokens)):
+                batches.append(cur)
+                cur = []
+            cur.append(k)
+        if cur:
+            batches.append(cur)
     rng.shuffle(batches)
     return batches
 
@@ -153,12 +166,12 @@ def collate(examples: list[tuple[list[int], int]], pad_id: int, multiple: int = 
     mask = torch.zeros((len(examples), n), dtype=torch.long)
     rows, pos, tgt = [], [], []
     for k, (x, nc) in enumerate(examples):
-        ids[k, :len(x)] = torch.tensor(x)
+        ids[k, :len(x)] = torch.as_tensor(x, dtype=torch.long)
         mask[k, :len(x)] = 1
         for j in range(len(x) - nc, len(x)):
             rows.append(k)
             pos.append(j - 1)  # the hidden state at j-1 predicts token j
-            tgt.append(x[j])
+            tgt.append(int(x[j]))
     return ids, mask, torch.tensor(rows), torch.tensor(pos), torch.tensor(tgt)
 
 
@@ -355,6 +368,7 @@ def _adapter_files(model, tok, out: Path, meta: dict) -> None:
 
 def train_fast(cfg) -> "object":
     """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train.TrainResult`."""
+    import numpy as np
     import torch
     from peft import LoraConfig, PeftModel, get_peft_model
     from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -396,12 +410,14 @@ def train_fast(cfg) -> "object":
 
     t_load = time.perf_counter()
     rows = read_rows(data_dirs)
-    examples = encode_rows(tok, rows, history, profile, cfg.max_length)
+    examples = [(np.asarray(x, dtype=np.int32), n) for x, n in encode_rows(tok, rows, history, profile, cfg.max_length)]
+    del rows
+    release_memory()  # the tokenizer's Python lists were several GB for 64k examples
     lengths = [len(x) for x, _ in examples]
     epochs = max(1, math.ceil(cfg.epochs))
     batches = []
     for e in range(epochs):
-        batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e)
+        batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e, max_tokens=cfg.max_batch_tokens or None)
     if cfg.epochs < epochs:
         batches = batches[:int(len(batches) / epochs * cfg.epochs)]
     total = len(batches) if cfg.max_steps < 0 else min(cfg.max_steps, len(batches))

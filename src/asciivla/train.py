@@ -96,6 +96,8 @@ class TrainConfig:
     """fast engine: torch CPU threads (0: torch's default, one per core)"""
     probe_every: int = 0
     """fast engine: score the held-out probe states every N optimizer steps (0: never)"""
+    max_batch_tokens: int = 6144
+    """fast engine: most padded tokens per batch (long prompts get smaller batches; 0: no limit)"""
     probe_at_start: bool = True
     """fast engine: also probe before the first step (the baseline point of the curve)"""
     probe_states: int = 300
