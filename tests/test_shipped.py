@@ -18,11 +18,18 @@ def test_shipped_adapter_loads_offline_and_acts():
     d = shipped_dir()
     if d is None:
         pytest.skip("no adapter shipped in models/")
-    assert default_policy_spec() == f"hf:{d}"
+    from asciivla.policies.shipped import READY, default_policy, not_ready
+
+    spec, why = default_policy()
+    if not_ready(d) is None:
+        assert spec == default_policy_spec() == f"hf:{d}" and why is None
+    else:  # shipped for the next increment, not yet the default: the teacher, with a line saying why
+        assert spec == "teacher" and all(k in why for k in READY), why
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package
     card = (d / "README.md").read_text()
-    assert "Reachable Success" in card and "Reproduce" in card
+    assert "Reachable Success" in card and "Reproduce" in card and "## Ledger" in card
+    assert meta.get("profile") in ("paper", "compact", "sparse")
     assert (d / "adapter_model.safetensors").stat().st_size < 16 * 2**20
 
     from asciivla import render, sim

@@ -105,6 +105,10 @@ def cli_main(argv: list[str]) -> int:
         print(f"  an LLM reads every 96x54 raster ({getattr(policy, 'profile', 'paper')} prompt profile) and writes "
               "one DSL action per step; all episodes step together in one batch "
               "(`asciivla demo --policy teacher` shows the A* expert)")
+        from .policies.shipped import shipped_dir, summary
+
+        if shipped_dir() is not None and spec == f"hf:{shipped_dir()}" and summary():
+            print(f"  {summary()}")
     t0 = time.perf_counter()
     logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False),
                         progress="demo episodes" if not spec == "teacher" else False)

@@ -18,17 +18,64 @@ def shipped_dir() -> Path | None:
     return None
 
 
+# The first bar of the cpu-controller issue: below it the adapter is shipped (the next training
+# increment continues from it) but not made the default, so `asciivla demo` shows something that works.
+READY = {"reachable.success": 30.0, "unreachable.detect": 80.0}
+
+
+def not_ready(d: Path) -> str | None:
+    """Why the adapter in `d` is not the default yet (its latest held-out eval is below READY), or None."""
+    import json
+
+    ledger = d / "ledger.jsonl"
+    rows = [json.loads(x) for x in ledger.read_text().splitlines() if x.strip()] if ledger.exists() else []
+    if not rows:
+        return None  # an adapter shipped without a ledger: trust it
+    c = rows[-1].get("closed_loop", {})
+    short = [f"{k} {c.get(k) if c.get(k) is not None else 0:.0f}% < {v:.0f}%" for k, v in READY.items()
+             if (c.get(k) or 0.0) < v]
+    if not short:
+        return None
+    return (f"the shipped controller (increment {rows[-1]['increment']}, {rows[-1]['examples_total']:,} examples) is below "
+            f"the bar for the default: {', '.join(short)}; watch it with --policy hf:{d}")
+
+
 def default_policy() -> tuple[str, str | None]:
-    """(`hf:<shipped adapter>`, None) when it can run here, else ("teacher", why not)."""
+    """(`hf:<shipped adapter>`, None) when it can run here and is good enough, else ("teacher", why not)."""
     d = shipped_dir()
     if d is None:
         return "teacher", f"no trained controller in models/{SHIPPED_NAME}/"
     missing = [m for m in ("torch", "transformers", "peft") if importlib.util.find_spec(m) is None]
     if missing:
         return "teacher", f"the shipped controller needs {', '.join(missing)} (pip install 'asciivla[train]')"
+    why = not_ready(d)
+    if why:
+        return "teacher", why
     return f"hf:{d}", None
 
 
 def default_policy_spec() -> str:
     """`hf:<shipped adapter>` when it exists and torch is importable, else the teacher."""
     return default_policy()[0]
+
+
+def summary(d: Path | None = None) -> str | None:
+    """One line on the shipped controller's training and held-out results (its ledger's last row)."""
+    import json
+
+    d = d or shipped_dir()
+    ledger = d / "ledger.jsonl" if d is not None else None
+    if ledger is None or not ledger.exists():
+        return None
+    rows = [json.loads(x) for x in ledger.read_text().splitlines() if x.strip()]
+    if not rows:
+        return None
+    r, c = rows[-1], rows[-1].get("closed_loop", {})
+
+    def pct(k: str) -> str:
+        return "-" if c.get(k) is None else f"{c[k]:.0f}%"
+
+    return (f"shipped controller: increment {r['increment']}, {r['examples_total']:,} training examples; on "
+            f"{c.get('episodes', '?')} held-out episodes reachable success {pct('reachable.success')}, "
+            f"collisions {pct('reachable.collision')}, UNREACHABLE detected {pct('unreachable.detect')} "
+            f"(details: {d / 'README.md'})")
