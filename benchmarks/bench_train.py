@@ -18,7 +18,8 @@ Inference (greedy, one decision = one action):
   baseline   HFPolicy as before: fp32, `generate`, paper profile
   new        bf16 + merged LoRA + the unmasked right-padded decoder, sparse profile; single and batched
 
-Every figure is printed with its ratio to the baseline measured in the same run.
+Every configuration trains on the same 8 x (steps + 1) examples (examples/s over all but the first,
+warm-up batch); every figure is printed with its ratio to the baseline measured in the same run.
 """
 
 from __future__ import annotations
@@ -90,16 +91,17 @@ def train_one(name: str, steps: int) -> dict:
     c = TRAIN_CONFIGS[name]
     model, tok = _model(c["dtype"], c["r"])
     model.train()
-    rows = real_rows(c["batch"] * (steps + 1) * (4 if c.get("grouped") else 1))
+    # every configuration trains on the same 8 * (steps + 1) examples, so tokens per example match
+    rows = real_rows(8 * (steps + 1))
     ex = ft.encode_rows(tok, rows, "actions", c["profile"])
     if c.get("grouped"):
-        batches = ft.length_grouped_batches([len(i) for i, _ in ex], c["batch"], seed=0, group=4)[:steps + 1]
+        batches = ft.length_grouped_batches([len(i) for i, _ in ex], c["batch"], seed=0, group=steps + 1)
     else:
-        batches = [list(range(k * c["batch"], (k + 1) * c["batch"])) for k in range(steps + 1)]
+        batches = [list(range(k, k + c["batch"])) for k in range(0, len(ex), c["batch"])]
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4)
     autocast = torch.bfloat16 if c["dtype"] == "bf16" else None
-    times, toks = [], []
+    times, toks, n_timed = [], [], 0
     for k, b in enumerate(batches):
         ids, mask, rws, pos, tgt = ft.collate([ex[i] for i in b], tok.pad_token_id)
         t = time.perf_counter()
@@ -122,8 +124,9 @@ def train_one(name: str, steps: int) -> dict:
         if k:  # the first step is warm-up
             times.append(time.perf_counter() - t)
             toks.append(int(mask.sum()) / len(b))
+            n_timed += len(b)
     per_step = statistics.median(times)
-    return {"name": name, "examples_per_s": c["batch"] / per_step, "step_s": per_step, "batch": c["batch"],
+    return {"name": name, "examples_per_s": n_timed / sum(times), "step_s": per_step, "batch": c["batch"],
             "tokens_per_example": statistics.mean(toks), "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
