@@ -25,7 +25,7 @@ INIT=()
 [ -f "models/$NAME/adapter_model.safetensors" ] && INIT=(--init-adapter "models/$NAME")
 .venv/bin/asciivla generate --out "$OUT/data" --split train --stage "$BLOCK" --no-rgb --workers 2
 .venv/bin/asciivla train --engine fast --model smollm2-135m --data "$OUT/data" --out "$OUT/run" "${INIT[@]}" \
-  --profile sparse --batch-size 8 --lr "$LR" --lora-r 8 --lora-alpha 16 --lora-dropout 0 --schedule constant \
+  --profile sparse --batch-size 4 --lr "$LR" --lora-r 8 --lora-alpha 16 --lora-dropout 0 --schedule constant \
   --warmup-steps 10 --probe-every 200 --max-minutes "$MINUTES" --no-progress
 .venv/bin/asciivla eval --policy "hf:$OUT/run" --episodes-per-regime "$EVAL_EPISODES" --split test \
   --batch-size 50 --out "$OUT/eval"
