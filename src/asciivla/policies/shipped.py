@@ -32,8 +32,8 @@ def not_ready(d: Path) -> str | None:
     if not rows:
         return None  # an adapter shipped without a ledger: trust it
     c = rows[-1].get("closed_loop", {})
-    short = [f"{k} {c.get(k) if c.get(k) is not None else 0:.0f}% < {v:.0f}%" for k, v in READY.items()
-             if (c.get(k) or 0.0) < v]
+    short = [f"{k} not measured" if c.get(k) is None else f"{k} {c[k]:.0f}% < {v:.0f}%"
+             for k, v in READY.items() if c.get(k) is None or c[k] < v]
     if not short:
         return None
     return (f"the shipped controller (increment {rows[-1]['increment']}, {rows[-1]['examples_total']:,} examples) is below "
