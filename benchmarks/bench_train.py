@@ -25,6 +25,7 @@ warm-up batch); every figure is printed with its ratio to the baseline measured 
 from __future__ import annotations
 
 import argparse
+from contextlib import nullcontext
 import json
 import os
 import resource
@@ -87,6 +88,7 @@ def train_one(name: str, steps: int) -> dict:
     import torch
 
     from asciivla import fast_train as ft
+    from asciivla.decode import body_and_head
 
     c = TRAIN_CONFIGS[name]
     model, tok = _model(c["dtype"], c["r"])
@@ -107,8 +109,8 @@ def train_one(name: str, steps: int) -> dict:
         t = time.perf_counter()
         if c["labels_only"]:
             if c["mask"]:
-                body, head = ft.backbone_and_head(model)
-                with torch.autocast("cpu", dtype=autocast) if autocast else ft._null():
+                body, head = body_and_head(model)
+                with torch.autocast("cpu", dtype=autocast) if autocast else nullcontext():
                     h = body(input_ids=ids, attention_mask=mask).last_hidden_state
                     loss = torch.nn.functional.cross_entropy(head(h[rws, pos]).float(), tgt)
             else:
@@ -116,7 +118,7 @@ def train_one(name: str, steps: int) -> dict:
         else:
             labels = torch.full_like(ids, -100)
             labels[rws, pos + 1] = tgt
-            with torch.autocast("cpu", dtype=autocast) if autocast else ft._null():
+            with torch.autocast("cpu", dtype=autocast) if autocast else nullcontext():
                 loss = model(input_ids=ids, attention_mask=mask, labels=labels).loss
         loss.backward()
         opt.step()

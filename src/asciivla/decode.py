@@ -11,18 +11,12 @@ when every row has. Works with plain and PEFT (LoRA, merged or not) models.
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from typing import Sequence
 
 
-class _null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
-
-
-def _body_head(model):
+def body_and_head(model):
+    """(decoder without LM head, LM head) of a causal LM, with or without a PEFT wrapper."""
     inner = model.get_base_model() if hasattr(model, "get_base_model") else model
     body = inner.get_decoder() if hasattr(inner, "get_decoder") else inner.model
     return body, inner.get_output_embeddings()
@@ -44,7 +38,7 @@ def greedy_ids(model, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: i
     """Greedy continuations (token ids, end-of-turn excluded) of one batch of tokenized prompts."""
     import torch
 
-    body, head = _body_head(model)
+    body, head = body_and_head(model)
     ckw = _cache_kw(body)
     dev = next(model.parameters()).device
     b = len(prompts_ids)
@@ -56,7 +50,7 @@ def greedy_ids(model, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: i
     mask = (torch.arange(n, device=dev)[None, :] < lens[:, None]).long()
     eos = torch.tensor(list(eos_ids), device=dev)
     rows = torch.arange(b, device=dev)
-    ctx = torch.autocast(dev.type, dtype=autocast_dtype) if autocast_dtype is not None else _null()
+    ctx = torch.autocast(dev.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
     out = [[] for _ in range(b)]
     done = torch.zeros(b, dtype=torch.bool, device=dev)
     with torch.inference_mode(), ctx:

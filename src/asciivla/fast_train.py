@@ -23,9 +23,11 @@ import math
 import os
 import random
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 from . import models, prompts
+from .decode import body_and_head
 
 PROBE_START = 500_000_000  # probe states come from test seeds far from the evaluation's (which start at 0)
 
@@ -197,12 +199,6 @@ def release_memory() -> None:
 
 # --- model ------------------------------------------------------------------------------------------
 
-def backbone_and_head(model):
-    """(decoder without LM head, LM head) of a causal LM, with or without a PEFT wrapper."""
-    inner = model.get_base_model() if hasattr(model, "get_base_model") else model
-    return inner.get_decoder() if hasattr(inner, "get_decoder") else inner.model, inner.get_output_embeddings()
-
-
 def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
     """Mean cross-entropy over label tokens, computing logits at those positions only.
 
@@ -212,20 +208,12 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
     import torch
     import torch.nn.functional as F
 
-    body, head = backbone_and_head(model)
-    ctx = torch.autocast(ids.device.type, dtype=autocast_dtype) if autocast_dtype is not None else _null()
+    body, head = body_and_head(model)
+    ctx = torch.autocast(ids.device.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
     with ctx:
         h = body(input_ids=ids).last_hidden_state
         logits = head(h[rows, pos])
     return F.cross_entropy(logits.float(), tgt)
-
-
-class _null:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
 
 
 # --- probes -----------------------------------------------------------------------------------------
@@ -292,14 +280,6 @@ def probe_metrics(preds: list[str], states: list[dict]) -> dict:
     }
 
 
-def greedy(model, tok, texts: list[str], max_new_tokens: int = 12, batch_size: int = 16, autocast_dtype=None) -> list[str]:
-    """Greedy completions of raw prompt texts; see `decode.greedy_texts`."""
-    from .decode import greedy_texts
-
-    return greedy_texts(model, tok, texts, max_new_tokens=max_new_tokens, batch_size=batch_size,
-                        autocast_dtype=autocast_dtype)
-
-
 def plot_run(out: Path) -> None:
     """loss.png (loss per step) and probe.png (probe curves vs examples seen)."""
     import matplotlib
@@ -338,16 +318,11 @@ def plot_run(out: Path) -> None:
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
-    if probes:
-        fig2, ax2 = plt.subplots(figsize=(6, 3.5))
-        if steps:
-            ax2.plot([r["step"] for r in steps], [r["loss"] for r in steps], lw=1)
-        ax2.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
-        ax2.grid(alpha=0.3)
-        fig2.tight_layout()
-        fig2.savefig(out / "loss.png", dpi=100)
-        plt.close(fig2)
     plt.close(fig)
+    if probes:
+        from .train import plot_losses
+
+        plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
 
 
 # --- the loop ---------------------------------------------------------------------------------------
@@ -373,7 +348,8 @@ def train_fast(cfg) -> "object":
     from peft import LoraConfig, PeftModel, get_peft_model
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from .train import TrainResult, read_manifest, versions
+    from .decode import greedy_texts
+    from .train import TrainResult, _trim_log, read_manifest, versions
 
     if cfg.vision:
         raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
@@ -448,9 +424,7 @@ def train_fast(cfg) -> "object":
         if "rng" in st:  # LoRA dropout continues the same random stream
             torch.set_rng_state(st["rng"])
         step, seen, prior_seconds = st["step"], st["seen"], st["seconds"]
-        if log_path.exists():
-            keep = [x for x in log_path.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
-            log_path.write_text("".join(k + "\n" for k in keep))
+        _trim_log(out, step)
         print(f"resuming at step {step} ({seen} examples)", flush=True)
     elif log_path.exists():
         log_path.unlink()
@@ -470,7 +444,7 @@ def train_fast(cfg) -> "object":
     def run_probe() -> dict:
         model.eval()
         t = time.perf_counter()
-        preds = greedy(model, tok, probe_texts, autocast_dtype=autocast)
+        preds = greedy_texts(model, tok, probe_texts, autocast_dtype=autocast)
         m = probe_metrics(preds, probe)
         m["probe/seconds"] = round(time.perf_counter() - t, 1)
         model.train()

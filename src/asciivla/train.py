@@ -258,6 +258,7 @@ def plot_losses(out: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines() if x.strip()]
+    rows = [r for r in rows if "loss" in r]  # the fast engine's log also holds probe rows
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
     ax.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
