@@ -57,7 +57,7 @@ class PlaySession:
             return None
         st = self.state
         rgb = render.downsample(render.render(self.scene, st, scale=0.25))
-        actions = tuple(prompts.history_entry(s.raw) for s in self.log.steps)
+        actions = tuple(s.action if s.action is not None else prompts.history_entry(s.raw) for s in self.log.steps)
         new, res = sim.step(self.scene, st, text)
         self.log.steps.append(StepLog(
             t=st.t, raster=self.raster, actions_before=actions, raw=text,

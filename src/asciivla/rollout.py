@@ -71,7 +71,8 @@ class EpisodeLog:
 def _observe(scene: Scene, state: sim.State, log: EpisodeLog, want_rgb: bool) -> tuple[str, Observation]:
     raster = render.encode_scene(scene, state)
     rgb = render.downsample(render.render(scene, state, scale=0.25)) if want_rgb else None
-    actions = tuple(prompts.history_entry(s.raw) for s in log.steps)
+    # s.action is the canonical text of the parsed raw output: what history_entry would give, without re-parsing
+    actions = tuple(s.action if s.action is not None else prompts.history_entry(s.raw) for s in log.steps)
     frames = tuple(s.raster for s in log.steps)
     return raster, Observation(scene.instruction, raster, actions, frames, rgb, scene, state)
 
