@@ -20,6 +20,12 @@ meta.json, and eval, serve, play and deploy apply the same one):
   and listing each run of one class character with the action-grid x of its first cell (edge
   characters are left out: they follow from the classes). It holds exactly the raster's class map,
   so it is lossless; it lets a small model copy coordinates instead of counting columns.
+- "blobs": no system prompt; the raster read as a list of its blobs, each in action-grid units:
+  the gripper's centre, every coloured blob with its centre and its kind (a small filled blob is an
+  object, a larger or longer one a target, as the legend says), and every obstacle blob as its
+  bounding box and cell count. It is computed from the raster alone (any camera frame has one), so
+  it is a view of the same ASCII image, not ground truth: a blob hidden in the raster is missing
+  here too. A MOVE to an entity then copies two numbers from the prompt.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from .scene import GRID_H, GRID_W
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse")
+PROFILES = ("paper", "compact", "sparse", "blobs")
 DEFAULT_PROFILE = "paper"
 
 _SEEN_ASCII = (
@@ -115,9 +121,64 @@ def sparse_raster(raster: str) -> str:
     return "\n".join(out) if out else "(empty)"
 
 
+_COLOUR_WORDS = (("R", "red"), ("G", "green"), ("B", "blue"))
+# A coloured blob is a target when it has at least this many cells or spans this many columns or
+# rows (objects are discs of 2-6 cells at 96x54; targets are X shapes of 9-18 cells, 5-8 across).
+_TARGET_CELLS, _TARGET_SPAN = 7, 4
+
+
+def _blobs(mask, join: bool):
+    """Blobs of a boolean class mask: (cells, cols, rows) per blob, 8-connected; with `join`, cells
+    at most two blank cells apart belong to one blob (a target's X broken by a cell it shares)."""
+    import cv2
+    import numpy as np
+
+    m = mask.astype(np.uint8)
+    grow = cv2.dilate(m, np.ones((3, 3), np.uint8)) if join else m
+    n, lab = cv2.connectedComponents(grow, connectivity=8)
+    out = []
+    for i in range(1, n):
+        rr, cc = np.nonzero((lab == i) & mask)
+        if len(rr):
+            out.append((len(rr), cc, rr))
+    out.sort(key=lambda b: (int(b[2].min()), int(b[1].min())))
+    return out
+
+
+def blob_view(raster: str) -> str:
+    """The "blobs" view of a raster (see the module docstring): three or four short lines."""
+    import numpy as np
+
+    from .ascii import BLUE, GREEN, GRIPPER, OBSTACLE, RED, cells_from_raster
+
+    cells = cells_from_raster(raster)
+    lines = []
+    g = np.nonzero(cells == GRIPPER)
+    if len(g[0]):  # the gripper disc's bounding-box centre: objects drawn over it leave holes, not shifts
+        gx = (int(g[1].min()) + int(g[1].max()) + 1) * _CELLS_X // 2
+        gy = (int(g[0].min()) + int(g[0].max()) + 1) * _CELLS_Y // 2
+        lines.append(f"Gripper: {gx},{gy}")
+    else:
+        lines.append("Gripper: not seen")
+    objects, targets = [], []
+    for cls, (_, word) in zip((RED, GREEN, BLUE), _COLOUR_WORDS):
+        for n, cc, rr in _blobs(cells == cls, join=True):
+            x = int(round(float(cc.mean()) * _CELLS_X + _CELLS_X / 2 - 0.5))
+            y = int(round(float(rr.mean()) * _CELLS_Y + _CELLS_Y / 2 - 0.5))
+            span = max(int(cc.max() - cc.min()), int(rr.max() - rr.min())) + 1
+            (targets if n >= _TARGET_CELLS or span >= _TARGET_SPAN else objects).append((y, x, word))
+    lines.append("Objects: " + ("; ".join(f"{w} {x},{y}" for y, x, w in sorted(objects)) or "none"))
+    lines.append("Targets: " + ("; ".join(f"{w} {x},{y}" for y, x, w in sorted(targets)) or "none"))
+    obs = [f"{int(cc.min()) * _CELLS_X}-{int(cc.max()) * _CELLS_X + _CELLS_X - 1},"
+           f"{int(rr.min()) * _CELLS_Y}-{int(rr.max()) * _CELLS_Y + _CELLS_Y - 1} n{n}"
+           for n, cc, rr in _blobs(cells == OBSTACLE, join=False)]
+    lines.append("Obstacles: " + ("; ".join(obs) or "none"))
+    return "\n".join(lines)
+
+
 def history_entry(raw: object) -> str:
     """How one earlier model output appears in "Previous actions": its canonical DSL text when it
-    parses (`move( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. Rollouts, play and deploy
+    parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. Rollouts, play and deploy
     all build their history with this, so a state gets the same prompt on every path."""
     from . import dsl
 
@@ -131,8 +192,9 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
-    if check_profile(profile) == "sparse":
-        raster, frames = sparse_raster(raster), tuple(sparse_raster(f) for f in frames)
+    view = {"sparse": sparse_raster, "blobs": blob_view}.get(check_profile(profile))
+    if view is not None:
+        raster, frames = view(raster), tuple(view(f) for f in frames)
     parts = [f"Instruction: {instruction}"]
     if spec.mode != "none":
         parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))

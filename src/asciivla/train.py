@@ -87,7 +87,9 @@ class TrainConfig:
     (bf16 base where supported, LM head at label positions only, length-grouped batches, probes)"""
     profile: str = prompts.DEFAULT_PROFILE
     """prompt profile (fast engine): paper (system prompt + raster), compact (raster, no system prompt),
-    sparse (labelled rows of class runs, no system prompt); recorded in meta.json for eval/serve/deploy"""
+    sparse (labelled rows of class runs, no system prompt), blobs (the raster read as a list of gripper, objects,
+    targets and obstacle boxes with their grid coordinates, no system prompt); recorded in meta.json for
+    eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
     dtype: str = "auto"
