@@ -12,11 +12,12 @@ configuration in its own process so its peak RSS is its own):
   +nomask    right padding without an attention mask (exact under causal attention)
   +compact   no system prompt (the "compact" profile)
   +sparse    the "sparse" profile (row-labelled class runs)
-  new        +sparse with batch 8 in length-grouped batches, LoRA r=8 (`--engine fast` defaults used
-             for the shipped controller)
+  +blobs     the "blobs" profile (the raster read as a list of entities with grid coordinates)
+  new        +blobs with batch 8 in length-grouped batches, LoRA r=16: the recipe of the shipped
+             controller
 Inference (greedy, one decision = one action):
   baseline   HFPolicy as before: fp32, `generate`, paper profile
-  new        bf16 + merged LoRA + the unmasked right-padded decoder, sparse profile; single and batched
+  new        bf16 + merged LoRA + the unmasked right-padded decoder, blobs profile; single and batched
 
 Every configuration trains on the same 8 x (steps + 1) examples (examples/s over all but the first,
 warm-up batch); every figure is printed with its ratio to the baseline measured in the same run.
@@ -43,7 +44,8 @@ TRAIN_CONFIGS = {
     "+nomask": dict(dtype="bf16", profile="paper", labels_only=True, mask=False, batch=4, r=16),
     "+compact": dict(dtype="bf16", profile="compact", labels_only=True, mask=False, batch=4, r=16),
     "+sparse": dict(dtype="bf16", profile="sparse", labels_only=True, mask=False, batch=4, r=16),
-    "new": dict(dtype="bf16", profile="sparse", labels_only=True, mask=False, batch=8, r=8, grouped=True),
+    "+blobs": dict(dtype="bf16", profile="blobs", labels_only=True, mask=False, batch=4, r=16),
+    "new": dict(dtype="bf16", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True),
 }
 QUICK = ("baseline", "+bf16", "+labels", "new")
 
@@ -143,7 +145,7 @@ def infer_one(name: str, n: int) -> dict:
     model, tok = _model("bf16" if new else "fp32", 8)
     model = model.merge_and_unload().eval()
     rows = real_rows(n, seed0=10_000)
-    profile = "sparse" if new else "paper"
+    profile = "blobs" if new else "paper"
     texts = [ft.prompt_text(tok, r["instruction"], r["ascii"], "actions", r["actions"], profile) for r in rows]
 
     def hf_generate(batch: list[str]) -> list[str]:

@@ -66,7 +66,7 @@ def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str
     for r in ledger:
         p, c = r.get("probe", {}), r.get("closed_loop", {})
         rows.append(
-            f"| {r['increment']} | {r['date']} | {r['stage']} | {r['examples']:,} | {r['examples_total']:,} | "
+            f"| {r['increment']} | {r['date']} | {r.get('profile', '-')} | {r['stage']} | {r['examples']:,} | {r['examples_total']:,} | "
             f"{r['train_minutes']:.0f} | {r['hardware']} | {_fmt(p.get('probe/move_err_median'), False)} / "
             f"{_fmt(p.get('probe/move_err_p90'), False)} | {_fmt(100 * p['probe/type_acc'] if p.get('probe/type_acc') is not None else None)} | "
             f"{_fmt(100 * p['probe/unreachable_acc'] if p.get('probe/unreachable_acc') is not None else None)} | "
@@ -88,15 +88,15 @@ until then those commands use the A* teacher and print why, and `--policy hf:mod
 | LoRA | r={lora_r}, alpha={lora_alpha}, targets `{targets}` (weights stored in bf16) |
 | prompt | profile `{meta.get('profile', 'paper')}`, history `{meta['history']}` (recorded in meta.json; eval, serve and deploy apply it) |
 | training engine | `{meta.get('engine', 'trainer')}`, batch {cfg['batch_size']}, lr {cfg['lr']} ({cfg.get('schedule', 'cosine')}) |
-| examples seen | {ledger[-1]['examples_total']:,} over {len(ledger)} increment(s) |
+| examples seen | {ledger[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
 
 ## Ledger (one row per training increment)
 
 Probe: held-out teacher states (test-split seeds), greedy decoding. Closed loop: held-out test episodes
 (`asciivla eval`), all rates in %.
 
-| # | date | stage | examples | total | train min | hardware | probe MOVE err median / p90 (cells) | probe type acc | probe UNREACHABLE acc | episodes | success | collision | detect | subtype | FP | invalid |
-|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+| # | date | profile | stage | examples | total | train min | hardware | probe MOVE err median / p90 (cells) | probe type acc | probe UNREACHABLE acc | episodes | success | collision | detect | subtype | FP | invalid |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
 {ledger_md}
 
 {closed_loop_md(name, m)}
@@ -144,7 +144,9 @@ def main() -> None:
     ledger.append({
         "increment": len(ledger) + 1, "date": time.strftime("%Y-%m-%d"), "stage": a.stage,
         "init_adapter": meta["config"].get("init_adapter"), "examples": examples,
-        "examples_total": (ledger[-1]["examples_total"] if ledger else 0) + examples,
+        # a run without --init-adapter is a new adapter: its count starts again (earlier rows stay as history)
+        "examples_total": (ledger[-1]["examples_total"] if ledger and meta["config"].get("init_adapter") else 0) + examples,
+        "profile": meta.get("profile", "paper"),
         "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware,
         "probe": {k: v for k, v in last_probe(a.run).items() if k.startswith("probe/")},
         "closed_loop": {"episodes": m["counts.episodes"], **{k: m.get(k) for k in CLOSED_LOOP}} if m else {},
