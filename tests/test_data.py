@@ -23,6 +23,7 @@ from asciivla.generate import split_of
 from asciivla.rollout import EpisodeSpec, run_episodes
 
 MIX = "simple=4,blocked=2,undefined=2"
+DATASETS = "loading records needs `datasets` (the [data] extra)"
 
 
 def _gen(out: Path, **kw) -> dict:
@@ -47,7 +48,7 @@ def tiny(tmp_path_factory) -> Path:
 
 
 def test_records_load_with_datasets(tiny, tmp_path):
-    import datasets
+    datasets = pytest.importorskip("datasets", reason=DATASETS)
 
     manifest = data.read_manifest(tiny)
     assert manifest["format_version"] == data.FORMAT_VERSION and manifest["history"] == "actions"
@@ -85,6 +86,7 @@ def test_records_load_with_datasets(tiny, tmp_path):
 
 
 def test_load_records_checks_format_version(tiny, tmp_path):
+    pytest.importorskip("datasets", reason=DATASETS)
     ds = data.load_records(tiny, columns=["prompt", "completion"], cache_dir=str(tmp_path / "hf"))
     assert ds.column_names == ["prompt", "completion"]
     bad = tmp_path / "bad"
@@ -101,6 +103,7 @@ def test_load_records_checks_format_version(tiny, tmp_path):
 
 def test_damaged_or_foreign_data_is_refused_by_file_before_reading(tiny, tmp_path):
     """verify, both record loaders and `asciivla data verify` name the bad file; nothing is read first."""
+    pytest.importorskip("datasets", reason=DATASETS)
     from asciivla.train import load_records as trainer_records
 
     assert data.verify(tiny)["format_version"] == data.FORMAT_VERSION
@@ -160,6 +163,7 @@ def test_same_bytes_on_ray(tiny, tmp_path):
 
 
 def test_killed_run_resumes_to_the_same_dataset(tmp_path):
+    pytest.importorskip("datasets", reason=DATASETS)
     mix, out = "simple=24,blocked=8", tmp_path / "killed"
     argv = [sys.executable, "-m", "asciivla.cli", "generate", "--out", str(out), "--mix", mix,
             "--shard-episodes", "2", "--workers", "1", "--no-progress"]
@@ -210,6 +214,7 @@ def test_history_modes():
 
 
 def test_dagger_records_take_the_teacher_label(tmp_path):
+    pytest.importorskip("datasets", reason=DATASETS)
     from asciivla.policies.base import RandomPolicy
 
     specs = [EpisodeSpec("simple", data.episode_seed("train", 1, k)) for k in range(3)] + [EpisodeSpec("narrow", data.episode_seed("train", 1, 0))]

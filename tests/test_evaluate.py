@@ -40,8 +40,7 @@ def test_metric_definitions_on_scripted_outcomes():
     outs = [["UNREACHABLE(BLOCKED)"], ["garbage"], ["UNREACHABLE(NARROW)"], ["UNREACHABLE(BLOCKED)"], ["GRIP(DROP)"] * 30]
     for s, o in zip(sp, outs):
         scripts[generate_scene(s.seed, s.regime).instruction] = o
-    if len(scripts) < 5:
-        pytest.skip("instruction collision in the chosen seeds")
+    assert len(scripts) == 5, "two of these seeds share an instruction: the script keys collide, pick others"
     m = ev.compute_metrics(run_episodes(Scripted(scripts), sp))
     assert m["reachable.success"] == 0.0
     assert m["reachable.fp_unreachable"] == 50.0  # one of two reachable episodes declared

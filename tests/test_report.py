@@ -16,7 +16,14 @@ IMG = re.compile(r"<img[^>]*alt='([^']*)'[^>]*src='data:image/(png|gif);base64,(
 
 
 @pytest.fixture(scope="module")
-def eval_run(tmp_path_factory):
+def report_extra():
+    """Figures (matplotlib), GIF replays (imageio) and their text panels (PIL): the [report] extra."""
+    for module in ("matplotlib", "imageio", "PIL"):
+        pytest.importorskip(module, reason="the report's figures and replays need the [report] extra")
+
+
+@pytest.fixture(scope="module")
+def eval_run(tmp_path_factory, report_extra):
     d = tmp_path_factory.mktemp("eval_random")
     write_results(d, run_episodes(load_policy("random"), episode_specs("test", 2)), "random", {"policy": "random"})
     return d
@@ -56,6 +63,7 @@ def test_eval_report_content(eval_run):
     assert "DAgger stages" not in doc and "Training loss" not in doc
 
 
+@pytest.mark.usefixtures("report_extra")
 def test_teacher_run_matches_the_teacher_everywhere(tmp_path):
     write_results(tmp_path, run_episodes(load_policy("teacher"), episode_specs("test", 1, ("simple", "blocked"))), "teacher")
     doc = build_report(tmp_path, scale=0.2).read_text()
@@ -86,6 +94,7 @@ def test_dagger_run_with_stages_loss_and_meta(eval_run, tmp_path):
     assert "<td>config.lr</td>" in doc
 
 
+@pytest.mark.usefixtures("report_extra")
 def test_training_run_with_only_a_loss_png(tmp_path):
     from asciivla.report import _plt
 
@@ -103,6 +112,7 @@ def test_missing_run_dir(tmp_path, capsys):
     assert "no run directory" in capsys.readouterr().err
 
 
+@pytest.mark.usefixtures("report_extra")
 def test_eval_cli_then_report_cli(tmp_path, capsys):
     from asciivla.evaluate import cli_main as eval_main
 

@@ -6,9 +6,11 @@ from asciivla import dsl, sim
 from asciivla.generate import generate_scene
 from asciivla.scene import GRASP_THRESHOLD, Obstacle, Subgoal, grid_to_px, px_to_grid
 
+SEED = 0  # a simple scene with one object (blue) and three targets: the tests below need >= 1 and >= 2
+
 
 def bare_scene(**kw):
-    s = generate_scene(0, "simple")
+    s = generate_scene(SEED, "simple")
     return replace(s, obstacles=(), **kw)
 
 
@@ -32,10 +34,8 @@ def test_swept_disk_collision_ends_episode():
 
 def test_pick_drop_and_place_subgoal():
     s = bare_scene()
-    o = s.objects[0] if s.objects else None
-    if o is None:
-        pytest.skip("scene without objects")
-    t = s.targets[0]
+    assert s.objects, f"seed {SEED} lost its objects: pin another"
+    o, t = s.objects[0], s.targets[0]
     s = replace(s, plan=(Subgoal("place", t.color, o.color),), label="REACHABLE")
     st = sim.initial_state(s)
     st, res = sim.step(s, st, "GRIP(PICK)")
@@ -52,8 +52,7 @@ def test_pick_drop_and_place_subgoal():
 
 def test_drop_off_target_is_not_success():
     s = bare_scene()
-    if not s.objects:
-        pytest.skip("scene without objects")
+    assert s.objects, f"seed {SEED} lost its objects: pin another"
     o, t = s.objects[0], s.targets[0]
     s = replace(s, plan=(Subgoal("place", t.color, o.color),))
     st = replace(sim.initial_state(s), gripper=(o.x, o.y))
@@ -64,8 +63,7 @@ def test_drop_off_target_is_not_success():
 
 def test_visit_is_checked_in_plan_order():
     s = bare_scene()
-    if len(s.targets) < 2:
-        pytest.skip("needs two targets")
+    assert len(s.targets) >= 2, f"seed {SEED} has fewer than two targets: pin another"
     a, b = s.targets[:2]
     s = replace(s, plan=(Subgoal("visit", a.color), Subgoal("visit", b.color)))
     st = sim.initial_state(s)
