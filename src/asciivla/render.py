@@ -45,7 +45,8 @@ def _draw(scene: Scene, state, canvas: np.ndarray, scale: float, paint) -> np.nd
     g = scene.gripper
     cv2.circle(canvas, tuple(_pts(gxy, scale)), int(round(g.radius * scale * _ONE)), paint("gripper", g), -1, cv2.LINE_8, _SHIFT)
     for t in scene.targets:
-        cv2.fillPoly(canvas, [_pts(p, scale) for p in t.polygons()], paint("target", t), cv2.LINE_8, _SHIFT)
+        for bar in t.polygons():  # one call per bar: fillPoly fills by parity, so one call would leave the X's centre hollow
+            cv2.fillPoly(canvas, [_pts(bar, scale)], paint("target", t), cv2.LINE_8, _SHIFT)
     carried = None
     for o in scene.objects:
         if o.color == held:
