@@ -14,6 +14,7 @@ from asciivla.sim import initial_state
 from asciivla.real.calibration import CalibrationError, CameraCalibration, calibrate_folder, calibrate_images, undistort
 from asciivla.real.pipeline import gripper_cell, load_config, perceive, raster_agreement
 from asciivla.real.synthetic import SyntheticConfig, SyntheticRig
+from asciivla.real.workspace import WorkspaceError
 
 DIST = (-0.25, 0.08, 0.0, 0.0, 0.0)  # strong barrel distortion
 
@@ -50,10 +51,12 @@ def test_calibrated_pipeline_matches_simulator(rig, calib):
     assert raster_agreement(p.raster, truth) >= 0.95
     pc, tc = gripper_cell(p.raster), gripper_cell(truth)
     assert abs(pc[0] - tc[0]) <= 1 and abs(pc[1] - tc[1]) <= 1
-    # without undistortion the same photo is much worse: the step matters
+    # without undistortion the same photo is refused (its bent tags fail the geometry check) or much
+    # worse: the step matters; any other exception is a failure
     try:
         bad = raster_agreement(perceive(photo, replace(cfg, parallax=rig.true_parallax())).raster, truth)
-    except Exception:
+    except WorkspaceError as e:
+        assert str(e).startswith("workspace tags: ")
         bad = 0.0
     assert bad < 0.85
 

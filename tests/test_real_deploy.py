@@ -13,7 +13,8 @@ from asciivla.generate import generate_scene
 from asciivla.real.camera import CameraConfig, CameraError, FolderCamera, SyntheticCamera, VideoCamera, open_camera
 from asciivla.real.deploy import DeployConfig, run_deploy
 from asciivla.real.robot import FlexivRobot, RobotConfig, RobotUnavailable, ROS2Robot, SimRobot
-from asciivla.real.synthetic import SyntheticRig
+from asciivla.real.synthetic import SyntheticConfig, SyntheticRig
+from asciivla.sim import initial_state
 
 
 def _config(tmp_path, seed: int):
@@ -70,6 +71,17 @@ def test_perception_failure_stops_before_any_motion(tmp_path):
     res = run_deploy(cfg, camera=_BlankCamera(), robot=robot, log=lambda *_: None)
     assert res.stop == "perception_failure" and robot.results == [] and res.steps == 0
     assert "perception_failure" in (tmp_path / "run" / "steps.jsonl").read_text()
+
+
+def test_misplaced_tags_stop_before_any_motion(tmp_path):
+    """Tags set off their corners by the white margin: the frame is refused, the robot never moves."""
+    cfg = _cfg(tmp_path)
+    robot = SimRobot(generate_scene(cfg.seed, cfg.regime))
+    cam = SyntheticCamera(robot, rig=SyntheticRig(SyntheticConfig(tag_gap_m=(0.02,) * 4), seed=cfg.seed))
+    res = run_deploy(cfg, camera=cam, robot=robot, log=lambda *_: None)
+    assert res.stop == "perception_failure" and res.steps == 0 and res.actions == []
+    assert robot.results == [] and robot.state.gripper == initial_state(robot.scene).gripper
+    assert "do not fit the configured layout" in (tmp_path / "run" / "steps.jsonl").read_text()
 
 
 class _Scripted:

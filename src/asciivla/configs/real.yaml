@@ -13,7 +13,7 @@ workspace:
   # the workspace, diagonally off its corner, with one of its own corners touching the workspace
   # corner (the tag corner nearest the workspace centre is the workspace corner).
   tag_ids: {top_left: 0, top_right: 1, bottom_right: 2, bottom_left: 3}
-  tag_size_cm: 8.0         # printed black-square side (only used by the synthetic camera)
+  tag_size_cm: 8.0         # printed black-square side: perceive refuses frames whose tags are not this size (docs/real_world.md)
 
 masks:
   flatten_light: true      # divide V by the local background level (lighting gradient, vignetting)

@@ -23,7 +23,7 @@ from .. import ascii as ascii_mod
 from . import masks as mk
 from .calibration import CameraCalibration, undistort
 from .transform import Transform2D
-from .workspace import PerceptionError, WorkspaceConfig, locate_tags, tag_mask, warp_workspace, workspace_homography
+from .workspace import PerceptionError, WorkspaceConfig, check_tags, locate_tags, tag_mask, warp_workspace, workspace_homography
 
 PAD = 120  # canvas px around the workspace searched for the gripper (it may hang over the edge)
 
@@ -103,7 +103,8 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior:
     result) the obstacle mask inside that hidden disk is taken from the previous frame.
 
     Raises:
-        PerceptionError: tags missing/duplicated (`WorkspaceError`), or no gripper found.
+        PerceptionError: tags missing, duplicated or off the configured geometry (`WorkspaceError`), or
+            no gripper found.
     """
     t0 = time.perf_counter()
     if not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.dtype != np.uint8:
@@ -112,6 +113,7 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior:
     und = undistort(rgb, cfg.calibration)
     corners, tags = locate_tags(und, cfg.workspace)
     H = workspace_homography(corners, tags, cfg.workspace)
+    check_tags(corners, tags, H, cfg.workspace)
     big = warp_workspace(und, H, PAD)
     ws = big[PAD:-PAD, PAD:-PAD]
     raw_big = mk.color_masks(big, cfg.masks)

@@ -37,6 +37,9 @@ class SyntheticConfig:
     margin_m: float = 0.12  # table around the workspace
     tag_size_m: float = 0.08
     tag_ids: tuple[int, int, int, int] = (0, 1, 2, 3)  # TL, TR, BR, BL
+    # black square set this far diagonally out of its workspace corner, per tag (TL, TR, BR, BL): a
+    # placement mistake, e.g. the white margin (`tag_size_m / 4` wide here) touching the corner
+    tag_gap_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     table_rgb: tuple[int, int, int] = (150, 142, 128)
     light_gain: tuple[float, float] = (0.85, 1.15)  # lighting gradient across the image
     noise_sigma: float = 4.0
@@ -100,8 +103,9 @@ class SyntheticRig:
         ww, wh = int(round(1440)), int(round(810))
         quiet = s // 4
         dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-        # top-left pixel of each tag: outside the workspace, touching it at one corner
-        spots = [(m - s, m - s), (m + ww, m - s), (m + ww, m + wh), (m - s, m + wh)]
+        gaps = [int(round(g * 1000)) for g in self.cfg.tag_gap_m]
+        # top-left pixel of each tag: outside the workspace, touching it at one corner (unless gapped)
+        spots = [(m - s - gaps[0], m - s - gaps[0]), (m + ww + gaps[1], m - s - gaps[1]), (m + ww + gaps[2], m + wh + gaps[2]), (m - s - gaps[3], m + wh + gaps[3])]
         for i, (x, y) in zip(self.cfg.tag_ids, spots):
             cv2.rectangle(table, (x - quiet, y - quiet), (x + s + quiet - 1, y + s + quiet - 1), (245, 245, 245), -1)
             tag = cv2.aruco.generateImageMarker(dictionary, int(i), s, borderBits=1)

@@ -4,12 +4,14 @@ Placement (see docs/real_world.md): tag 0 at the top-left workspace corner, 1 to
 2 bottom-right, 3 bottom-left, "top-left" meaning canvas pixel (0, 0) (x right, y down). Each tag lies
 outside the 144 cm x 81 cm region, diagonally off its corner, with one of its own corners touching
 the workspace corner. That touching corner is found as the tag corner nearest the centre of the four
-tags, so a tag may be printed in any rotation. A missing or duplicated tag is a `WorkspaceError`:
-the caller must not move the robot on such a frame.
+tags, so a tag may be printed in any rotation. A missing or duplicated tag, or four tags that disagree
+with the configured geometry (`check_tags`), is a `WorkspaceError`: the caller must not move the robot
+on such a frame.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -27,7 +29,15 @@ class PerceptionError(RuntimeError):
 
 
 class WorkspaceError(PerceptionError):
-    """The four workspace AprilTags are not each seen exactly once."""
+    """The four workspace AprilTags are not each seen exactly once, or not where the config says."""
+
+
+# `check_tags` tolerances, between the synthetic rig's legitimate worst case and its misplaced or
+# mis-sized tags (measurements: docs/real_world.md)
+MAX_SIDE_RATIO = 1.10  # longest / shortest side of a tag
+MAX_ANGLE_DEG = 5.0  # a tag's corner angles off 90 degrees, and its sides off the workspace axes
+MAX_SIZE_ERR = 0.08  # a tag's mean side against tag_size_cm, relative
+MAX_FIT_PX = 1.2  # a tag corner's distance (image px) from where the fitted layout puts it
 
 
 @dataclass
@@ -52,6 +62,9 @@ def _detector(family: str):
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.cornerRefinementWinSize = 4
+        # the window is min(WinSize, relative x module px): the default 0.3 leaves ~2 px for a 45 px
+        # tag, and corners next to busy workspace content then land up to 4 px off
+        params.relativeCornerRefinmentWinSize = 1.0
         dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
         _detectors[family] = cv2.aruco.ArucoDetector(dictionary, params)
     return _detectors[family]
@@ -103,19 +116,76 @@ def workspace_homography(corners: np.ndarray, tags: list[np.ndarray] | None = No
     H = cv2.getPerspectiveTransform(np.asarray(corners, np.float32), CANVAS_CORNERS)
     if tags is None or cfg is None:
         return H
+    H2, _ = cv2.findHomography(np.concatenate(tags), _layout(tags, H, cfg), 0)
+    return H if H2 is None else H2
+
+
+def _layout(tags: list[np.ndarray], H: np.ndarray, cfg: WorkspaceConfig) -> np.ndarray:
+    """Canvas pixels the placement rule gives each tag corner (16 x 2, in `tags` order), each matched
+    to the ideal corner nearest where `H` maps it."""
     sx, sy = WIDTH / cfg.width_cm, HEIGHT / cfg.height_cm
     s = cfg.tag_size_cm
     # each tag square lies diagonally outside its workspace corner
     outward = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
-    src, dst = [], []
+    dst = []
     for quad, corner, (ox, oy) in zip(tags, CANVAS_CORNERS, outward):
         ideal = np.array([corner + (dx * ox * s * sx, dy * oy * s * sy) for dx in (0, 1) for dy in (0, 1)])
-        seen = cv2.perspectiveTransform(quad.reshape(1, 4, 2), H)[0]
-        for p_img, p_seen in zip(quad, seen):
-            src.append(p_img)
-            dst.append(ideal[np.argmin(np.linalg.norm(ideal - p_seen, axis=1))])
-    H2, _ = cv2.findHomography(np.array(src), np.array(dst), 0)
-    return H if H2 is None else H2
+        for p in cv2.perspectiveTransform(quad.reshape(1, 4, 2), H)[0]:
+            dst.append(ideal[np.argmin(np.linalg.norm(ideal - p, axis=1))])
+    return np.array(dst)
+
+
+def check_tags(corners: np.ndarray, tags: list[np.ndarray], H: np.ndarray, cfg: WorkspaceConfig) -> None:
+    """Refuse tags that disagree with the configured geometry (tolerances: the MAX_* constants).
+
+    In the frame where the four touching corners are the workspace corners (centimetres), each tag
+    must be square (side ratio, corner angles), square to the workspace edges and `tag_size_cm` big;
+    then every tag corner must lie where `H` (`workspace_homography` with `tags` and `cfg`) puts the
+    placement rule's corner, which catches tags set off their corners (e.g. by their white margin).
+
+    Raises:
+        WorkspaceError: naming each tag that is off, and by how much.
+    """
+    H0 = workspace_homography(corners)
+    cm = np.array([cfg.width_cm / WIDTH, cfg.height_cm / HEIGHT])
+    names = [f"tag {i} ({name})" for name, i in zip(CORNERS, cfg.ids())]
+    ws = f"the {cfg.width_cm:g} x {cfg.height_cm:g} cm workspace"
+    problems, means = [], []
+    for name, quad in zip(names, tags):
+        q = cv2.perspectiveTransform(quad.reshape(1, 4, 2), H0)[0] * cm
+        edges = np.roll(q, -1, axis=0) - q
+        sides = np.linalg.norm(edges, axis=1)
+        cos = np.einsum("ij,ij->i", -np.roll(edges, 1, axis=0), edges) / (np.roll(sides, 1) * sides)
+        angle = float(np.max(np.abs(np.degrees(np.arccos(np.clip(cos, -1, 1))) - 90)))
+        turn = max(math.degrees(math.atan2(min(abs(x), abs(y)), max(abs(x), abs(y)))) for x, y in edges)
+        means.append(float(sides.mean()))
+        if sides.max() / sides.min() > MAX_SIDE_RATIO or angle > MAX_ANGLE_DEG:
+            problems.append(f"{name} is not square: sides {sides.min():.1f}-{sides.max():.1f} cm, corners up to {angle:.1f} deg off 90 "
+                            f"(tolerance: side ratio {MAX_SIDE_RATIO:g}, {MAX_ANGLE_DEG:g} deg)")
+        elif turn > MAX_ANGLE_DEG:
+            problems.append(f"{name} is turned {turn:.1f} deg against the workspace edges (tolerance {MAX_ANGLE_DEG:g} deg)")
+    if problems:
+        raise WorkspaceError("workspace tags: " + "; ".join(problems))
+    for sign, word in ((1, "larger"), (-1, "smaller")):
+        off = [(n, m) for n, m in zip(names, means) if sign * (m / cfg.tag_size_cm - 1) > MAX_SIZE_ERR]
+        if off:
+            who = "all four tags are" if len(off) == 4 else ", ".join(n for n, _ in off) + (" is" if len(off) == 1 else " are")
+            errs = sorted(round(abs(m / cfg.tag_size_cm - 1) * 100) for _, m in off)
+            pct = f"{errs[0]}%" if errs[0] == errs[-1] else f"{errs[0]}-{errs[-1]}%"
+            problems.append(f"{who} {pct} {word} than the configured {cfg.tag_size_cm:g} cm relative to {ws} "
+                            f"(measured {', '.join(f'{m:.1f}' for _, m in off)} cm; tolerance {MAX_SIZE_ERR:.0%})")
+    if problems:
+        raise WorkspaceError("workspace tags: " + "; ".join(problems) + ". Check tag_size_cm (the printed black square's side)")
+    ideal = cv2.perspectiveTransform(_layout(tags, H, cfg).reshape(1, -1, 2), np.linalg.inv(H))[0]
+    miss = np.linalg.norm(np.concatenate(tags) - ideal, axis=1).reshape(4, 4).max(axis=1)
+    worst = int(np.argmax(miss))
+    if miss[worst] > MAX_FIT_PX:
+        raise WorkspaceError(
+            f"workspace tags do not fit the configured layout: {names[worst]} has a corner {miss[worst]:.1f} px from where it belongs "
+            f"(tolerance {MAX_FIT_PX:g} px); against {ws} the tags measure {min(means):.1f}-{max(means):.1f} cm "
+            f"(configured {cfg.tag_size_cm:g} cm). Check tag_size_cm, that each tag's black square (not its white margin) "
+            "touches its workspace corner, and the camera calibration"
+        )
 
 
 def warp_workspace(rgb: np.ndarray, H: np.ndarray, pad: int = 0) -> np.ndarray:
