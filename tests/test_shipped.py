@@ -9,7 +9,7 @@ pytest.importorskip("torch")
 pytest.importorskip("peft")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from asciivla import dsl  # noqa: E402
+from asciivla import dsl, prompts  # noqa: E402
 from asciivla.policies.shipped import default_policy_spec, shipped_dir  # noqa: E402
 
 
@@ -24,12 +24,16 @@ def test_shipped_adapter_loads_offline_and_acts():
     if not_ready(d) is None:
         assert spec == default_policy_spec() == f"hf:{d}" and why is None
     else:  # shipped for the next increment, not yet the default: the teacher, with a line saying why
-        assert spec == "teacher" and all(k in why for k in READY), why
+        rows = [json.loads(x) for x in (d / "ledger.jsonl").read_text().splitlines() if x.strip()]
+        c = rows[-1].get("closed_loop", {})
+        short = [k for k, v in READY.items() if c.get(k) is None or c[k] < v]
+        assert spec == "teacher" and short and all(k in why for k in short), why  # names each bar it misses
+        assert not any(k in why for k in READY if k not in short), why
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package
     card = (d / "README.md").read_text()
     assert "Reachable Success" in card and "Reproduce" in card and "## Ledger" in card
-    assert meta.get("profile") in ("paper", "compact", "sparse")
+    assert meta.get("profile") in prompts.PROFILES
     assert (d / "adapter_model.safetensors").stat().st_size < 16 * 2**20
 
     from asciivla import render, sim
