@@ -24,7 +24,8 @@ import shapely  # noqa: E402
 from asciivla import ascii as A  # noqa: E402
 from asciivla import planner as pl  # noqa: E402
 from asciivla import render, sim  # noqa: E402
-from asciivla.generate import generate_scene, plan_points, split_seed  # noqa: E402
+from asciivla.generate import generate_scene, plan_points  # noqa: E402
+from asciivla.splits import split_seed  # noqa: E402
 from asciivla.scene import REGIMES  # noqa: E402
 from asciivla.teacher import Teacher  # noqa: E402
 

@@ -14,6 +14,7 @@ from asciivla import data as data_mod
 from asciivla import render, sim
 from asciivla.dagger import DaggerConfig, apply_preset, build_mixture
 from asciivla.generate import generate_scene
+from asciivla.splits import episode_seed
 from asciivla.policies.base import RandomPolicy
 from asciivla.rollout import EpisodeSpec, run_episodes
 from asciivla.teacher import Teacher
@@ -26,7 +27,7 @@ def _rows(d):
 
 def test_relabeling_is_on_policy(tmp_path):
     """Every stored state is one the learner visited, labelled with the teacher's action for it."""
-    specs = [EpisodeSpec(r, data_mod.episode_seed("train", 1, i)) for r in ("simple", "complex", "blocked") for i in range(3)]
+    specs = [EpisodeSpec(r, episode_seed("train", 1, i)) for r in ("simple", "complex", "blocked") for i in range(3)]
     learner = RandomPolicy(7)
     logs = run_episodes(learner, specs, label_with_teacher=True, want_rgb=False)
     data_mod.write_dataset(tmp_path / "d", logs, split="train", stage=1, rgb=False, source="policy:random")
@@ -55,7 +56,7 @@ def test_relabeling_is_on_policy(tmp_path):
 def test_mixture_fraction(tmp_path):
     teacher = tmp_path / "t"
     data_mod.generate(data_mod.GenerateConfig(out=teacher, mix="simple=6,complex=2", rgb=False, workers=1, progress=False))
-    logs = run_episodes(RandomPolicy(1), [EpisodeSpec("simple", data_mod.episode_seed("train", 1, i)) for i in range(4)],
+    logs = run_episodes(RandomPolicy(1), [EpisodeSpec("simple", episode_seed("train", 1, i)) for i in range(4)],
                         label_with_teacher=True)
     data_mod.write_dataset(tmp_path / "d1", logs, stage=1, rgb=False)
     man = build_mixture(tmp_path / "mix", teacher, [tmp_path / "d1"], 0.25, seed=0)

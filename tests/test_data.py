@@ -19,7 +19,7 @@ import pytest
 from asciivla import data
 from asciivla import dsl, prompts
 from asciivla.policies.base import TeacherPolicy
-from asciivla.generate import split_of
+from asciivla.splits import STAGE_OFFSET, episode_seed, split_of
 from asciivla.rollout import EpisodeSpec, run_episodes
 
 MIX = "simple=4,blocked=2,undefined=2"
@@ -132,10 +132,10 @@ def test_damaged_or_foreign_data_is_refused_by_file_before_reading(tiny, tmp_pat
 
 
 def test_seeds_follow_the_stage_offsets():
-    assert data.episode_seed("train", 0, 5) == 5
-    assert data.episode_seed("train", 2, 5) == 2 * data.STAGE_OFFSET + 5
-    assert data.episode_seed("test", 1, 0) == 2 * 10**9 + data.STAGE_OFFSET
-    assert data.episode_id(1, "simple", data.episode_seed("val", 1, 7)) == "stage1-simple-000007"
+    assert episode_seed("train", 0, 5) == 5
+    assert episode_seed("train", 2, 5) == 2 * STAGE_OFFSET + 5
+    assert episode_seed("test", 1, 0) == 2 * 10**9 + STAGE_OFFSET
+    assert data.episode_id(1, "simple", episode_seed("val", 1, 7)) == "stage1-simple-000007"
     jobs = data.shard_jobs(data.GenerateConfig(out=Path("x"), mix="narrow=5,simple=2", shard_episodes=2))
     assert [(j.regime, j.start, j.count) for j in jobs] == [("narrow", 0, 2), ("narrow", 2, 2), ("narrow", 4, 1), ("simple", 0, 2)]
     with pytest.raises(ValueError):
@@ -212,7 +212,7 @@ def test_history_modes():
 def test_dagger_records_take_the_teacher_label(tmp_path):
     from asciivla.policies.base import RandomPolicy
 
-    specs = [EpisodeSpec("simple", data.episode_seed("train", 1, k)) for k in range(3)] + [EpisodeSpec("narrow", data.episode_seed("train", 1, 0))]
+    specs = [EpisodeSpec("simple", episode_seed("train", 1, k)) for k in range(3)] + [EpisodeSpec("narrow", episode_seed("train", 1, 0))]
     logs = run_episodes(RandomPolicy(3), specs, label_with_teacher=True, want_rgb=True)
     m = data.write_dataset(tmp_path / "s1", logs, stage=1, shard_episodes=2, source="policy:random", extra={"policy": "random"})
     assert m["source"] == "policy:random" and m["config"]["policy"] == "random" and len(m["shards"]) == 2
@@ -234,13 +234,13 @@ def test_no_test_seed_reaches_training_data(tiny, tmp_path):
         data.check_no_leak(test_dir)
     with pytest.raises(data.LeakError, match="share"):
         data.check_no_leak(tiny, tiny)
-    logs = run_episodes(TeacherPolicy(), [EpisodeSpec("undefined", data.episode_seed("test", 0, 0))])
+    logs = run_episodes(TeacherPolicy(), [EpisodeSpec("undefined", episode_seed("test", 0, 0))])
     with pytest.raises(data.LeakError):
         data.write_dataset(tmp_path / "leaky", logs, split="train", rgb=False)
     forged = tmp_path / "forged"  # a train manifest whose shard holds a test seed
     shutil.copytree(tiny, forged)
     m = json.loads((forged / data.MANIFEST).read_text())
-    m["shards"][0]["seed_max"] = data.episode_seed("test", 0, 0)
+    m["shards"][0]["seed_max"] = episode_seed("test", 0, 0)
     (forged / data.MANIFEST).write_text(json.dumps(m))
     with pytest.raises(data.LeakError):
         data.check_no_leak(forged)

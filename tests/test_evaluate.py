@@ -32,7 +32,8 @@ def test_teacher_scores_perfectly():
 
 
 def test_metric_definitions_on_scripted_outcomes():
-    from asciivla.generate import generate_scene, split_seed
+    from asciivla.generate import generate_scene
+    from asciivla.splits import split_seed
 
     sp = [EpisodeSpec("simple", split_seed("test", i)) for i in range(2)] + [
         EpisodeSpec("blocked", split_seed("test", 10 + i)) for i in range(3)]

@@ -7,15 +7,13 @@ import shapely
 
 from asciivla import planner as pl
 from asciivla.generate import (
-    SPLIT_SIZE,
     certify,
     generate_scene,
     label_scene,
     missing_entities,
     plan_points,
-    split_of,
-    split_seed,
 )
+from asciivla.splits import SPLIT_SIZE, split_of, split_seed
 from asciivla.scene import REGIME_LABEL, REGIMES
 
 STEP = 4.0  # px, the independent check's grid

@@ -8,7 +8,8 @@ import re
 import pytest
 
 from asciivla import prompts
-from asciivla.generate import generate_scene, split_seed
+from asciivla.generate import generate_scene
+from asciivla.splits import split_seed
 from asciivla.render import encode_scene
 from asciivla.scene import CELL_PX, REGIMES
 from asciivla.sim import initial_state, step

@@ -33,7 +33,8 @@ def test_shipped_adapter_loads_offline_and_acts():
     assert (d / "adapter_model.safetensors").stat().st_size < 16 * 2**20
 
     from asciivla import render, sim
-    from asciivla.generate import generate_scene, split_seed
+    from asciivla.generate import generate_scene
+    from asciivla.splits import split_seed
     from asciivla.policies import Observation, load_policy
 
     policy = load_policy(f"hf:{d}")

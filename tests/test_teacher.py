@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from asciivla import dsl, sim
-from asciivla.generate import generate_scene, split_seed
+from asciivla.generate import generate_scene
+from asciivla.splits import split_seed
 from asciivla.scene import REGIME_LABEL, REGIMES, grid_to_px
 from asciivla.teacher import Teacher
 

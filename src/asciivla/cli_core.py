@@ -11,8 +11,9 @@ import tyro
 from . import ascii as ascii_mod
 from . import render as render_mod
 from .errors import InputError, require
-from .generate import SPLIT_SIZE, generate_scene
+from .generate import generate_scene
 from .scene import REGIMES
+from .splits import SPLIT_SIZE
 
 MAX_SCALE = 4.0  # 7680x4320: larger frames only exhaust memory
 

@@ -30,9 +30,9 @@ from pathlib import Path
 
 from . import data as data_mod
 from .evaluate import compute_metrics, markdown_table, write_results
-from .generate import split_seed
 from .rollout import EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
+from .splits import episode_seed, split_seed
 
 PRESETS = {
     # 20 stages of 16,000 episodes, as in the paper
@@ -135,7 +135,7 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
             result[split] = json.loads((out / "metrics.json").read_text())
             continue
         # train: scenes of the stage-0 training data; test: held-out seeds
-        seeds = [data_mod.episode_seed("train", 0, i) if split == "train" else split_seed("test", i) for i in range(cfg.eval_episodes)]
+        seeds = [episode_seed("train", 0, i) if split == "train" else split_seed("test", i) for i in range(cfg.eval_episodes)]
         specs = [EpisodeSpec(r, s) for r in REGIMES for s in seeds]
         logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, want_rgb=cfg.vision, progress=f"eval {split}")
         result[split] = write_results(out, logs, f"{cfg.model} {stage_dir.name} ({split})")
@@ -152,7 +152,7 @@ def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
         shutil.rmtree(out)  # an interrupted write: greedy rollouts are deterministic, so redo them
     policy = load_policy(f"hf:{prev_adapter}")
     mix = data_mod.parse_mix(cfg.mix)
-    specs = [EpisodeSpec(r, data_mod.episode_seed("train", k, i)) for r, n in mix.items() for i in range(n)]
+    specs = [EpisodeSpec(r, episode_seed("train", k, i)) for r, n in mix.items() for i in range(n)]
     logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, label_with_teacher=True, want_rgb=cfg.rgb,
                         progress=f"stage {k} rollouts")
     data_mod.write_dataset(out, logs, split="train", stage=k, history=cfg.history, rgb=cfg.rgb,

@@ -29,11 +29,11 @@ from typing import Iterable, Iterator, Sequence
 
 from . import prompts
 from .errors import InputError
-from .generate import MIXTURE, SPLIT_SIZE, SPLITS, split_of, split_seed
+from .generate import MIXTURE
 from .scene import REGIMES
+from .splits import SPLIT_SIZE, SPLITS, STAGE_OFFSET, episode_seed, split_of
 
 FORMAT_VERSION = 1
-STAGE_OFFSET = 10_000_000  # stage s draws split indices [s * STAGE_OFFSET, (s + 1) * STAGE_OFFSET)
 SHARD_EPISODES = 250
 PARQUET_COMPRESSION = "zstd"
 PARQUET_LEVEL = 3
@@ -114,13 +114,6 @@ def parse_mix(text: str) -> dict[str, int]:
     if max(mix.values()) > STAGE_OFFSET:
         raise ValueError(f"at most {STAGE_OFFSET} episodes per regime and stage")
     return mix
-
-
-def episode_seed(split: str, stage: int, index: int) -> int:
-    """Seed of episode `index` (of any regime) in `stage` of `split`."""
-    if not 0 <= index < STAGE_OFFSET:
-        raise ValueError(f"episode index {index} outside [0, {STAGE_OFFSET})")
-    return split_seed(split, stage * STAGE_OFFSET + index)
 
 
 def episode_id(stage: int, regime: str, seed: int) -> str:

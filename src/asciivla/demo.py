@@ -97,7 +97,7 @@ def cli_main(argv: list[str]) -> int:
     spec, policy = resolve_policy(a.policy)
     out = a.out or Path("runs") / f"demo__{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
-    from .generate import split_seed
+    from .splits import split_seed
 
     specs = [EpisodeSpec(r, split_seed(a.split, a.start + i)) for r in REGIMES for i in range(a.episodes)]
     print(f"asciivla demo: policy {spec}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")

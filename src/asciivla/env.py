@@ -38,8 +38,9 @@ from gymnasium import spaces
 
 from . import ascii as ascii_mod
 from . import render, sim
-from .generate import MIXTURE, SPLIT_SIZE, SPLITS, generate_scene
+from .generate import MIXTURE, generate_scene
 from .scene import REGIMES
+from .splits import SPLIT_SIZE, SPLITS
 
 INSTRUCTION_CHARSET = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,.'-"
 ACTION_CHARSET = "ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789(), "

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import require
-from .generate import SPLIT_SIZE, SPLITS, split_seed
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
+from .splits import SPLIT_SIZE, SPLITS, split_seed
 
 PAPER_COLUMNS = (
     ("reachable.success", "Reachable Success (%) ↑"),

@@ -221,7 +221,7 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
 def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on test seeds,
     regimes in turn (reachable episodes give several states each, unreachable ones one)."""
-    from .generate import split_seed
+    from .splits import split_seed
     from .policies.base import TeacherPolicy
     from .rollout import EpisodeSpec, run_episodes
 

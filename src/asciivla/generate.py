@@ -16,7 +16,7 @@ One integer seed fixes one scene family (paper, Fig. "Reachability regimes"):
    instruction rewritten to name a colour that has no such entity.
 
 A family member that fails its certificate is re-sampled from the same random stream, so generation is
-deterministic. Seeds carry their split: train in [0, 1e9), val in [1e9, 2e9), test in [2e9, 3e9).
+deterministic. Seeds carry their split (`splits.py`).
 """
 
 from __future__ import annotations
@@ -42,9 +42,8 @@ from .scene import (
     Subgoal,
     Target,
 )
+from .splits import split_of
 
-SPLIT_SIZE = 1_000_000_000
-SPLITS = {"train": 0, "val": SPLIT_SIZE, "test": 2 * SPLIT_SIZE}
 MIXTURE = {"simple": 8000, "complex": 2000, "blocked": 2000, "narrow": 2000, "undefined": 2000}
 
 NOMINAL_RGB = {"red": (215, 45, 45), "green": (50, 175, 70), "blue": (50, 90, 215)}
@@ -60,22 +59,6 @@ MAX_TRIES = 200
 
 class GenerationError(RuntimeError):
     """No certified scene could be drawn within the retry budget (should not happen)."""
-
-
-def split_of(seed: int) -> str:
-    for name, base in SPLITS.items():
-        if base <= seed < base + SPLIT_SIZE:
-            return name
-    raise ValueError(f"seed {seed} lies in no split (0 <= seed < {3 * SPLIT_SIZE})")
-
-
-def split_seed(split: str, index: int) -> int:
-    """The `index`-th seed of a split."""
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLITS)}")
-    if not 0 <= index < SPLIT_SIZE:
-        raise ValueError(f"index {index} out of range")
-    return SPLITS[split] + index
 
 
 # ---- instructions --------------------------------------------------------------------------------

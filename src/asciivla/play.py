@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from . import dsl, prompts, render, sim
-from .generate import generate_scene, split_of, split_seed
+from .generate import generate_scene
 from .rollout import EpisodeLog, EpisodeSpec, StepLog
 from .scene import px_to_grid
+from .splits import split_of, split_seed
 
 KEY_ACTIONS = {"p": "GRIP(PICK)", "d": "GRIP(DROP)", "b": "UNREACHABLE(BLOCKED)", "n": "UNREACHABLE(NARROW)",
                "u": "UNREACHABLE(UNDEFINED)"}

@@ -14,9 +14,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from . import dsl, prompts, render, sim
-from .generate import generate_scene, split_of
+from .generate import generate_scene
 from .policies.base import Observation, Policy, TeacherPolicy
 from .scene import Scene
+from .splits import split_of
 
 
 @dataclass(frozen=True)
