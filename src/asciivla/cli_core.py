@@ -10,6 +10,7 @@ import tyro
 
 from . import ascii as ascii_mod
 from . import render as render_mod
+from .cli_common import parse_args
 from .errors import InputError, require
 from .generate import generate_scene
 from .scene import REGIMES
@@ -57,7 +58,7 @@ class SceneArgs:
 
 
 def scene_main(argv: list[str]) -> int:
-    a = tyro.cli(SceneArgs, args=argv, prog="asciivla scene")
+    a = parse_args(SceneArgs, argv, "scene")
     s = generate_scene(a.seed, a.regime)
     if a.json:
         print(s.to_json(indent=2))
@@ -89,7 +90,7 @@ class RenderArgs:
 def render_main(argv: list[str]) -> int:
     import cv2
 
-    a = tyro.cli(RenderArgs, args=argv, prog="asciivla render")
+    a = parse_args(RenderArgs, argv, "render")
     require(cv2.haveImageWriter(str(a.out)), f"--out {a.out}: OpenCV writes no {a.out.suffix or 'extension-less'} "
                                              "images; use .png (or .jpg, .bmp, .tif)")
     try:
@@ -125,7 +126,7 @@ class EncodeArgs:
 
 
 def encode_main(argv: list[str]) -> int:
-    a = tyro.cli(EncodeArgs, args=argv, prog="asciivla encode")
+    a = parse_args(EncodeArgs, argv, "encode")
     rgb = read_rgb(a.image)
     try:
         raster = ascii_mod.encode(rgb, a.cols, a.rows, edges=a.edges)

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from . import data as data_mod
+from .cli_common import parse_args
 from .evaluate import compute_metrics, markdown_table, write_results
 from .rollout import EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
@@ -300,9 +301,7 @@ def run(cfg: DaggerConfig) -> list[dict]:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
-    cfg = tyro.cli(DaggerConfig, args=argv, prog="asciivla dagger")
+    cfg = parse_args(DaggerConfig, argv, "dagger")
     given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
     cfg = apply_preset(cfg, given)
     stages = run(cfg)

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
 from . import prompts
+from .cli_common import parse_args
 from .errors import InputError
 from .generate import MIXTURE
 from .scene import REGIMES
@@ -624,9 +625,7 @@ def check_no_leak(train_dir: Path, *other_dirs: Path) -> None:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
-    cfg = tyro.cli(GenerateConfig, args=argv, prog="asciivla generate")
+    cfg = parse_args(GenerateConfig, argv, "generate")
     t0 = time.perf_counter()
     manifest = generate(cfg)
     dt = time.perf_counter() - t0

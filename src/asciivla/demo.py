@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .cli_common import parse_args, run_dir
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 
@@ -89,13 +90,11 @@ def save_episode(log: EpisodeLog, out: Path, frames: bool = True) -> None:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
     from .evaluate import resolve_policy
 
-    a = tyro.cli(DemoArgs, args=argv, prog="asciivla demo")
+    a = parse_args(DemoArgs, argv, "demo")
     spec, policy = resolve_policy(a.policy)
-    out = a.out or Path("runs") / f"demo__{time.strftime('%Y%m%d-%H%M%S')}"
+    out = a.out or run_dir("demo")
     out.mkdir(parents=True, exist_ok=True)
     from .splits import split_seed
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli_common import parse_args, run_dir
 from .errors import require
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
@@ -206,9 +207,7 @@ def resolve_policy(spec: str, **kw):
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
-    a = tyro.cli(EvalArgs, args=argv, prog="asciivla eval")
+    a = parse_args(EvalArgs, argv, "eval")
     kw = {"model": a.model} if a.model and a.policy.startswith("openai:") else {}
     if a.constrained:
         kw["constrained"] = True
@@ -217,7 +216,7 @@ def cli_main(argv: list[str]) -> int:
         policy.check_endpoint()  # an openai:URL with no server fails now, in one short try
     spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
     safe = spec.replace("/", "_").replace(":", "-")[-60:]
-    out = a.out or Path("runs") / f"eval__{safe}__{a.split}__{time.strftime('%Y%m%d-%H%M%S')}"
+    out = a.out or run_dir("eval", safe, a.split)
     specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
     t0 = time.time()
     on_episode = None

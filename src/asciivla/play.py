@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import dsl, prompts, render, sim
+from .cli_common import parse_args, run_dir
 from .generate import generate_scene
 from .rollout import EpisodeLog, EpisodeSpec, StepLog
 from .scene import px_to_grid
@@ -187,7 +187,7 @@ def run_window(session: PlaySession, out_dir: Path, scale: float = 0.5, max_fram
                         session.__init__(session.seed + 1, session.regime)
                     elif key == "s":
                         try:
-                            dest = out_dir / f"{session.regime}_{session.seed}__{time.strftime('%Y%m%d-%H%M%S')}_{len(saved)}"
+                            dest = run_dir(session.regime, session.seed, len(saved), root=out_dir)
                             saved.append(session.save(dest))
                             session.message = f"saved {len(session.log.steps)} steps to {saved[-1]}"
                         except (ValueError, FileExistsError) as e:
@@ -225,9 +225,7 @@ class PlayArgs:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
-    a = tyro.cli(PlayArgs, args=argv, prog="asciivla play")
+    a = parse_args(PlayArgs, argv, "play")
     seed = a.seed if a.seed is not None else split_seed(a.split, a.index)
     try:
         import pygame  # noqa: F401

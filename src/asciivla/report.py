@@ -23,6 +23,7 @@ from pathlib import Path
 
 from tyro.conf import Positional
 
+from .cli_common import parse_args
 from .errors import InputError
 from .evaluate import PAPER_COLUMNS, PAPER_ROWS
 from .scene import REGIME_NAMES, REGIMES
@@ -407,9 +408,7 @@ class ReportArgs:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
-    a = tyro.cli(ReportArgs, args=argv, prog="asciivla report")
+    a = parse_args(ReportArgs, argv, "report")
     try:
         path = build_report(a.run_dir, a.out, a.gallery, a.scale, a.fps)
     except (FileNotFoundError, InputError) as e:
@@ -442,11 +441,9 @@ class ReplayArgs:
 
 
 def replay_main(argv: list[str]) -> int:
-    import tyro
-
     from . import replay
 
-    a = tyro.cli(ReplayArgs, args=argv, prog="asciivla replay")
+    a = parse_args(ReplayArgs, argv, "replay")
     src = a.run_dir if a.run_dir.is_file() else a.run_dir / "episodes.jsonl"
     if not src.exists():
         print(f"asciivla replay: no episodes.jsonl at {src}", file=sys.stderr)

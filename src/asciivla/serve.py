@@ -21,7 +21,7 @@ import uuid
 from concurrent.futures import Future
 from dataclasses import dataclass
 
-import tyro
+from .cli_common import parse_args
 
 ROLES = ("system", "user", "assistant")
 
@@ -225,7 +225,7 @@ def build(cfg: ServeConfig):
 def cli_main(argv: list[str]) -> int:
     import uvicorn
 
-    cfg = tyro.cli(ServeConfig, args=argv, prog="asciivla serve")
+    cfg = parse_args(ServeConfig, argv, "serve")
     app = build(cfg)
     print(f"serving {cfg.policy} at http://{cfg.host}:{cfg.port}/v1/chat/completions")
     uvicorn.run(app, host=cfg.host, port=cfg.port, log_level="info")

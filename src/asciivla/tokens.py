@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli_common import parse_args
 from .data import read_manifest, verify
 from .errors import require
 
@@ -86,11 +87,9 @@ def summarize(lengths: np.ndarray, max_length: int = PAPER_MAX_LENGTH) -> dict:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
     from .models import load_tokenizer
 
-    cfg = tyro.cli(TokensConfig, args=argv, prog="asciivla tokens")
+    cfg = parse_args(TokensConfig, argv, "tokens")
     manifest = read_manifest(cfg.data)  # a missing or foreign dataset is refused before the tokenizer loads
     tok = load_tokenizer(cfg.tokenizer)
     s = summarize(token_lengths(cfg.data, tok, cfg.limit), cfg.max_length)

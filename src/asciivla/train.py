@@ -24,10 +24,9 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import tyro
-
 from . import data as data_mod
 from . import models, prompts
+from .cli_common import parse_args
 
 META_VERSION = 1
 
@@ -418,7 +417,7 @@ def train(cfg: TrainConfig) -> TrainResult:
 
 
 def cli_main(argv: list[str]) -> int:
-    cfg = tyro.cli(TrainConfig, args=argv, prog="asciivla train")
+    cfg = parse_args(TrainConfig, argv, "train")
     for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
         data_mod.verify(d)
     res = train(cfg)

@@ -9,6 +9,8 @@ from typing import Annotated, Union
 
 import tyro
 
+from ..cli_common import parse_args
+
 
 @dataclass
 class CameraCalibArgs:
@@ -46,14 +48,14 @@ def calibrate_main(argv: list[str]) -> int:
     from .calibration import CalibrationError, calibrate_folder
     from .transform import Transform2D, TransformError, load_pairs_csv
 
-    args = tyro.cli(
+    args = parse_args(
         Union[
             Annotated[CameraCalibArgs, tyro.conf.subcommand("camera")],
             Annotated[PairsCalibArgs, tyro.conf.subcommand("parallax")],
             Annotated[PairsCalibArgs, tyro.conf.subcommand("robot")],
         ],
-        args=argv,
-        prog="asciivla calibrate",
+        argv,
+        "calibrate",
     )
     try:
         if isinstance(args, CameraCalibArgs):
@@ -91,7 +93,7 @@ def perceive_main(argv: list[str]) -> int:
     from .pipeline import load_config, perceive, write_debug
     from .workspace import PerceptionError
 
-    a = tyro.cli(PerceiveArgs, args=argv, prog="asciivla perceive")
+    a = parse_args(PerceiveArgs, argv, "perceive")
     rgb = read_rgb(a.image)  # a missing or undecodable file: one line naming it, exit 2
     cfg = load_config(a.config)
     cfg.require_gripper = False
@@ -114,7 +116,7 @@ def deploy_main(argv: list[str]) -> int:
     from .deploy import DeployConfig, run_deploy
     from .robot import RobotUnavailable
 
-    cfg = tyro.cli(DeployConfig, args=argv, prog="asciivla deploy")
+    cfg = parse_args(DeployConfig, argv, "deploy")
     try:
         res = run_deploy(cfg)
     except (RobotUnavailable, ValueError) as e:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import dsl
+from ..cli_common import run_dir
 from ..prompts import history_entry
 from ..policies.base import Observation, load_policy
 from ..render import downsample
@@ -54,7 +55,7 @@ class DeployConfig:
     margin_cells: int = 0
     """refuse a MOVE closer than this many grid cells to the workspace border"""
     log_dir: Path | None = None
-    """run folder (default runs/real__deploy__{seed}__{time})"""
+    """run folder (default runs/deploy__{seed}__{time})"""
     save_frames: bool = True
     """write every camera frame (JPEG) and recomposed canvas into the run folder"""
     seed: int = 0
@@ -104,7 +105,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     camera = camera or open_camera(CameraConfig(cfg.camera), world=robot)
     policy = policy or load_policy(cfg.policy)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_dir = Path(cfg.log_dir or f"runs/real__deploy__{cfg.seed}__{stamp}")
+    log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
     (log_dir / "frames").mkdir(parents=True, exist_ok=True)
     meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": pcfg.source, "to_base_rms": to_base.rms, "started": stamp}
     (log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
