@@ -59,9 +59,7 @@ def real_rows(n: int, seed0: int = 0) -> list[dict]:
         specs = [EpisodeSpec(regimes[(k + i) % len(regimes)], 7_000_000 + seed0 + k + i) for i in range(16)]
         k += 16
         for log in run_episodes(TeacherPolicy(), specs, batch_size=16):
-            for st in log.steps:
-                rows.append({"instruction": log.scene.instruction, "ascii": st.raster, "actions": st.actions_before,
-                             "action": st.action})
+            rows += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
     return rows[:n]
 
 
@@ -144,7 +142,7 @@ def infer_one(name: str, n: int) -> dict:
     model = model.merge_and_unload().eval()
     rows = real_rows(n, seed0=10_000)
     profile = "sparse" if new else "paper"
-    texts = [ft.prompt_text(tok, r["instruction"], r["ascii"], "actions", r["actions"], profile) for r in rows]
+    texts = [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows]
 
     def hf_generate(batch: list[str]) -> list[str]:
         tok.padding_side = "left"

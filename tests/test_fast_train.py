@@ -112,7 +112,7 @@ def test_greedy_decoder_matches_generate_one_at_a_time(data):
     tok = AutoTokenizer.from_pretrained(path)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
     rows = ft.read_rows([data])[:6]
-    texts = [ft.prompt_text(tok, r["instruction"], r["ascii"], "actions", r["actions"], "sparse") for r in rows]
+    texts = [ft.prompt_text(tok, r["obs"], "actions", "sparse") for r in rows]
     texts[1] = texts[1][:len(texts[1]) // 3]  # very different lengths in one batch
     ref = []
     for t in texts:

@@ -50,7 +50,7 @@ def test_tiny_tokenizer_and_presets(cache):
 
 
 def test_vision_messages_replace_the_raster():
-    msgs = models.vision_messages(_prompt())
+    msgs = prompts.vision_messages(_prompt())
     assert msgs[0]["content"] == prompts.SYSTEM_PROMPT_VISION  # the VLM is told about an image, not a raster
     text, image = msgs[1]["content"]
     assert image == {"type": "image"} and text["text"].endswith("Image:") and "#" not in text["text"].split("actions:")[-1]
@@ -83,6 +83,6 @@ def test_smollm2_loads_offline_and_is_cached():
 def test_vision_prompt_describes_the_image():
     from asciivla import models, prompts
 
-    msgs = models.vision_messages(prompts.messages("Visit the red target.", "R" * 10, "actions"))
+    msgs = prompts.vision_messages(prompts.messages("Visit the red target.", "R" * 10, "actions"))
     assert msgs[0]["content"] == prompts.SYSTEM_PROMPT_VISION and "ASCII" not in msgs[0]["content"]
     assert msgs[1]["content"][-1] == {"type": "image"}

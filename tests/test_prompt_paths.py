@@ -62,7 +62,8 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     from asciivla import fast_train
 
     stored = fast_train.read_rows([tmp_path])
-    rebuilt = [prompts.messages(r["instruction"], r["ascii"], "actions", r["actions"], profile=profile) for r in stored]
+    rebuilt = [prompts.messages(r["obs"].instruction, r["obs"].ascii, "actions", r["obs"].actions, profile=profile)
+               for r in stored]
     assert rebuilt == rollout
 
     # serving: the OpenAI client policy sends exactly the in-process prompt

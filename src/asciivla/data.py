@@ -30,6 +30,7 @@ from typing import Iterable, Iterator, Sequence
 from . import prompts
 from .cli_common import parse_args
 from .errors import InputError
+from .observation import prompt
 from .generate import MIXTURE
 from .scene import REGIMES
 from .splits import SPLIT_SIZE, SPLITS, STAGE_OFFSET, episode_seed, split_of
@@ -213,14 +214,12 @@ def episode_rows(log, stage: int, history: str = prompts.DEFAULT_HISTORY, rgb: b
     fp = scene.fingerprint()
     eid = episode_id(stage, scene.regime, scene.seed)
     rows = []
-    for i, st in enumerate(log.steps):
+    for st, ob in zip(log.steps, log.observations()):
         relabel = st.teacher is not None
         action = st.teacher if relabel else st.action
         if action is None:
             raise ValueError(f"{eid} step {st.t}: no teacher label (roll out with label_with_teacher=True)")
-        frames = tuple(s.raster for s in log.steps[:i])
-        prompt = prompts.messages(scene.instruction, st.raster, spec, st.actions_before, frames)
-        rec = prompts.record(prompt, action)
+        rec = prompts.record(prompt(ob, spec), action)
         if rgb and st.rgb96 is None:
             raise ValueError(f"{eid}: rgb=True needs a rollout with want_rgb=True")
         rows.append(

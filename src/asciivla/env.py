@@ -39,6 +39,7 @@ from gymnasium import spaces
 from . import ascii as ascii_mod
 from . import render, sim
 from .generate import MIXTURE, generate_scene
+from .observation import observe_scene
 from .scene import REGIMES
 from .splits import SPLIT_SIZE, SPLITS
 
@@ -70,10 +71,8 @@ class ManipEnv(gym.Env):
         self.state = None
 
     def _obs(self) -> dict:
-        o = {"ascii": render.encode_scene(self.scene, self.state, self.cols, self.rows), "instruction": self.scene.instruction}
-        if self.use_rgb:
-            o["rgb"] = render.downsample(render.render(self.scene, self.state, scale=0.25), self.cols, self.rows)
-        return o
+        ob = observe_scene(self.scene, self.state, rgb=self.use_rgb, cols=self.cols, rows=self.rows)
+        return {"ascii": ob.ascii, "instruction": ob.instruction, **({"rgb": ob.rgb} if self.use_rgb else {})}
 
     def _info(self, result: sim.StepResult | None = None) -> dict:
         info = {"scene": self.scene, "state": self.state, "regime": self.scene.regime, "label": self.scene.label,

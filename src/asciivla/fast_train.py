@@ -28,6 +28,7 @@ from pathlib import Path
 
 from . import models, prompts
 from .decode import body_and_head
+from .observation import Observation, from_prompt, prompt
 
 PROBE_START = 500_000_000  # probe states come from test seeds far from the evaluation's (which start at 0)
 
@@ -53,22 +54,12 @@ def pick_dtype(name: str):
 
 # --- examples ---------------------------------------------------------------------------------------
 
-def previous_actions(user_text: str) -> tuple[str, ...]:
-    """The history actions written in a stored user message ("Previous actions: a b c" or "none")."""
-    for line in user_text.split("\n"):
-        if line.startswith("Previous actions: "):
-            rest = line[len("Previous actions: "):].strip()
-            return () if rest == "none" else tuple(rest.split(" "))
-    return ()
-
-
-def prompt_text(tok, instruction: str, raster: str, history: str, actions: tuple[str, ...], profile: str,
-                frames: tuple[str, ...] = ()) -> str:
+def prompt_text(tok, ob: Observation, history: str, profile: str) -> str:
     """The exact text the model reads before its action (chat template with the generation prompt)."""
     from .train import chat_kwargs
 
-    msgs = prompts.messages(instruction, raster, history, actions, frames, profile)
-    return tok.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True, **chat_kwargs())
+    return tok.apply_chat_template(prompt(ob, history, profile), tokenize=False, add_generation_prompt=True,
+                                   **chat_kwargs())
 
 
 def completion_text(tok, action: str) -> str:
@@ -76,20 +67,9 @@ def completion_text(tok, action: str) -> str:
     return action + tok.eos_token
 
 
-def parse_user_message(text: str) -> tuple[str, tuple[str, ...], str]:
-    """(instruction, previous actions, raster) of a stored paper/compact user message."""
-    head, sep, raster = text.partition("\nImage:\n")
-    if not sep:
-        raise ValueError("a stored prompt without an 'Image:' raster (vision or sparse records cannot be re-rendered)")
-    lines = head.split("\n")
-    if not lines[0].startswith("Instruction: "):
-        raise ValueError("a stored prompt without an 'Instruction:' line")
-    return lines[0][len("Instruction: "):], previous_actions(head), raster
-
-
 def read_rows(data_dirs: list[Path]) -> list[dict]:
-    """Training rows (instruction, raster, previous actions, label) of one or more datasets: the
-    raw fields, so any prompt profile can be built from them."""
+    """Training rows of one or more datasets: the observation each stored prompt was built from (so
+    any prompt profile can be built from it) and the label."""
     import pyarrow.parquet as pq
 
     rows = []
@@ -101,22 +81,20 @@ def read_rows(data_dirs: list[Path]) -> list[dict]:
             names = set(pq.read_schema(f).names)
             if not {"prompt", "completion"} <= names:
                 raise ValueError(f"{f}: not an asciivla dataset (no prompt/completion columns)")
-            t = pq.read_table(f, columns=[c for c in ("prompt", "completion", "label_source", "success", "regime")
+            t = pq.read_table(f, columns=[c for c in ("prompt", "completion", "label_source", "success")
                                           if c in names]).to_pylist()
-            for k, r in enumerate(t):
+            for r in t:
                 if r.get("label_source") == "teacher_rollout" and r.get("success") is False:
                     continue  # a failed teacher rollout is no demonstration
                 user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
-                instruction, actions, raster = parse_user_message(user)
                 action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
-                rows.append({"instruction": instruction, "ascii": raster, "actions": actions, "action": action,
-                             "regime": r.get("regime"), "id": f"{f.name}:{k}"})
+                rows.append({"obs": from_prompt(user), "action": action})
     return rows
 
 
 def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096) -> list[tuple[list[int], int]]:
     """(token ids, number of completion tokens) per row; the completion is the last n tokens."""
-    texts = [prompt_text(tok, r["instruction"], r["ascii"], history, r["actions"], profile) for r in rows]
+    texts = [prompt_text(tok, r["obs"], history, profile) for r in rows]
     comps = [completion_text(tok, r["action"]) for r in rows]
     p_ids = tok(texts, add_special_tokens=False)["input_ids"]
     c_ids = tok(comps, add_special_tokens=False)["input_ids"]
@@ -232,9 +210,7 @@ def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
         specs = [EpisodeSpec(regimes[k % 5], split_seed("test", start + k)) for k in range(i, i + 20)]
         i += 20
         for log in run_episodes(TeacherPolicy(), specs, batch_size=20):
-            for st in log.steps:
-                states.append({"instruction": log.scene.instruction, "ascii": st.raster, "actions": st.actions_before,
-                               "action": st.action, "regime": log.scene.regime})
+            states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
     return states[:max(n, 0)] if len(states) > n else states
 
 
@@ -402,7 +378,7 @@ def train_fast(cfg) -> "object":
           f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
 
     probe = probe_states(cfg.probe_states) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
-    probe_texts = [prompt_text(tok, s["instruction"], s["ascii"], history, s["actions"], profile) for s in probe]
+    probe_texts = [prompt_text(tok, s["obs"], history, profile) for s in probe]
 
     meta = {"format_version": 1, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
             "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,

@@ -314,25 +314,6 @@ class ImageTextProcessor:
         self.image_processor.save_pretrained(path)
 
 
-def vision_messages(messages: list[dict]) -> list[dict]:
-    """The VLM form of a prompt: the user turn's final ASCII raster becomes one image part.
-
-    The frame itself travels separately (the processor's `images`), one per prompt.
-    """
-    from . import prompts
-
-    out = []
-    for m in messages:
-        content = m["content"]
-        if m["role"] == "system" and content == prompts.SYSTEM_PROMPT:
-            content = prompts.SYSTEM_PROMPT_VISION
-        if m["role"] == "user" and isinstance(content, str) and "Image:\n" in content:
-            head = content[: content.rindex("Image:\n")]
-            content = [{"type": "text", "text": head + "Image:"}, {"type": "image"}]
-        out.append({"role": m["role"], "content": content})
-    return out
-
-
 def load_processor(path: str):
     """`AutoProcessor` for a VLM checkpoint, else a minimal `ImageTextProcessor` over its parts."""
     from transformers import AutoImageProcessor, AutoProcessor, AutoTokenizer

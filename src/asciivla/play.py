@@ -10,22 +10,23 @@ Controls (the frame and the raster are drawn at the same geometry, so a click on
     q / Esc         quit
 
 A saved demonstration is a dataset directory written by `data.write_dataset` (manifest + Parquet
-shards of TRL prompt-completion records, the completion being your action), so it trains like any
-teacher dataset; without pyarrow it falls back to `demo.jsonl` with the same records.
+shards of chat prompt-completion records, the completion being your action), so it trains like any
+teacher dataset.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from . import dsl, prompts, render, sim
+from . import dsl, render, sim
 from .cli_common import parse_args, run_dir
+from .data import write_dataset
 from .generate import generate_scene
+from .observation import observe_scene
 from .rollout import EpisodeLog, EpisodeSpec, StepLog
 from .scene import px_to_grid
 from .splits import split_of, split_seed
@@ -57,13 +58,12 @@ class PlaySession:
             self.message = f"episode over ({self.state.outcome.value}): s save, r restart, space next seed"
             return None
         st = self.state
-        rgb = render.downsample(render.render(self.scene, st, scale=0.25))
-        actions = tuple(s.action if s.action is not None else prompts.history_entry(s.raw) for s in self.log.steps)
+        ob = observe_scene(self.scene, st, self.log.steps, rgb=True)
         new, res = sim.step(self.scene, st, text)
         self.log.steps.append(StepLog(
-            t=st.t, raster=self.raster, actions_before=actions, raw=text,
+            t=st.t, raster=ob.ascii, actions_before=ob.actions, raw=text,
             action=dsl.format_action(res.action) if res.action is not None else None, error=res.error,
-            event=res.event.value, outcome=new.outcome.value, state=st, rgb96=rgb))
+            event=res.event.value, outcome=new.outcome.value, state=st, rgb96=ob.rgb))
         self.state = new
         if new.done:
             self.log.final = new
@@ -96,24 +96,9 @@ class PlaySession:
         """Write the steps so far as a demonstration dataset under `out`; returns the path written."""
         if not self.log.steps:
             raise ValueError("nothing to save: no action taken yet")
-        log = self.episode_log()
-        out = Path(out)
-        try:
-            from .data import write_dataset
-
-            import pyarrow  # noqa: F401 - the Parquet writer's dependency
-
-            write_dataset(out, [log], split=split_of(self.seed), stage=0, rgb=True, source="human:asciivla play")
-            return out
-        except ImportError:
-            out.mkdir(parents=True, exist_ok=True)
-            path = out / "demo.jsonl"
-            with open(path, "w") as f:
-                for s in log.steps:
-                    msgs = prompts.messages(self.scene.instruction, s.raster, prompts.DEFAULT_HISTORY, s.actions_before)
-                    rec = prompts.record(msgs, s.action or s.raw)
-                    f.write(json.dumps({"seed": self.seed, "regime": self.regime, "step": s.t, **rec}) + "\n")
-            return path
+        write_dataset(Path(out), [self.episode_log()], split=split_of(self.seed), stage=0, rgb=True,
+                      source="human:asciivla play")
+        return Path(out)
 
 
 # ---- the window ----------------------------------------------------------------------------------

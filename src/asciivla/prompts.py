@@ -178,8 +178,8 @@ def blob_view(raster: str) -> str:
 
 def history_entry(raw: object) -> str:
     """How one earlier model output appears in "Previous actions": its canonical DSL text when it
-    parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. Rollouts, play and deploy
-    all build their history with this, so a state gets the same prompt on every path."""
+    parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. `observation.history` applies
+    it on every path, so a state gets the same prompt on every path."""
     from . import dsl
 
     action, _ = dsl.try_parse(raw)
@@ -208,11 +208,28 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
 def messages(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
              actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> list[dict]:
     """The messages of one decision step (the prompt): system + user, or user only for the
-    profiles without the system prompt. Every path that prompts a model builds it here."""
+    profiles without the system prompt. Every path reaches it through `observation.prompt`."""
     user = {"role": "user", "content": user_message(instruction, raster, history, actions, frames, profile)}
     if profile == "paper":
         return [{"role": "system", "content": SYSTEM_PROMPT}, user]
     return [user]
+
+
+def vision_messages(messages: list[dict]) -> list[dict]:
+    """The VLM form of a prompt: the user turn's final ASCII raster becomes one image part.
+
+    The frame itself travels separately (the processor's `images`), one per prompt.
+    """
+    out = []
+    for m in messages:
+        content = m["content"]
+        if m["role"] == "system" and content == SYSTEM_PROMPT:
+            content = SYSTEM_PROMPT_VISION
+        if m["role"] == "user" and isinstance(content, str) and "Image:\n" in content:
+            head = content[: content.rindex("Image:\n")]
+            content = [{"type": "text", "text": head + "Image:"}, {"type": "image"}]
+        out.append({"role": m["role"], "content": content})
+    return out
 
 
 def record(prompt: list[dict], action: str) -> dict:

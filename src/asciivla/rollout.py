@@ -13,9 +13,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import dsl, prompts, render, sim
+from . import dsl, sim
 from .generate import generate_scene
-from .policies.base import Observation, Policy, TeacherPolicy
+from .observation import Observation, observe, observe_scene
+from .policies.base import Policy, TeacherPolicy
 from .scene import Scene
 from .splits import split_of
 
@@ -68,14 +69,10 @@ class EpisodeLog:
     def n_invalid(self) -> int:
         return sum(1 for s in self.steps if s.action is None)
 
-
-def _observe(scene: Scene, state: sim.State, log: EpisodeLog, want_rgb: bool) -> tuple[str, Observation]:
-    raster = render.encode_scene(scene, state)
-    rgb = render.downsample(render.render(scene, state, scale=0.25)) if want_rgb else None
-    # s.action is the canonical text of the parsed raw output: what history_entry would give, without re-parsing
-    actions = tuple(s.action if s.action is not None else prompts.history_entry(s.raw) for s in log.steps)
-    frames = tuple(s.raster for s in log.steps)
-    return raster, Observation(scene.instruction, raster, actions, frames, rgb, scene, state)
+    def observations(self) -> list[Observation]:
+        """The observation of every step, as the policy saw it, rebuilt from the log."""
+        return [observe(self.scene.instruction, s.raster, self.steps[:i], rgb=s.rgb96, scene=self.scene, state=s.state)
+                for i, s in enumerate(self.steps)]
 
 
 def run_episodes(
@@ -120,20 +117,19 @@ def run_episodes(
 
     refill()
     while active:
-        views = [_observe(log.scene, st, log, want_rgb) for _, log, st in active]
-        obs = [o for _, o in views]
+        obs = [observe_scene(log.scene, st, log.steps, rgb=want_rgb) for _, log, st in active]
         raws = policy.act(obs)
         if len(raws) != len(obs):
             raise RuntimeError(f"policy {getattr(policy, 'name', policy)} returned {len(raws)} actions for {len(obs)} observations")
         labels = teacher.act(obs) if teacher is not None else [None] * len(obs)
         still = []
-        for (i, log, st), (raster, ob), raw, lab in zip(active, views, raws, labels):
+        for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
             raw = raw if isinstance(raw, str) else ""
             new, res = sim.step(log.scene, st, raw)
             log.steps.append(
                 StepLog(
                     t=st.t,
-                    raster=raster,
+                    raster=ob.ascii,
                     actions_before=ob.actions,
                     raw=raw,
                     action=dsl.format_action(res.action) if res.action is not None else None,

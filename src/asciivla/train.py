@@ -221,7 +221,7 @@ class VisionCollator:
         images = [png_to_image(r["rgb96_png"]) for r in rows]
         texts, prompt_lens = [], []
         for r, img in zip(rows, images):
-            prompt = models.vision_messages(r["prompt"])
+            prompt = prompts.vision_messages(r["prompt"])
             p, c = split_prompt_completion(self.proc, prompt, r["completion"])
             texts.append(p + c)
             prompt_lens.append(int(self.proc(text=[p], images=[img], return_tensors="pt")["input_ids"].shape[1]))

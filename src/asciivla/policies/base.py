@@ -3,28 +3,14 @@
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass, field
 from typing import Protocol, Sequence
 
 import numpy as np
 
 from .. import dsl
 from ..errors import InputError
+from ..observation import Observation
 from ..scene import GRID_H, GRID_W, Scene
-from ..sim import State
-
-
-@dataclass
-class Observation:
-    """What a policy gets at one step. `scene`/`state` are privileged: only the teacher reads them."""
-
-    instruction: str
-    ascii: str
-    actions: tuple[str, ...] = ()  # this episode's previous actions (raw text), oldest first
-    frames: tuple[str, ...] = ()  # this episode's previous rasters, oldest first
-    rgb: np.ndarray | None = None  # 54 x 96 x 3 downsampled frame, for VLM policies
-    scene: Scene | None = field(default=None, repr=False)
-    state: State | None = field(default=None, repr=False)
 
 
 class Policy(Protocol):

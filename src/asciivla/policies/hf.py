@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from .. import models, prompts
-from .base import Observation
+from ..observation import Observation, prompt
 
 
 def _image(rgb):
@@ -87,8 +87,7 @@ class HFPolicy:
     # -- prompts -----------------------------------------------------------------------------------
 
     def messages(self, ob: Observation) -> list[dict]:
-        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames), self.profile)
-        return models.vision_messages(msgs) if self.vision else msgs
+        return prompt(ob, self.history, self.profile, vision=self.vision)
 
     def act(self, batch: Sequence[Observation]) -> list[str]:
         """One raw action text per observation."""

@@ -16,9 +16,9 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 from urllib.parse import urlparse
 
-from .. import models, prompts
+from .. import prompts
 from ..errors import InputError
-from .base import Observation
+from ..observation import Observation, prompt
 
 
 def base_url(url: str) -> str:
@@ -84,12 +84,11 @@ class OpenAIPolicy:
         return self._model
 
     def messages(self, ob: Observation) -> list[dict]:
-        msgs = prompts.messages(ob.instruction, ob.ascii, self.history, tuple(ob.actions), tuple(ob.frames), self.profile)
+        out = prompt(ob, self.history, self.profile, vision=self.vision)
         if not self.vision:
-            return msgs
+            return out
         if ob.rgb is None:
             raise ValueError("a vision policy needs Observation.rgb (roll out with want_rgb=True)")
-        out = models.vision_messages(msgs)
         for m in out:
             if isinstance(m["content"], list):
                 m["content"] = [{"type": "image_url", "image_url": {"url": png_data_url(ob.rgb)}} if p["type"] == "image"

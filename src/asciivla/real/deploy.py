@@ -19,8 +19,8 @@ import numpy as np
 
 from .. import dsl
 from ..cli_common import run_dir
-from ..prompts import history_entry
-from ..policies.base import Observation, load_policy
+from ..observation import Step, history, observe
+from ..policies.base import load_policy
 from ..render import downsample
 from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
@@ -110,8 +110,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": pcfg.source, "to_base_rms": to_base.rms, "started": stamp}
     (log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
     records = open(log_dir / "steps.jsonl", "w")
-    actions: list[str] = []
-    frames: list[str] = []
+    earlier: list[Step] = []  # the steps so far: the next prompt's history
     stop, t = "horizon", 0
     prior = None  # previous perception: static obstacles hidden by the raised gripper
     sim_robot = isinstance(robot, SimRobot)
@@ -148,15 +147,12 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                 if cfg.save_frames:
                     _write_image(log_dir / "frames" / f"{t:03d}_camera.jpg", frame)
                     _write_image(log_dir / "frames" / f"{t:03d}_canvas.jpg", per.canvas)
-                obs = Observation(
-                    instruction, per.raster, tuple(actions), tuple(frames), rgb=downsample(per.canvas),
-                    scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None,
-                )
+                obs = observe(instruction, per.raster, earlier, rgb=downsample(per.canvas),
+                              scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None)
                 raw = policy.act([obs])[0]
                 base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
                             gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
-                actions.append(history_entry(raw))
-                frames.append(per.raster)
+                earlier.append(Step(per.raster, raw))
                 try:
                     act = dsl.parse(raw)
                 except dsl.DSLError as e:
@@ -211,9 +207,9 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     finally:
         records.close()
     outcome = robot.outcome() if use_robot else None
-    summary = {"steps": len(actions), "stop": stop, "outcome": outcome}
+    summary = {"steps": len(earlier), "stop": stop, "outcome": outcome}
     (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return DeployResult(len(actions), stop, outcome, log_dir, actions)
+    return DeployResult(len(earlier), stop, outcome, log_dir, list(history(earlier)))
 
 
 class _Null:
