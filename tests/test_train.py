@@ -80,10 +80,10 @@ def _split_params(model):
 def test_lora_trains_only_adapter(preset, cache, data, tmp_path):
     import torch
 
-    from asciivla.train import TrainConfig, load_base, train
+    from asciivla.train import TrainConfig, train
     from asciivla import models
 
-    base_model, _ = load_base(models.resolve_model(preset), vision=False)
+    base_model, _ = models.load_base(models.resolve_model(preset), vision=False)
     base_before = {n: p.detach().clone() for n, p in base_model.named_parameters()}
     cfg = TrainConfig(model=preset, data=data, out=tmp_path / "run", max_steps=3, batch_size=2, lr=5e-3,
                       save_steps=100, progress=False)

@@ -56,10 +56,7 @@ def pick_dtype(name: str):
 
 def prompt_text(tok, ob: Observation, history: str, profile: str) -> str:
     """The exact text the model reads before its action (chat template with the generation prompt)."""
-    from .train import chat_kwargs
-
-    return tok.apply_chat_template(prompt(ob, history, profile), tokenize=False, add_generation_prompt=True,
-                                   **chat_kwargs())
+    return models.chat_prompt(tok, prompt(ob, history, profile))
 
 
 def completion_text(tok, action: str) -> str:

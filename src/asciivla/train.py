@@ -159,15 +159,10 @@ def load_records(data: Path, vision: bool):
     return ds.select_columns(need)
 
 
-def chat_kwargs() -> dict:
-    # Qwen3's template: no thinking block before the action (other templates ignore the flag).
-    return {"enable_thinking": False}
-
-
 def split_prompt_completion(tok, prompt: list[dict], completion: list[dict]) -> tuple[str, str]:
     """(generation-prompt text, completion text) such that prompt + completion is the full chat."""
-    p = tok.apply_chat_template(prompt, tokenize=False, add_generation_prompt=True, **chat_kwargs())
-    full = tok.apply_chat_template(prompt + completion, tokenize=False, **chat_kwargs())
+    p = models.chat_prompt(tok, prompt)
+    full = tok.apply_chat_template(prompt + completion, tokenize=False, **models.CHAT_KWARGS)
     if not full.startswith(p):
         raise ValueError("the chat template renders the prompt differently with and without the answer")
     return p, full[len(p):]
@@ -304,25 +299,6 @@ def _trim_log(out: Path, step: int) -> None:
 
 # --- training -------------------------------------------------------------------------------------
 
-def load_base(path: str, vision: bool, dtype=None):
-    """Base model (bf16 on CUDA, fp32 on CPU) and its tokenizer or processor."""
-    import torch
-    from transformers import AutoModelForCausalLM, AutoModelForImageTextToText, AutoTokenizer
-
-    if dtype is None:
-        dtype = torch.bfloat16 if torch.cuda.is_available() else torch.float32
-    if vision:
-        model = AutoModelForImageTextToText.from_pretrained(path, dtype=dtype)
-        proc = models.load_processor(path)
-        tok = proc.tokenizer
-    else:
-        model = AutoModelForCausalLM.from_pretrained(path, dtype=dtype)
-        proc = tok = AutoTokenizer.from_pretrained(path)
-    if tok.pad_token_id is None:
-        tok.pad_token = tok.eos_token
-    return model, proc
-
-
 def _checkpointing_args(on: bool) -> dict:
     """Activation checkpointing, under whichever name this transformers version uses."""
     import inspect
@@ -365,7 +341,7 @@ def train(cfg: TrainConfig) -> TrainResult:
             "config": asdict(cfg), "versions": versions()}
 
     set_seed(cfg.seed)
-    model, proc = load_base(base_path, vision)
+    model, proc = models.load_base(base_path, vision)
     targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
     lora = LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
                       target_modules=targets, task_type="CAUSAL_LM")

@@ -66,9 +66,7 @@ class HFPolicy:
         prompts.HistorySpec.parse(self.history)
         self.profile = prompts.check_profile(profile or self.meta.get("profile") or prompts.DEFAULT_PROFILE)
 
-        from ..train import load_base
-
-        model, proc = load_base(base, self.vision, dtype=dtype)
+        model, proc = models.load_base(base, self.vision, dtype=dtype)
         if adapter:
             from peft import PeftModel
 
@@ -112,11 +110,10 @@ class HFPolicy:
         from transformers import LogitsProcessorList
 
         from ..constrained import LONGEST
-        from ..train import chat_kwargs
 
         if not chats:
             return []
-        texts = [self.tok.apply_chat_template(c, tokenize=False, add_generation_prompt=True, **chat_kwargs()) for c in chats]
+        texts = [models.chat_prompt(self.tok, c) for c in chats]
         if not self.vision and not self.constrained:
             return self._generate_fast(texts, max_new_tokens)
         if self.vision:
