@@ -24,7 +24,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 import cv2  # noqa: E402
 
 from asciivla import ascii as A  # noqa: E402
-from asciivla import data  # noqa: E402
+from asciivla import data, datagen  # noqa: E402
 from asciivla import dsl, render, sim  # noqa: E402
 from asciivla.generate import MIXTURE, generate_scene  # noqa: E402
 from asciivla.policies.base import Observation, TeacherPolicy  # noqa: E402
@@ -39,7 +39,7 @@ def scaled_mix(n: int) -> str:
     return ",".join(f"{r}={max(1, round(n * c / total))}" for r, c in MIXTURE.items())
 
 
-def naive_shard(job: data.ShardJob) -> list[dict]:
+def naive_shard(job: datagen.ShardJob) -> list[dict]:
     """The obvious loop: full-resolution colour frame per step, HSV-classified to ASCII and
     area-downsampled for the PNG, the teacher looked up by scene hash. Same records as the fast path."""
     policy = TeacherPolicy()
@@ -99,8 +99,8 @@ def breakdown(logs) -> dict[str, float]:
 def run_generate(out: Path, mix: str, workers: int) -> float:
     shutil.rmtree(out, ignore_errors=True)
     # shards of 25 episodes, so a scaled-down mix still spreads evenly over the workers
-    cfg = data.GenerateConfig(out=out, mix=mix, workers=workers, shard_episodes=25, progress=False)
-    _, dt = timed(data.generate, cfg)
+    cfg = datagen.GenerateConfig(out=out, mix=mix, workers=workers, shard_episodes=25, progress=False)
+    _, dt = timed(datagen.generate, cfg)
     return dt
 
 
@@ -112,11 +112,11 @@ def main() -> None:
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_data_"))
     mix = scaled_mix(a.episodes)
-    n = sum(data.parse_mix(mix).values())
+    n = sum(datagen.parse_mix(mix).values())
     print(f"mixture {mix} ({n} episodes), {os.cpu_count()} cores")
 
     # fast path, one process (warm-up shard first so numba/JIT caches are not timed)
-    data.run_shard(data.shard_jobs(data.GenerateConfig(out=tmp, mix="simple=2"))[0])
+    datagen.run_shard(datagen.shard_jobs(datagen.GenerateConfig(out=tmp, mix="simple=2"))[0])
     dt1 = run_generate(tmp / "w1", mix, 1)
     dt2 = run_generate(tmp / "w2", mix, 2)
     same = all((tmp / "w1" / s["file"]).read_bytes() == (tmp / "w2" / s["file"]).read_bytes()
@@ -126,8 +126,8 @@ def main() -> None:
 
     # naive baseline on a smaller slice of the same mixture; its shards must equal the fast ones
     nmix = scaled_mix(a.naive_episodes)
-    nn = sum(data.parse_mix(nmix).values())
-    jobs = data.shard_jobs(data.GenerateConfig(out=tmp, mix=nmix))
+    nn = sum(datagen.parse_mix(nmix).values())
+    jobs = datagen.shard_jobs(datagen.GenerateConfig(out=tmp, mix=nmix))
     t0 = time.perf_counter()
     naive = [naive_shard(j) for j in jobs]
     dtn = time.perf_counter() - t0
@@ -136,7 +136,7 @@ def main() -> None:
     import io
 
     strip = lambda rows: [{k: v for k, v in r.items() if k != "rgb96_png"} for r in rows]  # noqa: E731
-    fast = [pq.read_table(io.BytesIO(data.run_shard(j)[0])).to_pylist() for j in jobs]
+    fast = [pq.read_table(io.BytesIO(datagen.run_shard(j)[0])).to_pylist() for j in jobs]
     naive_ok = [strip(r) for r in naive] == [strip(r) for r in fast]
 
     eps1, eps2, epsn = n / dt1, n / dt2, nn / dtn
@@ -158,8 +158,8 @@ def main() -> None:
 
     if a.full is not None:
         shutil.rmtree(a.full, ignore_errors=True)
-        cfg = data.GenerateConfig(out=a.full, workers=2, progress=True)
-        _, dt = timed(data.generate, cfg)
+        cfg = datagen.GenerateConfig(out=a.full, workers=2, progress=True)
+        _, dt = timed(datagen.generate, cfg)
         mf = data.read_manifest(a.full)
         size = sum(s["bytes"] for s in mf["shards"])
         print(f"\nfull stage: {mf['totals']['episodes']} episodes, {mf['totals']['rows']} records, "

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from asciivla import data
+from asciivla import data, datagen
 
 # (id, arguments, what stderr must name); {tmp} is the test's own folder, holding a regular file `afile`.
 CASES = [
@@ -64,7 +64,7 @@ def places(tmp_path_factory) -> dict[str, str]:
 
     root = tmp_path_factory.mktemp("inputs")
     good = root / "data"
-    data.generate(data.GenerateConfig(out=good, mix="simple=2", shard_episodes=1, rgb=False, workers=1, progress=False))
+    datagen.generate(datagen.GenerateConfig(out=good, mix="simple=2", shard_episodes=1, rgb=False, workers=1, progress=False))
     truncated = root / "truncated"
     shutil.copytree(good, truncated)
     shard = truncated / json.loads((good / data.MANIFEST).read_text())["shards"][1]["file"]

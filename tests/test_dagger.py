@@ -7,10 +7,10 @@ import subprocess
 import sys
 import time
 
-import pyarrow.parquet as pq
 import pytest
 
 from asciivla import data as data_mod
+from asciivla import datagen
 from asciivla import render, sim
 from asciivla.dagger import DaggerConfig, apply_preset, build_mixture
 from asciivla.generate import generate_scene
@@ -21,8 +21,7 @@ from asciivla.teacher import Teacher
 
 
 def _rows(d):
-    man = data_mod.read_manifest(d)
-    return [r for s in man["shards"] for r in pq.read_table(d / s["file"]).to_pylist()]
+    return list(data_mod.read_records(d))
 
 
 def test_relabeling_is_on_policy(tmp_path):
@@ -55,7 +54,7 @@ def test_relabeling_is_on_policy(tmp_path):
 
 def test_mixture_fraction(tmp_path):
     teacher = tmp_path / "t"
-    data_mod.generate(data_mod.GenerateConfig(out=teacher, mix="simple=6,complex=2", rgb=False, workers=1, progress=False))
+    datagen.generate(datagen.GenerateConfig(out=teacher, mix="simple=6,complex=2", rgb=False, workers=1, progress=False))
     logs = run_episodes(RandomPolicy(1), [EpisodeSpec("simple", episode_seed("train", 1, i)) for i in range(4)],
                         label_with_teacher=True)
     data_mod.write_dataset(tmp_path / "d1", logs, stage=1, rgb=False)

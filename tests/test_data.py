@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from asciivla import data
+from asciivla import data, datagen
 from asciivla import dsl, prompts
 from asciivla.policies.base import TeacherPolicy
 from asciivla.splits import STAGE_OFFSET, episode_seed, split_of
@@ -27,7 +27,7 @@ MIX = "simple=4,blocked=2,undefined=2"
 
 def _gen(out: Path, **kw) -> dict:
     kw = {"mix": MIX, "shard_episodes": 3, "workers": 1, "progress": False, **kw}
-    return data.generate(data.GenerateConfig(out=out, **kw))
+    return datagen.generate(datagen.GenerateConfig(out=out, **kw))
 
 
 def _snapshot(d: Path) -> dict:
@@ -100,15 +100,13 @@ def test_load_records_checks_format_version(tiny, tmp_path):
 
 
 def test_damaged_or_foreign_data_is_refused_by_file_before_reading(tiny, tmp_path):
-    """verify, both record loaders and `asciivla data verify` name the bad file; nothing is read first."""
-    from asciivla.train import load_records as trainer_records
-
+    """verify, both record readers and `asciivla data verify` name the bad file; nothing is read first."""
     assert data.verify(tiny)["format_version"] == data.FORMAT_VERSION
     cut = tmp_path / "cut"
     shutil.copytree(tiny, cut)
     shard = cut / data.read_manifest(cut)["shards"][2]["file"]
     shard.write_bytes(shard.read_bytes()[:-1])  # one byte short: pyarrow would say only "magic bytes not found"
-    for read in (data.verify, data.load_records, lambda d: trainer_records(d, vision=False)):
+    for read in (data.verify, data.load_records, lambda d: next(data.read_records(d))):
         with pytest.raises(data.DataFormatError, match=re.escape(f"{shard}: ") + ".*truncated"):
             read(cut)
     flipped = tmp_path / "flipped"  # same size, one byte changed: only the hash sees it
@@ -125,7 +123,7 @@ def test_damaged_or_foreign_data_is_refused_by_file_before_reading(tiny, tmp_pat
     m["format_version"] = 0
     (old / data.MANIFEST).write_text(json.dumps(m))
     with pytest.raises(data.DataFormatError, match=re.escape(f"{old / data.MANIFEST}: dataset format_version 0")):
-        trainer_records(old, vision=False)
+        next(data.read_records(old, demonstrations=True))
     assert data.data_main(["verify", str(tiny)]) == 0
     with pytest.raises(data.DataFormatError, match=re.escape(str(shard))):
         data.data_main(["verify", str(tiny), str(flipped)])
@@ -136,10 +134,10 @@ def test_seeds_follow_the_stage_offsets():
     assert episode_seed("train", 2, 5) == 2 * STAGE_OFFSET + 5
     assert episode_seed("test", 1, 0) == 2 * 10**9 + STAGE_OFFSET
     assert data.episode_id(1, "simple", episode_seed("val", 1, 7)) == "stage1-simple-000007"
-    jobs = data.shard_jobs(data.GenerateConfig(out=Path("x"), mix="narrow=5,simple=2", shard_episodes=2))
+    jobs = datagen.shard_jobs(datagen.GenerateConfig(out=Path("x"), mix="narrow=5,simple=2", shard_episodes=2))
     assert [(j.regime, j.start, j.count) for j in jobs] == [("narrow", 0, 2), ("narrow", 2, 2), ("narrow", 4, 1), ("simple", 0, 2)]
     with pytest.raises(ValueError):
-        data.parse_mix("simple=3,bogus=1")
+        datagen.parse_mix("simple=3,bogus=1")
 
 
 def test_same_bytes_for_any_worker_count(tiny, tmp_path):

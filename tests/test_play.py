@@ -54,11 +54,9 @@ def test_scripted_teacher_episode_succeeds_and_saves(tmp_path, on_ascii):
     assert s.state.outcome is sim.Outcome.SUCCESS
     assert [st.action for st in s.log.steps] == actions
     assert len(saved) == 1
-    import pyarrow.parquet as pq
+    from asciivla import data
 
-    files = sorted((saved[0] / "data").glob("*.parquet"))
-    assert files and (saved[0] / "manifest.json").exists()
-    table = pq.read_table(files[0]).to_pylist()
+    table = list(data.read_records(saved[0]))
     assert [r["completion"][0]["content"] for r in table] == actions
     assert table[0]["prompt"][1]["content"].startswith(f"Instruction: {s.scene.instruction}")
     assert table[0]["ascii"] in table[0]["prompt"][1]["content"]

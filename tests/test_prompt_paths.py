@@ -51,13 +51,9 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     rollout = [prompts.messages(ob.instruction, ob.ascii, "actions", ob.actions, profile=profile) for ob in seen]
 
     # data generation writes the paper prompt; the training engine rebuilds any profile from its fields
-    rows = data.episode_rows(log, stage=0, rgb=False)
+    data.write_dataset(tmp_path, [log], rgb=False)
     if profile == "paper":
-        assert [r["prompt"] for r in rows] == rollout
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "train-00000-of-00001.parquet")
+        assert [r["prompt"] for r in data.read_records(tmp_path)] == rollout
     pytest.importorskip("torch")
     from asciivla import fast_train
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from asciivla import data, tokens
+from asciivla import data, datagen, tokens
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("tok")
-    data.generate(data.GenerateConfig(out=out, mix="simple=2,narrow=1", history="frames:2", rgb=False, workers=1, progress=False))
+    datagen.generate(datagen.GenerateConfig(out=out, mix="simple=2,narrow=1", history="frames:2", rgb=False, workers=1, progress=False))
     return out
 
 

@@ -12,43 +12,18 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 pytest.importorskip("torch")
 pytest.importorskip("peft")
 
-from asciivla import prompts, render, sim  # noqa: E402
-from asciivla.generate import generate_scene  # noqa: E402
-from asciivla.teacher import Teacher  # noqa: E402
+from asciivla.policies.base import TeacherPolicy  # noqa: E402
+from asciivla.rollout import EpisodeSpec, run_episodes  # noqa: E402
 
 
 def make_dataset(out: Path, seeds=(0, 1, 2), regimes=("simple", "blocked"), rgb: bool = False, max_steps: int = 4) -> Path:
-    """Teacher rollouts -> one Parquet shard of TRL prompt-completion records (+ 96x54 PNG frames)."""
-    import cv2
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    rows = []
-    for regime in regimes:
-        for seed in seeds:
-            scene = generate_scene(seed, regime)
-            st, teacher, prev = sim.initial_state(scene), Teacher(scene), []
-            for _ in range(max_steps):
-                a = teacher.act(st)
-                row = prompts.record(prompts.messages(scene.instruction, render.encode_scene(scene, st), "actions",
-                                                      tuple(prev)), a)
-                row["id"] = f"{regime}-{seed}-{st.t}"
-                if rgb:
-                    small = render.downsample(render.render(scene, st, scale=0.25))
-                    row["rgb96_png"] = cv2.imencode(".png", small[..., ::-1])[1].tobytes()
-                rows.append(row)
-                prev.append(a)
-                st, _ = sim.step(scene, st, a)
-                if st.done:
-                    break
-    out.mkdir(parents=True, exist_ok=True)
-    shard = out / "train-00000-of-00001.parquet"
-    pq.write_table(pa.Table.from_pylist(rows), shard)
+    """The first `max_steps` records of teacher rollouts as one dataset shard (+ 96x54 PNG frames)."""
     from asciivla import data
 
-    (out / "manifest.json").write_text(json.dumps({
-        "format_version": data.FORMAT_VERSION, "split": "train", "history": "actions", "config": {"history": "actions"},
-        "shards": [{"file": shard.name, "sha256": data.sha256_file(shard), "bytes": shard.stat().st_size}]}))
+    logs = run_episodes(TeacherPolicy(), [EpisodeSpec(r, s) for r in regimes for s in seeds], want_rgb=rgb)
+    for log in logs:
+        log.steps = log.steps[:max_steps]
+    data.write_dataset(out, logs, rgb=rgb, shard_episodes=len(logs))
     return out
 
 

@@ -18,7 +18,7 @@ COMMANDS = {
     "encode": ("asciivla.cli_core:encode_main", "print the ASCII raster of any image file"),
     "demo": ("asciivla.demo:cli_main", "closed-loop episodes across the regimes, shown in the terminal"),
     "eval": ("asciivla.evaluate:cli_main", "closed-loop evaluation with the paper's metric suite"),
-    "generate": ("asciivla.data:cli_main", "teacher rollouts -> versioned Parquet dataset (stage 0)"),
+    "generate": ("asciivla.datagen:cli_main", "teacher rollouts -> versioned Parquet dataset (stage 0)"),
     "data": ("asciivla.data:data_main", "dataset checks: `data verify DIR` (manifest, format version, every shard's sha256)"),
     "tokens": ("asciivla.tokens:cli_main", "prompt+completion token statistics of a dataset"),
     "train": ("asciivla.train:cli_main", "LoRA fine-tuning of an LLM/VLM on a dataset"),

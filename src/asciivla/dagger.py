@@ -30,6 +30,7 @@ from pathlib import Path
 
 from . import data as data_mod
 from .cli_common import parse_args
+from .datagen import DEFAULT_MIX, GenerateConfig, generate, parse_mix
 from .evaluate import compute_metrics, markdown_table, write_results
 from .rollout import EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
@@ -37,7 +38,7 @@ from .splits import episode_seed, split_seed
 
 PRESETS = {
     # 20 stages of 16,000 episodes, as in the paper
-    "paper": dict(stages=20, mix=data_mod.DEFAULT_MIX, eval_episodes=200, epochs=1.0, batch_size=16, lr=2e-4),
+    "paper": dict(stages=20, mix=DEFAULT_MIX, eval_episodes=200, epochs=1.0, batch_size=16, lr=2e-4),
     # stage 0 plus two DAgger stages of smollm2-135m in about 10 minutes on one H100
     "gpu-small": dict(stages=2, mix="simple=800,complex=200,blocked=200,narrow=200,undefined=200",
                       eval_episodes=50, epochs=1.0, batch_size=32, lr=3e-4),
@@ -59,7 +60,7 @@ class DaggerConfig:
     """paper | gpu-small | cpu-smoke: sets the fields below (explicit flags still win)"""
     stages: int = 2
     """DAgger stages after stage 0"""
-    mix: str = data_mod.DEFAULT_MIX
+    mix: str = DEFAULT_MIX
     """episodes per regime and stage"""
     dagger_fraction: float = 0.25
     """share of DAgger-labelled rows in each stage's training mixture (paper: 0.25; 0.5 for Gemma)"""
@@ -98,7 +99,7 @@ class DaggerConfig:
         self.out = Path(self.out)
         if not 0 < self.dagger_fraction < 1:
             raise ValueError("--dagger-fraction must lie strictly between 0 and 1")
-        data_mod.parse_mix(self.mix)
+        parse_mix(self.mix)
 
 
 def apply_preset(cfg: DaggerConfig, given: set[str]) -> DaggerConfig:
@@ -147,12 +148,12 @@ def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
     from .policies import load_policy
 
     out = _stage_dir(cfg, k) / "dagger_data"
-    if (out / data_mod.MANIFEST).exists():
+    if data_mod.complete(out):
         return out
     if out.exists():
         shutil.rmtree(out)  # an interrupted write: greedy rollouts are deterministic, so redo them
     policy = load_policy(f"hf:{prev_adapter}")
-    mix = data_mod.parse_mix(cfg.mix)
+    mix = parse_mix(cfg.mix)
     specs = [EpisodeSpec(r, episode_seed("train", k, i)) for r, n in mix.items() for i in range(n)]
     logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, label_with_teacher=True, want_rgb=cfg.rgb,
                         progress=f"stage {k} rollouts")
@@ -168,37 +169,23 @@ def build_mixture(out: Path, teacher_dir: Path, dagger_dirs: list[Path], fractio
     so DAgger rows make up `fraction` of the mixture. Returns the mixture's manifest.
     """
     import numpy as np
-    import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    if (out / data_mod.MANIFEST).exists():
+    if data_mod.complete(out):
         return data_mod.read_manifest(out)
     if out.exists():
         shutil.rmtree(out)
-    read = lambda d: pa.concat_tables([pq.read_table(Path(d) / s["file"]) for s in data_mod.read_manifest(d)["shards"]])  # noqa: E731
-    dag = pa.concat_tables([read(d) for d in dagger_dirs])
-    teach = read(teacher_dir)
-    want = int(round(dag.num_rows * (1 - fraction) / fraction))
+    dag = [r for d in dagger_dirs for r in data_mod.read_records(d)]
+    n_teacher = data_mod.read_manifest(teacher_dir)["totals"]["rows"]
+    want = int(round(len(dag) * (1 - fraction) / fraction))
     rng = np.random.default_rng(seed)
-    idx = np.sort(rng.permutation(teach.num_rows)[: min(want, teach.num_rows)])
-    table = pa.concat_tables([teach.take(idx), dag])
-    (out / data_mod.DATA_DIR).mkdir(parents=True, exist_ok=True)
-    rows = table.to_pylist()
-    data = data_mod.shard_bytes(rows)
-    name = "train-00000-of-00001.parquet"
-    data_mod._atomic_write(out / data_mod.DATA_DIR / name, data)
-    import hashlib
-
-    meta = {"file": f"{data_mod.DATA_DIR}/{name}", "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data),
-            "first_episode": 0, **data_mod._stats(rows)}
+    idx = np.sort(rng.permutation(n_teacher)[: min(want, n_teacher)])
+    keep = set(idx.tolist())  # streamed: only the sampled teacher rows are held in memory
+    rows = [r for i, r in enumerate(data_mod.read_records(teacher_dir)) if i in keep] + dag
     config = {"split": "train", "stage": max(int(r["stage"]) for r in rows), "history": rows[0]["history"],
               "mixture": {"teacher": str(teacher_dir), "dagger": [str(d) for d in dagger_dirs],
-                          "teacher_rows": int(len(idx)), "dagger_rows": dag.num_rows,
-                          "dagger_fraction": dag.num_rows / max(table.num_rows, 1), "seed": seed}}
-    manifest = data_mod._manifest(config, {}, [meta], "mixture")
-    data_mod.check_split(manifest)
-    data_mod._atomic_write(out / data_mod.MANIFEST, data_mod._json_bytes(manifest))
-    return manifest
+                          "teacher_rows": int(len(idx)), "dagger_rows": len(dag),
+                          "dagger_fraction": len(dag) / max(len(rows), 1), "seed": seed}}
+    return data_mod.write_rows(out, [rows], config, "mixture")
 
 
 def plot_stages(stages: list[dict], path: Path) -> None:
@@ -276,8 +263,8 @@ def run(cfg: DaggerConfig) -> list[dict]:
         t0 = time.time()
         sd.mkdir(parents=True, exist_ok=True)
         if k == 0:
-            data_mod.generate(data_mod.GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix,
-                                                      history=cfg.history, rgb=cfg.rgb, workers=cfg.workers, ray=cfg.ray))
+            generate(GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix, history=cfg.history,
+                                    rgb=cfg.rgb, workers=cfg.workers, ray=cfg.ray))
             train_dir = teacher_dir
             info = {"teacher_rows": data_mod.read_manifest(teacher_dir)["totals"]["rows"], "dagger_rows": 0, "dagger_fraction": 0.0}
         else:

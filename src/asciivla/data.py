@@ -1,18 +1,19 @@
-"""Rollouts -> versioned Parquet shards of TRL chat records (stage 0 and DAgger stages).
+"""The dataset format, and the one module that reads and writes it.
 
 A dataset directory holds `data/{split}-NNNNN-of-MMMMM.parquet` shards, one row per decision step,
 and a `manifest.json` written last (format version, full config, per-regime counts, per-shard
-sha256). `datasets.load_dataset("parquet", data_dir=DIR)` reads it directly; `load_records` does
-the same after checking the format version. The `prompt`/`completion` columns are TRL's
-conversational prompt-completion format built by `prompts.py`, so `SFTTrainer` trains on them as is.
+sha256). A row is built from a finished rollout by `episode_rows`: the step's prompt (from
+`observation.prompt`) and the teacher's action as chat messages in the conversational
+prompt-completion form, plus the raster, the 96x54 frame as PNG and the episode's facts. Both
+training engines read these rows (`train.py`'s Trainer path through `load_records`, the fast engine
+through `read_records`) and compute the loss on the completion only.
 
-Stage-0 generation (`generate`) is a fixed list of shard jobs, each a pure function of
-(split, stage, regime, episode range): episode k of regime r in stage s runs seed
-`split_seed(split, s * STAGE_OFFSET + k)`, so shard bytes do not depend on the worker count or on
-Ray. Jobs run on a local process pool or as Ray tasks; the driver writes each finished shard
-atomically (tmp + rename) and then a sidecar with its sha256 under `.shards/`. A restarted run skips
-every shard whose sidecar matches the file on disk, so a run killed at any point completes with no
-missing and no duplicate episode. See docs/data.md for the full format.
+Writing: `write_dataset` (finished episodes, e.g. a DAgger stage), `write_rows` (rows already
+made, e.g. a stage's mixture), and for the resumable, parallel stage-0 generation of `datagen.py`
+`resume_shards`, `save_shard` and `write_manifest`: each shard is written atomically (tmp + rename),
+then a sidecar with its sha256 under `.shards/`, so a restarted run keeps every shard its sidecar
+vouches for. Reading: `read_manifest`, `verify` (every shard's size and sha256), `read_records`,
+`load_records`, and the leak checks. No other module opens a shard or a manifest. See docs/data.md.
 """
 
 from __future__ import annotations
@@ -22,18 +23,13 @@ import io
 import json
 import os
 import sys
-import time
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
 from . import prompts
-from .cli_common import parse_args
 from .errors import InputError
 from .observation import prompt
-from .generate import MIXTURE
-from .scene import REGIMES
-from .splits import SPLIT_SIZE, SPLITS, STAGE_OFFSET, episode_seed, split_of
+from .splits import SPLIT_SIZE, SPLITS, STAGE_OFFSET, split_of
 
 FORMAT_VERSION = 1
 SHARD_EPISODES = 250
@@ -43,9 +39,6 @@ PNG_LEVEL = 6
 MANIFEST = "manifest.json"
 DATA_DIR = "data"
 SIDECAR_DIR = ".shards"  # hidden, so `datasets` never mistakes it for data
-DEFAULT_MIX = ",".join(f"{r}={n}" for r, n in MIXTURE.items())
-# Settings that change no output byte: excluded from the resume check and kept apart in the manifest.
-EXECUTION_FIELDS = ("out", "workers", "ray", "progress")
 
 
 class DataFormatError(InputError, ValueError):
@@ -56,102 +49,10 @@ class LeakError(InputError, ValueError):
     """Seeds of another split found where they must not be (e.g. test seeds in training data)."""
 
 
-# ---- config ----------------------------------------------------------------------------------
-
-
-@dataclass
-class GenerateConfig:
-    """Teacher rollouts -> versioned Parquet dataset (one stage of the paper's mixture)."""
-
-    out: Path
-    """output dataset directory (created; an interrupted run in it is resumed)"""
-    split: str = "train"
-    """seed split: train | val | test"""
-    stage: int = 0
-    """stage index; stage s uses split indices [s*10^7, (s+1)*10^7), disjoint across stages"""
-    mix: str = DEFAULT_MIX
-    """episodes per regime, e.g. simple=8000,complex=2000 (the paper's per-stage mixture by default)"""
-    history: str = prompts.DEFAULT_HISTORY
-    """history in the prompt: none | actions | frames:K"""
-    rgb: bool = True
-    """also store the 96x54 RGB frame as PNG bytes (for VLM training)"""
-    shard_episodes: int = SHARD_EPISODES
-    """episodes per Parquet shard (also the unit of parallel work and of resume)"""
-    workers: int = 0
-    """local worker processes (0: one per CPU core)"""
-    ray: str | None = None
-    """run the shard jobs as Ray tasks on this cluster address ('local' starts a local Ray)"""
-    progress: bool = True
-    """show a progress bar (episodes/s)"""
-
-    def __post_init__(self):
-        self.out = Path(self.out)
-        if self.split not in SPLITS:
-            raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {self.split!r}")
-        if self.stage < 0:
-            raise ValueError("stage must be >= 0")
-        prompts.HistorySpec.parse(self.history)
-        parse_mix(self.mix)
-        if self.shard_episodes < 1:
-            raise ValueError("shard_episodes must be >= 1")
-
-    def data_config(self) -> dict:
-        """The fields that define the output bytes (what resume compares)."""
-        d = asdict(self)
-        return {k: v for k, v in d.items() if k not in EXECUTION_FIELDS}
-
-
-def parse_mix(text: str) -> dict[str, int]:
-    """'simple=8000,blocked=2000' -> {'simple': 8000, 'blocked': 2000}, in the given order."""
-    mix: dict[str, int] = {}
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        name, sep, count = part.partition("=")
-        if not sep or name not in REGIMES or not count.strip().isdigit():
-            raise ValueError(f"bad mix entry {part!r}: use REGIME=COUNT with REGIME in {', '.join(REGIMES)}")
-        if name in mix:
-            raise ValueError(f"regime {name!r} given twice in the mix")
-        mix[name] = int(count)
-    if not mix or sum(mix.values()) == 0:
-        raise ValueError("the mix has no episodes")
-    if max(mix.values()) > STAGE_OFFSET:
-        raise ValueError(f"at most {STAGE_OFFSET} episodes per regime and stage")
-    return mix
-
-
 def episode_id(stage: int, regime: str, seed: int) -> str:
     """'stage0-simple-000123' when the seed is in the stage's own range, else 'stage1-simple-s<seed>'."""
     k = seed - SPLITS[split_of(seed)] - stage * STAGE_OFFSET
     return f"stage{stage}-{regime}-{k:06d}" if 0 <= k < STAGE_OFFSET else f"stage{stage}-{regime}-s{seed}"
-
-
-@dataclass(frozen=True)
-class ShardJob:
-    """Episodes [start, start + count) of one regime; everything a worker needs."""
-
-    index: int
-    n_shards: int
-    split: str
-    stage: int
-    regime: str
-    start: int
-    count: int
-    history: str
-    rgb: bool
-
-    @property
-    def name(self) -> str:
-        return f"{self.split}-{self.index:05d}-of-{self.n_shards:05d}.parquet"
-
-    def specs(self):
-        from .rollout import EpisodeSpec
-
-        return [EpisodeSpec(self.regime, episode_seed(self.split, self.stage, k)) for k in range(self.start, self.start + self.count)]
-
-
-def shard_jobs(cfg: GenerateConfig) -> list[ShardJob]:
-    """The fixed job list: regimes in mix order, each cut into `shard_episodes` chunks."""
-    chunks = [(r, s, min(cfg.shard_episodes, n - s)) for r, n in parse_mix(cfg.mix).items() for s in range(0, n, cfg.shard_episodes)]
-    return [ShardJob(i, len(chunks), cfg.split, cfg.stage, r, s, c, cfg.history, cfg.rgb) for i, (r, s, c) in enumerate(chunks)]
 
 
 # ---- records ---------------------------------------------------------------------------------
@@ -276,25 +177,18 @@ def _stats(rows: list[dict]) -> dict:
             "seed_min": min(r["seed"] for r in rows), "seed_max": max(r["seed"] for r in rows)}
 
 
-def run_shard(job: ShardJob, policy=None) -> tuple[bytes, dict]:
-    """Roll the teacher out on a job's episodes; returns (Parquet bytes, shard metadata)."""
-    from .rollout import run_episodes
-
-    specs = job.specs()
-    for sp in specs:  # the leak guard at the source: a job only ever draws seeds of its own split
-        if split_of(sp.seed) != job.split:
-            raise LeakError(f"seed {sp.seed} of split {split_of(sp.seed)} in a {job.split} job")
-    from .policies.base import TeacherPolicy
-
-    logs = run_episodes(policy or TeacherPolicy(), specs, batch_size=len(specs), want_rgb=job.rgb)
-    rows = [r for log in logs for r in episode_rows(log, job.stage, job.history, job.rgb)]
-    data = shard_bytes(rows)
-    meta = {"file": f"{DATA_DIR}/{job.name}", "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data),
-            "first_episode": job.start, **_stats(rows)}
-    return data, meta
+def shard_name(split: str, index: int, n_shards: int) -> str:
+    """File name (under `data/`) of shard `index` of `n_shards`."""
+    return f"{split}-{index:05d}-of-{n_shards:05d}.parquet"
 
 
-# ---- files -----------------------------------------------------------------------------------
+def shard_meta(name: str, shard: bytes, rows: list[dict], first_episode: int) -> dict:
+    """What the manifest records of a shard: file, sha256, size, counts per regime and seed range."""
+    return {"file": f"{DATA_DIR}/{name}", "sha256": hashlib.sha256(shard).hexdigest(), "bytes": len(shard),
+            "first_episode": first_episode, **_stats(rows)}
+
+
+# ---- writing ---------------------------------------------------------------------------------
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -322,9 +216,29 @@ def _sidecar(out: Path, name: str) -> Path:
     return out / SIDECAR_DIR / f"{name}.json"
 
 
-def _done_meta(out: Path, job: ShardJob) -> dict | None:
+def resume_shards(out: Path, config: dict, names: Sequence[str]) -> dict[str, dict]:
+    """Start, or resume, writing the dataset of `config` in `out`: refuse a directory begun with another
+    config, drop half-written files of a killed run, and return the metadata of every shard of `names`
+    already on disk whose sidecar still matches its bytes."""
+    out = Path(out)
+    (out / DATA_DIR).mkdir(parents=True, exist_ok=True)
+    (out / SIDECAR_DIR).mkdir(exist_ok=True)
+    started = out / SIDECAR_DIR / "config.json"
+    if started.exists():
+        prev = json.loads(started.read_text())
+        if prev != config:
+            raise ValueError(f"{out} holds a run with another config {prev}; use a new --out (or delete it)")
+    else:
+        _atomic_write(started, _json_bytes(config))
+    for stale in [*(out / DATA_DIR).glob(".*.tmp*"), *(out / SIDECAR_DIR).glob(".*.tmp*")]:
+        stale.unlink()  # half-written files of a killed run
+    done = {name: _done_meta(out, name) for name in names}
+    return {name: m for name, m in done.items() if m is not None}
+
+
+def _done_meta(out: Path, name: str) -> dict | None:
     """The sidecar of a finished shard whose file still matches it, else None."""
-    side, path = _sidecar(out, job.name), out / DATA_DIR / job.name
+    side, path = _sidecar(out, name), out / DATA_DIR / name
     try:
         meta = json.loads(side.read_text())
     except (OSError, ValueError):
@@ -334,9 +248,10 @@ def _done_meta(out: Path, job: ShardJob) -> dict | None:
     return meta
 
 
-def _save_shard(out: Path, name: str, data: bytes, meta: dict) -> None:
-    _atomic_write(out / DATA_DIR / name, data)
-    _atomic_write(_sidecar(out, name), _json_bytes(meta))  # after the shard: a sidecar always vouches for a complete file
+def save_shard(out: Path, name: str, shard: bytes, meta: dict) -> None:
+    """Write one finished shard of a resumable run, then its sidecar (which vouches for a complete file)."""
+    _atomic_write(Path(out) / DATA_DIR / name, shard)
+    _atomic_write(_sidecar(Path(out), name), _json_bytes(meta))
 
 
 def _manifest(config: dict, execution: dict, shard_metas: list[dict], source: str) -> dict:
@@ -363,91 +278,41 @@ def _manifest(config: dict, execution: dict, shard_metas: list[dict], source: st
     }
 
 
-# ---- stage-0 generation ----------------------------------------------------------------------
-
-
-def _local_results(jobs: list[ShardJob], workers: int) -> Iterator[tuple[bytes, dict]]:
-    if workers <= 1:
-        for job in jobs:
-            yield run_shard(job)
-        return
-    import multiprocessing as mp
-
-    # spawn: no inherited threads or locks; shard bytes never depend on the process that made them
-    with mp.get_context("spawn").Pool(workers, maxtasksperchild=None) as pool:
-        yield from pool.imap_unordered(run_shard, jobs)
-
-
-def _ray_results(jobs: list[ShardJob], address: str) -> Iterator[tuple[bytes, dict]]:
-    import ray
-
-    if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    task = ray.remote(num_cpus=1)(run_shard)
-    pending = [task.remote(j) for j in jobs]
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])  # bytes come back to the driver: no shared filesystem needed
-
-
-def generate(cfg: GenerateConfig) -> dict:
-    """Generate (or finish) the dataset of `cfg`; returns its manifest.
-
-    Resumable: shards already on disk with a matching sidecar are kept; a config that differs from
-    the one the directory was started with is refused.
-    """
-    out = cfg.out
-    config = cfg.data_config()
-    jobs = shard_jobs(cfg)
-    (out / DATA_DIR).mkdir(parents=True, exist_ok=True)
-    (out / SIDECAR_DIR).mkdir(exist_ok=True)
-    started = out / SIDECAR_DIR / "config.json"
-    if started.exists():
-        prev = json.loads(started.read_text())
-        if prev != config:
-            raise ValueError(f"{out} holds a run with another config {prev}; use a new --out (or delete it)")
-    else:
-        _atomic_write(started, _json_bytes(config))
-    for stale in [*(out / DATA_DIR).glob(".*.tmp*"), *(out / SIDECAR_DIR).glob(".*.tmp*")]:
-        stale.unlink()  # half-written files of a killed run
-    metas: dict[int, dict] = {}
-    for job in jobs:
-        m = _done_meta(out, job)
-        if m is not None:
-            metas[job.index] = m
-    todo = [j for j in jobs if j.index not in metas]
-    total = sum(j.count for j in jobs)
-    workers = cfg.workers or os.cpu_count() or 1
-    bar = None
-    if cfg.progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, initial=sum(m["episodes"] for m in metas.values()), unit="ep", desc=f"generate {cfg.split} stage {cfg.stage}", file=sys.stderr, smoothing=0.1)
-    by_name = {j.name: j for j in jobs}
-    results = _ray_results(todo, cfg.ray) if cfg.ray else _local_results(todo, min(workers, max(len(todo), 1)))
-    for data, meta in results:
-        name = Path(meta["file"]).name
-        _save_shard(out, name, data, meta)
-        metas[by_name[name].index] = meta
-        if bar is not None:
-            bar.update(meta["episodes"])
-    if bar is not None:
-        bar.close()
-    shard_metas = [metas[j.index] for j in jobs]
-    for j, m in zip(jobs, shard_metas):
-        if m["episodes"] != j.count:
-            raise DataFormatError(f"shard {j.name} has {m['episodes']} episodes, expected {j.count}")
-    execution = {"workers": workers if not cfg.ray else None, "ray": cfg.ray}
-    manifest = _manifest(config, execution, shard_metas, source="teacher")
+def write_manifest(out: Path, config: dict, execution: dict, shard_metas: list[dict], source: str) -> dict:
+    """Check the shards' seeds against the split and write the manifest, last: its presence means the
+    dataset is complete. `config` needs split, stage and history; `execution` holds the settings that
+    change no byte (workers, Ray). Returns the manifest."""
+    manifest = _manifest(config, execution, shard_metas, source)
     check_split(manifest)
-    _atomic_write(out / MANIFEST, _json_bytes(manifest))  # last: its presence means the dataset is complete
+    _atomic_write(Path(out) / MANIFEST, _json_bytes(manifest))
     return manifest
 
 
-# ---- any rollouts (DAgger stages) ------------------------------------------------------------
+def write_rows(out: Path, shards: Iterable[list[dict]], config: dict, source: str) -> dict:
+    """Write a new dataset of `shards` (each a list of `episode_rows` records, streamed: one shard in
+    memory at a time) named `{split}-NNNNN-of-MMMMM`, then its manifest; returns the manifest.
+
+    Args:
+        out: new dataset directory.
+        shards: the rows of each shard, in order.
+        config: what made the rows, recorded under `config` (split, stage and history at least).
+        source: what acted, e.g. "teacher", "policy:hf:runs/stage1" or "mixture".
+    """
+    out = Path(out)
+    if (out / MANIFEST).exists():
+        raise FileExistsError(f"{out} already holds a dataset")
+    (out / DATA_DIR).mkdir(parents=True, exist_ok=True)
+    metas: list[dict] = []
+    for rows in shards:
+        part = f".part-{len(metas):05d}"  # renamed to NNNNN-of-MMMMM below once the shard count is known
+        shard = shard_bytes(rows)
+        _atomic_write(out / DATA_DIR / part, shard)
+        metas.append(shard_meta(part, shard, rows, first_episode=sum(m["episodes"] for m in metas)))
+    for i, meta in enumerate(metas):
+        name = shard_name(config["split"], i, len(metas))
+        os.replace(out / meta["file"], out / DATA_DIR / name)
+        meta["file"] = f"{DATA_DIR}/{name}"
+    return write_manifest(out, config, {}, metas, source)
 
 
 def write_dataset(out: Path, episodes: Iterable, *, split: str = "train", stage: int = 0,
@@ -456,7 +321,7 @@ def write_dataset(out: Path, episodes: Iterable, *, split: str = "train", stage:
     """Write finished `EpisodeLog`s (teacher rollouts, or learner rollouts relabelled by the teacher).
 
     Shards are cut every `shard_episodes` episodes in the order given; the manifest has the same
-    format as `generate`'s. Every seed must lie in `split` (a train dataset never holds test seeds).
+    format as stage-0 generation's. Every seed must lie in `split` (a train dataset never holds test seeds).
 
     Args:
         out: new dataset directory.
@@ -471,51 +336,37 @@ def write_dataset(out: Path, episodes: Iterable, *, split: str = "train", stage:
     Returns:
         the manifest.
     """
-    out = Path(out)
-    if (out / MANIFEST).exists():
-        raise FileExistsError(f"{out} already holds a dataset")
     history = str(prompts.HistorySpec.parse(history))
-    (out / DATA_DIR).mkdir(parents=True, exist_ok=True)
-    metas: list[dict] = []
     seen: set[str] = set()
-    pending: list[dict] = []
-    n_pending = 0
 
-    def flush():
-        nonlocal pending, n_pending
+    def shards() -> Iterator[list[dict]]:
+        pending: list[dict] = []
+        n = 0
+        for log in episodes:
+            if split_of(log.scene.seed) != split:
+                raise LeakError(f"episode seed {log.scene.seed} is a {split_of(log.scene.seed)} seed, not {split}")
+            eid = episode_id(stage, log.scene.regime, log.scene.seed)
+            if eid in seen:
+                raise ValueError(f"duplicate episode {eid}")
+            seen.add(eid)
+            pending += episode_rows(log, stage, history, rgb)
+            n += 1
+            if n >= shard_episodes:
+                yield pending
+                pending, n = [], 0
         if pending:
-            data = shard_bytes(pending)
-            # numbered now, renamed to NNNNN-of-MMMMM below once the shard count is known
-            _atomic_write(out / DATA_DIR / f".part-{len(metas):05d}", data)
-            metas.append({"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data),
-                          "first_episode": len(metas) * shard_episodes, **_stats(pending)})
-        pending, n_pending = [], 0
+            yield pending
 
-    for log in episodes:
-        if split_of(log.scene.seed) != split:
-            raise LeakError(f"episode seed {log.scene.seed} is a {split_of(log.scene.seed)} seed, not {split}")
-        rows = episode_rows(log, stage, history, rgb)
-        eid = episode_id(stage, log.scene.regime, log.scene.seed)
-        if eid in seen:
-            raise ValueError(f"duplicate episode {eid}")
-        seen.add(eid)
-        pending += rows
-        n_pending += 1
-        if n_pending >= shard_episodes:
-            flush()
-    flush()
-    for i, meta in enumerate(metas):
-        name = f"{split}-{i:05d}-of-{len(metas):05d}.parquet"
-        os.replace(out / DATA_DIR / f".part-{i:05d}", out / DATA_DIR / name)
-        meta["file"] = f"{DATA_DIR}/{name}"
     config = {"split": split, "stage": stage, "history": history, "rgb": rgb, "shard_episodes": shard_episodes, **(extra or {})}
-    manifest = _manifest(config, {}, metas, source)
-    check_split(manifest)
-    _atomic_write(out / MANIFEST, _json_bytes(manifest))
-    return manifest
+    return write_rows(out, shards(), config, source)
 
 
 # ---- reading and checks ----------------------------------------------------------------------
+
+
+def complete(data_dir: Path) -> bool:
+    """Whether `data_dir` holds a finished dataset (its manifest, written last, is there)."""
+    return (Path(data_dir) / MANIFEST).exists()
 
 
 def read_manifest(data_dir: Path) -> dict:
@@ -540,6 +391,12 @@ def read_manifest(data_dir: Path) -> dict:
     return manifest
 
 
+def manifest_sha256(data_dir: Path) -> str:
+    """sha256 of the manifest's bytes, after `read_manifest`'s checks (what a training run records)."""
+    read_manifest(data_dir)
+    return hashlib.sha256((Path(data_dir) / MANIFEST).read_bytes()).hexdigest()
+
+
 def verify(data_dir: Path) -> dict:
     """Check the manifest (format version) and every shard it lists: present, of the recorded size,
     and of the recorded sha256 (hashed in 1 MiB blocks). Returns the manifest; raises
@@ -557,21 +414,57 @@ def verify(data_dir: Path) -> dict:
     return manifest
 
 
-def load_records(data_dir: Path, columns: Sequence[str] | None = None, cache_dir: str | None = None):
-    """The dataset as one `datasets.Dataset` (format version and shard hashes verified), ready for `SFTTrainer`.
+_DEMO_COLUMNS = ("label_source", "success")
+
+
+def _demonstration(label_source: str, success: bool) -> bool:
+    return label_source != "teacher_rollout" or bool(success)
+
+
+def _wanted(columns: Sequence[str] | None, demonstrations: bool) -> list[str] | None:
+    """The columns to read: `columns` (None: all) and those the demonstration filter needs."""
+    return None if columns is None else list(dict.fromkeys([*columns, *(_DEMO_COLUMNS if demonstrations else ())]))
+
+
+def read_records(data_dir: Path, columns: Sequence[str] | None = None, *, demonstrations: bool = False) -> Iterator[dict]:
+    """The rows of a dataset as dicts, shard by shard in manifest order, after `verify` (a damaged or
+    foreign shard is refused by name before any is read).
+
+    Args:
+        data_dir: a dataset directory.
+        columns: read only these columns (default all).
+        demonstrations: leave out the rows of failed teacher rollouts (a teacher bug, no demonstration);
+            relabelled learner rows are kept, failed or not, since each label is the teacher's for its state.
+    """
+    import pyarrow.parquet as pq
+
+    cols = _wanted(columns, demonstrations)
+    for s in verify(data_dir)["shards"]:
+        for r in pq.read_table(Path(data_dir) / s["file"], columns=cols).to_pylist():
+            if not demonstrations or _demonstration(r["label_source"], r["success"]):
+                yield r
+
+
+def load_records(data_dir: Path, columns: Sequence[str] | None = None, cache_dir: str | None = None, *,
+                 demonstrations: bool = False):
+    """The dataset as one `datasets.Dataset` (format version and shard hashes verified), for the Trainer.
 
     Args:
         data_dir: a dataset directory.
         columns: keep only these columns (e.g. ["prompt", "completion"]).
         cache_dir: `datasets` cache (default: the HF cache).
+        demonstrations: leave out the rows of failed teacher rollouts (see `read_records`).
     """
     import datasets
 
     manifest = verify(data_dir)
     files = [str(Path(data_dir) / s["file"]) for s in manifest["shards"]]
+    cols = _wanted(columns, demonstrations)
     ds = datasets.load_dataset("parquet", data_files={manifest["split"]: files}, split=manifest["split"],
-                               columns=list(columns) if columns else None, cache_dir=cache_dir)
-    return ds
+                               columns=cols, cache_dir=cache_dir)
+    if demonstrations:
+        ds = ds.filter(_demonstration, input_columns=list(_DEMO_COLUMNS))
+    return ds.select_columns(list(columns)) if columns else ds
 
 
 def check_split(manifest: dict) -> None:
@@ -583,60 +476,33 @@ def check_split(manifest: dict) -> None:
             raise LeakError(f"shard {s['file']} holds seeds [{s['seed_min']}, {s['seed_max']}] outside the {split} split")
 
 
-def _seeds(data_dir: Path) -> set[int]:
-    import pyarrow.parquet as pq
-
-    manifest = read_manifest(data_dir)
-    seeds: set[int] = set()
-    for s in manifest["shards"]:
-        seeds.update(pq.read_table(Path(data_dir) / s["file"], columns=["seed"]).column("seed").to_pylist())
-    return seeds
+def _seeds_and_scenes(data_dir: Path) -> tuple[set[int], set[str]]:
+    rows = list(read_records(data_dir, ["seed", "scene_fingerprint"]))
+    return {r["seed"] for r in rows}, {r["scene_fingerprint"] for r in rows}
 
 
 def check_no_leak(train_dir: Path, *other_dirs: Path) -> None:
     """Refuse a training dataset that is not `train`, holds a non-train seed, or shares a seed or
     scene with any of `other_dirs` (val/test datasets). Reads the seed column, not only the manifest."""
-    import pyarrow.parquet as pq
-
     manifest = read_manifest(train_dir)
     if manifest["split"] != "train":
         raise LeakError(f"{train_dir} is a {manifest['split']} dataset, not train")
     check_split(manifest)
-    train = _seeds(train_dir)
+    train, fps = _seeds_and_scenes(train_dir)
     bad = sorted(s for s in train if split_of(s) != "train")
     if bad:
         raise LeakError(f"{train_dir} holds non-train seeds, e.g. {bad[:5]}")
-    fps = set()
-    for s in manifest["shards"]:
-        fps.update(pq.read_table(Path(train_dir) / s["file"], columns=["scene_fingerprint"]).column(0).to_pylist())
     for d in other_dirs:
-        shared = train & _seeds(d)
+        seeds, scenes = _seeds_and_scenes(d)
+        shared = train & seeds
         if shared:
             raise LeakError(f"{train_dir} and {d} share seeds, e.g. {sorted(shared)[:5]}")
-        other = read_manifest(d)
-        for s in other["shards"]:
-            common = fps.intersection(pq.read_table(Path(d) / s["file"], columns=["scene_fingerprint"]).column(0).to_pylist())
-            if common:
-                raise LeakError(f"{train_dir} and {d} share scenes, e.g. {sorted(common)[:3]}")
+        common = fps & scenes
+        if common:
+            raise LeakError(f"{train_dir} and {d} share scenes, e.g. {sorted(common)[:3]}")
 
 
 # ---- command ---------------------------------------------------------------------------------
-
-
-def cli_main(argv: list[str]) -> int:
-    cfg = parse_args(GenerateConfig, argv, "generate")
-    t0 = time.perf_counter()
-    manifest = generate(cfg)
-    dt = time.perf_counter() - t0
-    tot = manifest["totals"]
-    size = sum(s["bytes"] for s in manifest["shards"])
-    print(f"{cfg.out}: {tot['episodes']} episodes, {tot['rows']} records, {len(manifest['shards'])} shards, "
-          f"{size / 1e6:.1f} MB in {dt:.1f}s ({tot['episodes'] / max(dt, 1e-9):.1f} episodes/s this run)")
-    for r, c in manifest["counts"].items():
-        print(f"  {r:<10} {c['episodes']:>6} episodes {c['rows']:>7} records"
-              + (f"  ({c['failed']} episodes the teacher failed: filter on `success`)" if c["failed"] else ""))
-    return 0
-
 
 
 DATA_USAGE = """usage: asciivla data verify DIR [DIR ...]

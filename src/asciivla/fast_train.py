@@ -26,7 +26,7 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-from . import models, prompts
+from . import data, models, prompts, train_run
 from .decode import body_and_head
 from .observation import Observation, from_prompt, prompt
 
@@ -65,27 +65,14 @@ def completion_text(tok, action: str) -> str:
 
 
 def read_rows(data_dirs: list[Path]) -> list[dict]:
-    """Training rows of one or more datasets: the observation each stored prompt was built from (so
-    any prompt profile can be built from it) and the label."""
-    import pyarrow.parquet as pq
-
+    """Training rows of one or more datasets (their demonstrations): the observation each stored
+    prompt was built from, so any prompt profile can be built from it, and the label."""
     rows = []
     for d in data_dirs:
-        files = sorted(Path(d).rglob("*.parquet"))
-        if not files:
-            raise FileNotFoundError(f"no *.parquet files under {d}")
-        for f in files:
-            names = set(pq.read_schema(f).names)
-            if not {"prompt", "completion"} <= names:
-                raise ValueError(f"{f}: not an asciivla dataset (no prompt/completion columns)")
-            t = pq.read_table(f, columns=[c for c in ("prompt", "completion", "label_source", "success")
-                                          if c in names]).to_pylist()
-            for r in t:
-                if r.get("label_source") == "teacher_rollout" and r.get("success") is False:
-                    continue  # a failed teacher rollout is no demonstration
-                user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
-                action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
-                rows.append({"obs": from_prompt(user), "action": action})
+        for r in data.read_records(d, ["prompt", "completion"], demonstrations=True):
+            user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
+            action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
+            rows.append({"obs": from_prompt(user), "action": action})
     return rows
 
 
@@ -293,9 +280,7 @@ def plot_run(out: Path) -> None:
     fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
     plt.close(fig)
     if probes:
-        from .train import plot_losses
-
-        plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
+        train_run.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
 
 
 # --- the loop ---------------------------------------------------------------------------------------
@@ -314,15 +299,14 @@ def _adapter_files(model, tok, out: Path, meta: dict) -> None:
     tmp.rmdir()
 
 
-def train_fast(cfg) -> "object":
-    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train.TrainResult`."""
+def train_fast(cfg) -> train_run.TrainResult:
+    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train_run.TrainResult`."""
     import numpy as np
     import torch
     from peft import LoraConfig, PeftModel, get_peft_model
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     from .decode import greedy_texts
-    from .train import TrainResult, _trim_log, read_manifest, versions
 
     if cfg.vision:
         raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
@@ -331,9 +315,7 @@ def train_fast(cfg) -> "object":
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
-    manifest, manifest_sha = read_manifest(data_dirs[0])
-    history = cfg.history or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
-    prompts.HistorySpec.parse(history)
+    history = train_run.history(cfg.history, data.read_manifest(data_dirs[0]))
     profile = prompts.check_profile(cfg.profile)
     dtype = pick_dtype(cfg.dtype)
     base_path = models.resolve_model(cfg.model)
@@ -377,11 +359,11 @@ def train_fast(cfg) -> "object":
     probe = probe_states(cfg.probe_states) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
     probe_texts = [prompt_text(tok, s["obs"], history, profile) for s in probe]
 
-    meta = {"format_version": 1, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
+    meta = {"format_version": train_run.META_VERSION, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
             "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,
-            "data": [str(d) for d in data_dirs], "data_manifest_sha256": manifest_sha,
+            "data": [str(d) for d in data_dirs], "data_manifest_sha256": data.manifest_sha256(data_dirs[0]),
             "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
-            "dtype": str(dtype).replace("torch.", ""), "versions": versions()}
+            "dtype": str(dtype).replace("torch.", ""), "versions": train_run.versions()}
     log_path = out / "train_log.jsonl"
     state_path = out / "state.pt"
     step, seen, prior_seconds = 0, 0, 0.0
@@ -397,7 +379,7 @@ def train_fast(cfg) -> "object":
         if "rng" in st:  # LoRA dropout continues the same random stream
             torch.set_rng_state(st["rng"])
         step, seen, prior_seconds = st["step"], st["seen"], st["seconds"]
-        _trim_log(out, step)
+        train_run.trim_log(out, step)
         print(f"resuming at step {step} ({seen} examples)", flush=True)
     elif log_path.exists():
         log_path.unlink()
@@ -489,5 +471,4 @@ def train_fast(cfg) -> "object":
     if step >= total and state_path.exists() and not cfg.keep_state:
         state_path.unlink()
     seconds = time.perf_counter() - t0
-    losses = [json.loads(x)["loss"] for x in log_path.read_text().splitlines() if '"loss"' in x]
-    return TrainResult(out=out, steps=step, losses=losses, seconds=seconds)
+    return train_run.TrainResult(out=out, steps=step, losses=train_run.losses(out), seconds=seconds)

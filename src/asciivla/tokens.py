@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .cli_common import parse_args
-from .data import read_manifest, verify
+from .data import read_manifest, read_records
 from .errors import require
 
 PAPER_MAX_LENGTH = 4096
@@ -40,17 +40,10 @@ class TokensConfig:
 def record_texts(data_dir: Path, limit: int = 0):
     """(prompt, completion) message lists of a dataset, in shard order, reading only those columns
     (after `data.verify`: a damaged shard is refused by name before any is read)."""
-    import pyarrow.parquet as pq
-
-    manifest = verify(data_dir)
-    n = 0
-    for s in manifest["shards"]:
-        t = pq.read_table(Path(data_dir) / s["file"], columns=["prompt", "completion"])
-        for p, c in zip(t.column("prompt").to_pylist(), t.column("completion").to_pylist()):
-            yield p, c
-            n += 1
-            if limit and n >= limit:
-                return
+    for n, r in enumerate(read_records(data_dir, ["prompt", "completion"]), 1):
+        yield r["prompt"], r["completion"]
+        if limit and n >= limit:
+            return
 
 
 def token_lengths(data_dir: Path, tokenizer, limit: int = 0, batch: int = 512) -> np.ndarray:

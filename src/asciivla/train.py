@@ -16,19 +16,16 @@ Multi-GPU needs no code change: `accelerate launch -m asciivla.cli train ...` or
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
-import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from . import data as data_mod
-from . import models, prompts
+from . import models, prompts, train_run
 from .cli_common import parse_args
-
-META_VERSION = 1
+from .train_run import META_VERSION, TrainResult, plot_losses, trim_log, versions, write_meta
 
 
 @dataclass
@@ -38,7 +35,7 @@ class TrainConfig:
     model: str = models.SMOLLM2
     """hub ID, local path, or short name: smollm2-135m (embedded), tiny-qwen3, tiny-llama, tiny-qwen2-vl"""
     data: Path = Path("data")
-    """dataset directory of *.parquet shards (and manifest.json)"""
+    """dataset directory (from `asciivla generate`, `asciivla dagger` or `asciivla play`)"""
     out: Path = Path("runs/train")
     """run directory (adapter, checkpoints, meta.json, train_log.jsonl, loss.png)"""
     vision: bool = False
@@ -115,49 +112,7 @@ class TrainConfig:
     """fast engine: keep state.pt (optimizer) after the run finishes"""
 
 
-@dataclass
-class TrainResult:
-    out: Path
-    steps: int
-    losses: list[float]
-    seconds: float
-    trainer: object = field(default=None, repr=False)
-
-
-# --- data -----------------------------------------------------------------------------------------
-
-def shards(data: Path) -> list[Path]:
-    """The shard files the dataset's manifest lists (format version checked; `data.verify` checks their bytes)."""
-    return [Path(data) / s["file"] for s in data_mod.read_manifest(data)["shards"]]
-
-
-def read_manifest(data: Path) -> tuple[dict, str | None]:
-    """(manifest, sha256 of its bytes), or ({}, None) when the dataset has no manifest.json; a manifest
-    of another format version is refused (`data.DataFormatError`)."""
-    path = Path(data) / "manifest.json"
-    if not path.exists():
-        return {}, None
-    raw = path.read_bytes()
-    data_mod.read_manifest(data)
-    return json.loads(raw), hashlib.sha256(raw).hexdigest()
-
-
-def load_records(data: Path, vision: bool):
-    """The dataset's rows for the Trainer, after `data.verify` (a damaged or foreign shard is refused by name)."""
-    import datasets
-
-    files = [str(Path(data) / s["file"]) for s in data_mod.verify(data)["shards"]]
-    ds = datasets.load_dataset("parquet", data_files=files, split="train")
-    if {"label_source", "success"} <= set(ds.column_names):
-        # a teacher rollout that failed (a teacher bug) is no demonstration; relabelled learner
-        # rollouts keep every row, failed or not, since each label is the teacher's for that state
-        ds = ds.filter(lambda src, ok: src != "teacher_rollout" or ok, input_columns=["label_source", "success"])
-    need = ["prompt", "completion"] + (["rgb96_png"] if vision else [])
-    missing = [c for c in need if c not in ds.column_names]
-    if missing:
-        raise ValueError(f"{data}: the dataset lacks the column(s) {missing}")
-    return ds.select_columns(need)
-
+# --- examples -------------------------------------------------------------------------------------
 
 def split_prompt_completion(tok, prompt: list[dict], completion: list[dict]) -> tuple[str, str]:
     """(generation-prompt text, completion text) such that prompt + completion is the full chat."""
@@ -231,38 +186,7 @@ class VisionCollator:
         return dict(enc)
 
 
-# --- run directory --------------------------------------------------------------------------------
-
-def versions() -> dict:
-    import peft
-    import torch
-    import transformers
-
-    return {"python": platform.python_version(), "torch": torch.__version__,
-            "transformers": transformers.__version__, "peft": peft.__version__}
-
-
-def write_meta(path: Path, meta: dict, step: int) -> None:
-    path.mkdir(parents=True, exist_ok=True)
-    (path / "meta.json").write_text(json.dumps({**meta, "step": step}, indent=2, default=str) + "\n")
-
-
-def plot_losses(out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines() if x.strip()]
-    rows = [r for r in rows if "loss" in r]  # the fast engine's log also holds probe rows
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
-    ax.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "loss.png", dpi=100)
-    plt.close(fig)
-
+# --- run directory (the files both engines write are in train_run.py) ---------------------------
 
 def last_checkpoint(out: Path) -> Path | None:
     ckpts = sorted(Path(out).glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]) if p.name.split("-")[1].isdigit() else -1)
@@ -287,14 +211,6 @@ def _callback(out: Path, meta: dict):
                 plot_losses(out)
 
     return RunFiles()
-
-
-def _trim_log(out: Path, step: int) -> None:
-    """On resume, drop log lines past the checkpoint (they are about to be trained again)."""
-    log = out / "train_log.jsonl"
-    if log.exists():
-        keep = [x for x in log.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
-        log.write_text("".join(k + "\n" for k in keep))
 
 
 # --- training -------------------------------------------------------------------------------------
@@ -328,16 +244,16 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    manifest, manifest_sha = read_manifest(cfg.data)
-    history = cfg.history or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
-    prompts.HistorySpec.parse(history)
+    manifest = data_mod.read_manifest(cfg.data)
+    history = train_run.history(cfg.history, manifest)
     base_path = models.resolve_model(cfg.model)
     vision = cfg.vision
     if vision != models.is_vision_model(base_path):
         raise ValueError(f"{cfg.model} is {'a VLM: add' if not vision else 'not a VLM: drop'} --vision")
     meta = {"format_version": META_VERSION, "model": cfg.model, "base_path": base_path, "vision": vision,
             "history": history, "prompt_version": prompts.PROMPT_VERSION, "data": str(cfg.data),
-            "data_manifest_sha256": manifest_sha, "data_shards": [f.name for f in shards(cfg.data)],
+            "data_manifest_sha256": data_mod.manifest_sha256(cfg.data),
+            "data_shards": [Path(s["file"]).name for s in manifest["shards"]],
             "config": asdict(cfg), "versions": versions()}
 
     set_seed(cfg.seed)
@@ -352,7 +268,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         model = PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
     else:
         model = get_peft_model(model, lora)
-    records = load_records(cfg.data, vision)
+    records = data_mod.load_records(cfg.data, ["prompt", "completion"] + (["rgb96_png"] if vision else []),
+                                    demonstrations=True)
     collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
 
     cuda = torch.cuda.is_available()
@@ -372,7 +289,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     if cfg.resume and resume is None:
         raise FileNotFoundError(f"--resume: no checkpoint-* in {out}")
     if resume is not None:
-        _trim_log(out, int(resume.name.split("-")[1]))
+        trim_log(out, int(resume.name.split("-")[1]))
         print(f"resuming from {resume}")
     elif (out / "train_log.jsonl").exists():
         (out / "train_log.jsonl").unlink()
@@ -387,9 +304,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         proc.save_pretrained(str(out))
         write_meta(out, {**meta, "train_seconds": seconds}, step)
         plot_losses(out)
-    log = out / "train_log.jsonl"
-    losses = [json.loads(x)["loss"] for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
-    return TrainResult(out=out, steps=step, losses=losses, seconds=seconds, trainer=trainer)
+    return TrainResult(out=out, steps=step, losses=train_run.losses(out), seconds=seconds, trainer=trainer)
 
 
 def cli_main(argv: list[str]) -> int:

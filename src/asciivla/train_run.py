@@ -1,0 +1,82 @@
+"""A training run's directory, written alike by both engines (`train.py`'s Trainer, `fast_train.py`).
+
+    RUN/meta.json          model, base path, prompt history, data manifest sha256, config, versions
+    RUN/train_log.jsonl    one line per optimizer step: step, loss, lr (the fast engine adds probe lines)
+    RUN/loss.png           the loss per optimizer step
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import prompts
+
+META_VERSION = 1
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    steps: int
+    losses: list[float]
+    seconds: float
+    trainer: object = field(default=None, repr=False)
+
+
+def history(requested: str | None, manifest: dict) -> str:
+    """The prompt history a run trains with and records: the one asked for, else the dataset's."""
+    h = requested or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
+    prompts.HistorySpec.parse(h)
+    return h
+
+
+def versions() -> dict:
+    import peft
+    import torch
+    import transformers
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "transformers": transformers.__version__, "peft": peft.__version__}
+
+
+def write_meta(path: Path, meta: dict, step: int) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "meta.json").write_text(json.dumps({**meta, "step": step}, indent=2, default=str) + "\n")
+
+
+def log_rows(out: Path) -> list[dict]:
+    """The lines of `train_log.jsonl` (none when there is no log yet)."""
+    log = Path(out) / "train_log.jsonl"
+    return [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+
+
+def losses(out: Path) -> list[float]:
+    """The logged loss of every optimizer step (the fast engine's probe lines have none)."""
+    return [r["loss"] for r in log_rows(out) if "loss" in r]
+
+
+def trim_log(out: Path, step: int) -> None:
+    """On resume, drop log lines past the checkpoint (they are about to be trained again)."""
+    log = Path(out) / "train_log.jsonl"
+    if log.exists():
+        keep = [x for x in log.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
+        log.write_text("".join(k + "\n" for k in keep))
+
+
+def plot_losses(out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in log_rows(out) if "loss" in r]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
+    ax.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(Path(out) / "loss.png", dpi=100)
+    plt.close(fig)
