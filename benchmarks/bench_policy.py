@@ -16,7 +16,7 @@ import time
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from asciivla.policies.base import load_policy  # noqa: E402
+from asciivla.policies import load_policy  # noqa: E402
 from asciivla.rollout import EpisodeSpec, run_episodes  # noqa: E402
 from asciivla.scene import REGIMES  # noqa: E402
 

@@ -149,7 +149,7 @@ def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
 
 
 def test_hf_policy_applies_the_run_profile(data, tmp_path):
-    from asciivla.policies.base import Observation, load_policy
+    from asciivla.policies import Observation, load_policy
     from asciivla.train import train
 
     train(_cfg(data, tmp_path / "run", max_steps=2))

@@ -14,7 +14,7 @@ from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtu
 from asciivla import dsl, render  # noqa: E402
 from asciivla.constrained import is_complete, is_prefix  # noqa: E402
 from asciivla.generate import generate_scene  # noqa: E402
-from asciivla.policies.base import Observation, load_policy  # noqa: E402
+from asciivla.policies import Observation, load_policy  # noqa: E402
 
 
 def observations(n: int = 4, rgb: bool = False) -> list[Observation]:

@@ -20,7 +20,7 @@ pytest.importorskip("openai")
 from test_policies_hf import observations, train_tiny  # noqa: E402
 from test_train import cache, make_dataset  # noqa: E402,F401
 
-from asciivla.policies.base import load_policy  # noqa: E402
+from asciivla.policies import load_policy  # noqa: E402
 
 
 class Server:

@@ -14,7 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .cli_common import parse_args, run_dir
-from .rollout import EpisodeLog, EpisodeSpec, run_episodes
+from .evaluate import check_run_args, episode_specs
+from .live import show_episode, verdict_line
+from .policies import resolve_policy
+from .rollout import EpisodeLog, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 
 
@@ -42,21 +45,7 @@ class DemoArgs:
     """when stdout is not a terminal, print every step's whole frame (default there: one line per step)"""
 
     def __post_init__(self):
-        from .evaluate import check_run_args
-
         check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
-
-
-def show_episode(log: EpisodeLog, color: bool | None = None, delay: float = 0.0, stream=None) -> None:
-    """Play an episode in the terminal: in place on a TTY (animated), plain sequential frames elsewhere."""
-    from .live import LiveView
-
-    view = LiveView(stream=stream, color=color, no_color=color is False)
-    view.show_episode(log, delay=delay)
-    out = view.stream
-    verdict = "SUCCESS" if log.success else "FAILURE"
-    out.write(f"=== {REGIME_NAMES[log.spec.regime]}: {log.outcome} ({verdict}) after {len(log.steps)} steps\n")
-    out.flush()
 
 
 def print_steps(log: EpisodeLog, stream=None) -> None:
@@ -68,8 +57,7 @@ def print_steps(log: EpisodeLog, stream=None) -> None:
         raw = (s.raw or "").strip().replace("\n", "\\n")
         action = s.action if s.action is not None else f"INVALID ({s.error or 'did not parse'})"
         out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{s.event}]  {s.outcome}\n")
-    verdict = "SUCCESS" if log.success else "FAILURE"
-    out.write(f"=== {REGIME_NAMES[log.spec.regime]}: {log.outcome} ({verdict}) after {len(log.steps)} steps\n")
+    out.write(verdict_line(log))
     out.flush()
 
 
@@ -90,15 +78,11 @@ def save_episode(log: EpisodeLog, out: Path, frames: bool = True) -> None:
 
 
 def cli_main(argv: list[str]) -> int:
-    from .evaluate import resolve_policy
-
     a = parse_args(DemoArgs, argv, "demo")
     spec, policy = resolve_policy(a.policy)
     out = a.out or run_dir("demo")
     out.mkdir(parents=True, exist_ok=True)
-    from .splits import split_seed
-
-    specs = [EpisodeSpec(r, split_seed(a.split, a.start + i)) for r in REGIMES for i in range(a.episodes)]
+    specs = episode_specs(a.split, a.episodes, REGIMES, a.start)
     print(f"asciivla demo: policy {spec}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
         print(f"  an LLM reads every 96x54 raster ({getattr(policy, 'profile', 'paper')} prompt profile) and writes "

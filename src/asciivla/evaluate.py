@@ -25,6 +25,7 @@ import numpy as np
 
 from .cli_common import parse_args, run_dir
 from .errors import require
+from .policies import check_spec, resolve_policy
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 from .splits import SPLIT_SIZE, SPLITS, split_seed
@@ -182,28 +183,12 @@ class EvalArgs:
 
 def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
     """The checks `eval` and `demo` share: a known policy spec, split, seed range and episode count."""
-    from .policies.base import check_spec
-
     require(split in SPLITS, f"--split {split!r}: choose one of {', '.join(SPLITS)}")
     require(episodes >= 1, f"{episodes_flag} {episodes}: must be at least 1")
     require(0 <= start and start + episodes <= SPLIT_SIZE,
             f"--start {start}: seed indices run from 0 to {SPLIT_SIZE - 1} within a split")
     if policy != "default":
         check_spec(policy)
-
-
-def resolve_policy(spec: str, **kw):
-    from .policies import load_policy
-
-    if spec == "default":
-        import sys
-
-        from .policies.shipped import default_policy
-
-        spec, why = default_policy()
-        if why:
-            print(f"policy default: falling back to the A* teacher ({why})", file=sys.stderr)
-    return spec, load_policy(spec, **kw)
 
 
 def cli_main(argv: list[str]) -> int:
@@ -221,7 +206,7 @@ def cli_main(argv: list[str]) -> int:
     t0 = time.time()
     on_episode = None
     if a.watch:
-        from .demo import show_episode
+        from .live import show_episode
 
         def on_episode(i, log):  # noqa: F811 - the live view of finished episodes
             if i < 5:

@@ -16,6 +16,7 @@ import time
 from typing import TextIO
 
 from . import ascii as ascii_mod
+from .scene import REGIME_NAMES
 
 HOME_CLEAR = "\x1b[H\x1b[J"  # cursor home, then clear to the end of the screen
 _CLEAR_EOL = "\x1b[K"
@@ -99,3 +100,18 @@ class LiveView:
             verdict = "success" if log.success else "failure"
             self.update(render.encode_scene(log.scene, log.final), log.scene.instruction, None, None, None,
                         log.outcome, f"{head}  -> {verdict} after {len(log.steps)} steps")
+
+
+def verdict_line(log) -> str:
+    """The closing line of a finished `rollout.EpisodeLog` in the terminal: regime, outcome, verdict, steps."""
+    verdict = "SUCCESS" if log.success else "FAILURE"
+    return f"=== {REGIME_NAMES[log.spec.regime]}: {log.outcome} ({verdict}) after {len(log.steps)} steps\n"
+
+
+def show_episode(log, color: bool | None = None, delay: float = 0.0, stream: TextIO | None = None) -> None:
+    """Play a finished episode in the terminal: in place on a TTY (animated), plain sequential frames
+    elsewhere, then its verdict line."""
+    view = LiveView(stream=stream, color=color, no_color=color is False)
+    view.show_episode(log, delay=delay)
+    view.stream.write(verdict_line(log))
+    view.stream.flush()

@@ -1,10 +1,66 @@
 """Policies behind one batched interface: a list of observations in, a list of action strings out.
 
-`load_policy(spec)` understands: "teacher", "random", "hf:RUN_OR_PATH", "openai:URL".
+`load_policy(spec)` understands: "teacher", "random", "random:SEED", "hf:RUN_OR_PATH", "openai:URL";
+`resolve_policy` also "default" (the shipped controller when it is ready, else the teacher). The
+`hf:` and `openai:` policies are imported only when asked for.
 """
 
 from __future__ import annotations
 
-from .base import Observation, Policy, load_policy
+import sys
 
-__all__ = ["Observation", "Policy", "load_policy"]
+from ..errors import InputError
+from .base import Observation, Policy, RandomPolicy, TeacherPolicy
+
+__all__ = ["Observation", "Policy", "check_spec", "load_policy", "resolve_policy"]
+
+
+def check_spec(spec: str) -> None:
+    """Refuse a policy spec that names no policy, or an `hf:` path that is missing, before anything loads."""
+    if spec in ("teacher", "random"):
+        return
+    if spec.startswith("random:"):
+        if not spec[7:].isdigit():
+            raise InputError(f"policy {spec!r}: random:SEED takes a non-negative integer seed")
+        return
+    if spec.startswith("hf:") and spec[3:]:
+        from ..models import check_model_ref
+
+        try:
+            check_model_ref(spec[3:])
+        except InputError as e:
+            raise InputError(f"policy {spec!r}: {e}") from None
+        return
+    if spec.startswith("openai:") and spec[7:].startswith(("http://", "https://")):
+        return
+    raise InputError(f"unknown policy {spec!r}: use teacher, random, random:SEED, hf:RUN_OR_PATH or openai:http(s)://HOST:PORT")
+
+
+def load_policy(spec: str, **kwargs) -> Policy:
+    """Build a policy from its spec: teacher | random | hf:RUN_OR_PATH | openai:URL."""
+    check_spec(spec)
+    if spec == "teacher":
+        return TeacherPolicy()
+    if spec == "random" or spec.startswith("random:"):
+        return RandomPolicy(int(spec.split(":", 1)[1]) if ":" in spec else 0)
+    if spec.startswith("hf:"):
+        from .hf import HFPolicy
+
+        return HFPolicy(spec[3:], **kwargs)
+    if spec.startswith("openai:"):
+        from .openai_api import OpenAIPolicy
+
+        return OpenAIPolicy(spec[7:], **kwargs)
+    raise AssertionError(f"check_spec let {spec!r} through")
+
+
+def resolve_policy(spec: str, **kwargs) -> tuple[str, Policy]:
+    """(spec, policy) for a spec that may be "default": the shipped controller when it can run here and
+    is good enough, else the A* teacher (saying why on stderr)."""
+    if spec == "default":
+        from .shipped import default_policy
+
+        spec, why = default_policy()
+        if why:
+            print(f"policy default: falling back to the A* teacher ({why})", file=sys.stderr)
+    return spec, load_policy(spec, **kwargs)

@@ -1,4 +1,4 @@
-"""The batched policy interface, and the built-in `teacher` and `random` policies."""
+"""The batched policy interface, and the built-in `teacher` and `random` policies (no model, no torch)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from .. import dsl
-from ..errors import InputError
 from ..observation import Observation
 from ..scene import GRID_H, GRID_W, Scene
 
@@ -70,42 +69,3 @@ class RandomPolicy:
                 a = dsl.Unreachable(str(self.rng.choice(dsl.REASONS)))
             out.append(dsl.format_action(a))
         return out
-
-
-def check_spec(spec: str) -> None:
-    """Refuse a policy spec that names no policy, or an `hf:` path that is missing, before anything loads."""
-    if spec in ("teacher", "random"):
-        return
-    if spec.startswith("random:"):
-        if not spec[7:].isdigit():
-            raise InputError(f"policy {spec!r}: random:SEED takes a non-negative integer seed")
-        return
-    if spec.startswith("hf:") and spec[3:]:
-        from ..models import check_model_ref
-
-        try:
-            check_model_ref(spec[3:])
-        except InputError as e:
-            raise InputError(f"policy {spec!r}: {e}") from None
-        return
-    if spec.startswith("openai:") and spec[7:].startswith(("http://", "https://")):
-        return
-    raise InputError(f"unknown policy {spec!r}: use teacher, random, random:SEED, hf:RUN_OR_PATH or openai:http(s)://HOST:PORT")
-
-
-def load_policy(spec: str, **kwargs) -> Policy:
-    """Build a policy from its spec: teacher | random | hf:RUN_OR_PATH | openai:URL."""
-    check_spec(spec)
-    if spec == "teacher":
-        return TeacherPolicy()
-    if spec == "random" or spec.startswith("random:"):
-        return RandomPolicy(int(spec.split(":", 1)[1]) if ":" in spec else 0)
-    if spec.startswith("hf:"):
-        from .hf import HFPolicy
-
-        return HFPolicy(spec[3:], **kwargs)
-    if spec.startswith("openai:"):
-        from .openai_api import OpenAIPolicy
-
-        return OpenAIPolicy(spec[7:], **kwargs)
-    raise AssertionError(f"check_spec let {spec!r} through")

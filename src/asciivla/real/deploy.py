@@ -20,7 +20,7 @@ import numpy as np
 from .. import dsl
 from ..cli_common import run_dir
 from ..observation import Step, history, observe
-from ..policies.base import load_policy
+from ..policies import load_policy
 from ..render import downsample
 from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
