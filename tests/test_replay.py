@@ -18,7 +18,7 @@ def runs(tmp_path_factory):
     for name in ("teacher", "random"):
         d = tmp_path_factory.mktemp(name)
         write_results(d, run_episodes(load_policy(name), episode_specs("test", 2)), name)
-        out[name] = replay.read_episodes(d / "episodes.jsonl")
+        out[name] = replay.read_jsonl(d / "episodes.jsonl")
     return out
 
 
@@ -91,7 +91,7 @@ def test_write_replay(runs, tmp_path, ext):
 
 
 def test_replay_cli(runs, tmp_path):
-    from asciivla.report import replay_main
+    from asciivla.replay import cli_main as replay_main
 
     d = tmp_path / "run"
     d.mkdir()

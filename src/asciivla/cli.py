@@ -25,7 +25,7 @@ COMMANDS = {
     "serve": ("asciivla.serve:cli_main", "OpenAI-compatible /v1/chat/completions for a policy"),
     "dagger": ("asciivla.dagger:cli_main", "staged DAgger: rollouts, teacher relabels, training, eval"),
     "report": ("asciivla.report:cli_main", "self-contained HTML report of a run directory"),
-    "replay": ("asciivla.report:replay_main", "GIF/MP4 replays of recorded episodes"),
+    "replay": ("asciivla.replay:cli_main", "GIF/MP4 replays of recorded episodes"),
     "play": ("asciivla.play:cli_main", "drive the gripper yourself (pygame window)"),
     "calibrate": ("asciivla.real.cli:calibrate_main", "checkerboard camera calibration -> JSON"),
     "perceive": ("asciivla.real.cli:perceive_main", "raw camera photo -> 96x54 raster (with debug stages)"),

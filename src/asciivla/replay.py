@@ -7,21 +7,24 @@ side by side: the RGB frame with the policy's path so far (orange; a collided mo
 teacher's own path from the initial state (cyan), the colourised ASCII raster the policy saw, and
 a text strip with the instruction, the raw output, the parsed action, the teacher's action for the
 same state and the outcome. Frames go to a GIF (imageio) or an MP4 (OpenCV's writer, no extra
-dependency).
+dependency). `asciivla replay RUN_DIR` writes one replay per episode, failures first.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
+from tyro.conf import Positional
 
 from . import dsl, render, sim
+from .cli_common import parse_args
 from .generate import generate_scene
 from .scene import Scene, grid_to_px
 
@@ -60,10 +63,36 @@ class Replay:
         return sim.is_success(self.scene, self.states[-1])
 
 
-def read_episodes(path: Path) -> list[dict]:
-    """The records of an `episodes.jsonl` (skips blank lines)."""
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+def read_jsonl(path: Path) -> list[dict]:
+    """The records of a JSONL file such as `episodes.jsonl`: none when it is missing, and a line that
+    does not parse (blank, or still being written by a running eval) is skipped."""
+    out = []
+    try:
+        with open(path) as f:
+            for line in f:
+                try:
+                    out.append(json.loads(line))
+                except ValueError:
+                    continue
+    except OSError:
+        pass
+    return out
+
+
+def gallery_order(records: list[dict]) -> list[dict]:
+    """Failures first (spread over regimes), then successes; stable within each group."""
+    def key(ir):
+        i, r = ir
+        return (bool(r.get("success")), _round_robin[i])
+
+    # Interleave regimes so a capped gallery still shows every regime's failures.
+    seen: dict[tuple, int] = {}
+    _round_robin = []
+    for r in records:
+        k = (bool(r.get("success")), r.get("regime"))
+        _round_robin.append(seen.get(k, 0))
+        seen[k] = seen.get(k, 0) + 1
+    return [r for _, r in sorted(enumerate(records), key=key)]
 
 
 def teacher_path(scene: Scene, state: sim.State | None = None, teacher=None) -> list[tuple[float, float]]:
@@ -309,3 +338,50 @@ def write_replay(record: dict, path: Path, scale: float = 0.5, fps: float = 2.0)
     rep = resimulate(record)
     write_video(frames(rep, scale), path, fps)
     return rep
+
+
+@dataclass
+class ReplayArgs:
+    """Write a GIF or MP4 replay per recorded episode of an eval run (frame + paths, ASCII, action text)."""
+
+    run_dir: Positional[Path]
+    """an eval run directory with episodes.jsonl (or the episodes.jsonl file itself)"""
+    out: Path | None = None
+    """output directory (default RUN_DIR/replays)"""
+    format: str = "gif"
+    """gif | mp4"""
+    episodes: int = 12
+    """at most this many episodes (failures first); 0 = all"""
+    regime: str | None = None
+    """only episodes of this regime"""
+    seed: int | None = None
+    """only the episode with this seed"""
+    scale: float = 0.5
+    """frame size relative to the 1920x1080 workspace"""
+    fps: float = 2.0
+    """decisions per second"""
+
+
+def cli_main(argv: list[str]) -> int:
+    a = parse_args(ReplayArgs, argv, "replay")
+    src = a.run_dir if a.run_dir.is_file() else a.run_dir / "episodes.jsonl"
+    if not src.exists():
+        print(f"asciivla replay: no episodes.jsonl at {src}", file=sys.stderr)
+        return 2
+    if a.format not in ("gif", "mp4"):
+        print(f"asciivla replay: --format must be gif or mp4, got {a.format!r}", file=sys.stderr)
+        return 2
+    recs = [r for r in gallery_order(read_jsonl(src))
+            if (a.regime is None or r["regime"] == a.regime) and (a.seed is None or int(r["seed"]) == a.seed)]
+    if a.episodes > 0:
+        recs = recs[: a.episodes]
+    if not recs:
+        print("asciivla replay: no episode matches", file=sys.stderr)
+        return 1
+    out = a.out or src.parent / "replays"
+    for r in recs:
+        path = out / f"{r['regime']}_{r['seed']}_{r['outcome']}.{a.format}"
+        rep = write_replay(r, path, a.scale, a.fps)
+        dv = "never" if rep.divergence is None else f"step {rep.divergence}"
+        print(f"{path}  ({rep.outcome}, diverged from the teacher: {dv})")
+    return 0

@@ -1,4 +1,4 @@
-"""`asciivla report RUN_DIR` (one self-contained HTML file) and `asciivla replay` (GIF/MP4 per episode).
+"""`asciivla report RUN_DIR`: one self-contained HTML file of a run directory.
 
 The report reads whatever the run directory holds and skips the rest:
 - an eval run (`metrics.json`, `episodes.jsonl`): the metric table beside the paper's Stage-20 rows,
@@ -24,6 +24,7 @@ from pathlib import Path
 from tyro.conf import Positional
 
 from .cli_common import parse_args
+from . import replay
 from .errors import InputError
 from .evaluate import PAPER_COLUMNS, PAPER_ROWS
 from .scene import REGIME_NAMES, REGIMES
@@ -55,20 +56,6 @@ def _read_json(path: Path):
         return json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-
-
-def _read_jsonl(path: Path) -> list[dict]:
-    out = []
-    try:
-        with open(path) as f:
-            for line in f:
-                try:
-                    out.append(json.loads(line))
-                except ValueError:
-                    continue  # a run still writing its last line
-    except OSError:
-        pass
-    return out
 
 
 def _flatten(d, prefix: str = "") -> dict:
@@ -249,25 +236,7 @@ def _flatten_any(d, prefix: str = "") -> dict[str, str]:
     return out
 
 
-def gallery_order(records: list[dict]) -> list[dict]:
-    """Failures first (spread over regimes), then successes; stable within each group."""
-    def key(ir):
-        i, r = ir
-        return (bool(r.get("success")), _round_robin[i])
-
-    # Interleave regimes so a capped gallery still shows every regime's failures.
-    seen: dict[tuple, int] = {}
-    _round_robin = []
-    for r in records:
-        k = (bool(r.get("success")), r.get("regime"))
-        _round_robin.append(seen.get(k, 0))
-        seen[k] = seen.get(k, 0) + 1
-    return [r for _, r in sorted(enumerate(records), key=key)]
-
-
 def episode_card(rec: dict, scale: float, fps: float) -> str:
-    from . import replay
-
     ok = bool(rec.get("success"))
     title = (f"{html.escape(REGIME_NAMES.get(rec['regime'], rec['regime']))} &middot; seed {rec['seed']} &middot; "
              f"label {html.escape(str(rec.get('label')))} &middot; outcome <b>{html.escape(str(rec.get('outcome')))}</b> "
@@ -355,7 +324,7 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
     logs = {}
     for p in [run_dir / "train_log.jsonl", *sorted(run_dir.glob("*/train_log.jsonl"), key=lambda p: _natural(str(p)))]:
         if p.exists():
-            logs[str(p.parent.relative_to(run_dir)) if p.parent != run_dir else "train"] = _read_jsonl(p)
+            logs[str(p.parent.relative_to(run_dir)) if p.parent != run_dir else "train"] = replay.read_jsonl(p)
     loss = loss_curves(logs)
     if loss:
         sections.append(f"<h2>Training loss</h2><img alt='loss curve' src='{loss}'>")
@@ -368,8 +337,8 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
     # Gallery: the last eval dir that has episodes.
     ep_dir = next((d for d in reversed(evals) if (d / "episodes.jsonl").exists()), None)
     if ep_dir is not None:
-        recs = _read_jsonl(ep_dir / "episodes.jsonl")
-        chosen = gallery_order(recs)[:gallery]
+        recs = replay.read_jsonl(ep_dir / "episodes.jsonl")
+        chosen = replay.gallery_order(recs)[:gallery]
         n_fail = sum(1 for r in recs if not r.get("success"))
         where = f" ({html.escape(str(ep_dir.relative_to(run_dir)))})" if ep_dir != run_dir else ""
         sections.append(
@@ -415,53 +384,4 @@ def cli_main(argv: list[str]) -> int:
         print(f"asciivla report: {e}", file=sys.stderr)
         return 2
     print(path)
-    return 0
-
-
-@dataclass
-class ReplayArgs:
-    """Write a GIF or MP4 replay per recorded episode of an eval run (frame + paths, ASCII, action text)."""
-
-    run_dir: Positional[Path]
-    """an eval run directory with episodes.jsonl (or the episodes.jsonl file itself)"""
-    out: Path | None = None
-    """output directory (default RUN_DIR/replays)"""
-    format: str = "gif"
-    """gif | mp4"""
-    episodes: int = 12
-    """at most this many episodes (failures first); 0 = all"""
-    regime: str | None = None
-    """only episodes of this regime"""
-    seed: int | None = None
-    """only the episode with this seed"""
-    scale: float = 0.5
-    """frame size relative to the 1920x1080 workspace"""
-    fps: float = 2.0
-    """decisions per second"""
-
-
-def replay_main(argv: list[str]) -> int:
-    from . import replay
-
-    a = parse_args(ReplayArgs, argv, "replay")
-    src = a.run_dir if a.run_dir.is_file() else a.run_dir / "episodes.jsonl"
-    if not src.exists():
-        print(f"asciivla replay: no episodes.jsonl at {src}", file=sys.stderr)
-        return 2
-    if a.format not in ("gif", "mp4"):
-        print(f"asciivla replay: --format must be gif or mp4, got {a.format!r}", file=sys.stderr)
-        return 2
-    recs = [r for r in gallery_order(_read_jsonl(src))
-            if (a.regime is None or r["regime"] == a.regime) and (a.seed is None or int(r["seed"]) == a.seed)]
-    if a.episodes > 0:
-        recs = recs[: a.episodes]
-    if not recs:
-        print("asciivla replay: no episode matches", file=sys.stderr)
-        return 1
-    out = a.out or src.parent / "replays"
-    for r in recs:
-        path = out / f"{r['regime']}_{r['seed']}_{r['outcome']}.{a.format}"
-        rep = replay.write_replay(r, path, a.scale, a.fps)
-        dv = "never" if rep.divergence is None else f"step {rep.divergence}"
-        print(f"{path}  ({rep.outcome}, diverged from the teacher: {dv})")
     return 0
