@@ -1,6 +1,6 @@
 """Configuration-space planning: distance field, connectivity certificates, A* and path shortcutting.
 
-The obstacle distance field is computed once per scene on a 2-px grid (960x540): every radius of
+The obstacle distance field is computed once per scene on a 4-px grid (480x270): every radius of
 inflation (the gripper plus a margin, the smaller "narrow" probe, a point) is then a threshold of it.
 Connectivity certificates label components of the free space at a radius; the teacher plans with
 A* (pyastar2d) on the 192x108 action grid and shortcuts the grid path into a few straight MOVEs,

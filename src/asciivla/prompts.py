@@ -2,8 +2,9 @@
 
 A chat of three messages: a system message that defines the action DSL and the raster legend, a user
 message with the instruction, the optional history and the ASCII raster, and the assistant's single
-action. Records are written in TRL's conversational prompt-completion form, so `SFTTrainer` trains
-on the assistant action only without custom collation.
+action. Records keep the prompt and the action apart (conversational prompt-completion form); both
+training engines, the Hugging Face `Trainer` with `train.TextCollator` and `fast_train`, mask the
+prompt and compute the loss on the action only.
 
 History modes (a single frame cannot tell a visited target from an unvisited one, nor whether the
 gripper holds the object under it):
@@ -233,5 +234,5 @@ def vision_messages(messages: list[dict]) -> list[dict]:
 
 
 def record(prompt: list[dict], action: str) -> dict:
-    """A TRL conversational prompt-completion record."""
+    """A conversational prompt-completion record: the dataset's `prompt` and `completion` columns."""
     return {"prompt": prompt, "completion": [{"role": "assistant", "content": action}]}

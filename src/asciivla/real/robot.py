@@ -4,7 +4,7 @@ Every robot takes targets in ITS OWN base frame, in metres, on the table plane; 
 action-grid cell to workspace metres (`transform.grid_to_workspace`) and then to the base frame with
 a fitted `Transform2D`. The travel height, grip and release are the adapter's business.
 
-    with SimRobot(RobotConfig(), scene) as robot:
+    with SimRobot(scene, RobotConfig()) as robot:
         robot.home(); robot.move_to(0.30, 0.40); robot.grip(); robot.release()
 
 ROS 2 (`rclpy`) and the Flexiv RDK (`flexivrdk`) are imported only when those robots connect.
