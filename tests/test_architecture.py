@@ -1,0 +1,202 @@
+"""The shape of the package, read from its source with `ast` (docs/architecture.md draws it).
+
+- No import circle among asciivla's modules, counting every `import` anywhere in a module (imports
+  inside functions too), relative or absolute.
+- Every import follows the data's way through the layers: a module imports only from its own layer
+  or an earlier one (training never from evaluation, inference never from training, ...).
+- data.py is the only module that opens a shard or a manifest.
+- observation.py is the only module that builds an observation or a prompt.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import asciivla
+
+ROOT = Path(asciivla.__file__).parent
+
+# The data's way, earliest first (docs/architecture.md): a module may import its own layer and earlier ones.
+LAYERS = {
+    "world": {"asciivla", "errors", "cli_common", "splits", "scene", "dsl", "ascii", "planner", "sim", "render",
+              "generate", "teacher"},
+    "observation": {"prompts", "observation"},
+    "rollout": {"policies.base", "rollout"},
+    "data": {"data", "datagen"},
+    "models": {"models", "decode", "constrained", "policies", "policies.hf", "policies.openai_api",
+               "policies.shipped"},
+    "training": {"train_run", "fast_train", "train"},
+    "evaluation": {"evaluate", "live", "replay", "report"},
+    "apps": {"dagger", "demo", "play", "serve", "tokens", "env", "cli_core", "cli", "real", "real.calibration",
+             "real.camera", "real.cli", "real.deploy", "real.masks", "real.pipeline", "real.robot", "real.synthetic",
+             "real.transform", "real.workspace"},
+}
+RANK = {m: i for i, mods in enumerate(LAYERS.values()) for m in mods}
+
+
+def _modules() -> dict[str, Path]:
+    """Short names ("policies.hf", "asciivla" for the package itself) of every module in the package."""
+    out = {}
+    for p in sorted(ROOT.rglob("*.py")):
+        parts = p.relative_to(ROOT).with_suffix("").parts
+        parts = parts[:-1] if parts[-1] == "__init__" else parts
+        out[".".join(parts) or "asciivla"] = p
+    return out
+
+
+MODULES = _modules()
+TREES = {m: ast.parse(p.read_text()) for m, p in MODULES.items()}
+
+
+def _package(mod: str, path: Path) -> list[str]:
+    parts = [] if mod == "asciivla" else mod.split(".")
+    return parts if path.name == "__init__.py" else parts[:-1]
+
+
+def _known(parts: list[str]) -> str | None:
+    """The module that `asciivla.<parts>` is, or the nearest package above it."""
+    while parts:
+        if ".".join(parts) in MODULES:
+            return ".".join(parts)
+        parts = parts[:-1]
+    return None
+
+
+def _from_base(mod: str, node: ast.ImportFrom) -> list[str] | None:
+    """The module path (below `asciivla`) a `from ... import` reads from, None outside the package."""
+    if node.level:
+        pkg = _package(mod, MODULES[mod])
+        return pkg[:len(pkg) - node.level + 1] + (node.module.split(".") if node.module else [])
+    if node.module and node.module.split(".")[0] == "asciivla":
+        return node.module.split(".")[1:]
+    return None
+
+
+def imports(mod: str) -> dict[str, int]:
+    """asciivla modules that `mod` imports anywhere (function bodies included), with a line number."""
+    found: dict[str, int] = {}
+    for node in ast.walk(TREES[mod]):
+        if isinstance(node, ast.Import):
+            targets = [a.name.split(".")[1:] for a in node.names if a.name.split(".")[0] == "asciivla"]
+        elif isinstance(node, ast.ImportFrom) and (base := _from_base(mod, node)) is not None:
+            # `from . import x` and `from .p import x` name a submodule when x is one
+            targets = [base + [a.name] if ".".join(base + [a.name]) in MODULES else base for a in node.names]
+        else:
+            continue
+        for t in targets:
+            name = _known(t) or ("asciivla" if not t else None)
+            if name is not None and name != mod:
+                found.setdefault(name, node.lineno)
+    return found
+
+
+GRAPH = {m: imports(m) for m in MODULES}
+
+
+def _cycles() -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in GRAPH[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in GRAPH:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_walker_sees_relative_absolute_and_lazy_imports():
+    assert {"generate", "observation", "policies.base", "splits"} <= GRAPH["rollout"].keys()
+    assert "policies.hf" in GRAPH["policies"]  # inside load_policy
+    assert "datagen" in GRAPH["models"]  # inside _tiny_tokenizer
+    assert "real.camera" in GRAPH["real.deploy"] and "sim" in GRAPH["real.deploy"]
+
+
+def test_no_import_circle():
+    assert _cycles() == []
+
+
+def test_every_module_has_a_layer():
+    assert set(MODULES) == set(RANK), "place a new module in LAYERS (and in docs/architecture.md)"
+
+
+def test_imports_follow_the_data():
+    against = [f"{MODULES[m].relative_to(ROOT)}:{line} ({m}, {_layer(m)}) imports {t} ({_layer(t)})"
+               for m, targets in GRAPH.items() for t, line in targets.items() if RANK[t] > RANK[m]]
+    assert against == []
+
+
+def _layer(mod: str) -> str:
+    return next(name for name, mods in LAYERS.items() if mod in mods)
+
+
+def _names_bound_to(tree: ast.AST, mod: str, target: str) -> set[str]:
+    """Local names under which `mod`'s source binds the module `target` (`from . import prompts`)."""
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (base := _from_base(mod, node)) is not None:
+            names.update(a.asname or a.name for a in node.names if ".".join(base + [a.name]) == target)
+        elif isinstance(node, ast.Import):
+            names.update(a.asname for a in node.names if a.name == f"asciivla.{target}" and a.asname)
+    return names
+
+
+def test_only_data_opens_shards_and_manifests():
+    bad = []
+    for m, tree in TREES.items():
+        if m == "data":
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                bad += [f"{m}:{node.lineno} imports {a.name}" for a in node.names
+                        if a.name.split(".")[0] in ("pyarrow", "datasets")]
+            elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+                if node.module.split(".")[0] in ("pyarrow", "datasets"):
+                    bad.append(f"{m}:{node.lineno} imports from {node.module}")
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+                if "manifest.json" in node.value or ".parquet" in node.value:
+                    bad.append(f"{m}:{node.lineno} names a dataset file: {node.value[:60]!r}")
+            elif isinstance(node, ast.Attribute) and node.attr in ("MANIFEST", "DATA_DIR", "SIDECAR_DIR"):
+                bad.append(f"{m}:{node.lineno} reaches into the dataset layout ({node.attr})")
+    assert bad == []
+
+
+def test_only_the_builder_makes_observations_and_prompts():
+    builders = ("messages", "user_message", "history_entry")
+    bad = []
+    for m, tree in TREES.items():
+        if m in ("observation", "prompts"):
+            continue
+        prompts_names = _names_bound_to(tree, m, "prompts")
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call):
+                f = node.func
+                if (isinstance(f, ast.Name) and f.id == "Observation") or (isinstance(f, ast.Attribute) and f.attr == "Observation"):
+                    bad.append(f"{m}:{node.lineno} constructs an Observation (use observation.observe*)")
+                if isinstance(f, ast.Attribute) and f.attr in builders and isinstance(f.value, ast.Name) \
+                        and f.value.id in prompts_names:
+                    bad.append(f"{m}:{node.lineno} calls prompts.{f.attr} (use observation.prompt)")
+            elif isinstance(node, ast.ImportFrom) and _from_base(m, node) == ["prompts"]:
+                bad += [f"{m}:{node.lineno} imports prompts.{a.name}" for a in node.names if a.name in builders]
+    assert bad == []
