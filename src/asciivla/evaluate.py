@@ -23,10 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .cli_common import parse_args, run_dir
 from .errors import require
-from .generate import SPLIT_SIZE, SPLITS, split_seed
+from .policies import check_spec, resolve_policy
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
+from .splits import SPLIT_SIZE, SPLITS, split_seed
 
 PAPER_COLUMNS = (
     ("reachable.success", "Reachable Success (%) ↑"),
@@ -181,8 +183,6 @@ class EvalArgs:
 
 def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
     """The checks `eval` and `demo` share: a known policy spec, split, seed range and episode count."""
-    from .policies.base import check_spec
-
     require(split in SPLITS, f"--split {split!r}: choose one of {', '.join(SPLITS)}")
     require(episodes >= 1, f"{episodes_flag} {episodes}: must be at least 1")
     require(0 <= start and start + episodes <= SPLIT_SIZE,
@@ -191,24 +191,8 @@ def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_
         check_spec(policy)
 
 
-def resolve_policy(spec: str, **kw):
-    from .policies import load_policy
-
-    if spec == "default":
-        import sys
-
-        from .policies.shipped import default_policy
-
-        spec, why = default_policy()
-        if why:
-            print(f"policy default: falling back to the A* teacher ({why})", file=sys.stderr)
-    return spec, load_policy(spec, **kw)
-
-
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
-    a = tyro.cli(EvalArgs, args=argv, prog="asciivla eval")
+    a = parse_args(EvalArgs, argv, "eval")
     kw = {"model": a.model} if a.model and a.policy.startswith("openai:") else {}
     if a.constrained:
         kw["constrained"] = True
@@ -217,12 +201,12 @@ def cli_main(argv: list[str]) -> int:
         policy.check_endpoint()  # an openai:URL with no server fails now, in one short try
     spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
     safe = spec.replace("/", "_").replace(":", "-")[-60:]
-    out = a.out or Path("runs") / f"eval__{safe}__{a.split}__{time.strftime('%Y%m%d-%H%M%S')}"
+    out = a.out or run_dir("eval", safe, a.split)
     specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
     t0 = time.time()
     on_episode = None
     if a.watch:
-        from .demo import show_episode
+        from .live import show_episode
 
         def on_episode(i, log):  # noqa: F811 - the live view of finished episodes
             if i < 5:

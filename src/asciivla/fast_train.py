@@ -26,8 +26,9 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-from . import models, prompts
+from . import data, models, prompts, train_run
 from .decode import body_and_head
+from .observation import Observation, from_prompt, prompt
 
 PROBE_START = 500_000_000  # probe states come from test seeds far from the evaluation's (which start at 0)
 
@@ -53,22 +54,9 @@ def pick_dtype(name: str):
 
 # --- examples ---------------------------------------------------------------------------------------
 
-def previous_actions(user_text: str) -> tuple[str, ...]:
-    """The history actions written in a stored user message ("Previous actions: a b c" or "none")."""
-    for line in user_text.split("\n"):
-        if line.startswith("Previous actions: "):
-            rest = line[len("Previous actions: "):].strip()
-            return () if rest == "none" else tuple(rest.split(" "))
-    return ()
-
-
-def prompt_text(tok, instruction: str, raster: str, history: str, actions: tuple[str, ...], profile: str,
-                frames: tuple[str, ...] = ()) -> str:
+def prompt_text(tok, ob: Observation, history: str, profile: str) -> str:
     """The exact text the model reads before its action (chat template with the generation prompt)."""
-    from .train import chat_kwargs
-
-    msgs = prompts.messages(instruction, raster, history, actions, frames, profile)
-    return tok.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True, **chat_kwargs())
+    return models.chat_prompt(tok, prompt(ob, history, profile))
 
 
 def completion_text(tok, action: str) -> str:
@@ -76,47 +64,21 @@ def completion_text(tok, action: str) -> str:
     return action + tok.eos_token
 
 
-def parse_user_message(text: str) -> tuple[str, tuple[str, ...], str]:
-    """(instruction, previous actions, raster) of a stored paper/compact user message."""
-    head, sep, raster = text.partition("\nImage:\n")
-    if not sep:
-        raise ValueError("a stored prompt without an 'Image:' raster (vision or sparse records cannot be re-rendered)")
-    lines = head.split("\n")
-    if not lines[0].startswith("Instruction: "):
-        raise ValueError("a stored prompt without an 'Instruction:' line")
-    return lines[0][len("Instruction: "):], previous_actions(head), raster
-
-
 def read_rows(data_dirs: list[Path]) -> list[dict]:
-    """Training rows (instruction, raster, previous actions, label) of one or more datasets: the
-    raw fields, so any prompt profile can be built from them."""
-    import pyarrow.parquet as pq
-
+    """Training rows of one or more datasets (their demonstrations): the observation each stored
+    prompt was built from, so any prompt profile can be built from it, and the label."""
     rows = []
     for d in data_dirs:
-        files = sorted(Path(d).rglob("*.parquet"))
-        if not files:
-            raise FileNotFoundError(f"no *.parquet files under {d}")
-        for f in files:
-            names = set(pq.read_schema(f).names)
-            if not {"prompt", "completion"} <= names:
-                raise ValueError(f"{f}: not an asciivla dataset (no prompt/completion columns)")
-            t = pq.read_table(f, columns=[c for c in ("prompt", "completion", "label_source", "success", "regime")
-                                          if c in names]).to_pylist()
-            for k, r in enumerate(t):
-                if r.get("label_source") == "teacher_rollout" and r.get("success") is False:
-                    continue  # a failed teacher rollout is no demonstration
-                user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
-                instruction, actions, raster = parse_user_message(user)
-                action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
-                rows.append({"instruction": instruction, "ascii": raster, "actions": actions, "action": action,
-                             "regime": r.get("regime"), "id": f"{f.name}:{k}"})
+        for r in data.read_records(d, ["prompt", "completion"], demonstrations=True):
+            user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
+            action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
+            rows.append({"obs": from_prompt(user), "action": action})
     return rows
 
 
 def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096) -> list[tuple[list[int], int]]:
     """(token ids, number of completion tokens) per row; the completion is the last n tokens."""
-    texts = [prompt_text(tok, r["instruction"], r["ascii"], history, r["actions"], profile) for r in rows]
+    texts = [prompt_text(tok, r["obs"], history, profile) for r in rows]
     comps = [completion_text(tok, r["action"]) for r in rows]
     p_ids = tok(texts, add_special_tokens=False)["input_ids"]
     c_ids = tok(comps, add_special_tokens=False)["input_ids"]
@@ -221,7 +183,7 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
 def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on test seeds,
     regimes in turn (reachable episodes give several states each, unreachable ones one)."""
-    from .generate import split_seed
+    from .splits import split_seed
     from .policies.base import TeacherPolicy
     from .rollout import EpisodeSpec, run_episodes
 
@@ -232,9 +194,7 @@ def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
         specs = [EpisodeSpec(regimes[k % 5], split_seed("test", start + k)) for k in range(i, i + 20)]
         i += 20
         for log in run_episodes(TeacherPolicy(), specs, batch_size=20):
-            for st in log.steps:
-                states.append({"instruction": log.scene.instruction, "ascii": st.raster, "actions": st.actions_before,
-                               "action": st.action, "regime": log.scene.regime})
+            states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
     return states[:max(n, 0)] if len(states) > n else states
 
 
@@ -320,9 +280,7 @@ def plot_run(out: Path) -> None:
     fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
     plt.close(fig)
     if probes:
-        from .train import plot_losses
-
-        plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
+        train_run.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
 
 
 # --- the loop ---------------------------------------------------------------------------------------
@@ -341,15 +299,14 @@ def _adapter_files(model, tok, out: Path, meta: dict) -> None:
     tmp.rmdir()
 
 
-def train_fast(cfg) -> "object":
-    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train.TrainResult`."""
+def train_fast(cfg) -> train_run.TrainResult:
+    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train_run.TrainResult`."""
     import numpy as np
     import torch
     from peft import LoraConfig, PeftModel, get_peft_model
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     from .decode import greedy_texts
-    from .train import TrainResult, _trim_log, read_manifest, versions
 
     if cfg.vision:
         raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
@@ -358,9 +315,7 @@ def train_fast(cfg) -> "object":
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
-    manifest, manifest_sha = read_manifest(data_dirs[0])
-    history = cfg.history or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
-    prompts.HistorySpec.parse(history)
+    history = train_run.history(cfg.history, data.read_manifest(data_dirs[0]))
     profile = prompts.check_profile(cfg.profile)
     dtype = pick_dtype(cfg.dtype)
     base_path = models.resolve_model(cfg.model)
@@ -402,13 +357,13 @@ def train_fast(cfg) -> "object":
           f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
 
     probe = probe_states(cfg.probe_states) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
-    probe_texts = [prompt_text(tok, s["instruction"], s["ascii"], history, s["actions"], profile) for s in probe]
+    probe_texts = [prompt_text(tok, s["obs"], history, profile) for s in probe]
 
-    meta = {"format_version": 1, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
+    meta = {"format_version": train_run.META_VERSION, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
             "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,
-            "data": [str(d) for d in data_dirs], "data_manifest_sha256": manifest_sha,
+            "data": [str(d) for d in data_dirs], "data_manifest_sha256": data.manifest_sha256(data_dirs[0]),
             "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
-            "dtype": str(dtype).replace("torch.", ""), "versions": versions()}
+            "dtype": str(dtype).replace("torch.", ""), "versions": train_run.versions()}
     log_path = out / "train_log.jsonl"
     state_path = out / "state.pt"
     step, seen, prior_seconds = 0, 0, 0.0
@@ -424,7 +379,7 @@ def train_fast(cfg) -> "object":
         if "rng" in st:  # LoRA dropout continues the same random stream
             torch.set_rng_state(st["rng"])
         step, seen, prior_seconds = st["step"], st["seen"], st["seconds"]
-        _trim_log(out, step)
+        train_run.trim_log(out, step)
         print(f"resuming at step {step} ({seen} examples)", flush=True)
     elif log_path.exists():
         log_path.unlink()
@@ -516,5 +471,4 @@ def train_fast(cfg) -> "object":
     if step >= total and state_path.exists() and not cfg.keep_state:
         state_path.unlink()
     seconds = time.perf_counter() - t0
-    losses = [json.loads(x)["loss"] for x in log_path.read_text().splitlines() if '"loss"' in x]
-    return TrainResult(out=out, steps=step, losses=losses, seconds=seconds)
+    return train_run.TrainResult(out=out, steps=step, losses=train_run.losses(out), seconds=seconds)

@@ -2,8 +2,9 @@
 
 A chat of three messages: a system message that defines the action DSL and the raster legend, a user
 message with the instruction, the optional history and the ASCII raster, and the assistant's single
-action. Records are written in TRL's conversational prompt-completion form, so `SFTTrainer` trains
-on the assistant action only without custom collation.
+action. Records keep the prompt and the action apart (conversational prompt-completion form); both
+training engines, the Hugging Face `Trainer` with `train.TextCollator` and `fast_train`, mask the
+prompt and compute the loss on the action only.
 
 History modes (a single frame cannot tell a visited target from an unvisited one, nor whether the
 gripper holds the object under it):
@@ -178,8 +179,8 @@ def blob_view(raster: str) -> str:
 
 def history_entry(raw: object) -> str:
     """How one earlier model output appears in "Previous actions": its canonical DSL text when it
-    parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. Rollouts, play and deploy
-    all build their history with this, so a state gets the same prompt on every path."""
+    parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. `observation.history` applies
+    it on every path, so a state gets the same prompt on every path."""
     from . import dsl
 
     action, _ = dsl.try_parse(raw)
@@ -208,13 +209,30 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
 def messages(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
              actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> list[dict]:
     """The messages of one decision step (the prompt): system + user, or user only for the
-    profiles without the system prompt. Every path that prompts a model builds it here."""
+    profiles without the system prompt. Every path reaches it through `observation.prompt`."""
     user = {"role": "user", "content": user_message(instruction, raster, history, actions, frames, profile)}
     if profile == "paper":
         return [{"role": "system", "content": SYSTEM_PROMPT}, user]
     return [user]
 
 
+def vision_messages(messages: list[dict]) -> list[dict]:
+    """The VLM form of a prompt: the user turn's final ASCII raster becomes one image part.
+
+    The frame itself travels separately (the processor's `images`), one per prompt.
+    """
+    out = []
+    for m in messages:
+        content = m["content"]
+        if m["role"] == "system" and content == SYSTEM_PROMPT:
+            content = SYSTEM_PROMPT_VISION
+        if m["role"] == "user" and isinstance(content, str) and "Image:\n" in content:
+            head = content[: content.rindex("Image:\n")]
+            content = [{"type": "text", "text": head + "Image:"}, {"type": "image"}]
+        out.append({"role": m["role"], "content": content})
+    return out
+
+
 def record(prompt: list[dict], action: str) -> dict:
-    """A TRL conversational prompt-completion record."""
+    """A conversational prompt-completion record: the dataset's `prompt` and `completion` columns."""
     return {"prompt": prompt, "completion": [{"role": "assistant", "content": action}]}

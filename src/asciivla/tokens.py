@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import read_manifest, verify
+from .cli_common import parse_args
+from .data import read_manifest, read_records
 from .errors import require
 
 PAPER_MAX_LENGTH = 4096
@@ -39,17 +40,10 @@ class TokensConfig:
 def record_texts(data_dir: Path, limit: int = 0):
     """(prompt, completion) message lists of a dataset, in shard order, reading only those columns
     (after `data.verify`: a damaged shard is refused by name before any is read)."""
-    import pyarrow.parquet as pq
-
-    manifest = verify(data_dir)
-    n = 0
-    for s in manifest["shards"]:
-        t = pq.read_table(Path(data_dir) / s["file"], columns=["prompt", "completion"])
-        for p, c in zip(t.column("prompt").to_pylist(), t.column("completion").to_pylist()):
-            yield p, c
-            n += 1
-            if limit and n >= limit:
-                return
+    for n, r in enumerate(read_records(data_dir, ["prompt", "completion"]), 1):
+        yield r["prompt"], r["completion"]
+        if limit and n >= limit:
+            return
 
 
 def token_lengths(data_dir: Path, tokenizer, limit: int = 0, batch: int = 512) -> np.ndarray:
@@ -86,11 +80,9 @@ def summarize(lengths: np.ndarray, max_length: int = PAPER_MAX_LENGTH) -> dict:
 
 
 def cli_main(argv: list[str]) -> int:
-    import tyro
-
     from .models import load_tokenizer
 
-    cfg = tyro.cli(TokensConfig, args=argv, prog="asciivla tokens")
+    cfg = parse_args(TokensConfig, argv, "tokens")
     manifest = read_manifest(cfg.data)  # a missing or foreign dataset is refused before the tokenizer loads
     tok = load_tokenizer(cfg.tokenizer)
     s = summarize(token_lengths(cfg.data, tok, cfg.limit), cfg.max_length)

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import dsl
-from ..prompts import history_entry
-from ..policies.base import Observation, load_policy
+from ..cli_common import run_dir
+from ..observation import Step, history, observe
+from ..policies import load_policy
 from ..render import downsample
 from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
@@ -54,7 +55,7 @@ class DeployConfig:
     margin_cells: int = 0
     """refuse a MOVE closer than this many grid cells to the workspace border"""
     log_dir: Path | None = None
-    """run folder (default runs/real__deploy__{seed}__{time})"""
+    """run folder (default runs/deploy__{seed}__{time})"""
     save_frames: bool = True
     """write every camera frame (JPEG) and recomposed canvas into the run folder"""
     seed: int = 0
@@ -104,13 +105,12 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     camera = camera or open_camera(CameraConfig(cfg.camera), world=robot)
     policy = policy or load_policy(cfg.policy)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_dir = Path(cfg.log_dir or f"runs/real__deploy__{cfg.seed}__{stamp}")
+    log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
     (log_dir / "frames").mkdir(parents=True, exist_ok=True)
     meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": pcfg.source, "to_base_rms": to_base.rms, "started": stamp}
     (log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
     records = open(log_dir / "steps.jsonl", "w")
-    actions: list[str] = []
-    frames: list[str] = []
+    earlier: list[Step] = []  # the steps so far: the next prompt's history
     stop, t = "horizon", 0
     prior = None  # previous perception: static obstacles hidden by the raised gripper
     sim_robot = isinstance(robot, SimRobot)
@@ -147,15 +147,12 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                 if cfg.save_frames:
                     _write_image(log_dir / "frames" / f"{t:03d}_camera.jpg", frame)
                     _write_image(log_dir / "frames" / f"{t:03d}_canvas.jpg", per.canvas)
-                obs = Observation(
-                    instruction, per.raster, tuple(actions), tuple(frames), rgb=downsample(per.canvas),
-                    scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None,
-                )
+                obs = observe(instruction, per.raster, earlier, rgb=downsample(per.canvas),
+                              scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None)
                 raw = policy.act([obs])[0]
                 base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
                             gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
-                actions.append(history_entry(raw))
-                frames.append(per.raster)
+                earlier.append(Step(per.raster, raw))
                 try:
                     act = dsl.parse(raw)
                 except dsl.DSLError as e:
@@ -210,9 +207,9 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     finally:
         records.close()
     outcome = robot.outcome() if use_robot else None
-    summary = {"steps": len(actions), "stop": stop, "outcome": outcome}
+    summary = {"steps": len(earlier), "stop": stop, "outcome": outcome}
     (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return DeployResult(len(actions), stop, outcome, log_dir, actions)
+    return DeployResult(len(earlier), stop, outcome, log_dir, list(history(earlier)))
 
 
 class _Null:
