@@ -96,7 +96,8 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert "stage 0: done earlier" in r.stdout
     assert (out / "stage00" / "done.json").stat().st_mtime == stamp  # stage 0 was not redone
-    stages = json.loads((out / "stages.json").read_text())
+    text = (out / "stages.json").read_text()
+    stages = json.loads(text, parse_constant=lambda c: pytest.fail(f"stages.json holds {c}, not JSON"))
     assert [s["stage"] for s in stages] == [0, 1]
     for s in stages:
         for split in ("train", "test"):

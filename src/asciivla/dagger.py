@@ -31,7 +31,7 @@ from pathlib import Path
 from . import data as data_mod
 from .cli_common import parse_args
 from .datagen import DEFAULT_MIX, GenerateConfig, generate, parse_mix
-from .evaluate import compute_metrics, markdown_table, write_results
+from .evaluate import compute_metrics, json_metrics, markdown_table, write_results
 from .rollout import EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 from .splits import episode_seed, split_seed
@@ -219,7 +219,9 @@ def plot_stages(stages: list[dict], path: Path) -> None:
 
 
 def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
-    (cfg.out / "stages.json").write_text(json.dumps(stages, indent=2))
+    # an undefined rate (NaN, e.g. detection with no unreachable episode) is null: stages.json stays valid JSON
+    safe = [{k: json_metrics(v) if k in ("train", "test") else v for k, v in s.items()} for s in stages]
+    (cfg.out / "stages.json").write_text(json.dumps(safe, indent=2, allow_nan=False))
     lines = ["| Stage | Split | Macro success (%) | " + " | ".join(REGIME_NAMES[r] for r in REGIMES) + " |",
              "|---|---|---|" + "---|" * len(REGIMES)]
     for s in stages:
@@ -277,7 +279,8 @@ def run(cfg: DaggerConfig) -> list[dict]:
         summary = {"stage": k, "train": metrics["train"], "test": metrics["test"], "data": info,
                    "train_steps": res.steps, "final_loss": res.losses[-1] if res.losses else None,
                    "seconds": round(time.time() - t0, 1)}
-        (sd / "done.json").write_text(json.dumps(summary, indent=2))
+        (sd / "done.json").write_text(json.dumps({**summary, "train": json_metrics(summary["train"]),
+                                                  "test": json_metrics(summary["test"])}, indent=2, allow_nan=False))
         stages.append(summary)
         _summaries(cfg, stages)
         prev_adapter = adapter
