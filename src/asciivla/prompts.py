@@ -122,7 +122,6 @@ def sparse_raster(raster: str) -> str:
     return "\n".join(out) if out else "(empty)"
 
 
-_COLOUR_WORDS = (("R", "red"), ("G", "green"), ("B", "blue"))
 # A coloured blob is a target when it has at least this many cells or spans this many columns or
 # rows (objects are discs of 2-6 cells at 96x54; targets are X shapes of 9-18 cells, 5-8 across).
 _TARGET_CELLS, _TARGET_SPAN = 7, 4
@@ -150,7 +149,7 @@ def blob_view(raster: str) -> str:
     """The "blobs" view of a raster (see the module docstring): three or four short lines."""
     import numpy as np
 
-    from .ascii import BLUE, GREEN, GRIPPER, OBSTACLE, RED, cells_from_raster
+    from .ascii import BLUE, CLASS_NAMES, GREEN, GRIPPER, OBSTACLE, RED, cells_from_raster
 
     cells = cells_from_raster(raster)
     lines = []
@@ -162,7 +161,8 @@ def blob_view(raster: str) -> str:
     else:
         lines.append("Gripper: not seen")
     objects, targets = [], []
-    for cls, (_, word) in zip((RED, GREEN, BLUE), _COLOUR_WORDS):
+    for cls in (RED, GREEN, BLUE):
+        word = CLASS_NAMES[cls]  # the colour words of the instructions
         for n, cc, rr in _blobs(cells == cls, join=True):
             x = int(round(float(cc.mean()) * _CELLS_X + _CELLS_X / 2 - 0.5))
             y = int(round(float(rr.mean()) * _CELLS_Y + _CELLS_Y / 2 - 0.5))
