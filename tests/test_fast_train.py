@@ -171,3 +171,23 @@ def test_probe_metrics_count_what_they_say():
     assert m["probe/type_acc"] == pytest.approx(3 / 5) and m["probe/invalid"] == pytest.approx(1 / 5)
     assert m["probe/move_err_median"] == pytest.approx(5.0) and m["probe/move_nonmove"] == pytest.approx(0.5)
     assert m["probe/grip_acc"] == 1.0 and m["probe/unreachable_acc"] == 0.5
+    assert m["probe/detect"] == 0.5 and m["probe/false_unreachable"] == 0.0
+    m = probe_metrics(["UNREACHABLE(BLOCKED)", "MOVE(1,1)", "GRIP(PICK)", "UNREACHABLE(BLOCKED)", "UNREACHABLE(UNDEFINED)"], states)
+    assert m["probe/detect"] == 1.0 and m["probe/unreachable_acc"] == 0.0 and m["probe/false_unreachable"] == pytest.approx(1 / 3, abs=1e-4)
+
+
+def test_later_steps_keeps_every_first_step_and_a_fixed_share_of_the_rest(data):
+    from asciivla.fast_train import keep_row, read_rows
+
+    full = read_rows([data])
+    assert read_rows([data], 1.0) == full
+    firsts = [r for r in full if not r["obs"].actions]  # a first step has no previous actions
+    none = read_rows([data], 0.0)
+    assert none == firsts and 0 < len(none) < len(full)
+    half = read_rows([data], 0.5, seed=3)
+    assert half == read_rows([data], 0.5, seed=3) and firsts == [r for r in half if not r["obs"].actions]
+    assert len(none) < len(half) < len(full)
+    share = sum(keep_row(f"ep{i}", 1 + i % 7, 0.3) for i in range(20_000)) / 20_000
+    assert abs(share - 0.3) < 0.02 and all(keep_row(f"ep{i}", 0, 0.0) for i in range(100))
+    with pytest.raises(ValueError):
+        read_rows([data], 1.5)

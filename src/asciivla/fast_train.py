@@ -23,6 +23,7 @@ import math
 import os
 import random
 import time
+import zlib
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -64,12 +65,25 @@ def completion_text(tok, action: str) -> str:
     return action + tok.eos_token
 
 
-def read_rows(data_dirs: list[Path]) -> list[dict]:
+def keep_row(episode_id: str, step: int, later_steps: float, seed: int = 0) -> bool:
+    """Whether `read_rows` keeps a row: every first step, and a fixed `later_steps` fraction of the
+    rest (by a hash of the row's identity, so the same rows on every run and every machine)."""
+    if step == 0 or later_steps >= 1.0:
+        return True
+    return zlib.crc32(f"{seed}/{episode_id}/{step}".encode()) / 2**32 < later_steps
+
+
+def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) -> list[dict]:
     """Training rows of one or more datasets (their demonstrations): the observation each stored
-    prompt was built from, so any prompt profile can be built from it, and the label."""
+    prompt was built from, so any prompt profile can be built from it, and the label; with
+    `later_steps` < 1 only that fraction of the rows after each episode's first step (`keep_row`)."""
+    if not 0.0 <= later_steps <= 1.0:
+        raise ValueError(f"later_steps must be in [0, 1], got {later_steps}")
     rows = []
     for d in data_dirs:
-        for r in data.read_records(d, ["prompt", "completion"], demonstrations=True):
+        for r in data.read_records(d, ["episode_id", "step", "prompt", "completion"], demonstrations=True):
+            if not keep_row(r["episode_id"], int(r["step"]), later_steps, seed):
+                continue
             user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
             action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
             rows.append({"obs": from_prompt(user), "action": action})
@@ -205,11 +219,17 @@ def probe_metrics(preds: list[str], states: list[dict]) -> dict:
     from . import dsl
 
     kind_ok, move_err, move_nonmove, grip_ok, grip_n, unr_ok, unr_n, invalid = 0, [], 0, 0, 0, 0, 0, 0
+    detected, false_unr = 0, 0
     for p, s in zip(preds, states):
         want = dsl.parse(s["action"])
         got, err = dsl.try_parse(p)
         if got is None:
             invalid += 1
+        said_unr = isinstance(got, dsl.Unreachable)
+        if isinstance(want, dsl.Unreachable):
+            detected += int(said_unr)
+        else:
+            false_unr += int(said_unr)
         if got is not None and type(got) is type(want):
             kind_ok += 1
         if isinstance(want, dsl.Move):
@@ -237,6 +257,8 @@ def probe_metrics(preds: list[str], states: list[dict]) -> dict:
         "probe/move_nonmove": round(move_nonmove / n_move, 4) if n_move else None,
         "probe/grip_acc": round(grip_ok / grip_n, 4) if grip_n else None,
         "probe/unreachable_acc": round(unr_ok / unr_n, 4) if unr_n else None,
+        "probe/detect": round(detected / unr_n, 4) if unr_n else None,
+        "probe/false_unreachable": round(false_unr / (n - unr_n), 4) if n > unr_n else None,
     }
 
 
@@ -271,7 +293,8 @@ def plot_run(out: Path) -> None:
         ax.grid(alpha=0.3)
         ax = axes[0][2]
         for key, lab in (("probe/type_acc", "action type"), ("probe/grip_acc", "grip"),
-                         ("probe/unreachable_acc", "UNREACHABLE subtype"), ("probe/move_within2", "MOVE within 2 cells")):
+                         ("probe/unreachable_acc", "UNREACHABLE subtype"), ("probe/move_within2", "MOVE within 2 cells"),
+                         ("probe/detect", "UNREACHABLE detected"), ("probe/false_unreachable", "false UNREACHABLE")):
             ax.plot(x, [r[key] if r.get(key) is not None else float("nan") for r in probes], marker="o", label=lab)
         ax.set(xlabel="examples seen", ylabel="accuracy", ylim=(0, 1.02), title="held-out accuracy")
         ax.legend(fontsize=7)
@@ -340,7 +363,7 @@ def train_fast(cfg) -> train_run.TrainResult:
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0, betas=(0.9, 0.99))
 
     t_load = time.perf_counter()
-    rows = read_rows(data_dirs)
+    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed)
     examples = [(np.asarray(x, dtype=np.int32), n) for x, n in encode_rows(tok, rows, history, profile, cfg.max_length)]
     del rows
     release_memory()  # the tokenizer's Python lists were several GB for 64k examples

@@ -88,6 +88,10 @@ class TrainConfig:
     eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
+    later_steps: float = 1.0
+    """fast engine: keep this fraction of the rows after an episode's first step (every first step is
+    kept: it is where a scene's feasibility is judged, and unreachable episodes have no other); the
+    choice is fixed by --seed, so a resumed run trains on the same rows"""
     dtype: str = "auto"
     """fast engine: auto (bf16 where the CPU/GPU has bf16 units, else fp32), bf16, fp32"""
     threads: int = 0
