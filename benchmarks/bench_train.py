@@ -1,7 +1,7 @@
 """Training examples/s and policy decisions/s for smollm2-135m on real prompts: today's configuration
 and the new default side by side in one run, each lever added one at a time.
 
-    python benchmarks/bench_train.py [--steps 3] [--quick] [--json out.json]
+    python benchmarks/bench_train.py [--steps 3] [--quick] [--inference-only] [--json out.json]
 
 Training (LoRA all-linear, AdamW, forward + backward + step on stage-0 teacher prompts; each
 configuration in its own process so its peak RSS is its own):
@@ -17,7 +17,9 @@ configuration in its own process so its peak RSS is its own):
              controller
 Inference (greedy, one decision = one action):
   baseline   HFPolicy as before: fp32, `generate`, paper profile
-  new        bf16 + merged LoRA + the unmasked right-padded decoder, blobs profile; single and batched
+  +decoder   bf16 + merged LoRA + the unmasked right-padded decoder (`asciivla.decode`), blobs profile
+  new        +decoder with the lean CPU decoder (`asciivla.lean`: fused weights, preallocated KV cache),
+             what `HFPolicy` runs on a CPU; its answers are compared with +decoder's (same prompts)
 
 Every configuration trains on the same 8 x (steps + 1) examples (examples/s over all but the first,
 warm-up batch); every figure is printed with its ratio to the baseline measured in the same run.
@@ -139,9 +141,12 @@ def infer_one(name: str, n: int) -> dict:
     from asciivla import fast_train as ft
     from asciivla.decode import greedy_texts
 
-    new = name == "new"
+    from asciivla.lean import LeanLlama
+
+    new = name != "baseline"
     model, tok = _model("bf16" if new else "fp32", 8)
     model = model.merge_and_unload().eval()
+    dec = LeanLlama(model) if name == "new" else None
     rows = real_rows(n, seed0=10_000)
     profile = "blobs" if new else "paper"
     texts = [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows]
@@ -154,14 +159,21 @@ def infer_one(name: str, n: int) -> dict:
                                eos_token_id=tok.eos_token_id, temperature=None, top_p=None, top_k=None)
         return [tok.decode(x, skip_special_tokens=True) for x in g[:, enc["input_ids"].shape[1]:]]
 
+    def lean_texts(batch: list[str]) -> list[str]:
+        enc = tok(batch, add_special_tokens=False)["input_ids"]
+        ids = dec.greedy_ids(enc, max_new_tokens=12, eos_ids=[tok.eos_token_id], pad_id=tok.pad_token_id)
+        return [tok.decode(x, skip_special_tokens=True).strip() for x in ids]
+
     def run(batch: list[str]) -> list[str]:
+        if dec is not None:
+            return lean_texts(batch)
         return greedy_texts(model, tok, batch, max_new_tokens=12, batch_size=len(batch)) if new else hf_generate(batch)
 
     run(texts[:1])  # warm-up
-    single = []
+    single, answers = [], []
     for t in texts[:8]:
         s = time.perf_counter()
-        run([t])
+        answers += run([t])
         single.append(time.perf_counter() - s)
     bs = min(16, n)
     s = time.perf_counter()
@@ -169,7 +181,7 @@ def infer_one(name: str, n: int) -> dict:
         run(texts[k:k + bs])
     batched = n / (time.perf_counter() - s)
     return {"name": name, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
-            "batched_per_s": batched, "batch": bs}
+            "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers]}
 
 
 def _subprocess(kind: str, name: str, steps: int) -> dict:
@@ -182,6 +194,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3, help="timed training steps per configuration (after one warm-up)")
     ap.add_argument("--quick", action="store_true", help=f"training configurations {', '.join(QUICK)} only")
+    ap.add_argument("--inference-only", action="store_true", help="skip the training configurations")
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--one", nargs=2, metavar=("KIND", "NAME"), help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -193,21 +206,24 @@ def main() -> None:
     import torch
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, smollm2-135m, real stage-0 prompts")
-    names = QUICK if a.quick else tuple(TRAIN_CONFIGS)
+    names = () if a.inference_only else QUICK if a.quick else tuple(TRAIN_CONFIGS)
     train = [_subprocess("train", n, a.steps) for n in names]
-    base = train[0]["examples_per_s"]
-    print("\n| training config | examples/s | x baseline | s/step | batch | tokens/example | peak RSS GB |")
-    print("|---|---|---|---|---|---|---|")
-    for r in train:
-        print(f"| {r['name']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | {r['step_s']:.2f} | "
-              f"{r['batch']} | {r['tokens_per_example']:.0f} | {r['peak_rss_gb']:.1f} |")
-    inf = [_subprocess("infer", n, a.steps) for n in ("baseline", "new")]
+    if train:
+        base = train[0]["examples_per_s"]
+        print("\n| training config | examples/s | x baseline | s/step | batch | tokens/example | peak RSS GB |")
+        print("|---|---|---|---|---|---|---|")
+        for r in train:
+            print(f"| {r['name']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | {r['step_s']:.2f} | "
+                  f"{r['batch']} | {r['tokens_per_example']:.0f} | {r['peak_rss_gb']:.1f} |")
+    inf = [_subprocess("infer", n, a.steps) for n in ("baseline", "+decoder", "new")]
     b0 = inf[0]
     print("\n| inference | one decision (s) | x baseline | batched decisions/s | batched / single |")
     print("|---|---|---|---|---|")
     for r in inf:
         print(f"| {r['name']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
               f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x |")
+    same = sum(x == y for x, y in zip(inf[1]["answers"], inf[2]["answers"]))
+    print(f"\nnew and +decoder gave the same answer on {same} of {len(inf[2]['answers'])} prompts")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"train": train, "inference": inf}, f, indent=2)

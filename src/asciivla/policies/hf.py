@@ -10,6 +10,7 @@ outputs as failures).
 from __future__ import annotations
 
 import json
+from functools import partial
 from pathlib import Path
 from typing import Sequence
 
@@ -35,13 +36,15 @@ class HFPolicy:
         batch_size: most observations per `generate` call (larger batches are split).
         device: "cuda", "cpu", ...; default CUDA when available.
         merge: fold the LoRA weights into the base for faster inference.
+        lean: on the CPU, decode merged Llama-family text models with `asciivla.lean.LeanLlama` (the same
+            greedy tokens, ~2x faster per decision); False keeps the Hugging Face modules.
         profile: prompt profile (paper | compact | sparse); default: the run's meta.json, else paper.
         dtype: "auto" (bf16 where supported) or "fp32".
     """
 
     def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
                  batch_size: int = 64, device: str | None = None, merge: bool = True, profile: str | None = None,
-                 dtype: str = "auto", **_ignored):
+                 dtype: str = "auto", lean: bool = True, **_ignored):
         import torch
 
         self.name = f"hf:{path}" + ("+constrained" if constrained else "")  # reported apart from raw decoding
@@ -77,6 +80,10 @@ class HFPolicy:
             proc = models.load_processor(str(p)) if self.vision else _tokenizer(str(p))
         self.model = model.to(self.device).eval()
         self.proc = proc
+        from .. import lean as lean_mod
+
+        self.lean = (lean_mod.LeanLlama(self.model) if lean and self.device == "cpu" and not self.vision
+                     and lean_mod.supports(self.model) else None)
         self.tok = proc.tokenizer if self.vision else proc
         self.tok.padding_side = "left"
         if self.tok.pad_token_id is None:
@@ -140,13 +147,14 @@ class HFPolicy:
         return res
 
     def _generate_fast(self, texts: list[str], max_new_tokens: int):
-        """Text models: right-padded unmasked prefill + per-row decode (`asciivla.decode`), same tokens as
-        running each prompt alone, 1.5-3x faster than `generate` on CPU."""
+        """Text models: right-padded unmasked prefill + per-row decode (`asciivla.decode`, or `asciivla.lean`
+        on the CPU), same tokens as running each prompt alone, 1.5-3x faster than `generate` on CPU."""
         from ..decode import greedy_ids
 
         enc = self.tok(texts, add_special_tokens=False)["input_ids"]
         eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
-        gen = greedy_ids(self.model, enc, max_new_tokens=max_new_tokens, eos_ids=eos, pad_id=self.tok.pad_token_id)
+        decode = self.lean.greedy_ids if self.lean is not None else partial(greedy_ids, self.model)
+        gen = decode(enc, max_new_tokens=max_new_tokens, eos_ids=eos, pad_id=self.tok.pad_token_id)
         res = []
         for ids, g in zip(enc, gen):
             used = len(g) + (1 if len(g) < max_new_tokens else 0)

@@ -1,0 +1,155 @@
+"""A lean greedy decoder for Llama-family text models on the CPU (the shipped SmolLM2 controller).
+
+`decode.greedy_ids` runs the Hugging Face modules: about 40 small ops per layer and a cache object
+per step, so one 135M decision spends most of its time in Python and op dispatch, not in matrix
+products. `LeanLlama` keeps the same (LoRA-merged) weights as a few fused matrices per layer (q|k|v
+and gate|up in one product each), a preallocated KV cache, and a forward written out in ~15 ops per
+layer. Same arithmetic as the HF Llama (RMSNorm in fp32, rotary tables in fp32 cast to the model
+dtype, SDPA attention), so it returns the same greedy tokens up to floating-point ties; the test
+suite and `benchmarks/bench_train.py` check that agreement.
+
+Batches follow `decode.greedy_ids`: right-padded causal prefill (a row's tokens never see the pads
+after them), then one token per row per step at cache slot T+k, with the pad slots masked.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+
+def supports(model) -> bool:
+    """Whether `LeanLlama` can run this model: a plain (merged) Llama-architecture causal LM."""
+    cfg = getattr(model, "config", None)
+    rope = getattr(cfg, "rope_parameters", None) or {}
+    return (getattr(cfg, "model_type", None) == "llama" and not getattr(cfg, "attention_bias", True)
+            and not getattr(cfg, "mlp_bias", True) and getattr(cfg, "hidden_act", None) == "silu"
+            and rope.get("rope_type", "default") == "default" and hasattr(model, "lm_head")
+            and not hasattr(model, "peft_config"))
+
+
+class LeanLlama:
+    """The weights of a merged `LlamaForCausalLM`, and a greedy decoder over them."""
+
+    def __init__(self, model):
+        import torch
+
+        if not supports(model):
+            raise ValueError("LeanLlama runs plain (merged) Llama models with default rotary embeddings")
+        cfg = model.config
+        body = model.model
+        self.dtype = body.embed_tokens.weight.dtype
+        self.n_heads, self.n_kv = cfg.num_attention_heads, cfg.num_key_value_heads
+        self.head_dim = getattr(cfg, "head_dim", None) or cfg.hidden_size // cfg.num_attention_heads
+        self.eps = float(cfg.rms_norm_eps)
+        theta = float(cfg.rope_parameters["rope_theta"])
+        self.inv_freq = 1.0 / (theta ** (torch.arange(0, self.head_dim, 2, dtype=torch.int64).float() / self.head_dim))
+        self.embed = body.embed_tokens.weight
+        self.norm = body.norm.weight
+        self.head = model.lm_head.weight
+        self.layers = []
+        for layer in body.layers:
+            a, m = layer.self_attn, layer.mlp
+            self.layers.append((
+                layer.input_layernorm.weight,
+                torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]).contiguous(),
+                a.o_proj.weight,
+                layer.post_attention_layernorm.weight,
+                torch.cat([m.gate_proj.weight, m.up_proj.weight]).contiguous(),
+                m.down_proj.weight,
+            ))
+        self.inter = cfg.intermediate_size
+
+    # -- pieces ------------------------------------------------------------------------------------
+
+    def _rms(self, x, w):
+        import torch
+
+        h = x.float()
+        h = h * torch.rsqrt(h.pow(2).mean(-1, keepdim=True) + self.eps)
+        return w * h.to(x.dtype)
+
+    def _rope(self, pos):
+        """cos, sin of shape (B, 1, T, head_dim) for integer positions (B, T)."""
+        import torch
+
+        f = pos[..., None].float() * self.inv_freq
+        emb = torch.cat([f, f], dim=-1)
+        return emb.cos().to(self.dtype)[:, None], emb.sin().to(self.dtype)[:, None]
+
+    @staticmethod
+    def _rotate(x, cos, sin):
+        import torch
+
+        h = x.shape[-1] // 2
+        return x * cos + torch.cat([-x[..., h:], x[..., :h]], dim=-1) * sin
+
+    def _forward(self, ids, pos, cache, start: int, mask):
+        """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, written to the
+        cache at slots [start, start+T); `mask` (B, 1, T, S') is None for a causal prefill from 0."""
+        import torch
+        import torch.nn.functional as F
+
+        b, t = ids.shape
+        nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
+        x = F.embedding(ids, self.embed)
+        cos, sin = self._rope(pos)
+        end = start + t
+        for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
+            qkv = F.linear(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
+            q, k, v = qkv.split((nh, nkv, nkv), dim=1)
+            q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
+            kc, vc = cache[li]
+            kc[:, :, start:end] = k
+            vc[:, :, start:end] = v
+            if mask is None:
+                att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
+            else:
+                att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
+            x = x + F.linear(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
+            gu = F.linear(self._rms(x, ln2), wgu)
+            x = x + F.linear(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
+        return self._rms(x, self.norm)
+
+    # -- decoding ----------------------------------------------------------------------------------
+
+    def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
+                   pad_id: int) -> list[list[int]]:
+        """Greedy continuations (token ids, end-of-turn excluded), as `decode.greedy_ids` returns them."""
+        import torch
+        import torch.nn.functional as F
+
+        b = len(prompts_ids)
+        if b == 0:
+            return []
+        lens = torch.tensor([len(p) for p in prompts_ids])
+        n = int(lens.max())
+        ids = torch.full((b, n), pad_id, dtype=torch.long)
+        for i, p in enumerate(prompts_ids):
+            ids[i, :len(p)] = torch.tensor(list(p), dtype=torch.long)
+        slots = n + max_new_tokens
+        shape = (b, self.n_kv, slots, self.head_dim)
+        cache = [(torch.empty(shape, dtype=self.dtype), torch.empty(shape, dtype=self.dtype)) for _ in self.layers]
+        eos = torch.tensor(list(eos_ids))
+        rows = torch.arange(b)
+        # keys a decode step may attend to: a row's own prompt, then the generated slots
+        valid = torch.arange(slots)[None, :] < lens[:, None]
+        out: list[list[int]] = [[] for _ in range(b)]
+        done = torch.zeros(b, dtype=torch.bool)
+        with torch.inference_mode():
+            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
+            nxt = F.linear(h[rows, lens - 1], self.head).float().argmax(-1)
+            pos = lens.clone()
+            for k in range(max_new_tokens):
+                done |= torch.isin(nxt, eos)
+                if bool(done.all()):
+                    break
+                for i in (~done).nonzero().flatten().tolist():
+                    out[i].append(int(nxt[i]))
+                if k == max_new_tokens - 1:
+                    break
+                valid[:, n + k] = True
+                mask = valid[:, None, None, :n + k + 1]
+                h = self._forward(nxt[:, None], pos[:, None], cache, n + k, mask)
+                nxt = F.linear(h[:, -1], self.head).float().argmax(-1)
+                pos = pos + 1
+        return [o[:max_new_tokens] for o in out]
