@@ -86,3 +86,52 @@ def test_history_entry_canonicalises_parsable_actions_only():
     assert prompts.history_entry("move(3,4)") == "move(3,4)"  # the DSL is case-sensitive: kept raw
     assert prompts.history_entry("  nonsense \n") == "nonsense"
     assert prompts.history_entry(None) == ""
+
+
+def _slots(line: str) -> dict[str, list[tuple[int, int]]]:
+    body = line.split(": ", 1)[1]
+    out = {}
+    for part in body.split("; "):
+        word, _, rest = part.partition(" ")
+        out[word] = [] if rest == "none" else [tuple(map(int, p.split(","))) for p in rest.split(" ")]
+    return out
+
+
+@pytest.mark.parametrize("regime", REGIMES)
+def test_slot_view_has_a_slot_per_colour_and_the_blob_views_entities(regime):
+    for k in range(20):
+        scene = generate_scene(split_seed("test", 4400 + k), regime)
+        raster = encode_scene(scene)
+        blobs, view = _listed(prompts.blob_view(raster)), prompts.slot_view(raster)
+        lines = view.split("\n")
+        assert [ln.split(":")[0] for ln in lines] == ["Gripper", "Objects", "Targets", "Obstacles"]
+        assert lines[0] == prompts.blob_view(raster).split("\n")[0]
+        for head, line in (("Objects", lines[1]), ("Targets", lines[2])):
+            slots = _slots(line)
+            assert list(slots) == ["red", "green", "blue"], line
+            assert sorted((w, x, y) for w, pts in slots.items() for x, y in pts) == sorted(blobs[head])
+        missing = scene.meta.get("missing", []) if regime == "undefined" else []
+        for name in missing:  # "red object" / "blue target": the instruction names it, the raster has none
+            colour, kind = name.split(" ")
+            assert _slots(lines[1 if kind == "object" else 2])[colour] == [], (name, view)
+        if regime == "simple":
+            assert all(_slots(lines[1])[o.color] for o in scene.objects)
+
+
+def test_slot_view_marks_border_walls_and_closed_rings():
+    walls = closed = 0
+    for k in range(30):
+        scene = generate_scene(split_seed("test", 4500 + k), "blocked")
+        obstacles = prompts.slot_view(encode_scene(scene)).split("\n")[3]
+        barrier = next(o for o in scene.obstacles if o.role == "barrier")
+        if barrier.kind == "rect":  # a straight wall across the workspace: it meets two borders
+            walls += 1
+            assert re.search(r"edge (top|bottom|left|right)\+", obstacles), obstacles
+        else:
+            closed += " closed" in obstacles
+    assert walls >= 10 and closed >= 3
+    scene = generate_scene(split_seed("test", 4500), "simple")
+    assert " closed" not in prompts.slot_view(encode_scene(scene)) or scene.obstacles
+    blank = "\n".join(" " * 96 for _ in range(54))
+    assert prompts.slot_view(blank) == ("Gripper: not seen\nObjects: red none; green none; blue none\n"
+                                        "Targets: red none; green none; blue none\nObstacles: none")

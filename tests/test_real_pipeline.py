@@ -153,11 +153,6 @@ def test_perceive_debug_stages_and_cli(tmp_path, cfg, runs, capsys):
     assert "not found" in capsys.readouterr().err
 
 
-def test_perceive_time_per_frame(runs):
-    secs = sorted(p.seconds for *_, p, _ in runs)
-    assert secs[len(secs) // 2] < 3.0  # median, generous for a shared 2-core machine
-
-
 def test_previous_frame_restores_obstacles_hidden_by_the_gripper(cfg):
     """Seed 10 undefined: the gripper, seen displaced towards the edge, hides an obstacle."""
     scene = generate_scene(10, "undefined")

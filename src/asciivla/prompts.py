@@ -27,6 +27,11 @@ meta.json, and eval, serve, play and deploy apply the same one):
   bounding box and cell count. It is computed from the raster alone (any camera frame has one), so
   it is a view of the same ASCII image, not ground truth: a blob hidden in the raster is missing
   here too. A MOVE to an entity then copies two numbers from the prompt.
+- "slots": the blobs view in a fixed form that a small model can check instead of search: objects and
+  targets each as one slot per colour, in the order red, green, blue, holding the colour's centres or
+  "none", so an instruction naming an absent entity points at a "none"; and each obstacle blob with
+  the raster borders it touches ("edge top+left") and "closed" when it encloses free floor that the
+  border cannot reach (a ring). Still read from the raster alone: no planner, no path.
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from .scene import GRID_H, GRID_W
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots")
 DEFAULT_PROFILE = "paper"
 
 _SEEN_ASCII = (
@@ -145,21 +150,19 @@ def _blobs(mask, join: bool):
     return out
 
 
-def blob_view(raster: str) -> str:
-    """The "blobs" view of a raster (see the module docstring): three or four short lines."""
+def _read_blobs(raster: str):
+    """The raster's entities in action-grid units: gripper centre (or None), objects and targets as
+    (y, x, colour word) sorted by position, obstacle blobs as (cells, cols, rows), and the cell map."""
     import numpy as np
 
     from .ascii import BLUE, CLASS_NAMES, GREEN, GRIPPER, OBSTACLE, RED, cells_from_raster
 
     cells = cells_from_raster(raster)
-    lines = []
     g = np.nonzero(cells == GRIPPER)
+    grip = None
     if len(g[0]):  # the gripper disc's bounding-box centre: objects drawn over it leave holes, not shifts
-        gx = (int(g[1].min()) + int(g[1].max()) + 1) * _CELLS_X // 2
-        gy = (int(g[0].min()) + int(g[0].max()) + 1) * _CELLS_Y // 2
-        lines.append(f"Gripper: {gx},{gy}")
-    else:
-        lines.append("Gripper: not seen")
+        grip = ((int(g[1].min()) + int(g[1].max()) + 1) * _CELLS_X // 2,
+                (int(g[0].min()) + int(g[0].max()) + 1) * _CELLS_Y // 2)
     objects, targets = [], []
     for cls in (RED, GREEN, BLUE):
         word = CLASS_NAMES[cls]  # the colour words of the instructions
@@ -168,11 +171,71 @@ def blob_view(raster: str) -> str:
             y = int(round(float(rr.mean()) * _CELLS_Y + _CELLS_Y / 2 - 0.5))
             span = max(int(cc.max() - cc.min()), int(rr.max() - rr.min())) + 1
             (targets if n >= _TARGET_CELLS or span >= _TARGET_SPAN else objects).append((y, x, word))
-    lines.append("Objects: " + ("; ".join(f"{w} {x},{y}" for y, x, w in sorted(objects)) or "none"))
-    lines.append("Targets: " + ("; ".join(f"{w} {x},{y}" for y, x, w in sorted(targets)) or "none"))
-    obs = [f"{int(cc.min()) * _CELLS_X}-{int(cc.max()) * _CELLS_X + _CELLS_X - 1},"
-           f"{int(rr.min()) * _CELLS_Y}-{int(rr.max()) * _CELLS_Y + _CELLS_Y - 1} n{n}"
-           for n, cc, rr in _blobs(cells == OBSTACLE, join=False)]
+    return grip, sorted(objects), sorted(targets), _blobs(cells == OBSTACLE, join=False), cells
+
+
+def _box(n, cc, rr) -> str:
+    return (f"{int(cc.min()) * _CELLS_X}-{int(cc.max()) * _CELLS_X + _CELLS_X - 1},"
+            f"{int(rr.min()) * _CELLS_Y}-{int(rr.max()) * _CELLS_Y + _CELLS_Y - 1} n{n}")
+
+
+def blob_view(raster: str) -> str:
+    """The "blobs" view of a raster (see the module docstring): three or four short lines."""
+    grip, objects, targets, obstacles, _ = _read_blobs(raster)
+    lines = [f"Gripper: {grip[0]},{grip[1]}" if grip else "Gripper: not seen"]
+    lines.append("Objects: " + ("; ".join(f"{w} {x},{y}" for y, x, w in objects) or "none"))
+    lines.append("Targets: " + ("; ".join(f"{w} {x},{y}" for y, x, w in targets) or "none"))
+    lines.append("Obstacles: " + ("; ".join(_box(*b) for b in obstacles) or "none"))
+    return "\n".join(lines)
+
+
+def _enclosed(cells):
+    """Cells of free floor (anything but obstacle) that no 4-connected path of free floor joins to the
+    raster's border: the inside of a closed ring (a pocket a wall cuts off against the border is not:
+    it reaches the border)."""
+    import cv2
+    import numpy as np
+
+    from .ascii import OBSTACLE
+
+    free = (cells != OBSTACLE).astype(np.uint8)
+    n, lab = cv2.connectedComponents(free, connectivity=4)
+    border = set(np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))) - {0}
+    inside = np.zeros(cells.shape, bool)
+    for i in range(1, n):
+        if i not in border:
+            inside |= lab == i
+    return inside
+
+
+def slot_view(raster: str) -> str:
+    """The "slots" view of a raster (see the module docstring): the blobs view with one slot per colour
+    for objects and for targets ("none" when the raster shows none), and each obstacle blob with the
+    raster borders it touches and whether it closes off free floor."""
+    import cv2
+    import numpy as np
+
+    from .ascii import CLASS_NAMES, RED, GREEN, BLUE
+
+    grip, objects, targets, obstacles, cells = _read_blobs(raster)
+    words = [CLASS_NAMES[c] for c in (RED, GREEN, BLUE)]
+
+    def slots(found):
+        return "; ".join(w + " " + (" ".join(f"{x},{y}" for y, x, c in found if c == w) or "none") for w in words)
+
+    lines = [f"Gripper: {grip[0]},{grip[1]}" if grip else "Gripper: not seen",
+             "Objects: " + slots(objects), "Targets: " + slots(targets)]
+    inside = _enclosed(cells)
+    around = cv2.dilate(inside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    rows, cols = cells.shape
+    obs = []
+    for n, cc, rr in obstacles:
+        sides = [name for name, hit in (("top", rr.min() == 0), ("bottom", rr.max() == rows - 1),
+                                        ("left", cc.min() == 0), ("right", cc.max() == cols - 1)) if hit]
+        text = _box(n, cc, rr) + (" edge " + "+".join(sides) if sides else "")
+        if around[rr, cc].any():
+            text += " closed"
+        obs.append(text)
     lines.append("Obstacles: " + ("; ".join(obs) or "none"))
     return "\n".join(lines)
 
@@ -193,7 +256,7 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
-    view = {"sparse": sparse_raster, "blobs": blob_view}.get(check_profile(profile))
+    view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view}.get(check_profile(profile))
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
     parts = [f"Instruction: {instruction}"]

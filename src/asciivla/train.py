@@ -84,8 +84,9 @@ class TrainConfig:
     profile: str = prompts.DEFAULT_PROFILE
     """prompt profile (fast engine): paper (system prompt + raster), compact (raster, no system prompt),
     sparse (labelled rows of class runs, no system prompt), blobs (the raster read as a list of gripper, objects,
-    targets and obstacle boxes with their grid coordinates, no system prompt); recorded in meta.json for
-    eval/serve/deploy"""
+    targets and obstacle boxes with their grid coordinates, no system prompt), slots (blobs with one slot
+    per colour for objects and targets, and obstacles with the borders they touch and whether they close
+    off floor); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
     later_steps: float = 1.0
