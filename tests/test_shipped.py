@@ -18,7 +18,7 @@ def test_shipped_adapter_loads_offline_and_acts():
     d = shipped_dir()
     if d is None:
         pytest.skip("no adapter shipped in models/")
-    from asciivla.policies.shipped import READY, default_policy, not_ready
+    from asciivla.policies.shipped import READY, READY_AT_MOST, default_policy, missed_bars, not_ready
 
     spec, why = default_policy()
     if not_ready(d) is None:
@@ -26,9 +26,9 @@ def test_shipped_adapter_loads_offline_and_acts():
     else:  # shipped for the next increment, not yet the default: the teacher, with a line saying why
         rows = [json.loads(x) for x in (d / "ledger.jsonl").read_text().splitlines() if x.strip()]
         c = rows[-1].get("closed_loop", {})
-        short = [k for k, v in READY.items() if c.get(k) is None or c[k] < v]
+        short = missed_bars(c)
         assert spec == "teacher" and short and all(k in why for k in short), why  # names each bar it misses
-        assert not any(k in why for k in READY if k not in short), why
+        assert not any(k in why for k in {**READY, **READY_AT_MOST} if k not in short), why
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package
     card = (d / "README.md").read_text()
@@ -50,3 +50,14 @@ def test_shipped_adapter_loads_offline_and_acts():
     outs = policy.act(obs)
     # a trained controller answers in the DSL (the base model alone does not)
     assert len(outs) == 2 and all(dsl.try_parse(o)[0] is not None for o in outs), outs
+
+
+def test_missed_bars_name_each_bar_a_row_misses():
+    from asciivla.policies.shipped import missed_bars
+
+    ok = {"reachable.success": 42.0, "unreachable.detect": 85.0, "reachable.fp_unreachable": 20.0, "invalid_action_rate": 0.4}
+    assert missed_bars(ok) == []
+    assert missed_bars({**ok, "unreachable.detect": 57.3}) == ["unreachable.detect"]
+    assert missed_bars({**ok, "reachable.fp_unreachable": 41.0, "invalid_action_rate": 2.5}) == [
+        "reachable.fp_unreachable", "invalid_action_rate"]
+    assert missed_bars({}) == ["reachable.success", "unreachable.detect", "reachable.fp_unreachable", "invalid_action_rate"]

@@ -20,7 +20,17 @@ def shipped_dir() -> Path | None:
 
 # The first bar of the cpu-controller issue: below it the adapter is shipped (the next training
 # increment continues from it) but not made the default, so `asciivla demo` shows something that works.
+# Lower bounds, then upper bounds (per cent): the issue's first bar, false positives under the random
+# policy's 41.0 % on the same held-out test episodes (docs/results.md), and at most 2 % invalid outputs.
 READY = {"reachable.success": 30.0, "unreachable.detect": 80.0}
+READY_AT_MOST = {"reachable.fp_unreachable": 41.0, "invalid_action_rate": 2.0}
+
+
+def missed_bars(closed_loop: dict) -> list[str]:
+    """The keys of READY / READY_AT_MOST that a ledger row's closed-loop metrics miss (or lack)."""
+    c = closed_loop
+    return ([k for k, v in READY.items() if c.get(k) is None or c[k] < v]
+            + [k for k, v in READY_AT_MOST.items() if c.get(k) is None or c[k] >= v])
 
 
 def not_ready(d: Path) -> str | None:
@@ -32,8 +42,8 @@ def not_ready(d: Path) -> str | None:
     if not rows:
         return None  # an adapter shipped without a ledger: trust it
     c = rows[-1].get("closed_loop", {})
-    short = [f"{k} not measured" if c.get(k) is None else f"{k} {c[k]:.0f}% < {v:.0f}%"
-             for k, v in READY.items() if c.get(k) is None or c[k] < v]
+    bars = {**{k: f"< {v:.0f}%" for k, v in READY.items()}, **{k: f">= {v:.0f}%" for k, v in READY_AT_MOST.items()}}
+    short = [f"{k} not measured" if c.get(k) is None else f"{k} {c[k]:.0f}% {bars[k]}" for k in missed_bars(c)]
     if not short:
         return None
     return (f"the shipped controller (increment {rows[-1]['increment']}, {rows[-1]['examples_total']:,} examples) is below "
