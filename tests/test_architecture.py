@@ -20,7 +20,7 @@ ROOT = Path(asciivla.__file__).parent
 # The data's way, earliest first (docs/architecture.md): a module may import its own layer and earlier ones.
 LAYERS = {
     "world": {"asciivla", "errors", "cli_common", "splits", "scene", "dsl", "ascii", "planner", "sim", "render",
-              "generate", "teacher"},
+              "generate", "teacher", "shield"},
     "observation": {"prompts", "observation"},
     "rollout": {"policies.base", "rollout"},
     "data": {"data", "datagen"},

@@ -307,10 +307,16 @@ def encode_reference(rgb: np.ndarray, cols: int = DEFAULT_COLS, rows: int = DEFA
     return raster_from_cells(cells_from_counts(cell_counts_reference(rgb, cols, rows)), edges)
 
 
+_CELL_LUT = np.full(256, BACKGROUND, np.uint8)
+_CELL_LUT[[ord(c) for c in CLASS_CHARS]] = np.arange(N_CLASSES, dtype=np.uint8)
+
+
 def cells_from_raster(raster: str) -> np.ndarray:
     """Inverse view: class grid from a raster (edge characters become background)."""
-    lut = {c: i for i, c in enumerate(CLASS_CHARS)}
     lines = raster.split("\n")
+    if raster.isascii() and len({len(line) for line in lines}) == 1:  # the usual rectangle: one table lookup
+        return _CELL_LUT[np.frombuffer("".join(lines).encode("ascii"), np.uint8).reshape(len(lines), -1)]
+    lut = {c: i for i, c in enumerate(CLASS_CHARS)}
     return np.array([[lut.get(ch, BACKGROUND) for ch in line] for line in lines], np.uint8)
 
 

@@ -11,6 +11,12 @@ Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted k
 - macro_success: unweighted mean of the per-regime successes;
 - invalid_action_rate: share of all policy outputs that were not one valid DSL action;
 - counts.<regime> and counts.episodes.
+
+Shielded runs (`--shield`, named `<policy>+shield`, never mixed with raw rows) add:
+- reachable.shield_stop: reachable episodes the shield ended with a stop (a failure, not a collision);
+- shield.detours / shield.stops: MOVEs the shield replaced by a detour waypoint / by a stop, in all
+  episodes, and shield.<regime>.detours / shield.<regime>.stops per regime;
+- shield.moves: MOVEs the policy proposed (the detours' denominator).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from .errors import require
 from .policies import check_spec, resolve_policy
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
+from .shield import Shield
 from .splits import SPLIT_SIZE, SPLITS, split_seed
 
 PAPER_COLUMNS = (
@@ -75,11 +82,42 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
             m[f"per_regime.{r}.success"] = _pct(e.success for e in eps)
             per.append(m[f"per_regime.{r}.success"])
     m["macro_success"] = float(np.mean(per)) if per else float("nan")
+    if any(e.shielded for e in episodes):
+        m["reachable.shield_stop"] = _pct(e.outcome == "shield_stop" for e in reach)
+        m.update(shield_counts(episodes))
     n_steps = sum(len(e.steps) for e in episodes)
     m["invalid_action_rate"] = 100.0 * sum(e.n_invalid for e in episodes) / max(n_steps, 1)
     m["counts.episodes"] = len(episodes)
     m["counts.steps"] = n_steps
     return m
+
+
+def shield_counts(episodes: list[EpisodeLog]) -> dict:
+    """How often the shield stepped in: all regimes and per regime."""
+    def count(eps, kind):
+        return sum(1 for e in eps for s in e.steps if s.shield is not None and s.shield.kind == kind)
+
+    m = {"shield.detours": count(episodes, "detour"), "shield.stops": count(episodes, "stop"),
+         "shield.moves": sum(1 for e in episodes for s in e.steps
+                             if s.shield is not None and s.shield.proposed.startswith("MOVE("))}
+    for r in REGIMES:
+        eps = [e for e in episodes if e.spec.regime == r]
+        if eps:
+            m[f"shield.{r}.detours"], m[f"shield.{r}.stops"] = count(eps, "detour"), count(eps, "stop")
+    return m
+
+
+def shield_table(m: dict) -> str:
+    """Per-regime shield interventions of a shielded run ("" for a raw run)."""
+    if "shield.detours" not in m:
+        return ""
+    lines = ["| Regime | Detours | Stops |", "|---|---|---|"]
+    for r in REGIMES:
+        if f"shield.{r}.detours" in m:
+            lines.append(f"| {REGIME_NAMES[r]} | {m[f'shield.{r}.detours']} | {m[f'shield.{r}.stops']} |")
+    lines.append(f"| all | {m['shield.detours']} of {m['shield.moves']} MOVEs | {m['shield.stops']} |")
+    lines.append(f"\nReachable episodes ended by a shield stop: {_fmt(m['reachable.shield_stop'], '')} %")
+    return "\n".join(lines)
 
 
 def _fmt(v: float, key: str) -> str:
@@ -119,9 +157,11 @@ def episode_record(e: EpisodeLog) -> dict:
         "n_steps": len(e.steps),
         "steps": [
             {"t": s.t, "raw": s.raw, "action": s.action, "error": s.error, "event": s.event, "teacher": s.teacher,
-             "gripper": [round(s.state.gripper[0], 1), round(s.state.gripper[1], 1)], "held": s.state.held}
+             "gripper": [round(s.state.gripper[0], 1), round(s.state.gripper[1], 1)], "held": s.state.held,
+             **({"shield": s.shield.record()} if s.shield is not None else {})}
             for s in e.steps
         ],
+        **({"shield_detours": e.n_detours} if e.shielded else {}),
     }
 
 
@@ -139,7 +179,9 @@ def write_results(out: Path, episodes: list[EpisodeLog], name: str, extra: dict 
     m = compute_metrics(episodes)
     (out / "metrics.json").write_text(json.dumps(json_metrics({**m, **(extra or {})}), indent=2, sort_keys=True,
                                                  allow_nan=False))
-    (out / "metrics.md").write_text(f"{markdown_table({name: m})}\n\n{regime_table(m)}\n")
+    shield = shield_table(m)
+    (out / "metrics.md").write_text(f"{markdown_table({name: m})}\n\n{regime_table(m)}\n"
+                                    + (f"\nShield interventions:\n\n{shield}\n" if shield else ""))
     with open(out / "episodes.jsonl", "w") as f:
         for e in episodes:
             f.write(json.dumps(episode_record(e)) + "\n")
@@ -172,6 +214,8 @@ class EvalArgs:
     """hf: grammar-constrained decoding (always a valid action; reported apart, the paper counts malformed outputs)"""
     color: bool = True
     """with --watch: ANSI colours on a terminal (--no-color: plain characters)"""
+    shield: bool = False
+    """check every MOVE against the raster first (detour or stop, docs/results.md); reported as <policy>+shield"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
@@ -200,6 +244,8 @@ def cli_main(argv: list[str]) -> int:
     if hasattr(policy, "check_endpoint"):
         policy.check_endpoint()  # an openai:URL with no server fails now, in one short try
     spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
+    shield = Shield() if a.shield else None
+    spec = spec + "+shield" if a.shield else spec  # shielded results are reported apart from raw ones
     safe = spec.replace("/", "_").replace(":", "-")[-60:]
     out = a.out or run_dir("eval", safe, a.split)
     specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
@@ -213,11 +259,14 @@ def cli_main(argv: list[str]) -> int:
                 show_episode(log, color=None if a.color else False)
 
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
-                            on_episode=on_episode, progress="eval")
+                            on_episode=on_episode, progress="eval", shield=shield)
     wall = time.time() - t0
     m = write_results(out, episodes, spec, {"policy": spec, "split": a.split, "wall_s": round(wall, 1)})
     print(markdown_table({spec: m}, with_paper=False))
     print()
     print(regime_table(m))
+    if shield is not None:
+        print()
+        print(shield_table(m))
     print(f"\n{len(episodes)} episodes in {wall:.1f} s; results in {out}")
     return 0

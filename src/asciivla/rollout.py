@@ -4,6 +4,10 @@
 slot (continuous batching). Every step is logged with the observation the policy saw, its raw output,
 the parsed action or the parse error, the simulator's event, and optionally the teacher's action for
 the very same state (DAgger relabeling). Malformed outputs are recorded failures, never exceptions.
+
+With a `shield.Shield`, each output passes the shield before the simulator: the step logs the
+shield's decision, `action` is what ran (the detour's waypoint, none after a shield stop), and the
+next prompt's history shows that, so the policy sees the truth of its own episode.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from .generate import generate_scene
 from .observation import Observation, observe, observe_scene
 from .policies.base import Policy, TeacherPolicy
 from .scene import Scene
+from .shield import Decision, Shield
 from .splits import split_of
 
 
@@ -37,13 +42,14 @@ class StepLog:
     raster: str
     actions_before: tuple[str, ...]
     raw: str  # the policy's raw output
-    action: str | None  # canonical text of the parsed action, None if it did not parse
+    action: str | None  # canonical text of the action that ran (parsed `raw`, or the shield's waypoint); None if none
     error: str | None
     event: str
     outcome: str  # episode outcome after this step ("running" while it goes on)
     state: sim.State  # the state the policy saw (privileged; for relabeling and replays)
     teacher: str | None = None  # the teacher's action for this state, when asked for
     rgb96: np.ndarray | None = None  # the 54x96 frame the policy could see, when asked for
+    shield: Decision | None = None  # the shield's decision on `raw`, in shielded runs
 
 
 @dataclass
@@ -67,7 +73,15 @@ class EpisodeLog:
 
     @property
     def n_invalid(self) -> int:
-        return sum(1 for s in self.steps if s.action is None)
+        return sum(1 for s in self.steps if s.action is None and s.event != sim.Event.STOPPED.value)
+
+    @property
+    def shielded(self) -> bool:
+        return any(s.shield is not None for s in self.steps)
+
+    @property
+    def n_detours(self) -> int:
+        return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour")
 
     def observations(self) -> list[Observation]:
         """The observation of every step, as the policy saw it, rebuilt from the log."""
@@ -84,6 +98,7 @@ def run_episodes(
     want_rgb: bool = False,
     on_episode: Callable[[int, EpisodeLog], None] | None = None,
     progress: bool | str = False,
+    shield: Shield | None = None,
 ) -> list[EpisodeLog]:
     """Roll `policy` out on every spec; returns the episode logs in spec order.
 
@@ -95,6 +110,7 @@ def run_episodes(
         want_rgb: also give policies (and logs) the 54x96 RGB frame.
         on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
         progress: show a tqdm bar (a string is its description).
+        shield: check every output against the raster first (detours and stops, see `shield.py`).
     """
     teacher = TeacherPolicy() if label_with_teacher else None
     results: list[EpisodeLog | None] = [None] * len(specs)
@@ -125,7 +141,11 @@ def run_episodes(
         still = []
         for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
             raw = raw if isinstance(raw, str) else ""
-            new, res = sim.step(log.scene, st, raw)
+            dec = shield.decide(ob.ascii, raw) if shield is not None else None
+            if dec is not None and dec.kind == "stop":
+                new, res = sim.stop(log.scene, st)
+            else:
+                new, res = sim.step(log.scene, st, dec.executed if dec is not None and dec.kind == "detour" else raw)
             log.steps.append(
                 StepLog(
                     t=st.t,
@@ -139,6 +159,7 @@ def run_episodes(
                     state=st,
                     teacher=lab,
                     rgb96=ob.rgb,
+                    shield=dec,
                 )
             )
             if new.done:

@@ -11,7 +11,8 @@ MOVE ends with the gripper centre within `VISIT_THRESHOLD` of the target; a "pla
 when the named object is dropped with its centre within `PLACE_THRESHOLD` of the target.
 
 An episode ends on success, collision, an UNREACHABLE declaration, an invalid (malformed or
-out-of-range) action, or after `HORIZON` steps (timeout). Success in an unreachable scene means
+out-of-range) action, a shield stop (`stop`: a safety layer refused the step, nothing moved), or
+after `HORIZON` steps (timeout). Success in an unreachable scene means
 declaring UNREACHABLE with the right subtype.
 """
 
@@ -37,6 +38,7 @@ class Outcome(str, Enum):
     UNREACHABLE = "unreachable"  # the policy declared UNREACHABLE (see StepResult.declared)
     INVALID = "invalid"
     TIMEOUT = "timeout"
+    SHIELD_STOP = "shield_stop"  # a safety shield outside the simulator refused a MOVE (see `stop`)
 
 
 class Event(str, Enum):
@@ -48,6 +50,7 @@ class Event(str, Enum):
     DECLARED = "declared"
     COLLIDED = "collided"
     REJECTED = "rejected"  # the action text did not parse
+    STOPPED = "stopped"  # the shield stopped the episode in place of a MOVE
 
 
 @dataclass(frozen=True)
@@ -180,3 +183,12 @@ def step(scene: Scene, state: State, action: str | dsl.Action) -> tuple[State, S
             progress += 1
     s = replace(state, held=None, progress=progress, t=t)
     return _finish(scene, s, dict(action=act, event=Event.DROPPED, subgoal_done=progress > state.progress))
+
+
+def stop(scene: Scene, state: State) -> tuple[State, StepResult]:
+    """End a running episode in place, with no motion: what a safety shield does instead of a MOVE
+    it cannot make safe (`shield.py`). The step counts; the outcome is SHIELD_STOP (not a success)."""
+    if state.done:
+        raise ValueError("stop() on a finished episode")
+    s = replace(state, t=state.t + 1, outcome=Outcome.SHIELD_STOP)
+    return s, StepResult(action=None, event=Event.STOPPED, outcome=s.outcome, success=is_success(scene, s))

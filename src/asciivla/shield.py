@@ -1,0 +1,231 @@
+"""ASCII-space safety shield: checks a MOVE against the raster the policy saw, before it runs.
+
+The shield reads only the raster (simulated or perceived), never the simulator's geometry, so it
+works the same in simulation and on the robot. For a MOVE(x,y) it
+
+1. finds the gripper's centre in the raster: the disk of `GRIPPER_RADIUS` whose 96x54 cell pattern
+   best matches the `@` cells (colour and obstacle cells may hide it, cells off the raster are unknown);
+2. treats every `#` cell as a solid 20x20 px square and sweeps the gripper disk, inflated by
+   `QUANT_MARGIN`, straight from that centre to the centre of grid cell (x, y);
+3. if the sweep is clear, passes the move; else plans with A* (`planner.astar`) on the 192x108
+   action grid over the same inflated squares and replaces the move by the path's first waypoint:
+   the farthest path cell that one straight, clear sweep reaches (like the teacher's shortcut);
+   When the target cell itself is too close to the squares, the path ends at the nearest cell
+   within `GOAL_TOL` that clears them (the squares can over-cover a safe cell, see below);
+4. if there is no such cell, or no path, the move becomes a shield stop: no motion, the episode
+   ends (`sim.stop`).
+
+GRIP, UNREACHABLE and text that does not parse pass unchanged (the simulator judges them).
+
+The quantisation margin. A raster cell shows `#` only when obstacles cover at least
+`ascii.MIN_SHARE` (25 %) of its 20x20 px, so a straight obstacle edge can reach up to 5 px past the
+`#` squares into a cell that shows background; `QUANT_MARGIN` = 5 px covers that edge (the sweep
+is measured exactly against the squares, with shapely). The other way the
+squares over-cover: an edge may lie up to 15 px inside a `#` square, so a move the exact check
+passes with little room can be turned into a detour. A gripper already closer than the margin
+(after the gripper-estimate error, or a move the shield did not check) may move on as long as its
+clearance does not shrink further.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import shapely
+
+from . import dsl
+from . import planner as pl
+from .ascii import BACKGROUND, GRIPPER, MIN_SHARE, OBSTACLE, cells_from_raster
+from .scene import CELL_PX, GRID_H, GRID_W, GRIPPER_RADIUS, HEIGHT, WIDTH, grid_to_px, px_to_grid
+
+QUANT_MARGIN = 5.0  # px: how far a straight obstacle edge can reach past the '#' squares (25 % of 20 px)
+GOAL_TOL = 20.0  # px: a detour may end this far from a target cell that the squares do not clear
+_WIN = 7  # gripper template window, in raster cells (the 90 px disk spans at most 6)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the shield did with one policy output.
+
+    kind: "pass" (run as proposed), "detour" (run `executed` instead) or "stop" (no motion, episode ends).
+    proposed: the policy's output, canonical when it parsed.
+    executed: canonical text of what runs ("pass": the proposal, "detour": the waypoint, "stop": None).
+    reason: one line for logs and replays; empty for "pass".
+    gripper: the gripper centre the shield read from the raster (px), None if it did not look.
+    """
+
+    kind: str
+    proposed: str
+    executed: str | None
+    reason: str = ""
+    gripper: tuple[float, float] | None = None
+
+    @property
+    def intervened(self) -> bool:
+        return self.kind != "pass"
+
+    def record(self) -> dict:
+        """The JSON form logged in episodes.jsonl."""
+        g = None if self.gripper is None else [round(self.gripper[0], 1), round(self.gripper[1], 1)]
+        return {"kind": self.kind, "proposed": self.proposed, "executed": self.executed, "reason": self.reason,
+                "gripper": g}
+
+
+@lru_cache(maxsize=4)
+def _disk_patterns(radius: float, cell: int) -> np.ndarray:
+    """(cell, cell, _WIN, _WIN) bool: the `@` cells of a disk whose centre lies at pixel offset (oy, ox)
+    inside the window's middle cell, under the encoder's rule (cell coverage >= MIN_SHARE)."""
+    side = _WIN * cell
+    centre = np.arange(side) + 0.5 - (_WIN // 2) * cell  # pixel centres, from the middle cell's corner
+    off = np.arange(cell)
+    dx2 = (centre[None, :] - off[:, None]) ** 2  # (ox, x)
+    dy2 = (centre[None, :] - off[:, None]) ** 2  # (oy, y)
+    out = np.empty((cell, cell, _WIN, _WIN), bool)
+    for oy in range(cell):
+        inside = dy2[oy][None, :, None] + dx2[:, None, :] <= radius**2  # (ox, y, x)
+        cover = inside.reshape(cell, _WIN, cell, _WIN, cell).mean(axis=(2, 4))  # (ox, wy, wx)
+        out[oy] = cover >= MIN_SHARE
+    return out
+
+
+def find_gripper(cells: np.ndarray, radius: float = GRIPPER_RADIUS) -> tuple[float, float] | None:
+    """Centre (px) of the gripper disk that best explains the raster's `@` cells, None without any.
+
+    Candidates on a 2 px lattice inside the box of the largest `@` blob are scored by the cells they get wrong
+    (`@` predicted on background, or background predicted on `@`); colour, obstacle and off-raster
+    cells count as unknown. Ties are averaged."""
+    rows, cols = cells.shape
+    cell = WIDTH // cols
+    grip = (cells == GRIPPER).astype(np.uint8)
+    if not grip.any():
+        return None
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(grip, connectivity=8)
+    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    x0, y0 = stats[big, cv2.CC_STAT_LEFT], stats[big, cv2.CC_STAT_TOP]
+    x1, y1 = x0 + stats[big, cv2.CC_STAT_WIDTH], y0 + stats[big, cv2.CC_STAT_HEIGHT]
+    # observed: 1 gripper, 0 background (an edge character is background), -1 unknown
+    obs = np.where(lab == big, 1, np.where(cells == BACKGROUND, 0, -1)).astype(np.int8)
+    obs[(cells == GRIPPER) & (lab != big)] = 0  # a stray '@' elsewhere is not this gripper
+    pad = _WIN
+    obs = np.pad(obs, pad, constant_values=-1)
+    # The centre lies in the workspace, so inside the blob's box (a carried object hides the middle
+    # but leaves a ring of '@' around it); a 2 px lattice, ties averaged.
+    cx = np.arange(x0 * cell + 1, x1 * cell, 2)
+    cy = np.arange(y0 * cell + 1, y1 * cell, 2)
+    gx, gy = np.meshgrid(cx, cy)
+    gx, gy = gx.ravel(), gy.ravel()
+    pats = _disk_patterns(float(radius), cell)[gy % cell, gx % cell]  # (N, W, W)
+    by, bx = gy // cell - _WIN // 2 + pad, gx // cell - _WIN // 2 + pad
+    k = np.arange(_WIN)
+    win = obs[(by[:, None] + k)[:, :, None], (bx[:, None] + k)[:, None, :]]  # (N, W, W)
+    wrong = ((win == 0) & pats) | ((win == 1) & ~pats)
+    # '@' cells of the blob outside the window are misses too (a window too far from the blob)
+    inside = ((win == 1).sum(axis=(1, 2)))
+    score = wrong.sum(axis=(1, 2)) + (int((lab == big).sum()) - inside)
+    best = score == score.min()
+    return float(gx[best].mean()), float(gy[best].mean())
+
+
+@lru_cache(maxsize=64)
+def _obstacle_geometry(mask_bytes: bytes, rows: int, cols: int) -> tuple[object, np.ndarray]:
+    """(union of the `#` squares as one shapely geometry or None, (GRID_H, GRID_W) clearance of the
+    action-grid cell centres), for one obstacle mask. Cached: within an episode the obstacles' cells
+    change only where the gripper or an object covers them."""
+    solid = np.frombuffer(mask_bytes, np.uint8).reshape(rows, cols)
+    cell = WIDTH // cols
+    if not solid.any():
+        return None, np.full((GRID_H, GRID_W), 1e6, np.float32)
+    r, c = np.nonzero(solid)
+    union = shapely.union_all(shapely.box(c * cell, r * cell, (c + 1) * cell, (r + 1) * cell))
+    shapely.prepare(union)
+    # Grid clearance from a distance transform at the action grid's 10 px; it only shapes the A*
+    # path (every waypoint is checked exactly), so its rounding (< 2.1 px) is left in.
+    up = cell // CELL_PX
+    fine = np.kron(solid, np.ones((up, up), np.uint8))[:GRID_H, :GRID_W]
+    dist = cv2.distanceTransform(1 - fine, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * CELL_PX - CELL_PX / 2
+    return union, np.maximum(dist, 0.0).astype(np.float32)
+
+
+@dataclass
+class RasterMap:
+    """The raster's occupancy: `#` cells as solid squares (exact shapely geometry) and the gripper."""
+
+    cells: np.ndarray  # (rows, cols) class ids
+    union: object  # shapely geometry of the `#` squares in workspace px, None without any
+    grid: np.ndarray  # (GRID_H, GRID_W) px from each action-grid cell centre to the squares
+    gripper: tuple[float, float] | None
+
+    @classmethod
+    def of(cls, raster: str) -> RasterMap:
+        cells = cells_from_raster(raster)
+        rows, cols = cells.shape
+        if WIDTH % cols or HEIGHT % rows or WIDTH // cols != HEIGHT // rows or (WIDTH // cols) % CELL_PX:
+            raise ValueError(f"the shield needs square raster cells, a multiple of the {CELL_PX} px action grid, "
+                             f"over {WIDTH}x{HEIGHT}; got a {cols}x{rows} raster")
+        mask = np.ascontiguousarray(cells == OBSTACLE, dtype=np.uint8)
+        union, grid = _obstacle_geometry(mask.tobytes(), rows, cols)
+        return cls(cells, union, grid, find_gripper(cells))
+
+    def clearance(self, p0: tuple[float, float], ends) -> np.ndarray:
+        """Exact least distance (px) from the straight segments p0 -> each end (N x 2) to the `#` squares."""
+        ends = np.asarray(ends, float).reshape(-1, 2)
+        if self.union is None:
+            return np.full(len(ends), 1e6)
+        coords = np.empty((len(ends), 2, 2))
+        coords[:, 0] = p0
+        coords[:, 1] = ends
+        return shapely.distance(self.union, shapely.linestrings(coords))
+
+
+class Shield:
+    """Replaces a MOVE whose swept gripper disk would touch the raster's obstacles (see the module doc).
+
+    Args:
+        radius: the gripper radius in px.
+        margin: added to the radius for every check and plan (the quantisation margin).
+    """
+
+    def __init__(self, radius: float = GRIPPER_RADIUS, margin: float = QUANT_MARGIN):
+        self.radius, self.margin = radius, margin
+
+    def decide(self, raster: str, raw: object) -> Decision:
+        """The shield's decision for one policy output `raw` at the state shown by `raster`."""
+        action, _ = dsl.try_parse(raw)
+        if not isinstance(action, dsl.Move):
+            proposed = dsl.format_action(action) if action is not None else (raw if isinstance(raw, str) else "")
+            return Decision("pass", proposed, proposed)
+        proposed = dsl.format_action(action)
+        rm = RasterMap.of(raster)
+        start = rm.gripper
+        if start is None:
+            return Decision("stop", proposed, None, "no gripper in the raster")
+        dest = grid_to_px(action.x, action.y)
+        here = float(rm.clearance(start, [start])[0])
+        # A gripper already inside the margin may move on without getting any closer.
+        need = min(self.radius + self.margin, here)
+        if rm.clearance(start, [dest])[0] >= need:
+            return Decision("pass", proposed, proposed, gripper=start)
+        free = rm.grid >= need
+        goal = (action.y, action.x)
+        if not free[goal]:
+            # The squares may over-cover a safe cell by up to 15 px: aim for the nearest cell they clear.
+            goal = pl.nearest_free_cell(free, dest, GOAL_TOL)
+            if goal is None:
+                return Decision("stop", proposed, None, f"target cell ({action.x},{action.y}) lies within "
+                                f"{self.radius + self.margin:.0f} px of the raster's obstacles", start)
+        s_rc = px_to_grid(*start)[::-1]
+        path = pl.astar(free, s_rc, goal)
+        if path is None:
+            return Decision("stop", proposed, None, "no collision-free path on the raster", start)
+        pts = np.stack([path[:, 1] * CELL_PX + CELL_PX / 2, path[:, 0] * CELL_PX + CELL_PX / 2], axis=1)
+        ok = np.flatnonzero(rm.clearance(start, pts) >= need)
+        ok = ok[ok > 0]  # staying on the start cell is no progress
+        if not len(ok):
+            return Decision("stop", proposed, None, "no clear first step on the raster path", start)
+        row, col = path[int(ok.max())]
+        waypoint = dsl.format_action(dsl.Move(int(col), int(row)))
+        return Decision("detour", proposed, waypoint, f"straight sweep touches the raster's obstacles; "
+                        f"first waypoint of a {len(path)}-cell path", start)
