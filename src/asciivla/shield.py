@@ -24,7 +24,7 @@ is measured exactly against the squares, with shapely). The other way the
 squares over-cover: an edge may lie up to 15 px inside a `#` square, so a move the exact check
 passes with little room can be turned into a detour. A gripper already closer than the margin
 (after the gripper-estimate error, or a move the shield did not check) may move on as long as its
-clearance does not shrink further.
+clearance shrinks by no more than `SLACK`.
 """
 
 from __future__ import annotations
@@ -38,10 +38,11 @@ import shapely
 
 from . import dsl
 from . import planner as pl
-from .ascii import BACKGROUND, GRIPPER, MIN_SHARE, OBSTACLE, cells_from_raster
+from .ascii import BACKGROUND, BLUE, GREEN, GRIPPER, MIN_SHARE, OBSTACLE, RED, cells_from_raster
 from .scene import CELL_PX, GRID_H, GRID_W, GRIPPER_RADIUS, HEIGHT, WIDTH, grid_to_px, px_to_grid
 
 QUANT_MARGIN = 5.0  # px: how far a straight obstacle edge can reach past the '#' squares (25 % of 20 px)
+SLACK = 2.0  # px: how much closer than it already is a gripper inside the margin may move
 GOAL_TOL = 20.0  # px: a detour may end this far from a target cell that the squares do not clear
 _WIN = 7  # gripper template window, in raster cells (the 90 px disk spans at most 6)
 
@@ -77,17 +78,17 @@ class Decision:
 @lru_cache(maxsize=4)
 def _disk_patterns(radius: float, cell: int) -> np.ndarray:
     """(cell, cell, _WIN, _WIN) bool: the `@` cells of a disk whose centre lies at pixel offset (oy, ox)
-    inside the window's middle cell, under the encoder's rule (cell coverage >= MIN_SHARE)."""
+    inside the window's middle cell, under the encoder's rule (cell coverage >= MIN_SHARE). The disk is
+    filled the way the renderer fills the gripper (OpenCV, 1/16 px), so the patterns match its raster."""
     side = _WIN * cell
-    centre = np.arange(side) + 0.5 - (_WIN // 2) * cell  # pixel centres, from the middle cell's corner
-    off = np.arange(cell)
-    dx2 = (centre[None, :] - off[:, None]) ** 2  # (ox, x)
-    dy2 = (centre[None, :] - off[:, None]) ** 2  # (oy, y)
+    mid = (_WIN // 2) * cell
     out = np.empty((cell, cell, _WIN, _WIN), bool)
+    canvas = np.zeros((side, side), np.uint8)
     for oy in range(cell):
-        inside = dy2[oy][None, :, None] + dx2[:, None, :] <= radius**2  # (ox, y, x)
-        cover = inside.reshape(cell, _WIN, cell, _WIN, cell).mean(axis=(2, 4))  # (ox, wy, wx)
-        out[oy] = cover >= MIN_SHARE
+        for ox in range(cell):
+            canvas[:] = 0
+            cv2.circle(canvas, ((mid + ox) * 16, (mid + oy) * 16), int(round(radius * 16)), 1, -1, cv2.LINE_8, 4)
+            out[oy, ox] = canvas.reshape(_WIN, cell, _WIN, cell).mean(axis=(1, 3)) >= MIN_SHARE
     return out
 
 
@@ -96,7 +97,7 @@ def find_gripper(cells: np.ndarray, radius: float = GRIPPER_RADIUS) -> tuple[flo
 
     Candidates on a 2 px lattice inside the box of the largest `@` blob are scored by the cells they get wrong
     (`@` predicted on background, or background predicted on `@`); colour, obstacle and off-raster
-    cells count as unknown. Ties are averaged."""
+    cells count as unknown. Ties go to the disk under more colour cells, then are averaged."""
     rows, cols = cells.shape
     cell = WIDTH // cols
     grip = (cells == GRIPPER).astype(np.uint8)
@@ -106,8 +107,9 @@ def find_gripper(cells: np.ndarray, radius: float = GRIPPER_RADIUS) -> tuple[flo
     big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     x0, y0 = stats[big, cv2.CC_STAT_LEFT], stats[big, cv2.CC_STAT_TOP]
     x1, y1 = x0 + stats[big, cv2.CC_STAT_WIDTH], y0 + stats[big, cv2.CC_STAT_HEIGHT]
-    # observed: 1 gripper, 0 background (an edge character is background), -1 unknown
+    # observed: 1 gripper, 0 background (an edge character is background), -2 a colour, -1 unknown
     obs = np.where(lab == big, 1, np.where(cells == BACKGROUND, 0, -1)).astype(np.int8)
+    obs[(cells == RED) | (cells == GREEN) | (cells == BLUE)] = -2
     obs[(cells == GRIPPER) & (lab != big)] = 0  # a stray '@' elsewhere is not this gripper
     pad = _WIN
     obs = np.pad(obs, pad, constant_values=-1)
@@ -124,7 +126,9 @@ def find_gripper(cells: np.ndarray, radius: float = GRIPPER_RADIUS) -> tuple[flo
     wrong = ((win == 0) & pats) | ((win == 1) & ~pats)
     # '@' cells of the blob outside the window are misses too (a window too far from the blob)
     inside = ((win == 1).sum(axis=(1, 2)))
-    score = wrong.sum(axis=(1, 2)) + (int((lab == big).sum()) - inside)
+    misses = wrong.sum(axis=(1, 2)) + (int((lab == big).sum()) - inside)
+    # Ties: prefer the disk under more colour cells (targets and objects are drawn over the gripper).
+    score = misses * (_WIN * _WIN + 1) - ((win == -2) & pats).sum(axis=(1, 2))
     best = score == score.min()
     return float(gx[best].mean()), float(gy[best].mean())
 
@@ -141,11 +145,11 @@ def _obstacle_geometry(mask_bytes: bytes, rows: int, cols: int) -> tuple[object,
     r, c = np.nonzero(solid)
     union = shapely.union_all(shapely.box(c * cell, r * cell, (c + 1) * cell, (r + 1) * cell))
     shapely.prepare(union)
-    # Grid clearance from a distance transform at the action grid's 10 px; it only shapes the A*
-    # path (every waypoint is checked exactly), so its rounding (< 2.1 px) is left in.
+    # Grid clearance from a distance transform at the action grid's 10 px: centre-to-centre distance
+    # less half a sub-cell's diagonal, so it never exceeds the exact distance to the squares.
     up = cell // CELL_PX
     fine = np.kron(solid, np.ones((up, up), np.uint8))[:GRID_H, :GRID_W]
-    dist = cv2.distanceTransform(1 - fine, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * CELL_PX - CELL_PX / 2
+    dist = cv2.distanceTransform(1 - fine, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * CELL_PX - CELL_PX / np.sqrt(2)
     return union, np.maximum(dist, 0.0).astype(np.float32)
 
 
@@ -204,8 +208,9 @@ class Shield:
             return Decision("stop", proposed, None, "no gripper in the raster")
         dest = grid_to_px(action.x, action.y)
         here = float(rm.clearance(start, [start])[0])
-        # A gripper already inside the margin may move on without getting any closer.
-        need = min(self.radius + self.margin, here)
+        # A gripper already inside the margin (its estimate is off by a few px) may move on as long as
+        # it gets no more than SLACK closer.
+        need = min(self.radius + self.margin, here - SLACK)
         if rm.clearance(start, [dest])[0] >= need:
             return Decision("pass", proposed, proposed, gripper=start)
         free = rm.grid >= need
