@@ -15,10 +15,11 @@ from pathlib import Path
 
 from .cli_common import parse_args, run_dir
 from .evaluate import check_run_args, episode_specs
-from .live import show_episode, verdict_line
+from .live import show_episode, shown_action, verdict_line
 from .policies import resolve_policy
 from .rollout import EpisodeLog, run_episodes
 from .scene import REGIME_NAMES, REGIMES
+from .shield import Shield
 
 
 @dataclass
@@ -43,6 +44,8 @@ class DemoArgs:
     """save every step's RGB frame as PNG"""
     full_frames: bool = False
     """when stdout is not a terminal, print every step's whole frame (default there: one line per step)"""
+    shield: bool = False
+    """check every MOVE against the raster first (detour or stop); the policy is shown as <policy>+shield"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
@@ -55,8 +58,9 @@ def print_steps(log: EpisodeLog, stream=None) -> None:
     out.write(f"--- {head}: {log.scene.instruction}\n")
     for s in log.steps:
         raw = (s.raw or "").strip().replace("\n", "\\n")
-        action = s.action if s.action is not None else f"INVALID ({s.error or 'did not parse'})"
-        out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{s.event}]  {s.outcome}\n")
+        action, event = shown_action(s)
+        action = action if action is not None else f"INVALID ({s.error or 'did not parse'})"
+        out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{event}]  {s.outcome}\n")
     out.write(verdict_line(log))
     out.flush()
 
@@ -74,16 +78,19 @@ def save_episode(log: EpisodeLog, out: Path, frames: bool = True) -> None:
             cv2.imwrite(str(d / f"step{s.t:02d}.png"), render.render(log.scene, s.state, scale=0.5)[..., ::-1])
     (d / "episode.json").write_text(json.dumps({
         "regime": log.spec.regime, "seed": log.spec.seed, "instruction": log.scene.instruction, "label": log.scene.label,
-        "outcome": log.outcome, "success": log.success, "actions": [s.raw for s in log.steps]}, indent=2))
+        "outcome": log.outcome, "success": log.success, "actions": [s.raw for s in log.steps],
+        **({"shield": [s.shield.record() for s in log.steps]} if log.shielded else {})}, indent=2))
 
 
 def cli_main(argv: list[str]) -> int:
     a = parse_args(DemoArgs, argv, "demo")
     spec, policy = resolve_policy(a.policy)
+    shield = Shield() if a.shield else None
+    name = spec + "+shield" if a.shield else spec
     out = a.out or run_dir("demo")
     out.mkdir(parents=True, exist_ok=True)
     specs = episode_specs(a.split, a.episodes, REGIMES, a.start)
-    print(f"asciivla demo: policy {spec}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
+    print(f"asciivla demo: policy {name}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
         print(f"  an LLM reads every 96x54 raster ({getattr(policy, 'profile', 'paper')} prompt profile) and writes "
               "one DSL action per step; all episodes step together in one batch "
@@ -94,7 +101,7 @@ def cli_main(argv: list[str]) -> int:
             print(f"  {summary()}")
     t0 = time.perf_counter()
     logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False),
-                        progress="demo episodes" if not spec == "teacher" else False)
+                        progress="demo episodes" if not spec == "teacher" else False, shield=shield)
     wall = time.perf_counter() - t0
     n_steps = sum(len(log.steps) for log in logs)
     if spec.startswith("hf:"):
@@ -111,5 +118,8 @@ def cli_main(argv: list[str]) -> int:
             print_steps(log)
         save_episode(log, out, a.frames)
         wins += log.success
-    print(f"\n{wins}/{len(logs)} episodes succeeded with policy {spec}. Frames and rasters: {out}")
+    if shield is not None:
+        print(f"shield: {sum(log.n_detours for log in logs)} detours, "
+              f"{sum(log.outcome == 'shield_stop' for log in logs)} stops")
+    print(f"\n{wins}/{len(logs)} episodes succeeded with policy {name}. Frames and rasters: {out}")
     return 0

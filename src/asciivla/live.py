@@ -93,13 +93,24 @@ class LiveView:
 
         head = f"{log.spec.regime}  seed {log.spec.seed}  label {log.scene.label}"
         for s in log.steps:
-            self.update(s.raster, log.scene.instruction, s.t, s.raw, s.action, s.outcome, head, s.error, s.event)
+            action, event = shown_action(s)
+            self.update(s.raster, log.scene.instruction, s.t, s.raw, action, s.outcome, head, s.error, event)
             if delay:
                 time.sleep(delay)
         if log.final is not None:
             verdict = "success" if log.success else "failure"
             self.update(render.encode_scene(log.scene, log.final), log.scene.instruction, None, None, None,
                         log.outcome, f"{head}  -> {verdict} after {len(log.steps)} steps")
+
+
+def shown_action(step) -> tuple[str | None, str]:
+    """(action, event) of a `rollout.StepLog` as people read it: a shield intervention shows what the
+    policy proposed and what ran instead; a shield stop is not an invalid output."""
+    d = step.shield
+    if d is None or not d.intervened:
+        return step.action, step.event
+    note = f"{step.event}; shield {d.kind}: {d.proposed} -> {d.executed or 'no motion'}"
+    return (step.action if d.kind == "detour" else "SHIELD STOP"), note
 
 
 def verdict_line(log) -> str:

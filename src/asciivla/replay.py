@@ -6,7 +6,8 @@ state is exact (checked against the recorded gripper positions). One frame per d
 side by side: the RGB frame with the policy's path so far (orange; a collided move in red) and the
 teacher's own path from the initial state (cyan), the colourised ASCII raster the policy saw, and
 a text strip with the instruction, the raw output, the parsed action, the teacher's action for the
-same state and the outcome. Frames go to a GIF (imageio) or an MP4 (OpenCV's writer, no extra
+same state and the outcome. In a shielded run (`--shield`) a step the shield changed also shows the
+refused proposal (a thin magenta arrow) and a line with what ran instead. Frames go to a GIF (imageio) or an MP4 (OpenCV's writer, no extra
 dependency). `asciivla replay RUN_DIR` writes one replay per episode, failures first.
 """
 
@@ -34,6 +35,7 @@ FONT_PATHS = ("/usr/share/fonts/truetype/dejavu/DejaVuSansMono.ttf",
 POLICY_RGB = (255, 150, 0)
 TEACHER_RGB = (0, 220, 255)
 COLLIDE_RGB = (255, 40, 40)
+SHIELD_RGB = (255, 80, 255)
 PANEL_BG = (32, 32, 32)
 TEXT_RGB = (225, 225, 225)
 _ASCII_RGB = {"@": (245, 245, 245), "R": (255, 80, 80), "G": (64, 208, 96), "B": (90, 140, 255), "#": (200, 160, 64)}
@@ -121,7 +123,11 @@ def resimulate(record: dict, with_teacher: bool = True) -> Replay:
         if g is not None and math.dist(g, st.gripper) > 1.0:
             raise ValueError(f"episode {record['regime']}/{record['seed']}: step {i} re-simulates to gripper "
                              f"{st.gripper}, the record says {g}")
-        st, res = sim.step(scene, st, s["raw"])
+        sh = s.get("shield")  # a shielded run: what ran is the shield's waypoint, or nothing (a stop)
+        if sh is not None and sh["kind"] == "stop":
+            st, res = sim.stop(scene, st)
+        else:
+            st, res = sim.step(scene, st, sh["executed"] if sh is not None and sh["kind"] == "detour" else s["raw"])
         states.append(st)
         raws.append(s["raw"])
         actions.append(dsl.format_action(res.action) if res.action is not None else None)
@@ -251,6 +257,13 @@ def draw_frame(rep: Replay, i: int, scale: float = 0.5) -> np.ndarray:
     if len(rep.teacher_path) > 1:
         # Thin dashes over the thick policy line: where both agree, both stay visible.
         _polyline(frame, rep.teacher_path, scale, TEACHER_RGB, th, dashed=True)
+    sh = rep.record["steps"][i].get("shield") if i < n else None
+    if sh is not None and sh["kind"] != "pass":
+        # The move the policy proposed and the shield refused: thin magenta.
+        prop = dsl.parse(sh["proposed"])
+        a = tuple(int(round(v * scale)) for v in st.gripper)
+        b = tuple(int(round(v * scale)) for v in grid_to_px(prop.x, prop.y))
+        cv2.arrowedLine(frame, a, b, SHIELD_RGB, max(1, th - 1), cv2.LINE_AA, tipLength=0.04)
     if i < n:
         act = rep.actions[i]
         parsed = dsl.parse(act) if act else None
@@ -274,7 +287,12 @@ def draw_frame(rep: Replay, i: int, scale: float = 0.5) -> np.ndarray:
         act = rep.actions[i] or f"INVALID ({(rec['steps'][i].get('error') or 'did not parse')[:60]})"
         raw = rep.raws[i].strip().replace("\n", "\\n")
         raw = raw if len(raw) <= 60 else raw[:57] + "..."
+        if sh is not None and sh["kind"] == "stop":
+            act = "SHIELD STOP (no motion)"
         lines.append((f"step {i}/{n}  output {raw!r} -> {act}  [{rep.events[i]}]", POLICY_RGB))
+        if sh is not None and sh["kind"] != "pass":
+            lines.append((f"shield {sh['kind']}: {sh['proposed']} -> {sh['executed'] or 'no motion'}  ({sh['reason']})",
+                          SHIELD_RGB))
         if rep.teacher_actions:
             tag = "   <- first divergence" if rep.divergence == i else ""
             color = COLLIDE_RGB if rep.divergence == i else TEACHER_RGB

@@ -220,6 +220,18 @@ def regime_table(m: dict) -> str:
     return f"<table class=regimes><tr><th>Regime</th><th>Episodes</th><th>Success (%)</th></tr>{''.join(rows)}</table>{extra}"
 
 
+def shield_table(m: dict) -> str:
+    """Per-regime detours and stops of a shielded eval (`asciivla eval --shield`)."""
+    rows = [f"<tr><td>{REGIME_NAMES[r]}</td><td>{int(m[f'shield.{r}.detours'])}</td><td>{int(m[f'shield.{r}.stops'])}</td></tr>"
+            for r in REGIMES if f"shield.{r}.detours" in m]
+    rows.append(f"<tr><td>all</td><td>{int(m['shield.detours'])} of {int(m.get('shield.moves', 0))} MOVEs</td>"
+                f"<td>{int(m['shield.stops'])}</td></tr>")
+    return (f"<table class=regimes><tr><th>Regime</th><th>Detours</th><th>Stops</th></tr>{''.join(rows)}</table>"
+            f"<p class=muted>reachable episodes ended by a shield stop: {_fmt(m.get('reachable.shield_stop'))}%; "
+            "a detour replaces a MOVE whose swept gripper would touch the raster's obstacles by the first waypoint "
+            "of a path on the raster, a stop ends the episode with no motion.</p>")
+
+
 def kv_table(d: dict, limit: int = 40) -> str:
     items = list(_flatten_any(d).items())[:limit]
     return "<table class=meta>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in items) + "</table>"
@@ -234,6 +246,17 @@ def _flatten_any(d, prefix: str = "") -> dict[str, str]:
         s = json.dumps(d) if not isinstance(d, str) else d
         out[prefix[:-1]] = s if len(s) <= 120 else s[:117] + "..."
     return out
+
+
+def _intervened(step: dict) -> bool:
+    return bool(step.get("shield")) and step["shield"]["kind"] != "pass"
+
+
+def _shown(step: dict) -> str:
+    """A step's action for the raw-output list: a shield stop is no invalid output."""
+    if step.get("shield") and step["shield"]["kind"] == "stop":
+        return "SHIELD STOP"
+    return step.get("action") or "INVALID"
 
 
 def episode_card(rec: dict, scale: float, fps: float) -> str:
@@ -254,9 +277,14 @@ def episode_card(rec: dict, scale: float, fps: float) -> str:
                    f"<code>{html.escape(str(rep.teacher_actions[k]))}</code> (event {html.escape(rep.events[k])}).</p>")
     except Exception as e:  # an episode from another code version: show the record, not a crash
         img, div = "", f"<p class=muted>replay unavailable: {html.escape(type(e).__name__ + ': ' + str(e))}</p>"
-    steps = "\n".join(f"{s.get('t', i):>2}  {s.get('raw', '')!r:<24} -> {s.get('action') or 'INVALID'}  [{s.get('event')}]"
+    steps = "\n".join(f"{s.get('t', i):>2}  {s.get('raw', '')!r:<24} -> {_shown(s)}  [{s.get('event')}]"
                       + (f"  teacher {s['teacher']}" if s.get("teacher") else "")
+                      + (f"  shield {s['shield']['kind']}: {s['shield']['reason']}" if _intervened(s) else "")
                       for i, s in enumerate(rec.get("steps", [])))
+    n_int = sum(_intervened(s) for s in rec.get("steps", []))
+    if n_int:
+        div += (f"<p class=shield>The shield stepped in {n_int} time{'s' if n_int > 1 else ''}"
+                f"{' and stopped the episode' if rec.get('outcome') == 'shield_stop' else ''}.</p>")
     return (f"<div class='ep {'ok' if ok else 'fail'}'><div>{title}</div><div class=body>{img}<div class=side>"
             f"<div class=muted>{html.escape(rec.get('instruction', ''))}</div>{div}"
             f"<details><summary>raw outputs</summary><pre class=steps>{html.escape(steps)}</pre></details></div></div></div>")
@@ -303,6 +331,8 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
         head = "<h2>Per-regime success" + (f" ({html.escape(str(main_dir.relative_to(run_dir)))})" if main_dir != run_dir else "") + "</h2>"
         sections.append(head + "<div class=row>" + (f"<img alt='per-regime success' src='{bars}'>" if bars else "")
                         + regime_table(main_m) + "</div>")
+        if "shield.detours" in main_m:
+            sections.append("<h2>Safety shield interventions</h2>" + shield_table(main_m))
 
     # DAgger stage curves.
     if stages:

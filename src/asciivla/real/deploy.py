@@ -3,7 +3,9 @@
 One step: read a frame, turn it into the 96x54 raster (any perception failure stops the run before
 any motion), ask the policy for one action, check it (DSL grammar, workspace bounds), optionally ask
 the operator, then execute it: MOVE -> grid cell -> workspace metres -> robot base frame ->
-`robot.move_to`; GRIP(PICK/DROP) -> `grip`/`release`; UNREACHABLE ends the run. The run also ends at
+`robot.move_to`; GRIP(PICK/DROP) -> `grip`/`release`; UNREACHABLE ends the run. With `--shield` a
+MOVE is first checked against the perceived raster (`shield.py`): a touching move runs as the
+detour's first waypoint, or the run ends in a shield stop with no motion. The run also ends at
 the horizon (30 steps), on Ctrl-C, on a camera or robot error, or when a simulated episode is over.
 Every frame, raster, raw model output and executed action is logged under the run folder.
 """
@@ -22,6 +24,7 @@ from ..cli_common import run_dir
 from ..observation import Step, history, observe
 from ..policies import load_policy
 from ..render import downsample
+from ..shield import Shield
 from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
 from .pipeline import load_config, perceive
@@ -54,6 +57,8 @@ class DeployConfig:
     """most actions per run"""
     margin_cells: int = 0
     """refuse a MOVE closer than this many grid cells to the workspace border"""
+    shield: bool = False
+    """check every MOVE against the perceived raster first: a touching move becomes a detour, or a stop"""
     log_dir: Path | None = None
     """run folder (default runs/deploy__{seed}__{time})"""
     save_frames: bool = True
@@ -104,6 +109,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     robot = robot or make_robot(cfg)
     camera = camera or open_camera(CameraConfig(cfg.camera), world=robot)
     policy = policy or load_policy(cfg.policy)
+    shield = Shield() if cfg.shield else None
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
     (log_dir / "frames").mkdir(parents=True, exist_ok=True)
@@ -152,14 +158,28 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                 raw = policy.act([obs])[0]
                 base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
                             gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
-                earlier.append(Step(per.raster, raw))
                 try:
                     act = dsl.parse(raw)
                 except dsl.DSLError as e:
+                    earlier.append(Step(per.raster, raw))
                     stop = "invalid_action"
                     record(event="invalid_action", error=f"{type(e).__name__}: {e}", **base)
                     log(f"[{t}] invalid action {raw!r}: {e}")
                     break
+                if shield is not None:
+                    dec = shield.decide(per.raster, raw)
+                    base["shield"] = dec.record()
+                    if dec.kind == "stop":
+                        earlier.append(Step(per.raster, raw))
+                        stop = "shield_stop"
+                        record(event="shield_stop", action=None, **base)
+                        log(f"[{t}] shield stop, no motion: {dsl.format_action(act)}: {dec.reason}")
+                        break
+                    if dec.kind == "detour":
+                        log(f"[{t}] shield: {dec.proposed} -> {dec.executed} ({dec.reason})")
+                        act = dsl.parse(dec.executed)
+                # the history shows what runs (the shield's waypoint after a detour)
+                earlier.append(Step(per.raster, raw, dsl.format_action(act)))
                 target = None
                 if isinstance(act, dsl.Move):
                     if not in_grid(act.x, act.y, cfg.margin_cells):

@@ -1,0 +1,165 @@
+"""The ASCII-space safety shield: detours around walls, stops at sealed targets, decisions from the raster alone."""
+
+import json
+import math
+from dataclasses import replace
+
+import pytest
+
+from asciivla import dsl, render, sim
+from asciivla.evaluate import cli_main as eval_main
+from asciivla.evaluate import compute_metrics, episode_record, episode_specs
+from asciivla.generate import generate_scene
+from asciivla.policies.base import RandomPolicy, TeacherPolicy
+from asciivla.replay import resimulate
+from asciivla.rollout import run_episodes
+from asciivla.scene import Obstacle, grid_to_px
+from asciivla.shield import RasterMap, Shield
+
+DARK = (45, 45, 50)
+START = (500.0, 540.0)
+GOAL = "MOVE(140,54)"  # (1405, 545): straight across the workspace from START
+
+
+def scene_with(*obstacles, gripper=START):
+    """A bare scene (no objects, no targets, nothing that could hide an obstacle cell) and its state."""
+    s = replace(generate_scene(0, "simple"), obstacles=obstacles, objects=(), targets=())
+    return s, replace(sim.initial_state(s), gripper=gripper)
+
+
+def raster(scene, state):
+    return render.encode_scene(scene, state)
+
+
+def drive(scene, state, proposal, shield, steps=10):
+    """Propose the same move again and again through the shield; returns the final state and decisions."""
+    mv = dsl.parse(proposal)
+    decisions = []
+    for _ in range(steps):
+        d = shield.decide(raster(scene, state), proposal)
+        decisions.append(d)
+        if d.kind == "stop":
+            state, _ = sim.stop(scene, state)
+            break
+        state, res = sim.step(scene, state, d.executed)
+        assert res.event is sim.Event.MOVED, f"{d} ended in {res.event}"
+        if state.gripper == grid_to_px(mv.x, mv.y):
+            break
+    return state, decisions
+
+
+WALL = Obstacle("rect", 960.0, 540.0, 40.0, 700.0, DARK)  # x 940..980, y 190..890: open above and below
+
+
+def test_a_wall_between_gripper_and_target_gives_a_detour_not_a_collision():
+    scene, st = scene_with(WALL)
+    assert sim.swept_collides(scene, st.gripper, grid_to_px(140, 54), scene.gripper.radius), "the straight move must collide"
+    d = Shield().decide(raster(scene, st), GOAL)
+    assert d.kind == "detour" and d.proposed == GOAL and d.executed != GOAL
+    end, decisions = drive(scene, st, GOAL, Shield())
+    assert end.outcome is sim.Outcome.RUNNING and end.gripper == grid_to_px(140, 54)
+    assert decisions[-1].kind in ("pass", "detour") and len(decisions) >= 2
+
+
+def test_a_clear_move_passes_unchanged_and_non_moves_pass_through():
+    scene, st = scene_with(WALL)
+    ras = raster(scene, st)
+    d = Shield().decide(ras, "MOVE(30,80)")  # down-left, away from the wall
+    assert (d.kind, d.executed) == ("pass", "MOVE(30,80)")
+    for text in ("GRIP(PICK)", "GRIP(DROP)", "UNREACHABLE(BLOCKED)"):
+        assert (Shield().decide(ras, text).kind, Shield().decide(ras, text).executed) == ("pass", text)
+    bad = Shield().decide(ras, "MOVE(500,3)")  # out of range: the simulator records it as invalid
+    assert bad.kind == "pass" and bad.executed == "MOVE(500,3)"
+
+
+def test_a_sealed_target_gives_a_shield_stop():
+    ring = Obstacle("arc", 1405.0, 545.0, 200.0, 150.0, DARK)  # a full ring around the target cell
+    scene, st = scene_with(ring)
+    d = Shield().decide(raster(scene, st), GOAL)
+    assert d.kind == "stop" and d.executed is None and "path" in d.reason
+    st2, res = sim.stop(scene, st)
+    assert st2.outcome is sim.Outcome.SHIELD_STOP and st2.gripper == st.gripper and res.event is sim.Event.STOPPED
+    assert not res.success
+
+
+def test_a_target_inside_an_obstacle_gives_a_shield_stop():
+    scene, st = scene_with(WALL)
+    d = Shield().decide(raster(scene, st), "MOVE(96,54)")  # the wall's own cells
+    assert d.kind == "stop" and "within" in d.reason
+
+
+def test_decisions_depend_only_on_the_raster(monkeypatch):
+    # Scene B's wall is 3 px off scene A's and 2 px thinner: other hidden geometry, the same raster.
+    other = Obstacle("rect", 962.0, 541.0, 38.0, 698.0, DARK)
+    a, sa = scene_with(WALL)
+    b, sb = scene_with(other)
+    ra, rb = raster(a, sa), raster(b, sb)
+    assert ra == rb and a.obstacle_union.symmetric_difference(b.obstacle_union).area > 1000
+    # and no privileged geometry may be read while deciding
+    def privileged(*_a, **_k):
+        raise AssertionError("the shield read the simulator's geometry")
+
+    monkeypatch.setattr(sim, "swept_collides", privileged)
+    monkeypatch.setattr(sim, "swept_collides_many", privileged)
+    monkeypatch.setattr("asciivla.planner.CSpace.of", privileged)
+    for text in (GOAL, "MOVE(30,80)", "MOVE(96,54)", "MOVE(140,10)"):
+        assert Shield().decide(ra, text) == Shield().decide(rb, text)
+
+
+@pytest.mark.parametrize("xy", [(963.4, 540.2), (5.0, 5.0), (1915.0, 1075.0), (15.0, 540.0), (800.0, 1075.0)])
+def test_gripper_is_found_from_the_raster(xy):
+    scene, st = scene_with(gripper=xy)
+    g = RasterMap.of(raster(scene, st)).gripper
+    assert g is not None and math.dist(g, xy) <= 4.0, (g, xy)
+
+
+def test_no_gripper_in_the_raster_is_a_stop():
+    scene, st = scene_with(WALL)
+    ras = raster(scene, st).replace("@", " ")
+    assert Shield().decide(ras, GOAL).kind == "stop"
+
+
+def shielded_random(n=6):
+    return run_episodes(RandomPolicy(0), episode_specs("test", n, ("complex",)), shield=Shield())
+
+
+def test_history_shows_what_ran_and_metrics_replays_count_the_shield():
+    logs = shielded_random()
+    detours = [(e, i) for e in logs for i, s in enumerate(e.steps) if s.shield.kind == "detour" and i + 1 < len(e.steps)]
+    assert detours, "no detour in these episodes: pick other seeds"
+    for e, i in detours:
+        s = e.steps[i]
+        assert s.action == s.shield.executed != dsl.format_action(dsl.parse(s.raw))
+        assert e.observations()[i + 1].actions[i] == s.shield.executed  # the prompt shows the waypoint, not the raw MOVE
+    m = compute_metrics(logs)
+    assert m["shield.detours"] == sum(e.n_detours for e in logs) > 0
+    assert m["shield.stops"] == sum(e.outcome == "shield_stop" for e in logs)
+    assert "shield.detours" not in compute_metrics(run_episodes(RandomPolicy(0), episode_specs("test", 2, ("complex",))))
+    stops = [e for e in logs if e.outcome == "shield_stop"]
+    assert all(e.n_invalid == 0 or any(s.error for s in e.steps) for e in stops)  # a stop is no invalid output
+    for e in logs:  # replays re-simulate the executed actions
+        rec = json.loads(json.dumps(episode_record(e)))
+        rep = resimulate(rec, with_teacher=False)
+        assert rep.outcome == e.outcome and rep.states[-1].gripper == e.final.gripper
+
+
+def test_shielded_random_policy_does_not_collide():
+    logs = shielded_random(10)
+    assert not [e.spec for e in logs if e.outcome == "collision"]
+
+
+def test_teacher_keeps_every_success_under_the_shield():
+    specs = episode_specs("test", 10, ("simple", "complex"))
+    logs = run_episodes(TeacherPolicy(), specs, shield=Shield())
+    assert [e.spec for e in logs if not e.success] == []
+
+
+def test_eval_cli_reports_shielded_results_under_their_own_name(tmp_path):
+    out = tmp_path / "ev"
+    assert eval_main(["--policy", "random", "--shield", "--episodes-per-regime", "2", "--regimes", "complex",
+                      "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["policy"] == "random+shield" and "shield.detours" in m
+    assert "random+shield" in (out / "metrics.md").read_text()
+    rec = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    assert all("shield" in s for s in rec["steps"])
