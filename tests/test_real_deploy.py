@@ -169,3 +169,25 @@ def test_deploy_cli_smoke(tmp_path, capsys):
     assert "outcome: success" in capsys.readouterr().out
     assert deploy_main(["--robot", "flexiv", "--camera", str(tmp_path), "--instruction", "go", "--log-dir", str(tmp_path / "fx")]) == 2
     assert "flexivrdk" in capsys.readouterr().err
+
+
+def test_shielded_teacher_still_completes_on_the_perceived_raster(tmp_path):
+    cfg = _cfg(tmp_path, shield=True)
+    robot, cam = _robot_and_camera(cfg)
+    res = run_deploy(cfg, camera=cam, robot=robot, log=lambda *_: None)
+    assert res.stop == "episode_over" and res.outcome == "success"
+    steps = [json.loads(line) for line in (res.log_dir / "steps.jsonl").read_text().splitlines()]
+    assert all("shield" in s for s in steps if "raw" in s)
+
+
+def test_shield_stops_a_move_into_an_obstacle_before_any_motion(tmp_path):
+    from asciivla.scene import px_to_grid
+
+    cfg = _cfg(tmp_path, seed=6, regime="complex", shield=True)
+    robot, cam = _robot_and_camera(cfg)
+    solid = next(o for o in robot.scene.obstacles if o.kind in ("rect", "circle", "ellipse") and min(o.w, o.h) >= 40)
+    gx, gy = px_to_grid(solid.x, solid.y)
+    res = run_deploy(cfg, camera=cam, robot=robot, policy=_Scripted([f"MOVE({gx},{gy})"]), log=lambda *_: None)
+    assert res.stop == "shield_stop" and robot.results == []
+    last = json.loads((res.log_dir / "steps.jsonl").read_text().splitlines()[-1])
+    assert last["event"] == "shield_stop" and last["shield"]["kind"] == "stop"

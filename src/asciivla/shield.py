@@ -6,9 +6,9 @@ works the same in simulation and on the robot. For a MOVE(x,y) it
 1. finds the gripper's centre in the raster: the disk of `GRIPPER_RADIUS` whose 96x54 cell pattern
    best matches the `@` cells (colour and obstacle cells may hide it, cells off the raster are unknown);
 2. treats every `#` cell as a solid 20x20 px square and sweeps the gripper disk, inflated by
-   `QUANT_MARGIN`, straight from that centre to the centre of grid cell (x, y);
+   `PASS_MARGIN`, straight from that centre to the centre of grid cell (x, y);
 3. if the sweep is clear, passes the move; else plans with A* (`planner.astar`) on the 192x108
-   action grid over the same inflated squares and replaces the move by the path's first waypoint:
+   action grid over the squares inflated by `QUANT_MARGIN` and replaces the move by the path's first waypoint:
    the farthest path cell that one straight, clear sweep reaches (like the teacher's shortcut);
    When the target cell itself is too close to the squares, the path ends at the nearest cell
    within `GOAL_TOL` that clears them (the squares can over-cover a safe cell, see below);
@@ -18,13 +18,21 @@ works the same in simulation and on the robot. For a MOVE(x,y) it
 GRIP, UNREACHABLE and text that does not parse pass unchanged (the simulator judges them).
 
 The quantisation margin. A raster cell shows `#` only when obstacles cover at least
-`ascii.MIN_SHARE` (25 %) of its 20x20 px, so a straight obstacle edge can reach up to 5 px past the
-`#` squares into a cell that shows background; `QUANT_MARGIN` = 5 px covers that edge (the sweep
-is measured exactly against the squares, with shapely). The other way the
-squares over-cover: an edge may lie up to 15 px inside a `#` square, so a move the exact check
-passes with little room can be turned into a detour. A gripper already closer than the margin
-(after the gripper-estimate error, or a move the shield did not check) may move on as long as its
-clearance shrinks by no more than `SLACK`.
+`ascii.MIN_SHARE` (25 %) of its 20x20 px, so a straight obstacle edge lies anywhere from 15 px
+inside to 5 px outside the `#` squares' border (5 px inside on average). Every sweep is measured
+exactly against the squares (shapely). Two margins use that band:
+- `QUANT_MARGIN` = 5 px, the worst straight edge, for what the shield chooses itself: its A* grid
+  and its waypoint. A waypoint is the farthest clear path cell, so it always grazes the threshold;
+  with no margin there the random policy's episodes collided in 3.5 % of reachable test episodes,
+  against 0.5 % with it (100 per reachable regime).
+- `PASS_MARGIN` = 0 px for the policy's own MOVE: it is overridden only when the squares themselves
+  touch the gripper disk. Proposals do not crowd the threshold the way waypoints do, and the wider
+  check turned a third of the teacher's moves (which clear the true obstacles by 4-10 px) into
+  detours and, in 1 of 100 complex scenes, into a loop between two detours around a gap the squares
+  close but the teacher plans through.
+
+A gripper already closer than a margin (the gripper estimate is off by a few px; mean 3, p95 10 on
+teacher states) may move on as long as its clearance shrinks by no more than `SLACK`.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from .ascii import BACKGROUND, BLUE, GREEN, GRIPPER, MIN_SHARE, OBSTACLE, RED, c
 from .scene import CELL_PX, GRID_H, GRID_W, GRIPPER_RADIUS, HEIGHT, WIDTH, grid_to_px, px_to_grid
 
 QUANT_MARGIN = 5.0  # px: how far a straight obstacle edge can reach past the '#' squares (25 % of 20 px)
+PASS_MARGIN = 0.0  # px: a policy's MOVE is overridden only when the squares themselves touch the disk
 SLACK = 2.0  # px: how much closer than it already is a gripper inside the margin may move
 GOAL_TOL = 20.0  # px: a detour may end this far from a target cell that the squares do not clear
 _WIN = 7  # gripper template window, in raster cells (the 90 px disk spans at most 6)
@@ -189,11 +198,12 @@ class Shield:
 
     Args:
         radius: the gripper radius in px.
-        margin: added to the radius for every check and plan (the quantisation margin).
+        margin: added to the radius for the shield's own choices: the detour's grid and waypoint.
+        pass_margin: added to the radius for the policy's own MOVE (see the module doc).
     """
 
-    def __init__(self, radius: float = GRIPPER_RADIUS, margin: float = QUANT_MARGIN):
-        self.radius, self.margin = radius, margin
+    def __init__(self, radius: float = GRIPPER_RADIUS, margin: float = QUANT_MARGIN, pass_margin: float = PASS_MARGIN):
+        self.radius, self.margin, self.pass_margin = radius, margin, pass_margin
 
     def decide(self, raster: str, raw: object) -> Decision:
         """The shield's decision for one policy output `raw` at the state shown by `raster`."""
@@ -210,9 +220,9 @@ class Shield:
         here = float(rm.clearance(start, [start])[0])
         # A gripper already inside the margin (its estimate is off by a few px) may move on as long as
         # it gets no more than SLACK closer.
-        need = min(self.radius + self.margin, here - SLACK)
-        if rm.clearance(start, [dest])[0] >= need:
+        if rm.clearance(start, [dest])[0] >= min(self.radius + self.pass_margin, here - SLACK):
             return Decision("pass", proposed, proposed, gripper=start)
+        need = min(self.radius + self.margin, here - SLACK)
         free = rm.grid >= need
         goal = (action.y, action.x)
         if not free[goal]:
