@@ -37,7 +37,7 @@ class Earlier(Protocol):
 
     raster: str
     raw: str  # the policy's raw output
-    action: str | None  # its canonical action text when it parsed (saves parsing it again), else None
+    action: str | None  # canonical text of what ran: the parsed output, or a shield's detour waypoint; else None
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,8 @@ class Step:
 
 
 def history(earlier: Sequence[Earlier]) -> tuple[str, ...]:
-    """The "Previous actions" of the next step: `prompts.history_entry` of each earlier output."""
+    """The "Previous actions" of the next step: what ran at each earlier step (after a shield's detour,
+    its waypoint), else `prompts.history_entry` of the raw output."""
     return tuple(s.action if s.action is not None else prompts.history_entry(s.raw) for s in earlier)
 
 

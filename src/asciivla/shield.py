@@ -23,13 +23,14 @@ inside to 5 px outside the `#` squares' border (5 px inside on average). Every s
 exactly against the squares (shapely). Two margins use that band:
 - `QUANT_MARGIN` = 5 px, the worst straight edge, for what the shield chooses itself: its A* grid
   and its waypoint. A waypoint is the farthest clear path cell, so it always grazes the threshold;
-  with no margin there the random policy's episodes collided in 3.5 % of reachable test episodes,
-  against 0.5 % with it (100 per reachable regime).
-- `PASS_MARGIN` = 0 px for the policy's own MOVE: it is overridden only when the squares themselves
-  touch the gripper disk. Proposals do not crowd the threshold the way waypoints do, and the wider
-  check turned a third of the teacher's moves (which clear the true obstacles by 4-10 px) into
-  detours and, in 1 of 100 complex scenes, into a loop between two detours around a gap the squares
-  close but the teacher plans through.
+  with 0 px there the random policy collided in 3.5 % of reachable test episodes, against 0.5 %
+  with 5 px (100 per reachable regime).
+- `PASS_MARGIN`, for the policy's own MOVE, is the same 5 px. At 0 px (override only when the
+  squares touch the disk) the teacher was detoured less, but a random MOVE that the squares cleared
+  by a few px still collided (complex seed 2000000007). The price of 5 px: the squares over-cover
+  obstacles by 5 px on average, so a third of the teacher's moves (which clear the true obstacles by
+  4-10 px) become detours, and in 1 of 100 complex test scenes the teacher loops between two
+  detours round a gap the squares close but the teacher plans through (docs/results.md).
 
 A gripper already closer than a margin (the gripper estimate is off by a few px; mean 3, p95 10 on
 teacher states) may move on as long as its clearance shrinks by no more than `SLACK`.
@@ -50,7 +51,7 @@ from .ascii import BACKGROUND, BLUE, GREEN, GRIPPER, MIN_SHARE, OBSTACLE, RED, c
 from .scene import CELL_PX, GRID_H, GRID_W, GRIPPER_RADIUS, HEIGHT, WIDTH, grid_to_px, px_to_grid
 
 QUANT_MARGIN = 5.0  # px: how far a straight obstacle edge can reach past the '#' squares (25 % of 20 px)
-PASS_MARGIN = 0.0  # px: a policy's MOVE is overridden only when the squares themselves touch the disk
+PASS_MARGIN = QUANT_MARGIN  # px: the same margin for the policy's own MOVE (0 px let random collide)
 SLACK = 2.0  # px: how much closer than it already is a gripper inside the margin may move
 GOAL_TOL = 20.0  # px: a detour may end this far from a target cell that the squares do not clear
 _WIN = 7  # gripper template window, in raster cells (the 90 px disk spans at most 6)
