@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
-EXTRAS=${EXTRAS:-all,dev}
+EXTRAS=${EXTRAS:-all,dev,ros2}  # ros2: rclpy + Fast DDS wheels (~60 MB download, ~140 MB installed) for tests/test_real_ros2.py
 stage() { echo "setup [$1/4, ${SECONDS}s so far] $2" >&2; }  # pip runs quietly: say which stage it is in
 if [ ! -x .venv/bin/python ]; then
   stage 1 "creating .venv with $("$PY" --version 2>&1)"
