@@ -4,6 +4,7 @@
     VideoCamera     a video file, frame by frame
     FolderCamera    a folder of images, in name order (replay of a recorded session)
     SyntheticCamera the simulator seen through `synthetic.SyntheticRig` (tests, dry runs)
+    ROS2Camera      sensor_msgs/Image on a ROS 2 topic ("ros2:/camera/image_raw")
 
 `read()` returns an RGB uint8 frame or raises `CameraError` (end of a file/folder included).
 """
@@ -24,10 +25,14 @@ class CameraError(RuntimeError):
     """The camera cannot be opened, or has no more frames."""
 
 
+class CameraUnavailable(CameraError):
+    """The camera's library is not installed."""
+
+
 @dataclass
 class CameraConfig:
     source: str
-    """device index, stream URL, video file, image folder, or "synthetic" """
+    """device index, stream URL, video file, image folder, "synthetic", or "ros2:TOPIC" """
     width: int | None = None
     """requested capture width (OpenCV devices only)"""
     height: int | None = None
@@ -36,6 +41,8 @@ class CameraConfig:
     """frames dropped after opening a device (auto-exposure settles)"""
     loop: bool = False
     """folder/video: start again at the end instead of stopping"""
+    timeout_s: float = 10.0
+    """ROS 2: longest wait for the next image before the run stops with a camera error"""
 
 
 class Camera:
@@ -165,6 +172,91 @@ class SyntheticCamera(Camera):
         return self.rig.photo(self.world.scene, self.world.state, self.rng)
 
 
+# sensor_msgs/Image encodings of 8-bit colour or grey frames -> channels per pixel
+_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
+
+
+def image_to_rgb(msg) -> np.ndarray:
+    """A sensor_msgs/Image (8-bit rgb, bgr, rgba, bgra or mono) as an RGB uint8 array."""
+    ch = _ENCODINGS.get(msg.encoding.lower())
+    if ch is None:
+        raise CameraError(f"ROS 2 image encoding {msg.encoding!r} is not supported (use one of {', '.join(_ENCODINGS)})")
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    buf = np.frombuffer(msg.data, np.uint8)
+    if h == 0 or w == 0 or step < w * ch or buf.size < h * step:
+        raise CameraError(f"ROS 2 image of {buf.size} bytes does not hold {w}x{h} {msg.encoding} pixels with row step {step}")
+    px = buf[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
+    enc = msg.encoding.lower()
+    if ch == 1:
+        return np.repeat(px, 3, axis=2)
+    if enc.startswith("bgr"):
+        return px[..., 2::-1].copy()
+    return px[..., :3].copy()
+
+
+class ROS2Camera(Camera):
+    """Images from a ROS 2 topic (source "ros2:/camera/image_raw"), read best effort, depth 1.
+
+    `read` drops any image already queued and returns the first one that arrives after it is called,
+    so that a frame does not predate the motion before it (as long as the camera's latency is below
+    its frame period); no image within `timeout_s` is a CameraError.
+    """
+
+    def __init__(self, cfg: CameraConfig, node_name: str = "asciivla_camera"):
+        self.cfg = cfg
+        self.topic = cfg.source.removeprefix("ros2:")
+        self.node_name = node_name
+        self.node = None
+        self._latest, self._count = None, 0
+
+    def connect(self) -> None:
+        if not self.topic:
+            raise CameraError("--camera ros2:TOPIC needs a topic, e.g. ros2:/camera/image_raw")
+        try:
+            import rclpy
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+            from sensor_msgs.msg import Image
+        except ImportError as e:
+            raise CameraUnavailable(f"--camera ros2:TOPIC needs rclpy and sensor_msgs ({e}); source your ROS 2 install (or pip install 'asciivla[ros2]')") from e
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = rclpy.create_node(self.node_name)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        # best effort matches a reliable or a best-effort camera driver; depth 1: only the newest matters
+        qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(Image, self.topic, self._on_image, qos)
+
+    def _on_image(self, msg) -> None:
+        self._latest, self._count = msg, self._count + 1
+
+    def read(self) -> np.ndarray:
+        import time
+
+        if self.node is None:
+            raise CameraError("camera not connected (use it as a context manager)")
+        # drop what is already queued: it may show the scene before the last motion ended
+        while True:
+            seen = self._count
+            self.executor.spin_once(timeout_sec=0)
+            if self._count == seen:
+                break
+        deadline = time.monotonic() + self.cfg.timeout_s
+        while self._count == seen:
+            if time.monotonic() > deadline:
+                raise CameraError(f"no image on ROS 2 topic {self.topic} within {self.cfg.timeout_s:.0f} s")
+            self.executor.spin_once(timeout_sec=0.02)
+        return image_to_rgb(self._latest)
+
+    def close(self) -> None:
+        if self.node is not None:
+            self.executor.remove_node(self.node)
+            self.executor.shutdown()
+            self.node.destroy_node()
+            self.node = None
+
+
 def open_camera(cfg: CameraConfig, world=None) -> Camera:
     """The camera class for a source string (see the module docstring)."""
     s = cfg.source
@@ -172,6 +264,8 @@ def open_camera(cfg: CameraConfig, world=None) -> Camera:
         if world is None:
             raise CameraError("--camera synthetic needs the simulated robot (--robot sim)")
         return SyntheticCamera(world)
+    if s.startswith("ros2:"):
+        return ROS2Camera(cfg)
     if s.isdigit() or "://" in s:
         return OpenCVCamera(cfg)
     p = Path(s)
@@ -179,4 +273,4 @@ def open_camera(cfg: CameraConfig, world=None) -> Camera:
         return FolderCamera(cfg)
     if p.suffix.lower() in VIDEO_EXTS:
         return VideoCamera(cfg)
-    raise CameraError(f"camera source {s!r} is not a device index, URL, video file, image folder or 'synthetic'")
+    raise CameraError(f"camera source {s!r} is not a device index, URL, video file, image folder, 'synthetic' or 'ros2:TOPIC'")
