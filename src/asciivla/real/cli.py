@@ -113,13 +113,14 @@ def perceive_main(argv: list[str]) -> int:
 
 
 def deploy_main(argv: list[str]) -> int:
+    from .camera import CameraError
     from .deploy import DeployConfig, run_deploy
     from .robot import RobotUnavailable
 
     cfg = parse_args(DeployConfig, argv, "deploy")
     try:
         res = run_deploy(cfg)
-    except (RobotUnavailable, ValueError) as e:
+    except (RobotUnavailable, CameraError, ValueError) as e:  # a setup error: one line, exit 2
         print(f"asciivla deploy: {e}", file=sys.stderr)
         return 2
     print(f"# {res.steps} steps, stopped: {res.stop}" + (f", outcome: {res.outcome}" if res.outcome else "") + f"; log in {res.log_dir}")

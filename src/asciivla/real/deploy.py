@@ -4,7 +4,8 @@ One step: read a frame, turn it into the 96x54 raster (any perception failure st
 any motion), ask the policy for one action, check it (DSL grammar, workspace bounds), optionally ask
 the operator, then execute it: MOVE -> grid cell -> workspace metres -> robot base frame ->
 `robot.move_to`; GRIP(PICK/DROP) -> `grip`/`release`; UNREACHABLE ends the run. The run also ends at
-the horizon (30 steps), on Ctrl-C, on a camera or robot error, or when a simulated episode is over.
+the horizon (30 steps), on Ctrl-C, on a camera or robot error, or when a simulated episode is over;
+Ctrl-C, a perception refusal and a camera or robot error also send the robot a stop.
 Every frame, raster, raw model output and executed action is logged under the run folder.
 """
 
@@ -35,7 +36,9 @@ class DeployConfig:
     """Closed-loop deployment on a camera and a robot (sim, ROS 2 or Flexiv)."""
 
     camera: str = "synthetic"
-    """camera: device index, stream URL, video file, image folder, or "synthetic" (with --robot sim)"""
+    """camera: device index, stream URL, video file, image folder, "ros2:TOPIC" (sensor_msgs/Image), or "synthetic" (with --robot sim)"""
+    camera_timeout_s: float = 10.0
+    """--camera ros2:TOPIC: longest wait for the next image before the run stops with a camera error"""
     robot: str = "sim"
     """sim | ros2 | flexiv"""
     policy: str = "teacher"
@@ -102,7 +105,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     pcfg = load_config(cfg.config)
     to_base = Transform2D.load(cfg.transform) if cfg.transform else Transform2D.identity()
     robot = robot or make_robot(cfg)
-    camera = camera or open_camera(CameraConfig(cfg.camera), world=robot)
+    camera = camera or open_camera(CameraConfig(cfg.camera, timeout_s=cfg.camera_timeout_s), world=robot)
     policy = policy or load_policy(cfg.policy)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
@@ -121,6 +124,11 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
         records.write(json.dumps({"t": t, "time": time.time(), **kw}) + "\n")
         records.flush()
 
+    def halt() -> None:
+        """Blind now: stop the robot (an exception does the same through `with robot`)."""
+        if use_robot and not cfg.dry_run:
+            robot.stop()
+
     try:
         with robot if use_robot else _Null(), camera:
             if use_robot and not cfg.dry_run:
@@ -135,6 +143,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                     stop = "camera"
                     record(event="camera_error", error=str(e))
                     log(f"[{t}] camera: {e}")
+                    halt()
                     break
                 try:
                     per = perceive(frame, pcfg, prior=prior)
@@ -142,6 +151,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
                     stop = "perception_failure"
                     record(event="perception_failure", error=str(e))
                     log(f"[{t}] perception failure, no motion: {e}")
+                    halt()
                     break
                 prior = per
                 if cfg.save_frames:

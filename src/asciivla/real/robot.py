@@ -45,6 +45,16 @@ class RobotConfig:
     """ROS 2: geometry_msgs/PoseStamped topic for target poses"""
     ros_gripper_topic: str = "/asciivla/gripper"
     """ROS 2: std_msgs/Bool topic for the gripper (true closes)"""
+    ros_stop_topic: str = "/asciivla/stop"
+    """ROS 2: std_msgs/Empty topic on which a stop is sent (Ctrl-C, perception refusal, robot error)"""
+    ros_state_topic: str = "/asciivla/tool_pose"
+    """ROS 2: geometry_msgs/PoseStamped the arm reports (its tool pose); each motion waits until it is at the target (empty: do not wait)"""
+    ros_gripper_state_topic: str = "/asciivla/gripper_state"
+    """ROS 2: std_msgs/Bool the gripper reports (true: closed); each grip waits for it (empty: do not wait)"""
+    ros_tolerance_m: float = 0.005
+    """ROS 2: a reported tool pose this close to the target (metres) counts as arrived"""
+    ros_timeout_s: float = 30.0
+    """ROS 2: longest wait for the arm or gripper to report arrival before the run stops with a robot error"""
     ros_moveit: bool = False
     """ROS 2: plan each move with MoveIt's /compute_cartesian_path and execute it (else: publish the pose)"""
     ros_group: str = "manipulator"
@@ -150,24 +160,40 @@ class ROS2Robot(Robot):
     """ROS 2: publishes target poses (geometry_msgs/PoseStamped) and gripper commands (std_msgs/Bool),
     or, with `ros_moveit`, plans a Cartesian path with MoveIt and executes it.
 
-    Needs a sourced ROS 2 install with `rclpy`, `geometry_msgs`, `std_msgs` (and `moveit_msgs`).
+    After each pose it waits until the arm's reported tool pose (`ros_state_topic`) is within
+    `ros_tolerance_m` of the target, in the same frame; after each gripper command, until the gripper
+    state (`ros_gripper_state_topic`) says the same. `stop()` publishes std_msgs/Empty on
+    `ros_stop_topic`. Commands are sent reliable (depth 10); states are read best effort, which
+    matches either kind of publisher. Needs `rclpy`, `geometry_msgs`, `std_msgs` (and `moveit_msgs`).
     """
 
     def connect(self) -> None:
         try:
             import rclpy
-            from geometry_msgs.msg import PoseStamped  # noqa: F401
-            from std_msgs.msg import Bool
+            from geometry_msgs.msg import PoseStamped
+            from rclpy.executors import SingleThreadedExecutor
+            from rclpy.qos import qos_profile_sensor_data
+            from std_msgs.msg import Bool, Empty
         except ImportError as e:
-            raise RobotUnavailable(f"--robot ros2 needs rclpy and the ROS 2 message packages ({e}); source your ROS 2 install (or pip install ros-rclpy)") from e
-        self._rclpy = rclpy
+            raise RobotUnavailable(f"--robot ros2 needs rclpy and the ROS 2 message packages ({e}); source your ROS 2 install (or pip install 'asciivla[ros2]')") from e
+        import time
+
+        self._rclpy, self._time = rclpy, time
         if not rclpy.ok():
             rclpy.init()
         self.node = rclpy.create_node(self.cfg.ros_node)
-        from geometry_msgs.msg import PoseStamped
-
+        # an executor of its own: the camera (or a test's fake arm) may spin other nodes
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
         self.pose_pub = self.node.create_publisher(PoseStamped, self.cfg.ros_pose_topic, 10)
         self.grip_pub = self.node.create_publisher(Bool, self.cfg.ros_gripper_topic, 10)
+        self.stop_pub = self.node.create_publisher(Empty, self.cfg.ros_stop_topic, 10)
+        self._tool = self._grip_state = None  # the latest reports
+        if self.cfg.ros_state_topic:
+            self.node.create_subscription(PoseStamped, self.cfg.ros_state_topic, self._on_tool, qos_profile_sensor_data)
+        if self.cfg.ros_gripper_state_topic:
+            self.node.create_subscription(Bool, self.cfg.ros_gripper_state_topic, self._on_grip, qos_profile_sensor_data)
+        self._goal = None  # MoveIt: the trajectory being executed
         if self.cfg.ros_moveit:
             from moveit_msgs.action import ExecuteTrajectory
             from moveit_msgs.srv import GetCartesianPath
@@ -177,6 +203,29 @@ class ROS2Robot(Robot):
             self.exec_cli = ActionClient(self.node, ExecuteTrajectory, "/execute_trajectory")
             if not self.plan_cli.wait_for_service(timeout_sec=5.0):
                 raise RobotError("MoveIt /compute_cartesian_path is not available")
+
+    def _on_tool(self, msg) -> None:
+        self._tool = msg
+
+    def _on_grip(self, msg) -> None:
+        self._grip_state = msg.data
+
+    def _wait(self, what: str, arrived) -> None:
+        """Spin until `arrived()` or `ros_timeout_s`; a timeout is a RobotError (the run stops)."""
+        deadline = self._time.monotonic() + self.cfg.ros_timeout_s
+        while not arrived():
+            if self._time.monotonic() > deadline:
+                raise RobotError(f"ROS 2: {what} not reported within {self.cfg.ros_timeout_s:.0f} s")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def _at(self, x: float, y: float, z: float) -> bool:
+        t = self._tool
+        if t is None:
+            return False
+        if t.header.frame_id != self.cfg.ros_frame:
+            raise RobotError(f"ROS 2: the arm reports its tool pose in frame {t.header.frame_id!r}, not {self.cfg.ros_frame!r}")
+        p = t.pose.position
+        return ((p.x - x) ** 2 + (p.y - y) ** 2 + (p.z - z) ** 2) ** 0.5 <= self.cfg.ros_tolerance_m
 
     def _pose(self, x: float, y: float, z: float):
         from geometry_msgs.msg import PoseStamped
@@ -192,8 +241,12 @@ class ROS2Robot(Robot):
         pose = self._pose(x, y, z)
         if not self.cfg.ros_moveit:
             self.pose_pub.publish(pose)
-            self._rclpy.spin_once(self.node, timeout_sec=0.05)
+            if self.cfg.ros_state_topic:
+                self._wait(f"tool pose ({x:.3f}, {y:.3f}, {z:.3f}) m on {self.cfg.ros_state_topic}", lambda: self._at(x, y, z))
+            else:
+                self.executor.spin_once(timeout_sec=0.05)
             return
+        # MoveIt: written against moveit_msgs, but not tested here (moveit_msgs has no PyPI wheel)
         from moveit_msgs.action import ExecuteTrajectory
         from moveit_msgs.srv import GetCartesianPath
 
@@ -205,19 +258,21 @@ class ROS2Robot(Robot):
         req.max_step = 0.01
         req.avoid_collisions = True
         fut = self.plan_cli.call_async(req)
-        self._rclpy.spin_until_future_complete(self.node, fut, timeout_sec=10.0)
+        self.executor.spin_until_future_complete(fut, timeout_sec=10.0)
         res = fut.result()
         if res is None or res.fraction < 0.999:
             raise RobotError(f"MoveIt planned {0 if res is None else res.fraction:.0%} of the Cartesian path to ({x:.3f}, {y:.3f}, {z:.3f})")
         goal = ExecuteTrajectory.Goal()
         goal.trajectory = res.solution
         gf = self.exec_cli.send_goal_async(goal)
-        self._rclpy.spin_until_future_complete(self.node, gf, timeout_sec=10.0)
+        self.executor.spin_until_future_complete(gf, timeout_sec=10.0)
         handle = gf.result()
         if handle is None or not handle.accepted:
             raise RobotError("MoveIt rejected the trajectory")
+        self._goal = handle
         rf = handle.get_result_async()
-        self._rclpy.spin_until_future_complete(self.node, rf, timeout_sec=60.0)
+        self.executor.spin_until_future_complete(rf, timeout_sec=60.0)
+        self._goal = None
 
     def move_to(self, x_m: float, y_m: float) -> None:
         self._go(x_m, y_m, self.cfg.z_travel_m)
@@ -230,7 +285,10 @@ class ROS2Robot(Robot):
         if x is not None:
             self._go(x, y, self.cfg.z_grasp_m)
         self.grip_pub.publish(Bool(data=close))
-        self._rclpy.spin_once(self.node, timeout_sec=0.5)
+        if self.cfg.ros_gripper_state_topic:
+            self._wait(f"gripper {'closed' if close else 'open'} on {self.cfg.ros_gripper_state_topic}", lambda: self._grip_state == close)
+        else:
+            self.executor.spin_once(timeout_sec=0.5)
         if x is not None:
             self._go(x, y, self.cfg.z_travel_m)
 
@@ -244,9 +302,21 @@ class ROS2Robot(Robot):
         if self.cfg.home_xy_m is not None:
             self.move_to(*self.cfg.home_xy_m)
 
+    def stop(self) -> None:
+        if getattr(self, "node", None) is None:
+            return
+        from std_msgs.msg import Empty
+
+        self.stop_pub.publish(Empty())
+        if self._goal is not None:
+            self._goal.cancel_goal_async()
+        self.executor.spin_once(timeout_sec=0.05)
+
     def close(self) -> None:
         node = getattr(self, "node", None)
         if node is not None:
+            self.executor.remove_node(node)
+            self.executor.shutdown()
             node.destroy_node()
             self.node = None
 
