@@ -33,6 +33,39 @@ def _cache_of(res):
     return getattr(res, "cache", None) if getattr(res, "cache", None) is not None else res.past_key_values
 
 
+def right_padded(prompts_ids: Sequence[Sequence[int]], pad_id: int, device=None):
+    """(ids (B, n) right-padded with `pad_id`, lengths (B,)) of a batch of tokenized prompts."""
+    import torch
+
+    lens = torch.tensor([len(p) for p in prompts_ids], device=device)
+    ids = torch.full((len(prompts_ids), int(lens.max())), pad_id, dtype=torch.long, device=device)
+    for i, p in enumerate(prompts_ids):
+        ids[i, :len(p)] = torch.tensor(list(p), dtype=torch.long)
+    return ids, lens
+
+
+def greedy_loop(first, step, *, max_new_tokens: int, eos_ids: Sequence[int]) -> list[list[int]]:
+    """The bookkeeping of a batched greedy decode: `first` holds each row's token after the prefill,
+    `step(nxt, k)` feeds the k-th generated tokens back and returns the next ones. Rows stop at an
+    end-of-turn token (excluded), the batch when every row has or after `max_new_tokens`."""
+    import torch
+
+    eos = torch.tensor(list(eos_ids), device=first.device)
+    out: list[list[int]] = [[] for _ in range(len(first))]
+    done = torch.zeros(len(first), dtype=torch.bool, device=first.device)
+    nxt = first
+    for k in range(max_new_tokens):
+        done |= torch.isin(nxt, eos)
+        if bool(done.all()):
+            break
+        for i in (~done).nonzero().flatten().tolist():
+            out[i].append(int(nxt[i]))
+        if k == max_new_tokens - 1:
+            break
+        nxt = step(nxt, k)
+    return out
+
+
 def greedy_ids(model, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
                pad_id: int, autocast_dtype=None) -> list[list[int]]:
     """Greedy continuations (token ids, end-of-turn excluded) of one batch of tokenized prompts."""
@@ -41,38 +74,23 @@ def greedy_ids(model, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: i
     body, head = body_and_head(model)
     ckw = _cache_kw(body)
     dev = next(model.parameters()).device
-    b = len(prompts_ids)
-    lens = torch.tensor([len(p) for p in prompts_ids], device=dev)
-    n = int(lens.max())
-    ids = torch.full((b, n), pad_id, dtype=torch.long, device=dev)
-    for i, p in enumerate(prompts_ids):
-        ids[i, :len(p)] = torch.tensor(list(p), dtype=torch.long)
-    mask = (torch.arange(n, device=dev)[None, :] < lens[:, None]).long()
-    eos = torch.tensor(list(eos_ids), device=dev)
+    ids, lens = right_padded(prompts_ids, pad_id, dev)
+    b, n = ids.shape
     rows = torch.arange(b, device=dev)
     ctx = torch.autocast(dev.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
-    out = [[] for _ in range(b)]
-    done = torch.zeros(b, dtype=torch.bool, device=dev)
     with torch.inference_mode(), ctx:
         res = body(input_ids=ids, use_cache=True)
-        cache = _cache_of(res)
-        nxt = head(res.last_hidden_state[rows, lens - 1]).float().argmax(-1)
-        pos = lens.clone()
-        for k in range(max_new_tokens):
-            done |= torch.isin(nxt, eos)
-            if bool(done.all()):
-                break
-            for i in (~done).nonzero().flatten().tolist():
-                out[i].append(int(nxt[i]))
-            if k == max_new_tokens - 1:
-                break
-            mask = torch.cat([mask, torch.ones((b, 1), dtype=mask.dtype, device=dev)], dim=1)
-            res = body(input_ids=nxt[:, None], attention_mask=mask, position_ids=pos[:, None],
-                       use_cache=True, **{ckw: cache})
-            cache = _cache_of(res)
-            nxt = head(res.last_hidden_state[:, -1]).float().argmax(-1)
-            pos = pos + 1
-    return [o[:max_new_tokens] for o in out]
+        state = {"cache": _cache_of(res), "mask": (torch.arange(n, device=dev)[None, :] < lens[:, None]).long()}
+
+        def step(nxt, k):
+            state["mask"] = torch.cat([state["mask"], torch.ones((b, 1), dtype=torch.long, device=dev)], dim=1)
+            r = body(input_ids=nxt[:, None], attention_mask=state["mask"], position_ids=(lens + k)[:, None],
+                     use_cache=True, **{ckw: state["cache"]})
+            state["cache"] = _cache_of(r)
+            return head(r.last_hidden_state[:, -1]).float().argmax(-1)
+
+        first = head(res.last_hidden_state[rows, lens - 1]).float().argmax(-1)
+        return greedy_loop(first, step, max_new_tokens=max_new_tokens, eos_ids=eos_ids)
 
 
 def greedy_texts(model, tok, texts: Sequence[str], *, max_new_tokens: int = 12, batch_size: int = 16,

@@ -118,38 +118,24 @@ class LeanLlama:
         import torch
         import torch.nn.functional as F
 
-        b = len(prompts_ids)
-        if b == 0:
+        from .decode import greedy_loop, right_padded
+
+        if not prompts_ids:
             return []
-        lens = torch.tensor([len(p) for p in prompts_ids])
-        n = int(lens.max())
-        ids = torch.full((b, n), pad_id, dtype=torch.long)
-        for i, p in enumerate(prompts_ids):
-            ids[i, :len(p)] = torch.tensor(list(p), dtype=torch.long)
+        ids, lens = right_padded(prompts_ids, pad_id)
+        b, n = ids.shape
         slots = n + max_new_tokens
         shape = (b, self.n_kv, slots, self.head_dim)
         cache = [(torch.empty(shape, dtype=self.dtype), torch.empty(shape, dtype=self.dtype)) for _ in self.layers]
-        eos = torch.tensor(list(eos_ids))
-        rows = torch.arange(b)
         # keys a decode step may attend to: a row's own prompt, then the generated slots
         valid = torch.arange(slots)[None, :] < lens[:, None]
-        out: list[list[int]] = [[] for _ in range(b)]
-        done = torch.zeros(b, dtype=torch.bool)
+
+        def step(nxt, k):
+            valid[:, n + k] = True
+            h = self._forward(nxt[:, None], (lens + k)[:, None], cache, n + k, valid[:, None, None, :n + k + 1])
+            return F.linear(h[:, -1], self.head).float().argmax(-1)
+
         with torch.inference_mode():
             h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
-            nxt = F.linear(h[rows, lens - 1], self.head).float().argmax(-1)
-            pos = lens.clone()
-            for k in range(max_new_tokens):
-                done |= torch.isin(nxt, eos)
-                if bool(done.all()):
-                    break
-                for i in (~done).nonzero().flatten().tolist():
-                    out[i].append(int(nxt[i]))
-                if k == max_new_tokens - 1:
-                    break
-                valid[:, n + k] = True
-                mask = valid[:, None, None, :n + k + 1]
-                h = self._forward(nxt[:, None], pos[:, None], cache, n + k, mask)
-                nxt = F.linear(h[:, -1], self.head).float().argmax(-1)
-                pos = pos + 1
-        return [o[:max_new_tokens] for o in out]
+            first = F.linear(h[torch.arange(b), lens - 1], self.head).float().argmax(-1)
+            return greedy_loop(first, step, max_new_tokens=max_new_tokens, eos_ids=eos_ids)
