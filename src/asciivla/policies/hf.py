@@ -37,7 +37,7 @@ class HFPolicy:
         device: "cuda", "cpu", ...; default CUDA when available.
         merge: fold the LoRA weights into the base for faster inference.
         lean: on the CPU, decode merged Llama-family text models with `asciivla.lean.LeanLlama` (the same
-            greedy tokens, ~2x faster per decision); False keeps the Hugging Face modules.
+            greedy tokens but at bf16 near-ties, ~2x faster per decision); False keeps the Hugging Face modules.
         profile: prompt profile (paper | compact | sparse); default: the run's meta.json, else paper.
         dtype: "auto" (bf16 where supported) or "fp32".
     """
