@@ -176,6 +176,30 @@ def test_probe_metrics_count_what_they_say():
     assert m["probe/detect"] == 1.0 and m["probe/unreachable_acc"] == 0.0 and m["probe/false_unreachable"] == pytest.approx(1 / 3, abs=1e-4)
 
 
+def test_probe_metrics_closed_loop_proxies_use_the_states_scene():
+    from asciivla import observation, sim
+    from asciivla.fast_train import probe_metrics
+    from asciivla.generate import generate_scene
+    from asciivla.scene import px_to_grid
+    from asciivla.splits import split_seed
+
+    scene = generate_scene(split_seed("test", 7), "complex")
+    state = sim.initial_state(scene)
+    first = observation.observe_scene(scene, state)
+    later = observation.Observation(first.instruction, first.ascii, actions=("MOVE(1,1)",), scene=scene, state=state)
+    o = next(o for o in scene.obstacles if o.kind in ("rect", "circle", "ellipse"))
+    into = "MOVE(%d,%d)" % px_to_grid(o.x, o.y)  # onto an obstacle's centre: collides
+    stay = "MOVE(%d,%d)" % px_to_grid(*state.gripper)  # onto the gripper's own cell: does not
+    assert sim.step(scene, state, into)[1].outcome == sim.Outcome.COLLISION
+    states = [{"obs": first, "action": "MOVE(5,5)"}, {"obs": later, "action": "MOVE(5,5)"},
+              {"obs": later, "action": "MOVE(5,5)"}, {"action": "MOVE(5,5)"}]  # the last has no scene
+    m = probe_metrics([into, stay, "UNREACHABLE(BLOCKED)", into], states)
+    assert m["probe/move_collides"] == 0.5  # of the two MOVEs that have a scene
+    assert m["probe/first_false_unreachable"] == 0.0 and m["probe/false_unreachable"] == 0.25
+    m = probe_metrics(["UNREACHABLE(NARROW)", stay, stay, stay], states)
+    assert m["probe/first_false_unreachable"] == 1.0 and m["probe/move_collides"] == 0.0
+
+
 def test_later_steps_keeps_every_first_step_and_a_fixed_share_of_the_rest(data):
     from asciivla.fast_train import keep_row, read_rows
 

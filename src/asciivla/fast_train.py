@@ -213,23 +213,34 @@ def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
 
 
 def probe_metrics(preds: list[str], states: list[dict]) -> dict:
-    """Action-type accuracy, MOVE coordinate error (grid cells), grip and UNREACHABLE-subtype accuracy."""
+    """Action-type accuracy, MOVE coordinate error (grid cells), grip and UNREACHABLE-subtype accuracy;
+    and two closed-loop proxies the per-state scores hide: the share of predicted MOVEs that the
+    simulator says would collide from the probe state (states that carry their scene), and false
+    UNREACHABLE on first steps of reachable episodes (where an episode's feasibility is judged)."""
     import numpy as np
 
     from . import dsl
+    from . import sim
 
     kind_ok, move_err, move_nonmove, grip_ok, grip_n, unr_ok, unr_n, invalid = 0, [], 0, 0, 0, 0, 0, 0
-    detected, false_unr = 0, 0
+    detected, false_unr, moves_run, moves_hit, first_n, first_unr = 0, 0, 0, 0, 0, 0
     for p, s in zip(preds, states):
         want = dsl.parse(s["action"])
         got, err = dsl.try_parse(p)
         if got is None:
             invalid += 1
         said_unr = isinstance(got, dsl.Unreachable)
+        ob = s.get("obs")
         if isinstance(want, dsl.Unreachable):
             detected += int(said_unr)
         else:
             false_unr += int(said_unr)
+            if ob is not None and not ob.actions:
+                first_n += 1
+                first_unr += int(said_unr)
+        if isinstance(got, dsl.Move) and ob is not None and ob.scene is not None and ob.state is not None:
+            moves_run += 1
+            moves_hit += int(sim.step(ob.scene, ob.state, got)[1].outcome == sim.Outcome.COLLISION)
         if got is not None and type(got) is type(want):
             kind_ok += 1
         if isinstance(want, dsl.Move):
@@ -259,6 +270,8 @@ def probe_metrics(preds: list[str], states: list[dict]) -> dict:
         "probe/unreachable_acc": round(unr_ok / unr_n, 4) if unr_n else None,
         "probe/detect": round(detected / unr_n, 4) if unr_n else None,
         "probe/false_unreachable": round(false_unr / (n - unr_n), 4) if n > unr_n else None,
+        "probe/first_false_unreachable": round(first_unr / first_n, 4) if first_n else None,
+        "probe/move_collides": round(moves_hit / moves_run, 4) if moves_run else None,
     }
 
 
@@ -294,7 +307,9 @@ def plot_run(out: Path) -> None:
         ax = axes[0][2]
         for key, lab in (("probe/type_acc", "action type"), ("probe/grip_acc", "grip"),
                          ("probe/unreachable_acc", "UNREACHABLE subtype"), ("probe/move_within2", "MOVE within 2 cells"),
-                         ("probe/detect", "UNREACHABLE detected"), ("probe/false_unreachable", "false UNREACHABLE")):
+                         ("probe/detect", "UNREACHABLE detected"), ("probe/false_unreachable", "false UNREACHABLE"),
+                         ("probe/first_false_unreachable", "false UNREACHABLE, first steps"),
+                         ("probe/move_collides", "predicted MOVE collides")):
             ax.plot(x, [r[key] if r.get(key) is not None else float("nan") for r in probes], marker="o", label=lab)
         ax.set(xlabel="examples seen", ylabel="accuracy", ylim=(0, 1.02), title="held-out accuracy")
         ax.legend(fontsize=7)
