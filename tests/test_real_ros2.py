@@ -338,7 +338,7 @@ def test_ctrl_c_sends_a_stop_and_nothing_after(ros, tmp_path, monkeypatch):
     with FakeArm(RCFG, SEED, REGIME, TO_BASE) as arm:
         rc, run = _deploy(tmp_path, monkeypatch, arm, horizon=len(plan), interrupt_at=k)
         arm.wait_for(len(planned_messages(plan[:k])) + 1)
-    assert rc == 0 and run["summary"]["stop"] == "interrupted"
+    assert rc == 130 and run["summary"]["stop"] == "interrupted"
     assert arm.got == planned_messages(plan[:k]) + [("stop",)]
 
 

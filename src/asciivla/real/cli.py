@@ -118,10 +118,15 @@ def deploy_main(argv: list[str]) -> int:
     from .robot import RobotUnavailable
 
     cfg = parse_args(DeployConfig, argv, "deploy")
+    if not cfg.camera_timeout_s > 0:
+        print(f"asciivla deploy: --camera-timeout-s must be > 0 seconds, got {cfg.camera_timeout_s}", file=sys.stderr)
+        return 2
     try:
         res = run_deploy(cfg)
     except (RobotUnavailable, CameraError, ValueError) as e:  # a setup error: one line, exit 2
         print(f"asciivla deploy: {e}", file=sys.stderr)
         return 2
     print(f"# {res.steps} steps, stopped: {res.stop}" + (f", outcome: {res.outcome}" if res.outcome else "") + f"; log in {res.log_dir}")
+    if res.stop == "interrupted":
+        return 130  # Ctrl-C, as a shell reports it (128 + SIGINT): the robot was stopped, the run did not finish
     return 0 if res.stop not in ("perception_failure", "robot_error", "camera") else 1
