@@ -69,6 +69,18 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     client = OpenAIPolicy("http://127.0.0.1:9", profile=profile)
     assert [client.messages(ob) for ob in seen] == rollout
 
+    # the Gymnasium environment, fed the same raw outputs, shows the same history and raster
+    from asciivla import env as env_mod
+
+    e = env_mod.ManipEnv(regime=REGIME, split="train")
+    obs, _ = e.reset(options={"scene_seed": SEED})
+    got = []
+    for s in log.steps:
+        assert e.observation_space.contains(obs)
+        got.append(env_mod.prompt(obs, "actions", profile))
+        obs, *_ = e.step(s.raw)
+    assert got == rollout
+
 
 def test_play_and_deploy_histories_match_the_rollout(tmp_path):
     log, seen = _rollout()

@@ -12,8 +12,11 @@ a string at all (None, a number, bytes, a list), is an invalid action: the episo
 outcome `invalid`, reward 0 and `info["error"]` naming what was wrong; `step` never raises on it.
 
 ## Observation
-`Dict(ascii=Text, instruction=Text[, rgb=Box(54, 96, 3)])`: the 96x54 raster (54 lines joined by
-newlines), the instruction, and with `rgb=True` the frame area-downsampled to 96x54.
+`Dict(ascii=Text, instruction=Text, actions=Text[, rgb=Box(54, 96, 3)])`: the 96x54 raster (54 lines
+joined by newlines), the instruction, the episode's previous actions (canonical DSL text, oldest
+first, space-separated; empty at reset), and with `rgb=True` the frame area-downsampled to 96x54.
+`asciivla.env.prompt(obs)` turns it into the chat prompt a trained controller reads (the same bytes
+as eval, serve and deploy build for that state).
 
 ## Rewards
 1 when the episode succeeds (all subgoals done; in unreachable scenes, the right UNREACHABLE), else 0.
@@ -37,9 +40,9 @@ import numpy as np
 from gymnasium import spaces
 
 from . import ascii as ascii_mod
-from . import render, sim
+from . import dsl, render, sim
 from .generate import MIXTURE, generate_scene
-from .observation import observe_scene
+from .observation import Observation, Step, observe_scene
 from .scene import REGIMES
 from .splits import SPLIT_SIZE, SPLITS
 
@@ -62,6 +65,7 @@ class ManipEnv(gym.Env):
         obs = {
             "ascii": spaces.Text(max_length=rows * (cols + 1), min_length=0, charset=ascii_mod.CHARSET),
             "instruction": spaces.Text(max_length=512, min_length=0, charset=INSTRUCTION_CHARSET),
+            "actions": spaces.Text(max_length=sim.HORIZON * 24, min_length=0, charset=ACTION_CHARSET),
         }
         if rgb:
             obs["rgb"] = spaces.Box(0, 255, (rows, cols, 3), np.uint8)
@@ -69,10 +73,14 @@ class ManipEnv(gym.Env):
         self.action_space = spaces.Text(max_length=64, min_length=1, charset=ACTION_CHARSET)
         self.scene = None
         self.state = None
+        self._earlier: list[Step] = []  # this episode's steps so far: the next observation's history
+        self._last: dict | None = None
 
     def _obs(self) -> dict:
-        ob = observe_scene(self.scene, self.state, rgb=self.use_rgb, cols=self.cols, rows=self.rows)
-        return {"ascii": ob.ascii, "instruction": ob.instruction, **({"rgb": ob.rgb} if self.use_rgb else {})}
+        ob = observe_scene(self.scene, self.state, self._earlier, rgb=self.use_rgb, cols=self.cols, rows=self.rows)
+        self._last = {"ascii": ob.ascii, "instruction": ob.instruction, "actions": " ".join(ob.actions),
+                      **({"rgb": ob.rgb} if self.use_rgb else {})}
+        return self._last
 
     def _info(self, result: sim.StepResult | None = None) -> dict:
         info = {"scene": self.scene, "state": self.state, "regime": self.scene.regime, "label": self.scene.label,
@@ -94,12 +102,16 @@ class ManipEnv(gym.Env):
             scene_seed = SPLITS[self.split] + int(self.np_random.integers(SPLIT_SIZE))
         self.scene = options["scene"] if "scene" in options else generate_scene(int(scene_seed), regime)
         self.state = sim.initial_state(self.scene)
+        self._earlier = []
         return self._obs(), self._info()
 
     def step(self, action):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
+        before = self._last["ascii"] if self._last is not None else render.encode_scene(self.scene, self.state, self.cols, self.rows)
         self.state, result = sim.step(self.scene, self.state, action)
+        ran = dsl.format_action(result.action) if result.action is not None else None
+        self._earlier.append(Step(before, action if isinstance(action, str) else "", ran))
         terminated = self.state.outcome not in (sim.Outcome.RUNNING, sim.Outcome.TIMEOUT)
         truncated = self.state.outcome is sim.Outcome.TIMEOUT
         reward = 1.0 if result.success else 0.0
@@ -113,6 +125,18 @@ class ManipEnv(gym.Env):
         if self.render_mode == "rgb_array":
             return render.render(self.scene, self.state)
         return None
+
+
+def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper") -> list[dict]:
+    """The chat prompt of an environment observation, in a trained controller's history mode and prompt
+    profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy."""
+    from .observation import prompt as _prompt
+    from .prompts import HistorySpec
+
+    if HistorySpec.parse(history_mode).mode == "frames":
+        raise ValueError("the environment's observation holds no earlier rasters: use history 'none' or 'actions'")
+    actions = tuple(obs.get("actions", "").split())
+    return _prompt(Observation(obs["instruction"], obs["ascii"], actions), history_mode, profile)
 
 
 ENV_IDS = {"asciivla/Manip-v0": {}}
