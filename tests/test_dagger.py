@@ -119,3 +119,23 @@ def test_stages_train_with_the_chosen_engine_and_profile(tmp_path, monkeypatch):
     dagger._train(cfg, tmp_path / "d1", tmp_path / "s1", tmp_path / "s0")
     assert [(t.engine, t.profile) for t in seen] == [("fast", "sparse")] * 2
     assert [t.init_adapter for t in seen] == [tmp_path / "a", tmp_path / "s0"]
+
+
+def test_resume_reads_a_stage_whose_rates_were_undefined(tmp_path, capsys):
+    """done.json stores an undefined rate (no episode of a regime) as null; resuming prints it as n/a."""
+    from asciivla import dagger
+    from asciivla.evaluate import json_metrics
+
+    cfg = DaggerConfig(out=tmp_path, model="tiny-qwen3", stages=0)
+    m = {"counts.episodes": 4, "macro_success": 50.0, "per_regime.simple.success": 50.0,
+         "per_regime.blocked.success": float("nan"), "reachable.success": 50.0, "unreachable.detect": float("nan")}
+    (tmp_path / "stage00").mkdir()
+    (tmp_path / "stage00" / "done.json").write_text(json.dumps(
+        {"stage": 0, "train": json_metrics(m), "test": json_metrics(m), "data": {}, "train_steps": 1,
+         "final_loss": 1.0, "seconds": 1.0}, allow_nan=False))
+    stages = dagger.run(cfg)
+    assert "stage 0: done earlier (test macro success 50.0%)" in capsys.readouterr().out
+    assert stages[0]["test"]["per_regime.blocked.success"] != stages[0]["test"]["per_regime.blocked.success"]  # NaN
+    row = next(line for line in (tmp_path / "stages.md").read_text().splitlines() if line.startswith("| 0 | test |"))
+    assert row.split(" | ")[2:4] == ["50.0", "50.0"] and "n/a" in row
+    json.loads((tmp_path / "stages.json").read_text(), parse_constant=lambda c: pytest.fail(f"stages.json holds {c}"))

@@ -31,7 +31,7 @@ from pathlib import Path
 from . import data as data_mod
 from .cli_common import parse_args
 from .datagen import DEFAULT_MIX, GenerateConfig, generate, parse_mix
-from .evaluate import compute_metrics, json_metrics, markdown_table, write_results
+from .evaluate import compute_metrics, json_metrics, markdown_table, metrics_from_json, write_results
 from .rollout import EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
 from .splits import episode_seed, split_seed
@@ -218,6 +218,11 @@ def plot_stages(stages: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _pct(v) -> str:
+    """A rate for the stages table: n/a when undefined (no episode of that regime) or missing."""
+    return "n/a" if v is None or v != v else f"{v:.1f}"
+
+
 def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
     # an undefined rate (NaN, e.g. detection with no unreachable episode) is null: stages.json stays valid JSON
     safe = [{k: json_metrics(v) if k in ("train", "test") else v for k, v in s.items()} for s in stages]
@@ -227,8 +232,8 @@ def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
     for s in stages:
         for split in ("train", "test"):
             m = s[split]
-            lines.append(f"| {s['stage']} | {split} | {m['macro_success']:.1f} | "
-                         + " | ".join(f"{m.get(f'per_regime.{r}.success', float('nan')):.1f}" for r in REGIMES) + " |")
+            lines.append(f"| {s['stage']} | {split} | {_pct(m.get('macro_success'))} | "
+                         + " | ".join(_pct(m.get(f"per_regime.{r}.success")) for r in REGIMES) + " |")
     last = stages[-1]
     table = markdown_table({f"{cfg.model} stage {last['stage']} (test)": last["test"]})
     (cfg.out / "stages.md").write_text("\n".join(lines) + "\n\n" + table + "\n")
@@ -256,11 +261,13 @@ def run(cfg: DaggerConfig) -> list[dict]:
         adapter = sd / "adapter"
         if (sd / "done.json").exists():
             summary = json.loads((sd / "done.json").read_text())
+            # its undefined rates were stored as null (json_metrics): NaN again for the tables
+            summary.update({s: metrics_from_json(summary[s]) for s in ("train", "test") if s in summary})
             stages.append(summary)
             prev_adapter = adapter
             if k > 0:
                 dagger_dirs.append(sd / "dagger_data")
-            print(f"stage {k}: done earlier (test macro success {summary['test']['macro_success']:.1f}%)")
+            print(f"stage {k}: done earlier (test macro success {_pct(summary['test'].get('macro_success'))}%)")
             continue
         t0 = time.time()
         sd.mkdir(parents=True, exist_ok=True)
@@ -284,8 +291,8 @@ def run(cfg: DaggerConfig) -> list[dict]:
         stages.append(summary)
         _summaries(cfg, stages)
         prev_adapter = adapter
-        print(f"stage {k}: test macro success {summary['test']['macro_success']:.1f}%, "
-              f"train {summary['train']['macro_success']:.1f}% ({summary['seconds']:.0f} s)")
+        print(f"stage {k}: test macro success {_pct(summary['test'].get('macro_success'))}%, "
+              f"train {_pct(summary['train'].get('macro_success'))}% ({summary['seconds']:.0f} s)")
     _summaries(cfg, stages)
     return stages
 

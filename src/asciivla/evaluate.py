@@ -174,6 +174,11 @@ def json_metrics(m: dict) -> dict:
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in m.items()}
 
 
+def metrics_from_json(m: dict) -> dict:
+    """The inverse of `json_metrics`: a stored null rate is NaN again, so tables print it as n/a."""
+    return {k: float("nan") if v is None else v for k, v in m.items()}
+
+
 def write_results(out: Path, episodes: list[EpisodeLog], name: str, extra: dict | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     m = compute_metrics(episodes)
