@@ -109,3 +109,43 @@ def test_obstacles_beyond_the_workspace_edge_count():
     s = generate_scene(673, "complex")
     st, res, _ = run(s)
     assert res.success and st.t < 15
+
+
+def _jittered_collisions(seeds, cells: int, margins=None) -> float:
+    """Share of reachable episodes that collide when every teacher MOVE lands up to `cells` grid cells
+    off (a learner's copying error), with a fixed random stream."""
+    from asciivla import planner as pl
+    from asciivla.scene import GRID_H, GRID_W
+
+    rng = np.random.default_rng(0)
+    hit = n = 0
+    saved = pl.SAFE_PLAN_MARGIN, pl.SAFE_VERIFY_MARGIN
+    try:
+        if margins is not None:
+            pl.SAFE_PLAN_MARGIN, pl.SAFE_VERIFY_MARGIN = margins
+        for regime in ("simple", "complex"):
+            for seed in seeds:
+                scene = generate_scene(seed, regime)
+                teacher, st = Teacher(scene), sim.initial_state(scene)
+                while not st.done:
+                    a = teacher.action(st)
+                    if isinstance(a, dsl.Move):
+                        dx, dy = rng.integers(-cells, cells + 1, 2)
+                        a = dsl.Move(int(np.clip(a.x + dx, 0, GRID_W - 1)), int(np.clip(a.y + dy, 0, GRID_H - 1)))
+                    st, _ = sim.step(scene, st, a)
+                n += 1
+                hit += st.outcome is sim.Outcome.COLLISION
+    finally:
+        pl.SAFE_PLAN_MARGIN, pl.SAFE_VERIFY_MARGIN = saved
+    return hit / n
+
+
+def test_a_move_copied_a_cell_off_still_clears():
+    # The teacher keeps a berth of ~2 grid cells where the scene allows it. Measured on 150 test seeds
+    # per reachable regime: one-cell jitter collides in 0.7 % of episodes (19.5 % with the old 4 px
+    # clearance), two-cell jitter in 5.3 % (27.5 %).
+    assert _jittered_collisions(SEEDS, 1) <= 0.03
+    from asciivla import planner as pl
+
+    old = (pl.PLAN_MARGIN, pl.VERIFY_MARGIN)  # the berth tier made equal to the next: the old teacher
+    assert _jittered_collisions(SEEDS, 1, margins=old) >= 0.1

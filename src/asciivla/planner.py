@@ -21,8 +21,14 @@ FIELD_PX = 4  # resolution of the distance field, in workspace pixels
 FIELD_PAD = 160.0  # obstacles this far outside the workspace still count (> gripper radius + margins)
 
 # Margins (workspace pixels) that keep every label away from its decision boundary.
-PLAN_MARGIN = 10.0  # the teacher plans with the gripper radius + this
+PLAN_MARGIN = 10.0  # the teacher plans with the gripper radius + this (and the clutter of complex scenes is placed by it)
 VERIFY_MARGIN = 4.0  # every teacher MOVE clears obstacles by the gripper radius + this (exact check)
+# Where the scene allows it, the teacher first plans with a wider berth, so that a learner that copies a
+# waypoint a cell or two off (10-20 px) still clears: SAFE_PLAN_MARGIN for the A* grid, SAFE_VERIFY_MARGIN
+# for its straight shortcut. A reachable scene stays connected for REACH_MARGIN, so this mostly exists.
+SAFE_PLAN_MARGIN = 25.0
+SAFE_VERIFY_MARGIN = 20.0
+BERTH_DETOUR = 1.25  # ... unless its path is longer than this times the PLAN_MARGIN path (+ 2 cells)
 REACH_MARGIN = 20.0  # a reachable scene stays connected for the gripper radius + this
 NARROW_MARGIN = 15.0  # a narrow scene is disconnected even for the gripper radius - this
 POINT_RADIUS = 8.0  # a narrow scene is connected for a disk of this radius (a "point" with slack)

@@ -7,19 +7,26 @@ From any non-terminal state it returns one DSL action:
   then `GRIP(PICK)`;
 - visit subgoal: move to the target (a zero-length MOVE if already there, since only a MOVE visits).
 A move is planned with A* on the action grid over obstacles inflated by the gripper radius plus
-`PLAN_MARGIN`, and shortcut to the farthest path cell that one straight MOVE reaches with clearance
-`VERIFY_MARGIN`, checked by the simulator's own swept-disk test. States a learner reaches that sit
-closer to obstacles than the margins are handled by relaxing the inflation step by step.
+`SAFE_PLAN_MARGIN`, and shortcut to the farthest path cell that one straight MOVE reaches with clearance
+`SAFE_VERIFY_MARGIN`, checked by the simulator's own swept-disk test: a berth of two grid cells, so a
+learner that copies the waypoint a cell or two off still clears (with the old 4 px clearance, the
+teacher's own moves jittered by one cell collided in a fifth of reachable test episodes). Where that
+berth does not exist (a goal close to an obstacle, a gap), or costs a way round more than
+`BERTH_DETOUR` times as long (the horizon is 30 actions), the plan falls back to `PLAN_MARGIN` /
+`VERIFY_MARGIN`; states a learner reaches that sit closer to obstacles than the margins are handled
+by relaxing the inflation step by step.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from . import dsl
 from . import planner as pl
 from .generate import label_scene
-from .scene import GRASP_THRESHOLD, PLACE_THRESHOLD, VISIT_THRESHOLD, Scene, grid_to_px, px_to_grid
+from .scene import CELL_PX, GRASP_THRESHOLD, PLACE_THRESHOLD, VISIT_THRESHOLD, Scene, grid_to_px, px_to_grid
 from .sim import State, swept_collides
 
 
@@ -31,7 +38,22 @@ class Teacher:
         self.cs = pl.CSpace.of(scene)
         self.label = label_scene(scene, self.cs)
         r = scene.gripper.radius
-        self._radii = (r + pl.PLAN_MARGIN, r + pl.VERIFY_MARGIN, r + 1.0)
+        # (inflation of the A* grid, clearances its straight shortcut may have), widest first
+        self._tiers = ((r + pl.SAFE_PLAN_MARGIN, (r + pl.SAFE_VERIFY_MARGIN,)),
+                       (r + pl.PLAN_MARGIN, (r + pl.VERIFY_MARGIN, r + 0.5)),
+                       (r + pl.VERIFY_MARGIN, (r + pl.VERIFY_MARGIN, r + 0.5)),
+                       (r + 1.0, (r + pl.VERIFY_MARGIN, r + 0.5)))
+
+    def _plan(self, s_rc: tuple[int, int], radius: float, point: tuple[float, float]):
+        """A* path (row, col cells) from `s_rc` to the free cell nearest `point` (within reach of it) on the
+        grid inflated by `radius`; a single cell when already there; None without a goal cell or a path."""
+        free = self.cs.grid_free(radius)
+        goal = pl.nearest_free_cell(free, point, min(VISIT_THRESHOLD, GRASP_THRESHOLD, PLACE_THRESHOLD) - 8)
+        if goal is None:
+            return None
+        if s_rc == goal:
+            return np.array([goal])
+        return pl.astar(free, s_rc, goal)
 
     def act(self, state: State) -> str:
         return dsl.format_action(self.action(state))
@@ -61,19 +83,17 @@ class Teacher:
     def move_toward(self, start: tuple[float, float], point: tuple[float, float]) -> dsl.Move:
         """The next MOVE on a collision-free way from `start` to (within reach of) `point`."""
         scene = self.scene
-        tol = min(VISIT_THRESHOLD, GRASP_THRESHOLD, PLACE_THRESHOLD) - 8
         s_rc = px_to_grid(*start)[::-1]
-        for radius in self._radii:
-            free = self.cs.grid_free(radius)
-            goal = pl.nearest_free_cell(free, point, tol)
-            if goal is None:
-                continue
-            if s_rc == goal:
-                return dsl.Move(goal[1], goal[0])
-            path = pl.astar(free, s_rc, goal)
+        plans = [self._plan(s_rc, radius, point) for radius, _ in self._tiers]
+        if plans[0] is not None and plans[1] is not None and len(plans[0]) > 1 and len(plans[1]) > 1 \
+                and _length(plans[0]) > pl.BERTH_DETOUR * _length(plans[1]) + 2 * CELL_PX:
+            plans[0] = None  # the berth costs a long way round (another side of an obstacle): take the usual plan
+        for path, (_, checks) in zip(plans, self._tiers):
             if path is None:
                 continue
-            for check in (self._radii[1], scene.gripper.radius + 0.5):
+            if len(path) == 1:  # already at the goal cell: a zero-length MOVE
+                return dsl.Move(int(path[0][1]), int(path[0][0]))
+            for check in checks:
                 k = pl.shortcut_first(scene, start, path, check)
                 if k is not None:
                     row, col = path[k]
@@ -84,3 +104,8 @@ class Teacher:
             return dsl.Move(gx, gy)
         cx, cy = px_to_grid(*start)
         return dsl.Move(cx, cy)
+
+
+def _length(path) -> float:
+    """Length in px of a grid path (row, col cells)."""
+    return float(np.hypot(*np.diff(np.asarray(path, float), axis=0).T).sum()) * CELL_PX
