@@ -113,8 +113,12 @@ class LeanLlama:
     # -- decoding ----------------------------------------------------------------------------------
 
     def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
-                   pad_id: int) -> list[list[int]]:
-        """Greedy continuations (token ids, end-of-turn excluded), as `decode.greedy_ids` returns them."""
+                   pad_id: int, drafts: Sequence | None = None) -> list[list[int]]:
+        """Greedy continuations (token ids, end-of-turn excluded), as `decode.greedy_ids` returns them.
+
+        `drafts` (one `draft.DSLDraft`-like callable per prompt, for a single prompt): guess the next
+        tokens from those generated so far; each pass then verifies the guess and keeps the tokens the
+        model itself would choose (speculative greedy decoding, see `asciivla.draft`)."""
         import torch
         import torch.nn.functional as F
 
@@ -122,6 +126,8 @@ class LeanLlama:
 
         if not prompts_ids:
             return []
+        if drafts is not None and len(prompts_ids) == 1 and drafts[0] is not None:
+            return [self._greedy_drafted(list(prompts_ids[0]), max_new_tokens, set(eos_ids), drafts[0])]
         ids, lens = right_padded(prompts_ids, pad_id)
         b, n = ids.shape
         slots = n + max_new_tokens
@@ -139,3 +145,42 @@ class LeanLlama:
             h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
             first = F.linear(h[torch.arange(b), lens - 1], self.head).float().argmax(-1)
             return greedy_loop(first, step, max_new_tokens=max_new_tokens, eos_ids=eos_ids)
+
+    def _greedy_drafted(self, prompt: list[int], max_new_tokens: int, eos: set, draft) -> list[int]:
+        """One prompt, greedy, with drafted tokens verified in the pass that feeds the last token: the
+        pass sees [last] + guess at positions p.., and the model's argmax at each of them says how much
+        of the guess is its own choice; it always yields at least one token (its choice after what it
+        kept). Cache slots past what was kept hold rejected guesses and are overwritten next pass."""
+        import torch
+        import torch.nn.functional as F
+
+        n = len(prompt)
+        slots = n + max_new_tokens + 16
+        shape = (1, self.n_kv, slots, self.head_dim)
+        cache = [(torch.empty(shape, dtype=self.dtype), torch.empty(shape, dtype=self.dtype)) for _ in self.layers]
+        out: list[int] = []
+        with torch.inference_mode():
+            h = self._forward(torch.tensor([prompt]), torch.arange(n)[None, :], cache, 0, None)
+            last = int(F.linear(h[:, -1], self.head).float().argmax(-1))
+            p = n  # the next free cache slot = the position of `last`
+            while last not in eos:
+                out.append(last)
+                if len(out) >= max_new_tokens:
+                    break
+                guess = list(draft(out))[: max(0, max_new_tokens - len(out) - 1)]
+                feed = torch.tensor([[last] + guess])
+                t = feed.shape[1]
+                pos = torch.arange(p, p + t)
+                mask = (torch.arange(p + t)[None, :] <= pos[:, None])[None, None]  # (1, 1, t, p+t) causal
+                h = self._forward(feed, pos[None, :], cache, p, mask)
+                best = F.linear(h[0], self.head).float().argmax(-1).tolist()
+                k = 0
+                while k < len(guess) and guess[k] == best[k] and guess[k] not in eos:
+                    k += 1
+                for g in guess[:k]:
+                    out.append(g)
+                    if len(out) >= max_new_tokens:
+                        return out
+                p += 1 + k
+                last = best[k]
+        return out

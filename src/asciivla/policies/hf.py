@@ -37,7 +37,8 @@ class HFPolicy:
         device: "cuda", "cpu", ...; default CUDA when available.
         merge: fold the LoRA weights into the base for faster inference.
         lean: on the CPU, decode merged Llama-family text models with `asciivla.lean.LeanLlama` (the same
-            greedy tokens but at bf16 near-ties, ~2x faster per decision); False keeps the Hugging Face modules.
+            greedy tokens but at bf16 near-ties, ~2x faster per decision; a single observation also has
+            its drafted tokens verified several per pass, `asciivla.draft`); False keeps the Hugging Face modules.
         profile: prompt profile (paper | compact | sparse); default: the run's meta.json, else paper.
         dtype: "auto" (bf16 where supported) or "fp32".
     """
@@ -150,10 +151,16 @@ class HFPolicy:
         """Text models: right-padded unmasked prefill + per-row decode (`asciivla.decode`, or `asciivla.lean`
         on the CPU), same tokens as running each prompt alone, 1.5-3x faster than `generate` on CPU."""
         from ..decode import greedy_ids
+        from ..draft import DSLDraft
 
         enc = self.tok(texts, add_special_tokens=False)["input_ids"]
         eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
-        decode = self.lean.greedy_ids if self.lean is not None else partial(greedy_ids, self.model)
+        if self.lean is not None:
+            # one prompt (a robot's or the demo's step): verify drafted tokens, several per pass
+            drafts = [DSLDraft(self.tok, texts[0])] if len(texts) == 1 else None
+            decode = partial(self.lean.greedy_ids, drafts=drafts)
+        else:
+            decode = partial(greedy_ids, self.model)
         gen = decode(enc, max_new_tokens=max_new_tokens, eos_ids=eos, pad_id=self.tok.pad_token_id)
         res = []
         for ids, g in zip(enc, gen):
