@@ -9,7 +9,10 @@ dtype, SDPA attention), so it returns the same greedy tokens up to floating-poin
 suite and `benchmarks/bench_train.py` check that agreement.
 
 Batches follow `decode.greedy_ids`: right-padded causal prefill (a row's tokens never see the pads
-after them), then one token per row per step at cache slot T+k, with the pad slots masked.
+after them), then one token per row per step at cache slot T+k, with the pad slots masked. A single
+prompt with a draft (`asciivla.draft`) instead feeds the last token and the drafted ones in one pass
+and keeps the drafted tokens that equal its own greedy choice: a decode pass on a 2-core CPU reads
+every weight from memory, so it costs about the same for 1 token as for 30.
 """
 
 from __future__ import annotations
