@@ -21,7 +21,7 @@ answer, with the paper profile on the baseline row):
   baseline   HFPolicy as before: fp32, `generate`
   +decoder   bf16 + merged LoRA + the unmasked right-padded decoder (`asciivla.decode`)
   new        +decoder with the lean CPU decoder (`asciivla.lean`: fused weights, preallocated KV cache,
-             and for one prompt drafted tokens verified several per pass, `asciivla.draft`), what
+             and drafted tokens verified several per pass, `asciivla.draft`), what
              `HFPolicy` runs on a CPU; its answers are compared with +decoder's (same prompts)
 
 Every configuration trains on the same 8 x (steps + 1) examples (examples/s over all but the first,
@@ -194,7 +194,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
 
     def lean_texts(batch: list[str]) -> list[str]:
         enc = tok(batch, add_special_tokens=False)["input_ids"]
-        drafts = [DSLDraft(tok, batch[0])] if len(batch) == 1 and name == "new" else None  # as HFPolicy does
+        drafts = [DSLDraft(tok, t) for t in batch]  # as HFPolicy does
         ids = dec.greedy_ids(enc, max_new_tokens=max_new, eos_ids=eos, pad_id=tok.pad_token_id, drafts=drafts)
         return [tok.decode(x, skip_special_tokens=True).strip() for x in ids]
 

@@ -81,3 +81,17 @@ def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache, dtyp
         assert dec.greedy_ids([p], **kw, drafts=[half(r)]) == [r]
         for m in (1, 2, 3):  # the budget holds with any draft
             assert dec.greedy_ids([p], **{**kw, "max_new_tokens": m}, drafts=[oracle(r)]) == [r[:m]]
+    if dtype != "float32":
+        # batched feeds change the matmul shapes, so bf16 sums round differently; this random tiny
+        # model has a near-tie there (row 2, third token: logit margin 0.03, one bf16 step), so the
+        # batched bookkeeping is checked exactly in fp32
+        return
+    # batched: rows of different prompt lengths, each with its own kind of draft (rows advance by
+    # different amounts per pass), and a row without one
+    batched = dec.greedy_ids(prompts_ids, **kw)
+    assert batched == ref
+    mixed = [oracle(ref[0]), wrong, half(ref[2]), None]
+    assert dec.greedy_ids(prompts_ids, **kw, drafts=mixed) == ref
+    assert dec.greedy_ids(prompts_ids[::-1], **kw, drafts=[wrong, oracle(ref[2]), None, half(ref[0])]) == ref[::-1]
+    with pytest.raises(ValueError):
+        dec.greedy_ids(prompts_ids, **kw, drafts=[wrong])

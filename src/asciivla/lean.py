@@ -129,8 +129,10 @@ class LeanLlama:
 
         if not prompts_ids:
             return []
-        if drafts is not None and len(prompts_ids) == 1 and drafts[0] is not None:
-            return [self._greedy_drafted(list(prompts_ids[0]), max_new_tokens, set(eos_ids), drafts[0])]
+        if drafts is not None:
+            if len(drafts) != len(prompts_ids):
+                raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
+            return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id)
         ids, lens = right_padded(prompts_ids, pad_id)
         b, n = ids.shape
         slots = n + max_new_tokens
@@ -149,41 +151,88 @@ class LeanLlama:
             first = F.linear(h[torch.arange(b), lens - 1], self.head).float().argmax(-1)
             return greedy_loop(first, step, max_new_tokens=max_new_tokens, eos_ids=eos_ids)
 
-    def _greedy_drafted(self, prompt: list[int], max_new_tokens: int, eos: set, draft) -> list[int]:
-        """One prompt, greedy, with drafted tokens verified in the pass that feeds the last token: the
-        pass sees [last] + guess at positions p.., and the model's argmax at each of them says how much
-        of the guess is its own choice; it always yields at least one token (its choice after what it
-        kept). Cache slots past what was kept hold rejected guesses and are overwritten next pass."""
+    def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts, pad_id: int) -> list[list[int]]:
+        """Greedy, with drafted tokens verified in the pass that feeds each row's last token: row i's
+        pass sees [last] + guess at its positions, and the model's argmax at each of them says how
+        much of the guess is its own choice; a pass always yields at least one token per running row
+        (its choice after what it kept). Rows advance by different amounts, so each writes the keys of
+        its generated tokens from cache slot n (the padded prompt length) + its own count; slots past
+        what a row kept hold rejected guesses, are masked, and are overwritten by its next pass.
+        Finished rows ride along on pad tokens (a pass costs the same), so the cache is never gathered."""
         import torch
         import torch.nn.functional as F
 
-        n = len(prompt)
-        slots = n + max_new_tokens + 16
-        shape = (1, self.n_kv, slots, self.head_dim)
-        cache = [(torch.empty(shape, dtype=self.dtype), torch.empty(shape, dtype=self.dtype)) for _ in self.layers]
-        out: list[int] = []
+        from .decode import right_padded
+
+        ids, lens = right_padded(prompts, pad_id)
+        b, n = ids.shape
+        slots = n + 2 * max_new_tokens + 1
+        shape = (b, self.n_kv, slots, self.head_dim)
+        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
+        cache = [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
+        out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
-            h = self._forward(torch.tensor([prompt]), torch.arange(n)[None, :], cache, 0, None)
-            last = int(F.linear(h[:, -1], self.head).float().argmax(-1))
-            p = n  # the next free cache slot = the position of `last`
-            while last not in eos:
-                out.append(last)
-                if len(out) >= max_new_tokens:
-                    break
-                guess = list(draft(out))[: max(0, max_new_tokens - len(out) - 1)]
-                feed = torch.tensor([[last] + guess])
-                t = feed.shape[1]
-                pos = torch.arange(p, p + t)
-                mask = (torch.arange(p + t)[None, :] <= pos[:, None])[None, None]  # (1, 1, t, p+t) causal
-                h = self._forward(feed, pos[None, :], cache, p, mask)
-                best = F.linear(h[0], self.head).float().argmax(-1).tolist()
-                k = 0
-                while k < len(guess) and guess[k] == best[k] and guess[k] not in eos:
-                    k += 1
-                for g in guess[:k]:
-                    out.append(g)
-                    if len(out) >= max_new_tokens:
-                        return out
-                p += 1 + k
-                last = best[k]
+            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
+            last = F.linear(h[torch.arange(b), lens - 1], self.head).float().argmax(-1).tolist()
+            running = set()
+            for i in range(b):
+                if last[i] not in eos:
+                    out[i].append(last[i])
+                    if len(out[i]) < max_new_tokens:
+                        running.add(i)
+            while running:
+                guesses = [list(drafts[i](out[i]))[: max_new_tokens - len(out[i]) - 1]
+                           if i in running and drafts[i] is not None else [] for i in range(b)]
+                t = 1 + max(len(g) for g in guesses)
+                feed = torch.full((b, t), pad_id, dtype=torch.long)
+                for i in running:
+                    row = [out[i][-1]] + guesses[i]
+                    feed[i, :len(row)] = torch.tensor(row)
+                have = torch.tensor([max(len(o) - 1, 0) for o in out])  # generated tokens already in the cache
+                start = n + have  # each row's first slot of this feed
+                pos = lens[:, None] + have[:, None] + torch.arange(t)[None, :]  # (B, t)
+                slot = start[:, None] + torch.arange(t)[None, :]  # (B, t)
+                s_idx = torch.arange(int(slot.max()) + 1)
+                # a fed token sees its row's prompt and that row's generated slots up to its own
+                mask = ((s_idx[None, None, :] < lens[:, None, None])
+                        | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
+                h = self._forward_slots(feed, pos, cache, slot, mask)
+                best = F.linear(h, self.head).float().argmax(-1).tolist()  # (B, t)
+                for i in list(running):
+                    g, bi = guesses[i], best[i]
+                    k = 0
+                    while k < len(g) and g[k] == bi[k] and g[k] not in eos:
+                        k += 1
+                    out[i].extend(g[:k])
+                    if bi[k] in eos:
+                        running.discard(i)
+                        continue
+                    out[i].append(bi[k])
+                    if len(out[i]) >= max_new_tokens:
+                        running.discard(i)
         return out
+
+    def _forward_slots(self, ids, pos, cache, slot, mask):
+        """`_forward` where row i writes its T new keys at its own cache slots `slot[i]` (B, T) and
+        attends under `mask` (B, 1, T, S) over the first S slots (the drafted decode)."""
+        import torch
+        import torch.nn.functional as F
+
+        b, t = ids.shape
+        nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
+        x = F.embedding(ids, self.embed)
+        cos, sin = self._rope(pos)
+        end = mask.shape[-1]
+        rows = torch.arange(b)[:, None].expand(b, t)
+        for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
+            qkv = F.linear(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
+            q, k, v = qkv.split((nh, nkv, nkv), dim=1)
+            q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
+            kc, vc = cache[li]
+            kc[rows, :, slot] = k.transpose(1, 2)  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's slots
+            vc[rows, :, slot] = v.transpose(1, 2)
+            att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
+            x = x + F.linear(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
+            gu = F.linear(self._rms(x, ln2), wgu)
+            x = x + F.linear(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
+        return self._rms(x, self.norm)

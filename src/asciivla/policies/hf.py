@@ -37,8 +37,8 @@ class HFPolicy:
         device: "cuda", "cpu", ...; default CUDA when available.
         merge: fold the LoRA weights into the base for faster inference.
         lean: on the CPU, decode merged Llama-family text models with `asciivla.lean.LeanLlama` (the same
-            greedy tokens but at bf16 near-ties, ~2x faster per decision; a single observation also has
-            its drafted tokens verified several per pass, `asciivla.draft`); False keeps the Hugging Face modules.
+            greedy tokens but at bf16 near-ties, ~2x faster per decision, and drafted tokens verified
+            several per pass, `asciivla.draft`); False keeps the Hugging Face modules.
         profile: prompt profile (paper | compact | sparse); default: the run's meta.json, else paper.
         dtype: "auto" (bf16 where supported) or "fp32".
     """
@@ -156,9 +156,8 @@ class HFPolicy:
         enc = self.tok(texts, add_special_tokens=False)["input_ids"]
         eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
         if self.lean is not None:
-            # one prompt (a robot's or the demo's step): verify drafted tokens, several per pass
-            drafts = [DSLDraft(self.tok, texts[0])] if len(texts) == 1 else None
-            decode = partial(self.lean.greedy_ids, drafts=drafts)
+            # drafted tokens (the DSL's forced text, coordinates from the prompt) verified several per pass
+            decode = partial(self.lean.greedy_ids, drafts=[DSLDraft(self.tok, t) for t in texts])
         else:
             decode = partial(greedy_ids, self.model)
         gen = decode(enc, max_new_tokens=max_new_tokens, eos_ids=eos, pad_id=self.tok.pad_token_id)
