@@ -142,8 +142,8 @@ def _jittered_collisions(seeds, cells: int, margins=None) -> float:
 
 def test_a_move_copied_a_cell_off_still_clears():
     # The teacher keeps a berth of ~2 grid cells where the scene allows it. Measured on 150 test seeds
-    # per reachable regime: one-cell jitter collides in 0.7 % of episodes (19.5 % with the old 4 px
-    # clearance), two-cell jitter in 5.3 % (27.5 %).
+    # per reachable regime: one-cell jitter collides in 1.0 % of episodes (16.0 % with the old 4 px
+    # clearance), two-cell jitter in 4.3 % (27.7 %).
     assert _jittered_collisions(SEEDS, 1) <= 0.03
     from asciivla import planner as pl
 

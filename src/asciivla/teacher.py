@@ -10,7 +10,7 @@ A move is planned with A* on the action grid over obstacles inflated by the grip
 `SAFE_PLAN_MARGIN`, and shortcut to the farthest path cell that one straight MOVE reaches with clearance
 `SAFE_VERIFY_MARGIN`, checked by the simulator's own swept-disk test: a berth of two grid cells, so a
 learner that copies the waypoint a cell or two off still clears (with the old 4 px clearance, the
-teacher's own moves jittered by one cell collided in a fifth of reachable test episodes). Where that
+teacher's own moves jittered by one cell collided in 16 % of reachable test episodes, now 1 %). Where that
 berth does not exist (a goal close to an obstacle, a gap), or costs a way round more than
 `BERTH_DETOUR` times as long (the horizon is 30 actions), the plan falls back to `PLAN_MARGIN` /
 `VERIFY_MARGIN`; states a learner reaches that sit closer to obstacles than the margins are handled
