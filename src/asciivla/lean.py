@@ -86,9 +86,11 @@ class LeanLlama:
         h = x.shape[-1] // 2
         return x * cos + torch.cat([-x[..., h:], x[..., :h]], dim=-1) * sin
 
-    def _forward(self, ids, pos, cache, start: int, mask):
+    def _forward(self, ids, pos, cache, start: int, mask, slot=None):
         """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, written to the
-        cache at slots [start, start+T); `mask` (B, 1, T, S') is None for a causal prefill from 0."""
+        cache at slots [start, start+T) (or, with `slot` (B, T), row i at its own slots `slot[i]`, for
+        the drafted decode where rows advance by different amounts); `mask` (B, 1, T, S') is None for a
+        causal prefill from 0, else attention runs over the first S' slots under it."""
         import torch
         import torch.nn.functional as F
 
@@ -96,14 +98,19 @@ class LeanLlama:
         nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
         x = F.embedding(ids, self.embed)
         cos, sin = self._rope(pos)
-        end = start + t
+        end = start + t if slot is None else mask.shape[-1]
+        rows = None if slot is None else torch.arange(b)[:, None].expand(b, t)
         for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
             qkv = F.linear(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
             q, k, v = qkv.split((nh, nkv, nkv), dim=1)
             q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
             kc, vc = cache[li]
-            kc[:, :, start:end] = k
-            vc[:, :, start:end] = v
+            if slot is None:
+                kc[:, :, start:end] = k
+                vc[:, :, start:end] = v
+            else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
+                kc[rows, :, slot] = k.transpose(1, 2)
+                vc[rows, :, slot] = v.transpose(1, 2)
             if mask is None:
                 att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
             else:
@@ -196,7 +203,7 @@ class LeanLlama:
                 # a fed token sees its row's prompt and that row's generated slots up to its own
                 mask = ((s_idx[None, None, :] < lens[:, None, None])
                         | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
-                h = self._forward_slots(feed, pos, cache, slot, mask)
+                h = self._forward(feed, pos, cache, 0, mask, slot=slot)
                 best = F.linear(h, self.head).float().argmax(-1).tolist()  # (B, t)
                 for i in list(running):
                     g, bi = guesses[i], best[i]
@@ -211,28 +218,3 @@ class LeanLlama:
                     if len(out[i]) >= max_new_tokens:
                         running.discard(i)
         return out
-
-    def _forward_slots(self, ids, pos, cache, slot, mask):
-        """`_forward` where row i writes its T new keys at its own cache slots `slot[i]` (B, T) and
-        attends under `mask` (B, 1, T, S) over the first S slots (the drafted decode)."""
-        import torch
-        import torch.nn.functional as F
-
-        b, t = ids.shape
-        nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
-        x = F.embedding(ids, self.embed)
-        cos, sin = self._rope(pos)
-        end = mask.shape[-1]
-        rows = torch.arange(b)[:, None].expand(b, t)
-        for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
-            qkv = F.linear(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
-            q, k, v = qkv.split((nh, nkv, nkv), dim=1)
-            q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
-            kc, vc = cache[li]
-            kc[rows, :, slot] = k.transpose(1, 2)  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's slots
-            vc[rows, :, slot] = v.transpose(1, 2)
-            att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
-            x = x + F.linear(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
-            gu = F.linear(self._rms(x, ln2), wgu)
-            x = x + F.linear(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
-        return self._rms(x, self.norm)
