@@ -24,7 +24,7 @@ LAYERS = {
     "observation": {"prompts", "observation"},
     "rollout": {"policies.base", "rollout"},
     "data": {"data", "datagen"},
-    "models": {"models", "decode", "lean", "constrained", "policies", "policies.hf", "policies.openai_api",
+    "models": {"models", "decode", "draft", "lean", "constrained", "policies", "policies.hf", "policies.openai_api",
                "policies.shipped"},
     "training": {"train_run", "fast_train", "train"},
     "evaluation": {"evaluate", "live", "replay", "report"},

@@ -42,7 +42,7 @@ from gymnasium import spaces
 from . import ascii as ascii_mod
 from . import dsl, render, sim
 from .generate import MIXTURE, generate_scene
-from .observation import Observation, Step, observe_scene
+from .observation import Step, observe_scene
 from .scene import REGIMES
 from .splits import SPLIT_SIZE, SPLITS
 
@@ -130,13 +130,13 @@ class ManipEnv(gym.Env):
 def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper") -> list[dict]:
     """The chat prompt of an environment observation, in a trained controller's history mode and prompt
     profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy."""
-    from .observation import prompt as _prompt
+    from .observation import observe, prompt as _prompt
     from .prompts import HistorySpec
 
     if HistorySpec.parse(history_mode).mode == "frames":
         raise ValueError("the environment's observation holds no earlier rasters: use history 'none' or 'actions'")
-    actions = tuple(obs.get("actions", "").split())
-    return _prompt(Observation(obs["instruction"], obs["ascii"], actions), history_mode, profile)
+    earlier = [Step("", a, a) for a in obs.get("actions", "").split()]  # what ran at each earlier step
+    return _prompt(observe(obs["instruction"], obs["ascii"], earlier), history_mode, profile)
 
 
 ENV_IDS = {"asciivla/Manip-v0": {}}

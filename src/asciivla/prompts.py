@@ -257,13 +257,14 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view}.get(check_profile(profile))
+    frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
     parts = [f"Instruction: {instruction}"]
     if spec.mode != "none":
         parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))
     if spec.mode == "frames":
-        for i, f in enumerate(frames[-spec.frames:]):
+        for i, f in enumerate(frames):
             parts.append(f"Earlier image {i + 1}:\n{f}")
     parts.append(f"Image:\n{raster}")
     return "\n".join(parts)
