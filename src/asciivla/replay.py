@@ -27,6 +27,7 @@ from tyro.conf import Positional
 from . import dsl, render, sim
 from .cli_common import parse_args
 from .generate import generate_scene
+from .rollout import shielded_step
 from .scene import Scene, grid_to_px
 
 FONT_PATHS = ("/usr/share/fonts/truetype/dejavu/DejaVuSansMono.ttf",
@@ -123,11 +124,8 @@ def resimulate(record: dict, with_teacher: bool = True) -> Replay:
         if g is not None and math.dist(g, st.gripper) > 1.0:
             raise ValueError(f"episode {record['regime']}/{record['seed']}: step {i} re-simulates to gripper "
                              f"{st.gripper}, the record says {g}")
-        sh = s.get("shield")  # a shielded run: what ran is the shield's waypoint, or nothing (a stop)
-        if sh is not None and sh["kind"] == "stop":
-            st, res = sim.stop(scene, st)
-        else:
-            st, res = sim.step(scene, st, sh["executed"] if sh is not None and sh["kind"] == "detour" else s["raw"])
+        sh = s.get("shield") or {}  # a shielded run: what ran is the shield's waypoint, or nothing (a stop)
+        st, res = shielded_step(scene, st, s["raw"], sh.get("kind"), sh.get("executed"))
         states.append(st)
         raws.append(s["raw"])
         actions.append(dsl.format_action(res.action) if res.action is not None else None)

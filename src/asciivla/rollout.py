@@ -89,6 +89,16 @@ class EpisodeLog:
                 for i, s in enumerate(self.steps)]
 
 
+def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = None,
+                  executed: str | None = None) -> tuple[sim.State, sim.StepResult]:
+    """The simulator step of one policy output after a shield decision of `kind` (None: no shield): a
+    "stop" ends the episode in place, a "detour" runs the shield's `executed` waypoint, else `raw` runs.
+    Rollouts and replays (which re-simulate a logged decision) both step through here."""
+    if kind == "stop":
+        return sim.stop(scene, state)
+    return sim.step(scene, state, executed if kind == "detour" else raw)
+
+
 def run_episodes(
     policy: Policy,
     specs: Sequence[EpisodeSpec],
@@ -142,10 +152,7 @@ def run_episodes(
         for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
             raw = raw if isinstance(raw, str) else ""
             dec = shield.decide(ob.ascii, raw) if shield is not None else None
-            if dec is not None and dec.kind == "stop":
-                new, res = sim.stop(log.scene, st)
-            else:
-                new, res = sim.step(log.scene, st, dec.executed if dec is not None and dec.kind == "detour" else raw)
+            new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
             log.steps.append(
                 StepLog(
                     t=st.t,
