@@ -74,13 +74,13 @@ class ManipEnv(gym.Env):
         self.scene = None
         self.state = None
         self._earlier: list[Step] = []  # this episode's steps so far: the next observation's history
-        self._last: dict | None = None
+        self._raster = ""  # the raster of the last observation returned: the one the next action answers
 
     def _obs(self) -> dict:
         ob = observe_scene(self.scene, self.state, self._earlier, rgb=self.use_rgb, cols=self.cols, rows=self.rows)
-        self._last = {"ascii": ob.ascii, "instruction": ob.instruction, "actions": " ".join(ob.actions),
-                      **({"rgb": ob.rgb} if self.use_rgb else {})}
-        return self._last
+        self._raster = ob.ascii
+        return {"ascii": ob.ascii, "instruction": ob.instruction, "actions": " ".join(ob.actions),
+                **({"rgb": ob.rgb} if self.use_rgb else {})}
 
     def _info(self, result: sim.StepResult | None = None) -> dict:
         info = {"scene": self.scene, "state": self.state, "regime": self.scene.regime, "label": self.scene.label,
@@ -108,10 +108,9 @@ class ManipEnv(gym.Env):
     def step(self, action):
         if self.state is None:
             raise RuntimeError("call reset() before step()")
-        before = self._last["ascii"] if self._last is not None else render.encode_scene(self.scene, self.state, self.cols, self.rows)
         self.state, result = sim.step(self.scene, self.state, action)
         ran = dsl.format_action(result.action) if result.action is not None else None
-        self._earlier.append(Step(before, action if isinstance(action, str) else "", ran))
+        self._earlier.append(Step(self._raster, action if isinstance(action, str) else "", ran))
         terminated = self.state.outcome not in (sim.Outcome.RUNNING, sim.Outcome.TIMEOUT)
         truncated = self.state.outcome is sim.Outcome.TIMEOUT
         reward = 1.0 if result.success else 0.0
