@@ -84,11 +84,19 @@ class Teacher:
         """The next MOVE on a collision-free way from `start` to (within reach of) `point`."""
         scene = self.scene
         s_rc = px_to_grid(*start)[::-1]
-        plans = [self._plan(s_rc, radius, point) for radius, _ in self._tiers]
-        if plans[0] is not None and plans[1] is not None and len(plans[0]) > 1 and len(plans[1]) > 1 \
-                and _length(plans[0]) > pl.BERTH_DETOUR * _length(plans[1]) + 2 * CELL_PX:
+        plans: dict[int, object] = {}
+
+        def plan(i: int):  # tier i's path, planned once and only when asked for
+            if i not in plans:
+                plans[i] = self._plan(s_rc, self._tiers[i][0], point)
+            return plans[i]
+
+        berth, usual = plan(0), plan(1)
+        if berth is not None and usual is not None and len(berth) > 1 and len(usual) > 1 \
+                and _length(berth) > pl.BERTH_DETOUR * _length(usual) + 2 * CELL_PX:
             plans[0] = None  # the berth costs a long way round (another side of an obstacle): take the usual plan
-        for path, (_, checks) in zip(plans, self._tiers):
+        for i, (_, checks) in enumerate(self._tiers):
+            path = plan(i)
             if path is None:
                 continue
             if len(path) == 1:  # already at the goal cell: a zero-length MOVE
