@@ -9,10 +9,10 @@ dtype, SDPA attention), so it returns the same greedy tokens up to floating-poin
 suite and `benchmarks/bench_train.py` check that agreement.
 
 Batches follow `decode.greedy_ids`: right-padded causal prefill (a row's tokens never see the pads
-after them), then one token per row per step at cache slot T+k, with the pad slots masked. A single
-prompt with a draft (`asciivla.draft`) instead feeds the last token and the drafted ones in one pass
-and keeps the drafted tokens that equal its own greedy choice: a decode pass on a 2-core CPU reads
-every weight from memory, so it costs about the same for 1 token as for 30.
+after them), then decode passes with each row's pad slots masked. With drafts (`asciivla.draft`) a
+pass feeds each row's last token and its drafted ones and keeps the drafted tokens that equal its own
+greedy choice (a decode pass on a 2-core CPU reads every weight from memory, so it costs about the
+same for 1 token as for 30); without them it feeds one token per row.
 """
 
 from __future__ import annotations
@@ -126,37 +126,16 @@ class LeanLlama:
                    pad_id: int, drafts: Sequence | None = None) -> list[list[int]]:
         """Greedy continuations (token ids, end-of-turn excluded), as `decode.greedy_ids` returns them.
 
-        `drafts` (one `draft.DSLDraft`-like callable per prompt, for a single prompt): guess the next
-        tokens from those generated so far; each pass then verifies the guess and keeps the tokens the
-        model itself would choose (speculative greedy decoding, see `asciivla.draft`)."""
-        import torch
-        import torch.nn.functional as F
-
-        from .decode import greedy_loop, right_padded
-
+        `drafts`: one `draft.DSLDraft`-like callable (or None) per prompt, guessing the next tokens from
+        those generated so far; each pass then verifies the guess and keeps the tokens the model itself
+        would choose (speculative greedy decoding, see `asciivla.draft`). Without drafts every pass
+        yields one token per row."""
         if not prompts_ids:
             return []
-        if drafts is not None:
-            if len(drafts) != len(prompts_ids):
-                raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
-            return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id)
-        ids, lens = right_padded(prompts_ids, pad_id)
-        b, n = ids.shape
-        slots = n + max_new_tokens
-        shape = (b, self.n_kv, slots, self.head_dim)
-        cache = [(torch.empty(shape, dtype=self.dtype), torch.empty(shape, dtype=self.dtype)) for _ in self.layers]
-        # keys a decode step may attend to: a row's own prompt, then the generated slots
-        valid = torch.arange(slots)[None, :] < lens[:, None]
-
-        def step(nxt, k):
-            valid[:, n + k] = True
-            h = self._forward(nxt[:, None], (lens + k)[:, None], cache, n + k, valid[:, None, None, :n + k + 1])
-            return F.linear(h[:, -1], self.head).float().argmax(-1)
-
-        with torch.inference_mode():
-            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
-            first = F.linear(h[torch.arange(b), lens - 1], self.head).float().argmax(-1)
-            return greedy_loop(first, step, max_new_tokens=max_new_tokens, eos_ids=eos_ids)
+        drafts = [None] * len(prompts_ids) if drafts is None else list(drafts)
+        if len(drafts) != len(prompts_ids):
+            raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
+        return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id)
 
     def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts, pad_id: int) -> list[list[int]]:
         """Greedy, with drafted tokens verified in the pass that feeds each row's last token: row i's
