@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -111,13 +112,23 @@ Probe: held-out teacher states (test-split seeds), greedy decoding. Closed loop:
 """
 
 
+def _hardware(meta: dict) -> str:
+    cap = meta.get("capability")
+    if not cap:
+        print("ship_adapter: the run records no capability (trained before it was recorded): pass --hardware",
+              file=sys.stderr)
+        raise SystemExit(2)
+    return f"{cap['threads']}-thread {cap['cpu']} [{'/'.join(cap['isa'])}], {cap['dtype']}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path)
     ap.add_argument("eval", help="the asciivla eval run of this adapter, or - when none was measured")
     ap.add_argument("name")
     ap.add_argument("--command", required=True, help="the exact commands that produced the run and the eval")
-    ap.add_argument("--hardware", required=True)
+    ap.add_argument("--hardware", default=None,
+                    help="where it was trained (default: the run's recorded capability: CPU, extensions, dtype)")
     ap.add_argument("--stage", default="0", help="stage of this increment's data (0: teacher rollouts; k: DAgger)")
     ap.add_argument("--notes", default="")
     ap.add_argument("--examples-before", type=int, default=0,
@@ -147,7 +158,7 @@ def main() -> None:
         # a run without --init-adapter is a new adapter: its count starts again (earlier rows stay as history)
         "examples_total": (ledger[-1]["examples_total"] if ledger and meta["config"].get("init_adapter") else 0) + examples,
         "profile": meta.get("profile", "paper"),
-        "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware,
+        "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware or _hardware(meta),
         "probe": {k: v for k, v in last_probe(a.run).items() if k.startswith("probe/")},
         "closed_loop": {"episodes": m["counts.episodes"], **{k: m.get(k) for k in CLOSED_LOOP}} if m else {},
         "command": a.command,

@@ -36,21 +36,9 @@ PROBE_START = 500_000_000  # probe states come from test seeds far from the eval
 
 # --- hardware ---------------------------------------------------------------------------------------
 
-def bf16_supported() -> bool:
-    """True when bf16 matmuls are fast here: CUDA with bf16, or a CPU with AMX or AVX512-BF16."""
-    import torch
-
-    if torch.cuda.is_available():
-        return torch.cuda.is_bf16_supported()
-    return models.cpu_has_bf16()
-
-
 def pick_dtype(name: str):
-    import torch
-
-    if name == "auto":
-        return torch.bfloat16 if bf16_supported() else torch.float32
-    return {"bf16": torch.bfloat16, "fp32": torch.float32}[name]
+    """The base model's dtype: "auto" is `models.capability()`'s pick (bf16 only with bf16 units)."""
+    return models.torch_dtype(name)
 
 
 # --- examples ---------------------------------------------------------------------------------------
@@ -355,6 +343,7 @@ def train_fast(cfg) -> train_run.TrainResult:
     data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
     history = train_run.history(cfg.history, data.read_manifest(data_dirs[0]))
     profile = prompts.check_profile(cfg.profile)
+    models.keep_freed_memory()  # no page faults for every large buffer of every step (see its doc)
     dtype = pick_dtype(cfg.dtype)
     base_path = models.resolve_model(cfg.model)
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -401,7 +390,8 @@ def train_fast(cfg) -> train_run.TrainResult:
             "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,
             "data": [str(d) for d in data_dirs], "data_manifest_sha256": data.manifest_sha256(data_dirs[0]),
             "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
-            "dtype": str(dtype).replace("torch.", ""), "versions": train_run.versions()}
+            "dtype": str(dtype).replace("torch.", ""), "capability": models.capability(device).as_dict(),
+            "versions": train_run.versions()}
     log_path = out / "train_log.jsonl"
     state_path = out / "state.pt"
     step, seen, prior_seconds = 0, 0, 0.0

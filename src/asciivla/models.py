@@ -20,6 +20,7 @@ import json
 import os
 import re
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import InputError
@@ -56,14 +57,131 @@ TINY_SPECIALS = ("<|endoftext|>", "<|im_start|>", "<|im_end|>", "<|vision_start|
                  "<|image_pad|>", "<|video_pad|>")
 
 
-def cpu_has_bf16() -> bool:
-    """True on a CPU with bf16 matrix units (AMX-BF16 or AVX512-BF16): bf16 matmuls run 3-9x fp32 there."""
+# --- hardware: the one place that picks dtype and decoder from what this machine measurably has ---------
+
+_ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16", "amx_int8",
+              "asimd", "bf16", "sve")  # x86 /proc/cpuinfo "flags"; ARM "Features" (asimd = NEON, bf16, sve)
+# ONEDNN_MAX_CPU_ISA values under which oneDNN keeps its bf16 kernels (anything else caps them off)
+_ONEDNN_BF16 = ("avx512_core_bf16", "avx512_core_amx", "avx10_1_512_amx", "avx512_core_amx_fp16",
+                "avx10_1_512_amx_fp16", "all", "default")
+
+
+def _cpuinfo() -> tuple[str, tuple[str, ...]]:
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
+        return "unknown CPU", ()
+    name, flags = "unknown CPU", set()
+    for ln in text.splitlines():
+        key, _, val = ln.partition(":")
+        key = key.strip().lower()
+        if key in ("model name", "hardware") and name == "unknown CPU":
+            name = " ".join(val.split())
+        elif key in ("flags", "features") and not flags:
+            flags = set(val.split())
+    return name, tuple(f for f in _ISA_FLAGS if f in flags)
+
+
+def cpu_has_bf16() -> bool:
+    """True on a CPU with bf16 matrix units (AMX-BF16, AVX512-BF16, ARM bf16) that torch may use here:
+    bf16 matmuls run 3-9x fp32 there, and 3-5x SLOWER than fp32 where they are emulated."""
+    return capability().bf16_units
+
+
+@dataclass(frozen=True)
+class Capability:
+    """What this machine has, and what asciivla runs on it (`capability()`)."""
+
+    device: str  # "cpu" or "cuda"
+    cpu: str  # the CPU's model name
+    isa: tuple[str, ...]  # the vector / matrix extensions present (of `_ISA_FLAGS`)
+    aten: str  # the kernels torch dispatches to (`ATEN_CPU_CAPABILITY` caps it)
+    threads: int
+    bf16_units: bool  # bf16 matrix units that torch's kernels are allowed to use here
+    dtype: str  # "bf16" or "fp32": what training and inference load the base model in
+    decoder: str  # the inference path for a merged Llama-family text model
+    why: str
+
+    def line(self) -> str:
+        isa = "/".join(self.isa) or "no SIMD flags read"
+        return (f"{self.cpu} [{isa}; torch kernels {self.aten}; {self.threads} threads] -> {self.dtype}, "
+                f"{self.decoder} ({self.why})")
+
+    def as_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+def capability(device: str | None = None) -> Capability:
+    """Probe the CPU (and CUDA) and pick the dtype and decoder from what is there.
+
+    - CUDA: bf16 where the GPU supports it, the Hugging Face modules.
+    - CPU with bf16 units (AMX-BF16 / AVX512-BF16 / ARM bf16), not capped by `ATEN_CPU_CAPABILITY`
+      below AVX-512 or by `ONEDNN_MAX_CPU_ISA` below AVX512_CORE_BF16: bf16.
+    - any other CPU (AVX2 laptops and servers, AMD Zen 1-3, AVX-512 without BF16): fp32, since
+      emulated bf16 matmuls are several times slower than fp32 ones.
+    On the CPU the decoder is `asciivla.lean` with its prefix cache and drafted tokens.
+    `ASCIIVLA_DTYPE=fp32|bf16` overrides the dtype (e.g. to time the fp32 path on an AMX machine).
+    """
+    import torch
+
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    name, isa = _cpuinfo()
+    aten = torch.backends.cpu.get_cpu_capability()
+    capped = aten.upper() not in ("AVX512", "SVE256", "SVE") and "asimd" not in isa
+    onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "").strip().lower()
+    if onednn and onednn not in _ONEDNN_BF16:
+        capped = True
+    units = bool({"amx_bf16", "avx512_bf16", "bf16"} & set(isa)) and not capped
+    forced = os.environ.get("ASCIIVLA_DTYPE", "auto").strip().lower() or "auto"
+    if forced not in ("auto", "fp32", "bf16"):
+        raise InputError(f"ASCIIVLA_DTYPE={forced!r}: use auto, fp32 or bf16")
+    if device.startswith("cuda"):
+        bf16 = torch.cuda.is_bf16_supported()
+        dtype, decoder, why = ("bf16" if bf16 else "fp32"), "hf modules", "CUDA"
+    else:
+        dtype = "bf16" if units else "fp32"
+        decoder = "lean decoder + prefix cache + drafted tokens"
+        why = ("bf16 matrix units" if units else
+               "bf16 units present but capped by ATEN_CPU_CAPABILITY/ONEDNN_MAX_CPU_ISA" if {"amx_bf16", "avx512_bf16", "bf16"} & set(isa)
+               else "no bf16 units: bf16 would be emulated")
+    if forced != "auto":
+        dtype, why = forced, f"ASCIIVLA_DTYPE={forced}"
+    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why)
+
+
+def torch_dtype(name: str = "auto", device: str | None = None):
+    """The torch dtype for "auto" (the capability's pick), "bf16" or "fp32"."""
+    import torch
+
+    if name == "auto":
+        name = capability(device).dtype
+    if name not in ("bf16", "fp32"):
+        raise InputError(f"dtype {name!r}: use auto, bf16 or fp32")
+    return torch.bfloat16 if name == "bf16" else torch.float32
+
+
+def keep_freed_memory() -> bool:
+    """Make glibc's malloc keep freed memory for reuse instead of handing it back to the kernel.
+
+    By default every buffer over 32 MB (attention scores, logits, activations of a batch) is a fresh
+    mmap that is unmapped when freed, so the next step takes one page fault per 4 KB touched and
+    spends most of its time in the kernel (seen as ~90 % system time while training on a 2-core CPU).
+    With mmap off and no trimming, the heap keeps those pages. No-op where glibc is not the allocator.
+    Returns whether the settings took."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
         return False
-    flags = next((ln.split(":", 1)[1].split() for ln in text.splitlines() if ln.startswith("flags")), [])
-    return "amx_bf16" in flags or "avx512_bf16" in flags
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_top_pad, m_mmap_max = -1, -2, -4
+    return bool(mallopt(m_mmap_max, 0) and mallopt(m_trim_threshold, 2**30) and mallopt(m_top_pad, 64 * 2**20))
 
 
 def cache_dir() -> Path:
@@ -308,7 +426,8 @@ def load_processor(path: str):
 
 
 def load_base(path: str, vision: bool, dtype=None):
-    """Base model (bf16 on CUDA, fp32 on CPU by default) and its tokenizer or processor."""
+    """Base model (in `dtype`; default bf16 on CUDA, fp32 on CPU, as the Trainer path trains it) and its
+    tokenizer or processor."""
     import torch
     from transformers import AutoModelForCausalLM, AutoModelForImageTextToText, AutoTokenizer
 

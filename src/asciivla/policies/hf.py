@@ -52,8 +52,9 @@ class HFPolicy:
         self.path = path
         self.max_new_tokens, self.constrained, self.batch_size = max_new_tokens, constrained, batch_size
         self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-        # bf16 where the hardware has bf16 units (CUDA, or a CPU with AMX / AVX512-BF16): ~3x faster prefill
-        dtype = torch.bfloat16 if (self.device.startswith("cuda") or models.cpu_has_bf16()) and dtype != "fp32" else torch.float32
+        # bf16 where the hardware has bf16 units (CUDA, or a CPU with AMX / AVX512-BF16), else fp32
+        self.capability = models.capability(self.device)
+        dtype = models.torch_dtype(dtype, self.device)
         p = Path(path)
         self.meta: dict = json.loads((p / "meta.json").read_text()) if (p / "meta.json").exists() else {}
         adapter = (p / "adapter_config.json").exists()
