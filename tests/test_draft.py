@@ -44,16 +44,17 @@ def test_draft_copies_a_prompt_pair_inside_a_move():
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from test_lean import _tiny_llama  # noqa: E402
+from test_lean import BF16_MARGIN, _tiny_llama, first_parting_margin  # noqa: E402
 from test_train import cache  # noqa: E402,F401 - the shared fixture
 
 
-@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache, dtype):
+def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache):
+    """Exact in fp32 (the bookkeeping): one at a time and batched, with right, wrong, partial and no
+    drafts per row."""
     from asciivla import lean
 
-    model = _tiny_llama(getattr(torch, dtype))
-    dec = lean.LeanLlama(model)
+    model = _tiny_llama(torch.float32)
+    dec = lean.LeanLlama(model, prefix_cache_mb=0)
     g = torch.Generator().manual_seed(1)
     prompts_ids = [torch.randint(3, model.config.vocab_size, (n,), generator=g).tolist() for n in (5, 17, 9, 30)]
     kw = dict(max_new_tokens=10, eos_ids=[2], pad_id=2)
@@ -81,11 +82,6 @@ def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache, dtyp
         assert dec.greedy_ids([p], **kw, drafts=[half(r)]) == [r]
         for m in (1, 2, 3):  # the budget holds with any draft
             assert dec.greedy_ids([p], **{**kw, "max_new_tokens": m}, drafts=[oracle(r)]) == [r[:m]]
-    if dtype != "float32":
-        # batched feeds change the matmul shapes, so bf16 sums round differently; this random tiny
-        # model has a near-tie there (row 2, third token: logit margin 0.03, one bf16 step), so the
-        # batched bookkeeping is checked exactly in fp32
-        return
     # batched: rows of different prompt lengths, each with its own kind of draft (rows advance by
     # different amounts per pass), and a row without one
     batched = dec.greedy_ids(prompts_ids, **kw)
@@ -95,3 +91,26 @@ def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache, dtyp
     assert dec.greedy_ids(prompts_ids[::-1], **kw, drafts=[wrong, oracle(ref[2]), None, half(ref[0])]) == ref[::-1]
     with pytest.raises(ValueError):
         dec.greedy_ids(prompts_ids, **kw, drafts=[wrong])
+
+
+def test_drafted_decoding_in_bf16_parts_from_fp32_only_at_near_ties(cache):
+    """bf16: a drafted pass feeds more tokens than a plain one, so its sums round differently (and
+    differently per CPU); an answer may leave the fp32 greedy one only at a near-tie of fp32."""
+    from asciivla import lean
+
+    ref_model = _tiny_llama(torch.float32)
+    dec = lean.LeanLlama(_tiny_llama(torch.bfloat16), prefix_cache_mb=0)
+    g = torch.Generator().manual_seed(1)
+    prompts_ids = [torch.randint(3, ref_model.config.vocab_size, (n,), generator=g).tolist() for n in (5, 17, 9, 30)]
+    kw = dict(max_new_tokens=10, eos_ids=[2], pad_id=2)
+    ref = [lean.LeanLlama(ref_model, prefix_cache_mb=0).greedy_ids([p], **kw)[0] for p in prompts_ids]
+
+    def wrong(out):
+        return [(out[-1] + 1) % ref_model.config.vocab_size, 3, 4]
+
+    for drafts in ([wrong] * 4, [lambda out, r=r: r[len(out):] for r in ref], [None, wrong, None, wrong]):
+        got = dec.greedy_ids(prompts_ids, **kw, drafts=drafts)
+        for p, r, o in zip(prompts_ids, ref, got):
+            if r != o:
+                margin = first_parting_margin(ref_model, p, r, o)
+                assert 0 <= margin < BF16_MARGIN, (r, o, margin)

@@ -1,9 +1,9 @@
 """The lean CPU decoder returns the tokens of the Hugging Face modules it replaces.
 
 `LeanLlama` is checked against `decode.greedy_ids` (itself checked against `generate` in
-test_fast_train) on a tiny Llama with distinct prompt lengths, one at a time and batched, in fp32 and
-bf16, and through `HFPolicy` with and without it; the shipped SmolLM2 controller is checked on real
-prompts of every regime.
+test_fast_train) on a tiny Llama with distinct prompt lengths, one at a time and batched: exactly in
+fp32, and in bf16 up to measured near-ties (bf16 kernels differ by CPU and by shape); its prefix cache
+keeps the answers; the shipped SmolLM2 controller is checked on real prompts of every regime.
 """
 
 from __future__ import annotations
@@ -35,19 +35,82 @@ def _tiny_llama(dtype):
     return model
 
 
-@pytest.mark.parametrize("dtype", ["float32", "bfloat16"])
-def test_lean_decoder_matches_the_hf_modules(cache, dtype):
-    model = _tiny_llama(getattr(torch, dtype))
-    assert lean.supports(model)
-    dec = lean.LeanLlama(model)
+def _prompts(model, lengths=(5, 17, 9, 30, 1)):
     g = torch.Generator().manual_seed(1)
-    prompts_ids = [torch.randint(3, model.config.vocab_size, (n,), generator=g).tolist() for n in (5, 17, 9, 30, 1)]
-    kw = dict(max_new_tokens=10, eos_ids=[2], pad_id=2)
-    ref = greedy_ids(model, prompts_ids, **kw)
+    return [torch.randint(3, model.config.vocab_size, (n,), generator=g).tolist() for n in lengths]
+
+
+KW = dict(max_new_tokens=10, eos_ids=[2], pad_id=2)
+
+
+@pytest.mark.parametrize("packed", [False, None])
+def test_lean_decoder_matches_the_hf_modules_in_fp32(cache, packed):
+    """Exact in fp32, one at a time and batched, with plain and (where torch has MKL) packed weights."""
+    model = _tiny_llama(torch.float32)
+    assert lean.supports(model)
+    dec = lean.LeanLlama(model, packed=packed, prefix_cache_mb=0)
+    prompts_ids = _prompts(model)
+    ref = greedy_ids(model, prompts_ids, **KW)
     assert any(len(r) > 3 for r in ref)  # the comparison covers several decode steps
-    assert dec.greedy_ids(prompts_ids, **kw) == ref
-    assert [dec.greedy_ids([p], **kw)[0] for p in prompts_ids] == ref
-    assert dec.greedy_ids([], **kw) == []
+    assert dec.greedy_ids(prompts_ids, **KW) == ref
+    assert [dec.greedy_ids([p], **KW)[0] for p in prompts_ids] == ref
+    assert dec.greedy_ids([], **KW) == []
+
+
+def first_parting_margin(model, prompt: list[int], a: list[int], b: list[int], eos: int = 2) -> float:
+    """How far fp32 `model` prefers answer a's token over b's at the first position where they part
+    (its logit difference there, after the prompt and their common prefix): ~0 at a near-tie."""
+    j = next((k for k, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+    x, y = (a + [eos])[j], (b + [eos])[j]
+    with torch.inference_mode():
+        logits = model(input_ids=torch.tensor([prompt + a[:j]])).logits[0, -1].float()
+    return float(logits[x] - logits[y])
+
+
+BF16_MARGIN = 0.5  # bf16 keeps 8 bits: logits of ~10-20 carry ~0.05-0.1 of rounding per layer's sums
+
+
+def test_lean_decoder_in_bf16_parts_from_fp32_only_at_near_ties(cache):
+    """bf16 kernels round differently per CPU and per matrix shape, so bf16 answers are never asserted
+    exact: each may leave the fp32 greedy answer only where fp32 itself is within BF16_MARGIN."""
+    ref_model = _tiny_llama(torch.float32)
+    model = _tiny_llama(torch.bfloat16)
+    dec = lean.LeanLlama(model, prefix_cache_mb=0)
+    prompts_ids = _prompts(ref_model, (5, 17, 9, 30, 1, 12, 23, 3))
+    ref = greedy_ids(ref_model, prompts_ids, **KW)
+    for got in (dec.greedy_ids(prompts_ids, **KW), [dec.greedy_ids([p], **KW)[0] for p in prompts_ids]):
+        parted = [i for i, (a, b) in enumerate(zip(ref, got)) if a != b]
+        assert len(parted) <= len(ref) // 2, (ref, got)  # mostly the same answers
+        for i in parted:
+            margin = first_parting_margin(ref_model, prompts_ids[i], ref[i], got[i])
+            assert 0 <= margin < BF16_MARGIN, (i, ref[i], got[i], margin)
+
+
+def test_prefix_cache_reuses_earlier_prompts_and_keeps_the_answers(cache):
+    """A prompt that starts with an earlier prompt's tokens prefills only the rest, with the same
+    greedy answer (fp32: exact), alone and in a batch beside rows that hit nothing."""
+    model = _tiny_llama(torch.float32)
+    plain = lean.LeanLlama(model, prefix_cache_mb=0)
+    dec = lean.LeanLlama(model, prefix_cache_mb=64)
+    base = _prompts(model, (20, 11))
+    shared = base[0] + [7, 8, 9, 10]  # an episode's next step: the earlier prompt and more
+    other = [5] + base[1]  # shares nothing
+    want = plain.greedy_ids([shared, other, base[0]], **KW)
+    assert dec.greedy_ids([base[0]], **KW) == [want[2]]
+    assert dec.prefilled == [20, 20]
+    assert dec.greedy_ids([shared], **KW) == [want[0]]
+    assert dec.prefilled == [20 + 24, 20 + 4]  # only the 4 new tokens ran through the layers
+    dec2 = lean.LeanLlama(model, prefix_cache_mb=64)
+    dec2.greedy_ids([base[0]], **KW)
+    assert dec2.greedy_ids([shared, other, base[0]], **KW) == want  # a hit, a miss, a repeat (>= 1 token runs)
+    assert dec2.prefilled[1] == 20 + 4 + 12 + 1
+    # the budget holds: entries go least recently used first
+    one = dec.prefix.entries[next(iter(dec.prefix.entries))]
+    tight = lean.LeanLlama(model, prefix_cache_mb=1.5 * one.numel() * one.element_size() / 2**20)
+    tight.greedy_ids([base[0]], **KW)
+    tight.greedy_ids([other], **KW)
+    assert tight.prefix.used <= tight.prefix.budget and len(tight.prefix.entries) == 1
+    assert tight.greedy_ids([shared], **KW) == [want[0]] and tight.prefilled[1] == 20 + 12 + 24  # evicted: no reuse
 
 
 def test_lean_refuses_what_it_cannot_run(cache):
@@ -63,8 +126,11 @@ def test_lean_refuses_what_it_cannot_run(cache):
     assert not lean.supports(AutoModelForCausalLM.from_pretrained(models.resolve_model("tiny-qwen3")))
 
 
+@pytest.mark.smollm2
 def test_shipped_controller_decodes_the_same_with_and_without_lean():
     from pathlib import Path
+
+    from ties import assert_same_answers
 
     from asciivla import observation, sim
     from asciivla.generate import generate_scene
@@ -74,7 +140,7 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean():
     shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
     if not (shipped / "adapter_model.safetensors").exists():
         pytest.skip("no shipped adapter in models/")
-    pol = HFPolicy(str(shipped), batch_size=8)
+    pol = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the lean decoder is the CPU path, GPU or not
     assert pol.lean is not None
     obs = []
     for k in range(10):
@@ -82,29 +148,9 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean():
         obs.append(observation.observe_scene(s, sim.initial_state(s)))
     fast = pol.act(obs)
     lean_dec, pol.lean = pol.lean, None
-    ref = pol.act(obs)
+    ref = pol.act(obs)  # the Hugging Face modules
     pol.lean = lean_dec
-    assert [pol.act([o])[0] for o in obs[:4]] == fast[:4]  # alone or batched: the same answers
-    # bf16 sums in another order: an answer may differ only where the HF model itself is at a near-tie
-    differ = [i for i, (a, b) in enumerate(zip(ref, fast)) if a != b]
-    assert len(differ) <= 2, (ref, fast)
-    for i in differ:
-        margin = _margin(pol, obs[i], ref[i], fast[i])
-        assert margin < MARGIN, (ref[i], fast[i], margin)
-
-
-MARGIN = 0.5  # logits of ~20 carry ~0.1 of bf16 rounding; 30 layers of it stay well under this
-
-
-def _margin(pol, ob, ref: str, got: str) -> float:
-    """How far the HF model prefers its own token over the lean decoder's at the first token where the
-    two answers part (logit difference, from the common prefix)."""
-    from asciivla import models as m
-
-    a = pol.tok(ref + pol.tok.eos_token, add_special_tokens=False)["input_ids"]
-    b = pol.tok(got + pol.tok.eos_token, add_special_tokens=False)["input_ids"]
-    j = next(k for k, (x, y) in enumerate(zip(a, b)) if x != y)
-    prompt = pol.tok(m.chat_prompt(pol.tok, pol.messages(ob)), add_special_tokens=False)["input_ids"]
-    with torch.inference_mode():
-        logits = pol.model(input_ids=torch.tensor([prompt + a[:j]])).logits[0, -1].float()
-    return float(logits[a[j]] - logits[b[j]])
+    alone = [pol.act([o])[0] for o in obs[:4]]  # alone, and with the batch's prompts in the prefix cache
+    assert pol.lean.prefilled[1] < pol.lean.prefilled[0]
+    assert_same_answers(pol, obs[:4], alone, fast[:4])
+    assert_same_answers(pol, obs, fast, ref)

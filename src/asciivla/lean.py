@@ -9,7 +9,19 @@ dtype, SDPA attention), so it returns the same greedy tokens up to floating-poin
 suite and `benchmarks/bench_train.py` check that agreement.
 
 Batches follow `decode.greedy_ids`: right-padded causal prefill (a row's tokens never see the pads
-after them), then decode passes with each row's pad slots masked. With drafts (`asciivla.draft`) a
+after them), then decode passes with each row's pad slots masked.
+
+Two levers for CPUs, both chosen by `models.capability()`:
+- a prefix cache: the keys and values of recent prompts are kept (`prefix_cache_mb`), and a prompt
+  that starts with the tokens of one of them (the steps of an episode share the chat template, the
+  instruction and the earlier actions) prefills only the rest. The kept keys are those the full
+  prefill computes (causal attention: a token's key depends on the tokens before it only), so the
+  answer is the same up to floating-point rounding of the shorter matrix products;
+- `packed=True` (fp32 on an MKL build of torch): the layers' matrices prepacked for MKL's GEMM
+  (`torch.ops.mkl._mkl_linear`, what torch.compile's CPU backend uses). A drafted decode pass feeds
+  2-12 rows of tokens, where the plain fp32 GEMM is 1.5-3x slower than with packed weights; for a
+  prefill it is the same speed and the same numbers. Small-M products round differently from
+  `F.linear` (~1e-4), so answers agree with the Hugging Face modules up to near-ties. With drafts (`asciivla.draft`) a
 pass feeds each row's last token and its drafted ones and keeps the drafted tokens that equal its own
 greedy choice (a decode pass on a 2-core CPU reads every weight from memory, so it costs about the
 same for 1 token as for 30); without them it feeds one token per row.
@@ -30,10 +42,59 @@ def supports(model) -> bool:
             and not hasattr(model, "peft_config"))
 
 
-class LeanLlama:
-    """The weights of a merged `LlamaForCausalLM`, and a greedy decoder over them."""
+class _PrefixCache:
+    """Keys and values of recently prefilled prompts, least recently used evicted past `budget` bytes."""
 
-    def __init__(self, model):
+    def __init__(self, budget: int):
+        from collections import OrderedDict
+
+        self.budget, self.used = budget, 0
+        self.entries: "OrderedDict[bytes, object]" = OrderedDict()  # token bytes -> (L, 2, nkv, n, hd)
+
+    @staticmethod
+    def key(ids) -> bytes:
+        import array
+
+        return array.array("i", ids).tobytes()
+
+    def longest(self, ids: list[int]):
+        """(number of leading tokens of `ids` held, the entry holding them) for the best entry."""
+        import os
+
+        want, best, hit = self.key(ids), 0, None
+        for k in reversed(self.entries):  # newest first: an episode's previous step is usually the best
+            n = len(os.path.commonprefix([want, k])) // 4
+            if n > best:
+                best, hit = n, k
+        if hit is not None:
+            self.entries.move_to_end(hit)
+            return best, self.entries[hit]
+        return 0, None
+
+    def add(self, ids: list[int], kv) -> None:
+        k = self.key(ids)
+        size = kv.numel() * kv.element_size()
+        if size > self.budget:
+            return
+        if k in self.entries:
+            self.used -= self.entries.pop(k).numel() * kv.element_size()
+        self.entries[k] = kv
+        self.used += size
+        while self.used > self.budget:
+            old = self.entries.popitem(last=False)[1]
+            self.used -= old.numel() * old.element_size()
+
+
+class LeanLlama:
+    """The weights of a merged `LlamaForCausalLM`, and a greedy decoder over them.
+
+    Args:
+        model: a plain (merged) Llama-architecture causal LM (`supports`).
+        packed: MKL-prepacked fp32 matrices (default: when the model is fp32 and torch has MKL).
+        prefix_cache_mb: memory for the keys and values of recent prompts (0: no prefix reuse).
+    """
+
+    def __init__(self, model, *, packed: bool | None = None, prefix_cache_mb: float = 512):
         import torch
 
         if not supports(model):
@@ -49,18 +110,37 @@ class LeanLlama:
         self.embed = body.embed_tokens.weight
         self.norm = body.norm.weight
         self.head = model.lm_head.weight
+        if packed is None:
+            packed = self.dtype == torch.float32 and torch.backends.mkl.is_available()
+        if packed and (self.dtype != torch.float32 or not torch.backends.mkl.is_available()):
+            raise ValueError("MKL-packed weights need an fp32 model and a torch built with MKL")
+        self.packed = packed
+        # (weight, MKL-packed copy or None): _mkl_linear takes both
+        pack = (lambda w: (w, torch.ops.mkl._mkl_reorder_linear_weight(w, 1))) if packed else (lambda w: (w, None))
         self.layers = []
         for layer in body.layers:
             a, m = layer.self_attn, layer.mlp
             self.layers.append((
                 layer.input_layernorm.weight,
-                torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]).contiguous(),
-                a.o_proj.weight,
+                pack(torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]).contiguous()),
+                pack(a.o_proj.weight),
                 layer.post_attention_layernorm.weight,
-                torch.cat([m.gate_proj.weight, m.up_proj.weight]).contiguous(),
-                m.down_proj.weight,
+                pack(torch.cat([m.gate_proj.weight, m.up_proj.weight]).contiguous()),
+                pack(m.down_proj.weight),
             ))
         self.inter = cfg.intermediate_size
+        self.prefix = _PrefixCache(int(prefix_cache_mb * 2**20)) if prefix_cache_mb > 0 else None
+        self.prefilled = [0, 0]  # prompt tokens seen, prompt tokens run through the layers (prefix reuse)
+
+    @staticmethod
+    def _lin(x, w):
+        import torch
+        import torch.nn.functional as F
+
+        weight, packed = w
+        if packed is None:
+            return F.linear(x, weight)
+        return torch.ops.mkl._mkl_linear(x, packed, weight, None, x.shape[0] * x.shape[1])
 
     # -- pieces ------------------------------------------------------------------------------------
 
@@ -101,7 +181,7 @@ class LeanLlama:
         end = start + t if slot is None else mask.shape[-1]
         rows = None if slot is None else torch.arange(b)[:, None].expand(b, t)
         for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
-            qkv = F.linear(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
+            qkv = self._lin(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
             q, k, v = qkv.split((nh, nkv, nkv), dim=1)
             q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
             kc, vc = cache[li]
@@ -115,10 +195,51 @@ class LeanLlama:
                 att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
             else:
                 att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
-            x = x + F.linear(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
-            gu = F.linear(self._rms(x, ln2), wgu)
-            x = x + F.linear(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
+            x = x + self._lin(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
+            gu = self._lin(self._rms(x, ln2), wgu)
+            x = x + self._lin(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
         return self._rms(x, self.norm)
+
+    # -- prefill -----------------------------------------------------------------------------------
+
+    def _prefill(self, prompts: list[list[int]], ids, lens, pad_id: int, extra: int):
+        """The KV cache (prompt i at slots [0, len_i), `extra` free slots after the padded length) and
+        each prompt's last hidden state. Leading tokens held by the prefix cache are copied, not
+        recomputed; the rest of each row is fed at its own slots (`_forward`'s `slot`)."""
+        import torch
+
+        b, n = ids.shape
+        held = [self.prefix.longest(p[:-1]) if self.prefix is not None else (0, None) for p in prompts]
+        start = torch.tensor([k for k, _ in held])
+        t = int((lens - start).max())
+        slots = max(n, int((start + t).max())) + extra
+        shape = (b, self.n_kv, slots, self.head_dim)
+        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
+        cache = [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
+        self.prefilled[0] += int(lens.sum())
+        self.prefilled[1] += int((lens - start).sum())
+        if int(start.max()) == 0:  # nothing held: one causal prefill from slot 0
+            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
+            h_last = h[torch.arange(b), lens - 1]
+        else:
+            for i, (k, kv) in enumerate(held):
+                for li, (kc, vc) in enumerate(cache):
+                    if k:
+                        kc[i, :, :k] = kv[li, 0, :, :k]
+                        vc[i, :, :k] = kv[li, 1, :, :k]
+            feed = torch.full((b, t), pad_id, dtype=torch.long)
+            for i, p in enumerate(prompts):
+                feed[i, :len(p) - int(start[i])] = torch.tensor(p[int(start[i]):])
+            slot = start[:, None] + torch.arange(t)[None, :]
+            s_idx = torch.arange(int(slot.max()) + 1)
+            mask = (s_idx[None, None, :] <= slot[:, :, None])[:, None]  # a row's own prompt, causally
+            h = self._forward(feed, slot, cache, 0, mask, slot=slot)
+            h_last = h[torch.arange(b), lens - start - 1]
+        if self.prefix is not None:
+            for i, p in enumerate(prompts):
+                kv = torch.stack([torch.stack((kc[i, :, :len(p)], vc[i, :, :len(p)])) for kc, vc in cache])
+                self.prefix.add(p, kv)
+        return cache, h_last
 
     # -- decoding ----------------------------------------------------------------------------------
 
@@ -152,14 +273,10 @@ class LeanLlama:
 
         ids, lens = right_padded(prompts, pad_id)
         b, n = ids.shape
-        slots = n + 2 * max_new_tokens + 1
-        shape = (b, self.n_kv, slots, self.head_dim)
-        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
-        cache = [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
         out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
-            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
-            last = F.linear(h[torch.arange(b), lens - 1], self.head).float().argmax(-1).tolist()
+            cache, h_last = self._prefill(prompts, ids, lens, pad_id, 2 * max_new_tokens + 1)
+            last = F.linear(h_last, self.head).float().argmax(-1).tolist()
             running = set()
             for i in range(b):
                 if last[i] not in eos:
