@@ -215,3 +215,43 @@ def test_later_steps_keeps_every_first_step_and_a_fixed_share_of_the_rest(data):
     assert abs(share - 0.3) < 0.02 and all(keep_row(f"ep{i}", 0, 0.0) for i in range(100))
     with pytest.raises(ValueError):
         read_rows([data], 1.5)
+
+
+@pytest.mark.parametrize("dropout", [0.0, 0.3])
+def test_fused_lora_forward_is_the_same_function(cache, dropout):
+    """`fuse_lora` scales the r-wide product and adds the update inside addmm: the same outputs and
+    LoRA gradients as PEFT's forward (to fp32 rounding), the base weights untouched by training."""
+    import copy
+
+    import torch
+    from peft import LoraConfig, get_peft_model
+    from transformers import AutoModelForCausalLM
+
+    from asciivla import fast_train, models
+
+    base = AutoModelForCausalLM.from_pretrained(models.resolve_model("tiny-llama"))
+    torch.manual_seed(0)
+    plain = get_peft_model(base, LoraConfig(r=4, lora_alpha=8, lora_dropout=dropout, target_modules="all-linear",
+                                            task_type="CAUSAL_LM"))
+    with torch.no_grad():  # B starts at zero; give it values so the update is not trivially zero
+        for n, p in plain.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.1)
+    fused = copy.deepcopy(plain)
+    assert fast_train.fuse_lora(fused) == 2 * 7  # every adapted linear of both layers
+    ids = torch.randint(3, 200, (2, 9))
+    grads = []
+    for m in (plain, fused):
+        m.train()
+        torch.manual_seed(1)  # the same dropout masks
+        out = m(input_ids=ids).logits
+        out.float().pow(2).mean().backward()
+        grads.append((out.detach(), {n: p.grad.clone() for n, p in m.named_parameters() if p.requires_grad}))
+    (a, ga), (b, gb) = grads
+    assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)
+    assert ga.keys() == gb.keys() and len(ga) == 2 * 2 * 7
+    for n in ga:
+        assert torch.allclose(ga[n], gb[n], atol=1e-6, rtol=1e-4), n
+    with plain.disable_adapter(), torch.no_grad():
+        without = plain(input_ids=ids).logits
+    assert not torch.allclose(a, without, atol=1e-3)  # the update counts: the comparison is not of base models
