@@ -1,28 +1,40 @@
 """Training examples/s and policy decisions/s for smollm2-135m on real prompts: today's configuration
-and the new default side by side in one run, each lever added one at a time.
+and the product's path on THIS CPU side by side in one run, each lever added one at a time.
 
-    python benchmarks/bench_train.py [--steps 3] [--quick] [--inference-only] [--json out.json]
+    python benchmarks/bench_train.py [--steps 3] [--quick] [--inference-only] [--agreement 200] [--json out.json]
+
+The first line is `asciivla.models.capability()`: the CPU, its vector/matrix extensions, and the dtype
+and decoder the product picks from them (bf16 only where there are bf16 units: AMX-BF16, AVX512-BF16).
 
 Training (LoRA all-linear, AdamW, forward + backward + step on stage-0 teacher prompts; each
-configuration in its own process so its peak RSS is its own):
+configuration in its own process so its peak RSS and system time are its own):
   baseline   fp32, paper profile (system prompt + raster), logits over every position, padding mask,
-             batch 4, LoRA r=16: what `asciivla train --engine trainer` runs on a CPU today
-  +bf16      bf16 base weights, fp32 LoRA under autocast
+             batch 4, LoRA r=16, glibc malloc as it comes: what `asciivla train --engine trainer` runs
+  +keepmem   malloc keeps freed memory (`models.keep_freed_memory`: no mmap/munmap per large buffer)
+  +dtype     the capability's dtype (bf16 base weights under autocast with bf16 units, else fp32)
   +labels    the LM head only at label positions
   +nomask    right padding without an attention mask (exact under causal attention)
   +compact   no system prompt (the "compact" profile)
   +sparse    the "sparse" profile (row-labelled class runs)
   +blobs     the "blobs" profile (the raster read as a list of entities with grid coordinates)
-  new        +blobs with batch 8 in length-grouped batches, LoRA r=16: the recipe of the shipped
-             controller
+  recipe/fp32  the shipped controller's recipe (blobs, batch 8 length-grouped, r=16) in plain fp32,
+             default malloc: what a CPU without bf16 units ran before
+  new        the shipped recipe as `asciivla train --engine fast` runs it here (capability dtype,
+             kept memory, the fused LoRA forward `fast_train.fuse_lora`)
 Inference (greedy, one decision = one action of the shipped controller, models/smollm2-135m-ascii, on
-its own prompt profile, every row; `--no-adapter` times a fresh LoRA instead, 12 decode steps per
-answer, with the paper profile on the baseline row):
+its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode steps per answer):
   baseline   HFPolicy as before: fp32, `generate`
-  +decoder   bf16 + merged LoRA + the unmasked right-padded decoder (`asciivla.decode`)
-  new        +decoder with the lean CPU decoder (`asciivla.lean`: fused weights, preallocated KV cache,
-             and drafted tokens verified several per pass, `asciivla.draft`), what
-             `HFPolicy` runs on a CPU; its answers are compared with +decoder's (same prompts)
+  +decoder   the capability's dtype + merged LoRA + the unmasked right-padded decoder (`asciivla.decode`)
+  new        what `HFPolicy` runs on this CPU: the lean decoder (`asciivla.lean`: fused weights,
+             preallocated KV cache, the prefix cache, drafted tokens) in the capability's dtype
+On an AVX-512 or AMX machine the baseline and new rows are run again with the AVX2 path emulated
+(`ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2`, so bf16 is off):
+the best path for an AVX2-only CPU. One decision is the median over 8 consecutive steps of episodes
+(as `asciivla demo` runs them, so the prefix cache sees an episode's earlier prompts); prefill
+tokens/s is measured cold (no prefix cache) on the same prompts. Batched decisions/s: 16 val
+episodes stepped in lockstep (batch k = step k of each, as `asciivla eval` batches them), 2 steps. `--agreement N` also decodes N
+held-out prompts with the product path and with fp32 greedy (HF modules) and reports the share of
+identical answers, with the fp32 logit margin where they part.
 
 Every configuration trains on the same 8 x (steps + 1) examples (examples/s over all but the first,
 warm-up batch); every figure is printed with its ratio to the baseline measured in the same run.
@@ -43,33 +55,59 @@ import time
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 TRAIN_CONFIGS = {
-    "baseline": dict(dtype="fp32", profile="paper", labels_only=False, mask=True, batch=4, r=16),
-    "+bf16": dict(dtype="bf16", profile="paper", labels_only=False, mask=True, batch=4, r=16),
-    "+labels": dict(dtype="bf16", profile="paper", labels_only=True, mask=True, batch=4, r=16),
-    "+nomask": dict(dtype="bf16", profile="paper", labels_only=True, mask=False, batch=4, r=16),
-    "+compact": dict(dtype="bf16", profile="compact", labels_only=True, mask=False, batch=4, r=16),
-    "+sparse": dict(dtype="bf16", profile="sparse", labels_only=True, mask=False, batch=4, r=16),
-    "+blobs": dict(dtype="bf16", profile="blobs", labels_only=True, mask=False, batch=4, r=16),
-    "new": dict(dtype="bf16", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True),
+    "baseline": dict(dtype="fp32", profile="paper", labels_only=False, mask=True, batch=4, r=16, keepmem=False),
+    "+keepmem": dict(dtype="fp32", profile="paper", labels_only=False, mask=True, batch=4, r=16),
+    "+dtype": dict(dtype="auto", profile="paper", labels_only=False, mask=True, batch=4, r=16),
+    "+labels": dict(dtype="auto", profile="paper", labels_only=True, mask=True, batch=4, r=16),
+    "+nomask": dict(dtype="auto", profile="paper", labels_only=True, mask=False, batch=4, r=16),
+    "+compact": dict(dtype="auto", profile="compact", labels_only=True, mask=False, batch=4, r=16),
+    "+sparse": dict(dtype="auto", profile="sparse", labels_only=True, mask=False, batch=4, r=16),
+    "+blobs": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=4, r=16),
+    "recipe/fp32": dict(dtype="fp32", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True,
+                        keepmem=False),
+    "new": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True, fused=True),
 }
-QUICK = ("baseline", "+bf16", "+labels", "new")
+QUICK = ("baseline", "+keepmem", "+labels", "recipe/fp32", "new")
+# the AVX2 path on an AVX-512/AMX machine: torch's kernels, oneDNN and MKL all capped at AVX2 (bf16 off)
+AVX2_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models", "smollm2-135m-ascii")
 MAX_NEW = 16  # a trained controller's answer ends well before this (the longest action is 14 characters)
 
 
-def real_rows(n: int, seed0: int = 0) -> list[dict]:
-    """Stage-0 teacher states of train-split episodes in the paper's regime mix (every step)."""
+def real_rows(n: int, seed0: int = 0, split: str = "train") -> list[dict]:
+    """Teacher states of `split` episodes in the paper's regime mix (every step, in episode order).
+    Training rows are train-split; inference and agreement rows val-split (held out from training)."""
     from asciivla.policies.base import TeacherPolicy
     from asciivla.rollout import EpisodeSpec, run_episodes
+    from asciivla.splits import split_seed
 
     regimes = ("simple",) * 4 + ("complex", "blocked", "narrow", "undefined")
     rows, k = [], 0
     while len(rows) < n:
-        specs = [EpisodeSpec(regimes[(k + i) % len(regimes)], 7_000_000 + seed0 + k + i) for i in range(16)]
+        specs = [EpisodeSpec(regimes[(k + i) % len(regimes)], split_seed(split, 7_000_000 + seed0 + k + i))
+                 for i in range(16)]
         k += 16
-        for log in run_episodes(TeacherPolicy(), specs, batch_size=16):
-            rows += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
+        for e, log in enumerate(run_episodes(TeacherPolicy(), specs, batch_size=16)):
+            rows += [{"obs": ob, "action": st.action, "episode": k - 16 + e, "step": j}
+                     for j, (st, ob) in enumerate(zip(log.steps, log.observations()))]
     return rows[:n]
+
+
+def lockstep_rows(episodes: int, steps: int, split: str = "val") -> list[dict]:
+    """The first `steps` states of `episodes` episodes, step by step, as a batched eval meets them
+    (batch k holds step k of every episode; episodes shorter than `steps` are skipped)."""
+    rows = real_rows(episodes * 12, seed0=30_000, split=split)
+    by_ep: dict[int, list[dict]] = {}
+    for r in rows:
+        by_ep.setdefault(r["episode"], []).append(r)
+    eps = [v for v in by_ep.values() if len(v) >= steps][:episodes]
+    return [ep[j] for j in range(steps) for ep in eps]
+
+
+def _dtype(name: str):
+    from asciivla import models
+
+    return models.torch_dtype(name)
 
 
 def _model(dtype: str, r: int):
@@ -81,7 +119,7 @@ def _model(dtype: str, r: int):
 
     path = models.resolve_model("smollm2-135m")
     tok = AutoTokenizer.from_pretrained(path)
-    model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.bfloat16 if dtype == "bf16" else torch.float32)
+    model = AutoModelForCausalLM.from_pretrained(path, dtype=_dtype(dtype))
     model = get_peft_model(model, LoraConfig(r=r, lora_alpha=2 * r, lora_dropout=0.0, target_modules="all-linear",
                                              task_type="CAUSAL_LM"))
     for p in model.parameters():
@@ -91,14 +129,20 @@ def _model(dtype: str, r: int):
 
 
 def train_one(name: str, steps: int) -> dict:
-    """One training configuration: warm-up step, then `steps` timed steps; examples/s and peak RSS."""
+    """One training configuration: warm-up step, then `steps` timed steps; examples/s, peak RSS, and
+    the share of the timed steps' CPU time spent in the kernel."""
     import torch
 
     from asciivla import fast_train as ft
+    from asciivla import models
     from asciivla.decode import body_and_head
 
     c = TRAIN_CONFIGS[name]
+    if c.get("keepmem", True):
+        models.keep_freed_memory()
     model, tok = _model(c["dtype"], c["r"])
+    if c.get("fused"):
+        ft.fuse_lora(model)
     model.train()
     # every configuration trains on the same 8 * (steps + 1) examples, so tokens per example match
     rows = real_rows(8 * (steps + 1))
@@ -109,11 +153,13 @@ def train_one(name: str, steps: int) -> dict:
         batches = [list(range(k, k + c["batch"])) for k in range(0, len(ex), c["batch"])]
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4)
-    autocast = torch.bfloat16 if c["dtype"] == "bf16" else None
-    times, toks, n_timed = [], [], 0
+    dt = _dtype(c["dtype"])
+    autocast = dt if dt != torch.float32 else None
+    times, toks, n_timed, user, system = [], [], 0, 0.0, 0.0
     for k, b in enumerate(batches):
         ids, mask, rws, pos, tgt = ft.collate([ex[i] for i in b], tok.pad_token_id)
         t = time.perf_counter()
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
         if c["labels_only"]:
             if c["mask"]:
                 body, head = body_and_head(model)
@@ -131,17 +177,20 @@ def train_one(name: str, steps: int) -> dict:
         opt.step()
         opt.zero_grad(set_to_none=True)
         if k:  # the first step is warm-up
+            r1 = resource.getrusage(resource.RUSAGE_SELF)
+            user += r1.ru_utime - r0.ru_utime
+            system += r1.ru_stime - r0.ru_stime
             times.append(time.perf_counter() - t)
             toks.append(int(mask.sum()) / len(b))
             n_timed += len(b)
     per_step = statistics.median(times)
     return {"name": name, "examples_per_s": n_timed / sum(times), "step_s": per_step, "batch": c["batch"],
+            "dtype": str(dt).replace("torch.", ""), "system_share": system / max(user + system, 1e-9),
             "tokens_per_example": statistics.mean(toks), "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 
 
 def _adapter_model(dtype: str, adapter: str):
     """The base model with a trained LoRA adapter (a run directory or models/<name>)."""
-    import torch
     from peft import PeftModel
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
@@ -149,12 +198,25 @@ def _adapter_model(dtype: str, adapter: str):
 
     path = models.resolve_model(json.loads(open(os.path.join(adapter, "meta.json")).read())["model"])
     tok = AutoTokenizer.from_pretrained(path)
-    base = AutoModelForCausalLM.from_pretrained(path, dtype=torch.bfloat16 if dtype == "bf16" else torch.float32)
+    base = AutoModelForCausalLM.from_pretrained(path, dtype=_dtype(dtype))
     return PeftModel.from_pretrained(base, adapter), tok
 
 
+def _texts(tok, n: int, adapter: str | None, new: bool, seed0: int = 10_000,
+           rows: list[dict] | None = None) -> tuple[list[str], str]:
+    from asciivla import fast_train as ft
+
+    if adapter:
+        profile = json.loads(open(os.path.join(adapter, "meta.json")).read()).get("profile", "paper")
+    else:
+        profile = "blobs" if new else "paper"
+    rows = rows if rows is not None else real_rows(n, seed0=seed0, split="val")
+    return [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows], profile
+
+
 def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
-    """Decision latency (one prompt at a time) and batched decisions/s.
+    """Decision latency (one prompt at a time, 8 consecutive steps of episodes), batched decisions/s,
+    and cold prefill tokens/s.
 
     With `adapter` (a trained controller), every row runs that adapter on its own prompt profile, and
     an answer ends at end-of-turn (at most MAX_NEW tokens): a decision is what the controller really
@@ -162,69 +224,138 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     exactly 12 decode steps; the baseline row then uses the paper profile."""
     import torch
 
-    from asciivla import fast_train as ft
+    from asciivla import models
     from asciivla.decode import greedy_texts
-
     from asciivla.draft import DSLDraft
     from asciivla.lean import LeanLlama
 
     new = name != "baseline"
+    cap = models.capability()
+    dtype = cap.dtype if new else "fp32"
+    models.keep_freed_memory() if name == "new" else None
     if adapter:
-        model, tok = _adapter_model("bf16" if new else "fp32", adapter)
-        profile = json.loads(open(os.path.join(adapter, "meta.json")).read()).get("profile", "paper")
+        model, tok = _adapter_model(dtype, adapter)
         max_new = MAX_NEW
     else:
-        model, tok = _model("bf16" if new else "fp32", 8)
-        profile = "blobs" if new else "paper"
+        model, tok = _model(dtype, 8)
         max_new = 12
     model = model.merge_and_unload().eval()
-    dec = LeanLlama(model) if name == "new" else None
-    rows = real_rows(n, seed0=10_000)
-    texts = [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows]
+    texts, profile = _texts(tok, n, adapter, new)
     eos = [t for t in {tok.eos_token_id, tok.pad_token_id} if t is not None]
-    tokens: list[int] = []
+    dec = LeanLlama(model) if name == "new" else None
 
-    def hf_generate(batch: list[str]) -> list[str]:
+    def hf_generate(batch: list[str], m: int) -> list[str]:
         tok.padding_side = "left"
         enc = tok(batch, return_tensors="pt", padding=True, add_special_tokens=False)
         with torch.inference_mode():
-            g = model.generate(**enc, do_sample=False, max_new_tokens=max_new, pad_token_id=tok.pad_token_id,
+            g = model.generate(**enc, do_sample=False, max_new_tokens=m, pad_token_id=tok.pad_token_id,
                                eos_token_id=eos, temperature=None, top_p=None, top_k=None)
         return [tok.decode(x, skip_special_tokens=True) for x in g[:, enc["input_ids"].shape[1]:]]
 
-    def lean_texts(batch: list[str]) -> list[str]:
+    def lean_texts(d, batch: list[str], m: int) -> list[str]:
         enc = tok(batch, add_special_tokens=False)["input_ids"]
         drafts = [DSLDraft(tok, t) for t in batch]  # as HFPolicy does
-        ids = dec.greedy_ids(enc, max_new_tokens=max_new, eos_ids=eos, pad_id=tok.pad_token_id, drafts=drafts)
+        ids = d.greedy_ids(enc, max_new_tokens=m, eos_ids=eos, pad_id=tok.pad_token_id, drafts=drafts)
         return [tok.decode(x, skip_special_tokens=True).strip() for x in ids]
 
-    def run(batch: list[str]) -> list[str]:
-        if dec is not None:
-            return lean_texts(batch)
-        return greedy_texts(model, tok, batch, max_new_tokens=max_new, batch_size=len(batch)) if new else hf_generate(batch)
+    def run(batch: list[str], m: int = max_new, d=None) -> list[str]:
+        d = d or dec
+        if d is not None:
+            return lean_texts(d, batch, m)
+        return greedy_texts(model, tok, batch, max_new_tokens=m, batch_size=len(batch)) if new else hf_generate(batch, m)
 
-    run(texts[:1])  # warm-up
-    single, answers = [], []
+    # cold prefill: the prompt and one token, no prefix cache
+    cold = LeanLlama(model, prefix_cache_mb=0) if dec is not None else None
+    run(texts[8:9], 1, cold)
+    s = time.perf_counter()
+    for t in texts[:8]:
+        run([t], 1, cold)
+    prefill_tok_s = sum(len(tok(t, add_special_tokens=False)["input_ids"]) for t in texts[:8]) / (time.perf_counter() - s)
+    run(texts[-1:])  # warm-up (a prompt of another episode: the prefix cache holds no step before the timed ones)
+    single, answers, tokens = [], [], []
     for t in texts[:8]:
         s = time.perf_counter()
         answers += run([t])
         single.append(time.perf_counter() - s)
         tokens.append(len(tok(answers[-1].strip(), add_special_tokens=False)["input_ids"]) + 1)  # + end-of-turn
-    bs = min(16, n)
+    bs = 16
+    lock, _ = _texts(tok, 0, adapter, new, rows=lockstep_rows(bs, n // bs))
+    if dec is not None:
+        dec = LeanLlama(model)  # a fresh prefix cache: the batched figure's reuse is its own
     s = time.perf_counter()
-    for k in range(0, n, bs):
-        run(texts[k:k + bs])
-    batched = n / (time.perf_counter() - s)
-    return {"name": name, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
+    batched_answers = []
+    for k in range(0, len(lock), bs):  # step k of 16 episodes per batch, as `asciivla eval` runs them
+        batched_answers += run(lock[k:k + bs])
+    batched = len(lock) / (time.perf_counter() - s)
+    reuse = (1 - dec.prefilled[1] / dec.prefilled[0]) if dec is not None else 0.0
+    return {"name": name, "dtype": dtype, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
             "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers],
-            "answer_tokens": statistics.median(tokens), "adapter": adapter, "profile": profile}
+            "batched_answers": [a.strip() for a in batched_answers], "prefill_tok_s": prefill_tok_s,
+            "prefix_reuse": reuse, "answer_tokens": statistics.median(tokens), "adapter": adapter, "profile": profile,
+            "capability": cap.line()}
 
 
-def _subprocess(kind: str, name: str, steps: int, adapter: str | None = None) -> dict:
+def agreement(n: int, adapter: str) -> dict:
+    """The product path's answers against fp32 greedy (HF modules) on n held-out prompts, in episode
+    order and batches of 16 as an eval runs them; where they part, the fp32 logit margin between the
+    two tokens at the first differing position (a near-tie is a margin near 0)."""
+    import torch
+
+    from asciivla import models
+    from asciivla.decode import greedy_ids
+    from asciivla.draft import DSLDraft
+    from asciivla.lean import LeanLlama
+
+    ref_model, tok = _adapter_model("fp32", adapter)
+    ref_model = ref_model.merge_and_unload().eval()
+    cap = models.capability()
+    model = ref_model
+    if cap.dtype != "fp32":
+        model, _ = _adapter_model(cap.dtype, adapter)
+        model = model.merge_and_unload().eval()
+    dec = LeanLlama(model)
+    texts, _ = _texts(tok, n, adapter, True, seed0=50_000)
+    enc = [tok(t, add_special_tokens=False)["input_ids"] for t in texts]
+    eos = [t for t in {tok.eos_token_id, tok.pad_token_id} if t is not None]
+    ref, got = [], []
+    t0 = time.perf_counter()
+    for k in range(0, n, 16):
+        ref += greedy_ids(ref_model, enc[k:k + 16], max_new_tokens=MAX_NEW, eos_ids=eos, pad_id=tok.pad_token_id)
+    t1 = time.perf_counter()
+    for k in range(0, n, 16):
+        got += dec.greedy_ids(enc[k:k + 16], max_new_tokens=MAX_NEW, eos_ids=eos, pad_id=tok.pad_token_id,
+                              drafts=[DSLDraft(tok, t) for t in texts[k:k + 16]])
+    t2 = time.perf_counter()
+    margins = []
+    for p, a, b in zip(enc, ref, got):
+        if a == b:
+            continue
+        j = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+        x = a[j] if j < len(a) else eos[0]
+        y = b[j] if j < len(b) else eos[0]
+        with torch.inference_mode():
+            logits = ref_model(input_ids=torch.tensor([p + a[:j]])).logits[0, -1].float()
+        margins.append(round(float(logits[x] - logits[y]), 3))
+    return {"n": n, "same": n - len(margins), "margins": margins, "dtype": cap.dtype, "ref_s": t1 - t0,
+            "product_s": t2 - t1, "prefix_reuse": 1 - dec.prefilled[1] / dec.prefilled[0]}
+
+
+def _subprocess(kind: str, name: str, steps: int, adapter: str | None = None, env: dict | None = None,
+                n: int = 0) -> dict:
     extra = ["--adapter", adapter] if adapter else ["--no-adapter"]
-    out = subprocess.run([sys.executable, __file__, "--one", kind, name, "--steps", str(steps)] + extra,
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, __file__, "--one", kind, name, "--steps", str(steps), "--agreement", str(n)]
+                         + extra, capture_output=True, text=True, check=True, env={**os.environ, **(env or {})})
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _infer_table(inf: list[dict], b0: dict) -> None:
+    print("| inference | dtype | one decision (s) | x baseline | batched decisions/s | batched / single | "
+          "prefill tok/s (cold) | prompt tokens reused | answer tokens |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in inf:
+        print(f"| {r['name']} | {r['dtype']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
+              f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x | "
+              f"{r['prefill_tok_s']:.0f} | {100 * r['prefix_reuse']:.0f} % | {r['answer_tokens']:.0f} |")
 
 
 def main() -> None:
@@ -232,6 +363,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3, help="timed training steps per configuration (after one warm-up)")
     ap.add_argument("--quick", action="store_true", help=f"training configurations {', '.join(QUICK)} only")
     ap.add_argument("--inference-only", action="store_true", help="skip the training configurations")
+    ap.add_argument("--no-emulate", action="store_true", help="skip the AVX2-emulated inference rows")
+    ap.add_argument("--agreement", type=int, default=0, metavar="N",
+                    help="also compare the product path's answers with fp32 greedy on N held-out prompts")
     ap.add_argument("--json", default=None, help="also write the figures here")
     ap.add_argument("--adapter", default=SHIPPED if os.path.exists(os.path.join(SHIPPED, "meta.json")) else None,
                     help="trained adapter whose decisions the inference rows time (default: the shipped controller "
@@ -242,37 +376,55 @@ def main() -> None:
     a = ap.parse_args()
     if a.one:
         kind, name = a.one
-        res = train_one(name, a.steps) if kind == "train" else infer_one(name, 32, a.adapter)
+        res = (train_one(name, a.steps) if kind == "train" else agreement(a.agreement, a.adapter) if kind == "agree"
+               else infer_one(name, 32, a.adapter))
         print(json.dumps(res))
         return
     import torch
 
+    from asciivla import models
+
+    cap = models.capability()
+    print(f"capability: {cap.line()}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, smollm2-135m, real stage-0 prompts")
     names = () if a.inference_only else QUICK if a.quick else tuple(TRAIN_CONFIGS)
     train = [_subprocess("train", n, a.steps) for n in names]
     if train:
         base = train[0]["examples_per_s"]
-        print("\n| training config | examples/s | x baseline | s/step | batch | tokens/example | peak RSS GB |")
-        print("|---|---|---|---|---|---|---|")
+        print("\n| training config | dtype | examples/s | x baseline | s/step | system time | batch | tokens/example | peak RSS GB |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for r in train:
-            print(f"| {r['name']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | {r['step_s']:.2f} | "
-                  f"{r['batch']} | {r['tokens_per_example']:.0f} | {r['peak_rss_gb']:.1f} |")
+            print(f"| {r['name']} | {r['dtype']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | "
+                  f"{r['step_s']:.2f} | {100 * r['system_share']:.0f} % | {r['batch']} | {r['tokens_per_example']:.0f} | "
+                  f"{r['peak_rss_gb']:.1f} |")
     inf = [_subprocess("infer", n, a.steps, a.adapter) for n in ("baseline", "+decoder", "new")]
     b0 = inf[0]
     what = (f"adapter {a.adapter}, {b0['profile']} profile on every row, answers end at end-of-turn"
             if a.adapter else "fresh LoRA, 12 decode steps per answer")
-    print(f"\ninference: {what}")
-    print("| inference | one decision (s) | x baseline | batched decisions/s | batched / single | answer tokens |")
-    print("|---|---|---|---|---|---|")
-    for r in inf:
-        print(f"| {r['name']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
-              f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x | "
-              f"{r['answer_tokens']:.0f} |")
-    same = sum(x == y for x, y in zip(inf[1]["answers"], inf[2]["answers"]))
-    print(f"\nnew and +decoder gave the same answer on {same} of {len(inf[2]['answers'])} prompts")
+    print(f"\ninference on this CPU: {what}")
+    _infer_table(inf, b0)
+    same = sum(x == y for x, y in zip(inf[0]["batched_answers"], inf[2]["batched_answers"]))
+    print(f"\nnew and the fp32 baseline gave the same answer on {same} of {len(inf[2]['batched_answers'])} prompts")
+    emulated = []
+    if not a.no_emulate and cap.aten.upper() == "AVX512":
+        emulated = [_subprocess("infer", n, a.steps, a.adapter, env=AVX2_ENV) for n in ("baseline", "new")]
+        print(f"\ninference with the AVX2 path emulated ({' '.join(f'{k}={v}' for k, v in AVX2_ENV.items())}): "
+              f"{emulated[1]['capability']}")
+        _infer_table(emulated, emulated[0])
+    elif not a.no_emulate:
+        print(f"\n(no AVX2 emulation row: torch's kernels here are {cap.aten}, already the narrowest path)")
+    if not cap.bf16_units:
+        print("(the bf16 path of an AMX/AVX512-BF16 CPU cannot be emulated on this one: it has no bf16 units)")
+    agree = None
+    if a.agreement and a.adapter:
+        agree = _subprocess("agree", "new", a.steps, a.adapter, n=a.agreement)
+        print(f"\nagreement with fp32 greedy on {agree['n']} held-out prompts ({agree['dtype']} product path): "
+              f"{agree['same']}/{agree['n']} = {100 * agree['same'] / agree['n']:.1f} %; fp32 logit margins where they "
+              f"part: {agree['margins']}; prompt tokens reused {100 * agree['prefix_reuse']:.0f} %")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"train": train, "inference": inf}, f, indent=2)
+            json.dump({"capability": cap.as_dict(), "train": train, "inference": inf, "emulated_avx2": emulated,
+                       "agreement": agree}, f, indent=2)
 
 
 if __name__ == "__main__":

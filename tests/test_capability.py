@@ -1,0 +1,89 @@
+"""The capability probe: one rule picks the dtype from the CPU's bf16 units, caps and overrides."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from asciivla import fast_train, models  # noqa: E402
+from asciivla.errors import InputError  # noqa: E402
+
+AMX = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16")
+ZEN = ("avx2", "fma")
+SKYLAKE = ("avx2", "fma", "avx512f")
+
+
+@pytest.fixture
+def cpu(monkeypatch):
+    """Set the CPU the probe reads: cpu(flags, aten) (and clear the dtype/oneDNN variables)."""
+    for var in ("ASCIIVLA_DTYPE", "ONEDNN_MAX_CPU_ISA"):
+        monkeypatch.delenv(var, raising=False)
+
+    def set_cpu(flags, aten="AVX512"):
+        monkeypatch.setattr(models, "_cpuinfo", lambda: ("a test CPU", tuple(flags)))
+        monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: aten)
+    return set_cpu
+
+
+@pytest.mark.parametrize("flags, aten, dtype", [
+    (AMX, "AVX512", "bf16"),      # AMX-BF16 Xeon
+    (AMX, "AVX2", "fp32"),        # the same machine with torch's kernels capped at AVX2 (the AVX2 path emulated)
+    (SKYLAKE, "AVX512", "fp32"),  # AVX-512 without BF16: bf16 would be emulated
+    (ZEN, "AVX2", "fp32"),        # AMD Zen 1-3, AVX2 laptops
+    ((), "DEFAULT", "fp32"),      # nothing read
+])
+def test_dtype_follows_the_bf16_units(cpu, flags, aten, dtype):
+    cpu(flags, aten)
+    cap = models.capability("cpu")
+    assert cap.dtype == dtype and cap.bf16_units == (dtype == "bf16")
+    assert models.cpu_has_bf16() == (dtype == "bf16")
+    assert models.torch_dtype("auto", "cpu") == (torch.bfloat16 if dtype == "bf16" else torch.float32)
+    assert "a test CPU" in cap.line() and cap.dtype in cap.line() and aten in cap.line()
+    assert cap.as_dict()["isa"] == list(flags)
+
+
+def test_onednn_cap_and_the_override(cpu, monkeypatch):
+    cpu(AMX)
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
+    assert models.capability("cpu").dtype == "fp32"
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE_AMX")
+    assert models.capability("cpu").dtype == "bf16"
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # time the fp32 path on an AMX machine
+    cap = models.capability("cpu")
+    assert cap.dtype == "fp32" and cap.bf16_units and "ASCIIVLA_DTYPE" in cap.why
+    cpu(ZEN, "AVX2")
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")
+    assert models.capability("cpu").dtype == "bf16"
+    assert fast_train.pick_dtype("auto") == torch.bfloat16  # the training engine asks the same probe
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp16")
+    with pytest.raises(InputError, match="ASCIIVLA_DTYPE"):
+        models.capability("cpu")
+    monkeypatch.delenv("ASCIIVLA_DTYPE")
+    with pytest.raises(InputError):
+        models.torch_dtype("int4")
+    assert fast_train.pick_dtype("fp32") == torch.float32
+
+
+def test_this_machine_is_read():
+    cap = models.capability("cpu")
+    assert cap.aten == torch.backends.cpu.get_cpu_capability() and cap.threads == torch.get_num_threads()
+    if os.environ.get("ATEN_CPU_CAPABILITY", "").lower() == "avx2":  # CI's second pass: the AVX2 path
+        assert cap.aten == "AVX2" and cap.dtype == "fp32" and not cap.bf16_units
+    if sys.platform.startswith("linux") and os.uname().machine == "x86_64":
+        assert "avx2" in cap.isa or cap.isa == ()  # every x86-64 CPU this project meets has AVX2
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_keep_freed_memory_takes_on_glibc():
+    import ctypes.util
+
+    if ctypes.util.find_library("c") is None:
+        pytest.skip("no libc found by ctypes")
+    assert models.keep_freed_memory() is True
+    a = torch.empty(64 * 2**20 // 4)  # 64 MB, over glibc's largest mmap threshold: now from the heap
+    a.fill_(1.0)
+    assert float(a.sum()) == a.numel()
