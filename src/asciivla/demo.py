@@ -92,9 +92,14 @@ def cli_main(argv: list[str]) -> int:
     specs = episode_specs(a.split, a.episodes, REGIMES, a.start)
     print(f"asciivla demo: policy {name}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
-        print(f"  an LLM reads every 96x54 raster ({getattr(policy, 'profile', 'paper')} prompt profile) and writes "
+        from .prompts import READS
+
+        profile = getattr(policy, "profile", "paper")
+        print(f"  an LLM reads {READS[profile]} ({profile} prompt profile) and writes "
               "one DSL action per step; all episodes step together in one batch "
               "(`asciivla demo --policy teacher` shows the A* expert)")
+        if getattr(policy, "capability", None) is not None:
+            print(f"  on this machine: {policy.capability.line()}")
         from .policies.shipped import shipped_dir, summary
 
         if shipped_dir() is not None and spec == f"hf:{shipped_dir()}" and summary():

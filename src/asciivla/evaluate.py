@@ -266,7 +266,19 @@ def cli_main(argv: list[str]) -> int:
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
                             on_episode=on_episode, progress="eval", shield=shield)
     wall = time.time() - t0
-    m = write_results(out, episodes, spec, {"policy": spec, "split": a.split, "wall_s": round(wall, 1)})
+    reads = None
+    if getattr(policy, "profile", None) is not None:
+        from .prompts import READS
+
+        reads = ("the 96x54 frame as an image" if getattr(policy, "vision", False) else READS[policy.profile])
+    cap = getattr(policy, "capability", None)
+    info = {"policy": spec, "split": a.split, "wall_s": round(wall, 1), "reads": reads, "shield": shield is not None,
+            **({"capability": cap.line()} if cap is not None else {})}
+    m = write_results(out, episodes, spec, info)
+    if reads:
+        print(f"the model reads {reads}; shield {'on' if shield is not None else 'off'}")
+    if cap is not None:
+        print(f"on this machine: {cap.line()}")
     print(markdown_table({spec: m}, with_paper=False))
     print()
     print(regime_table(m))

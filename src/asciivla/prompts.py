@@ -45,6 +45,14 @@ PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
 PROFILES = ("paper", "compact", "sparse", "blobs", "slots")
 DEFAULT_PROFILE = "paper"
+# what a model reading each profile sees, in words (the demo, eval and the model card say it)
+READS = {
+    "paper": "the 96x54 ASCII raster (after the paper's system prompt)",
+    "compact": "the 96x54 ASCII raster",
+    "sparse": "the ASCII raster's non-blank rows, run-length coded with grid coordinates",
+    "blobs": "a list of entities parsed from the ASCII raster, with grid coordinates",
+    "slots": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), not the raster itself",
+}
 
 _SEEN_ASCII = (
     f"You control a robot gripper seen from above. Each turn you get an instruction and an ASCII image of the "

@@ -1,7 +1,10 @@
 """`hf:RUN_OR_PATH`: a transformers model (base + LoRA adapter of an `asciivla train` run) as a batched policy.
 
-Each `act` call is one left-padded greedy `generate` over the whole batch (KV cache on), so a lockstep
-rollout of N episodes costs one forward pass per token for all N. The outputs are returned raw: the
+Each `act` call decodes the whole batch greedily, so a lockstep rollout of N episodes costs one
+forward pass per decode step for all N. The dtype comes from `models.capability()` (bf16 only where
+the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.decode`),
+on the CPU with the lean decoder (`asciivla.lean`: prefix cache across an episode's steps, drafted
+tokens); vision models and `constrained=True` use `generate`. The outputs are returned raw: the
 simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
 makes every output a canonical action (report those results separately: the paper counts malformed
 outputs as failures).
@@ -39,8 +42,8 @@ class HFPolicy:
         lean: on the CPU, decode merged Llama-family text models with `asciivla.lean.LeanLlama` (the same
             greedy tokens but at bf16 near-ties, ~2x faster per decision, and drafted tokens verified
             several per pass, `asciivla.draft`); False keeps the Hugging Face modules.
-        profile: prompt profile (paper | compact | sparse); default: the run's meta.json, else paper.
-        dtype: "auto" (bf16 where supported) or "fp32".
+        profile: prompt profile (`prompts.PROFILES`); default: the run's meta.json, else paper.
+        dtype: "auto" (`models.capability()`: bf16 only with bf16 units), "bf16" or "fp32".
     """
 
     def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
@@ -54,6 +57,7 @@ class HFPolicy:
         self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
         # bf16 where the hardware has bf16 units (CUDA, or a CPU with AMX / AVX512-BF16), else fp32
         self.capability = models.capability(self.device)
+        models.keep_freed_memory()
         dtype = models.torch_dtype(dtype, self.device)
         p = Path(path)
         self.meta: dict = json.loads((p / "meta.json").read_text()) if (p / "meta.json").exists() else {}
