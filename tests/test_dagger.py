@@ -11,10 +11,11 @@ import pytest
 
 from asciivla import data as data_mod
 from asciivla import datagen
-from asciivla import render, sim
+from asciivla import render, replay, sim
 from asciivla.dagger import DaggerConfig, apply_preset, build_mixture
 from asciivla.generate import generate_scene
-from asciivla.splits import episode_seed
+from asciivla.scene import REGIMES
+from asciivla.splits import episode_seed, split_of
 from asciivla.policies.base import RandomPolicy
 from asciivla.rollout import EpisodeSpec, run_episodes
 from asciivla.teacher import Teacher
@@ -99,9 +100,23 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
     text = (out / "stages.json").read_text()
     stages = json.loads(text, parse_constant=lambda c: pytest.fail(f"stages.json holds {c}, not JSON"))
     assert [s["stage"] for s in stages] == [0, 1]
+    trained = {(r["regime"], r["seed"]) for r in _rows(out / "stage00" / "data")}
     for s in stages:
         for split in ("train", "test"):
-            assert s[split]["counts.episodes"] == 10 and 0 <= s[split]["macro_success"] <= 100
+            recs = replay.read_jsonl(out / f"stage{s['stage']:02d}" / f"eval_{split}" / "episodes.jsonl")
+            assert [r["regime"] for r in recs] == [g for g in REGIMES for _ in range(2)]
+            if split == "train":  # scenes the stage-0 data was made from; test: held-out seeds
+                assert {(r["regime"], r["seed"]) for r in recs} <= trained
+            else:
+                assert all(split_of(r["seed"]) == "test" for r in recs)
+            # the stage's numbers are those of its recorded episodes, and each record re-simulates
+            m, steps = s[split], [st for r in recs for st in r["steps"]]
+            per = [100.0 * sum(r["success"] for r in recs if r["regime"] == g) / 2 for g in REGIMES]
+            assert m["counts.episodes"] == 10 and m["macro_success"] == pytest.approx(sum(per) / len(per))
+            assert m["counts.steps"] == len(steps) == sum(r["n_steps"] for r in recs)
+            assert m["invalid_action_rate"] == pytest.approx(
+                100.0 * sum(st["action"] is None and st["event"] != "stopped" for st in steps) / len(steps))
+            assert all(replay.resimulate(r, with_teacher=False).outcome == r["outcome"] for r in recs)
     assert stages[1]["data"]["dagger_rows"] > 0
     assert abs(stages[1]["data"]["dagger_fraction"] - 0.25) < 0.2
     assert (out / "stages.png").stat().st_size > 5000

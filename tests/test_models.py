@@ -26,7 +26,10 @@ def test_qwen3_tokenizer_offline(cache):
     assert len(tok) == 151669
     assert tok("hello world")["input_ids"] == [14990, 1879]
     assert tok.convert_tokens_to_ids(["<|im_start|>", "<|im_end|>", "</think>"]) == [151644, 151645, 151668]
-    assert tok.tokenize("MOVE(123,45)")[:2] == ["MO", "VE"] or "1" in tok.tokenize("MOVE(123,45)")
+    assert tok.tokenize("MOVE(123,45)") == ["MOVE", "(", "1", "2", "3", ",", "4", "5", ")"]
+    assert tok("MOVE(123,45)")["input_ids"] == [29116, 7, 16, 17, 18, 11, 19, 20, 8]
+    assert tok.tokenize("GRIP(PICK)") == ["GR", "IP", "(P", "ICK", ")"]  # Qwen's pattern: "(" joins the letters
+    assert all(tok.tokenize(f"MOVE({n},{n})")[2:-1] == [*str(n), ",", *str(n)] for n in (7, 45, 107, 191))  # a digit a token
     text = tok.apply_chat_template(_prompt(), tokenize=False, add_generation_prompt=True)
     assert text.startswith("<|im_start|>system\n") and text.endswith("<|im_start|>assistant\n")
     assert 300 < len(tok(text)["input_ids"]) < 1500
@@ -57,12 +60,18 @@ def test_vision_messages_replace_the_raster():
 
 
 @pytest.mark.slow
+@pytest.mark.smollm2
 def test_smollm2_loads_offline_and_is_cached():
+    import json
+    from pathlib import Path
+
     from transformers import AutoModelForCausalLM
 
     path = models.resolve_model("smollm2-135m")  # converts on the first run, then reuses
     t0 = time.perf_counter()
     assert models.resolve_model("smollm2-135m") == path and time.perf_counter() - t0 < 1.0
+    gguf = models.smollm2_gguf()  # the cache says which GGUF it was converted from
+    assert json.loads((Path(path) / "asciivla_source.json").read_text()) == {"gguf": str(gguf), "size": gguf.stat().st_size}
     model = AutoModelForCausalLM.from_pretrained(path)
     assert model.config.model_type == "llama" and model.config.num_hidden_layers == 30
     assert 130e6 < sum(p.numel() for p in model.parameters()) < 140e6
@@ -74,10 +83,12 @@ def test_smollm2_loads_offline_and_is_cached():
     with torch.no_grad():
         nll = float(model(ids, labels=ids).loss)
     assert nll < 4.0, nll  # the dequantized weights still model English (uniform would be ~10.8 nats)
-    enc = tok.apply_chat_template([{"role": "user", "content": "What is 2+2?"}], add_generation_prompt=True,
-                                  return_tensors="pt", return_dict=True)
-    out = model.generate(**enc, max_new_tokens=4, do_sample=False)
-    assert tok.decode(out[0, enc["input_ids"].shape[1]:], skip_special_tokens=True).strip()
+    enc = tok.apply_chat_template([{"role": "user", "content": "What is the capital of France?"}],
+                                  add_generation_prompt=True, return_tensors="pt", return_dict=True)
+    assert tok.decode(enc["input_ids"][0]).endswith("<|im_end|>\n<|im_start|>assistant\n")
+    out = model.generate(**enc, max_new_tokens=16, do_sample=False)[0, enc["input_ids"].shape[1]:]
+    # the chat model answers, and stops by itself at its end-of-turn token (the converted generation config)
+    assert "Paris" in tok.decode(out, skip_special_tokens=True) and int(out[-1]) == tok.eos_token_id, tok.decode(out)
 
 
 def test_vision_prompt_describes_the_image():

@@ -10,6 +10,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 pytest.importorskip("torch")
 
 from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtures and data builder
+from ties import assert_same_answers, dtype  # noqa: E402
 
 from asciivla import dsl, render  # noqa: E402
 from asciivla.constrained import is_complete, is_prefix  # noqa: E402
@@ -46,7 +47,7 @@ def test_batched_equals_one_at_a_time(run):
     obs = observations(4)
     batched = pol.act(obs)
     assert len(batched) == 4 and all(isinstance(a, str) and a for a in batched)
-    assert batched == [pol.act([o])[0] for o in obs]
+    assert_same_answers(pol, obs, batched, [pol.act([o])[0] for o in obs])  # exact in fp32
     # 12 steps on 12 examples: the adapter already writes DSL-shaped text.
     assert any(a.startswith(("MOVE(", "GRIP(", "UNREACHABLE(")) for a in batched)
 
@@ -83,8 +84,8 @@ def test_closed_loop_smoke(run):
 def test_vision_policy_acts(cache, tmp_path):
     data = make_dataset(tmp_path / "vdata", seeds=(0,), regimes=("simple",), rgb=True, max_steps=2)
     train_tiny(tmp_path / "vrun", data, steps=1, model="tiny-qwen2-vl", vision=True)
-    pol = load_policy(f"hf:{tmp_path / 'vrun'}")
-    assert pol.wants_rgb
+    pol = load_policy(f"hf:{tmp_path / 'vrun'}", dtype="fp32")  # fp32: batched == alone on every CPU
+    assert pol.wants_rgb and str(dtype(pol)) == "torch.float32"
     obs = observations(2, rgb=True)
     out = pol.act(obs)
     assert len(out) == 2 and out == [pol.act([o])[0] for o in obs]
@@ -92,12 +93,30 @@ def test_vision_policy_acts(cache, tmp_path):
         pol.act(observations(1))
 
 
+def hf_greedy(pol, ob: Observation) -> str:
+    """The policy's model decoded with transformers' own `generate` (not asciivla's decoders)."""
+    import torch
+
+    from asciivla import models
+
+    enc = pol.tok(models.chat_prompt(pol.tok, pol.messages(ob)), add_special_tokens=False, return_tensors="pt")
+    with torch.inference_mode():
+        out = pol.model.generate(**enc, do_sample=False, max_new_tokens=pol.max_new_tokens, temperature=None,
+                                 top_p=None, top_k=None, pad_token_id=pol.tok.pad_token_id,
+                                 eos_token_id=pol.tok.eos_token_id)
+    return pol.tok.decode(out[0, enc["input_ids"].shape[1]:], skip_special_tokens=True).strip()
+
+
 @pytest.mark.slow
+@pytest.mark.smollm2
 def test_smollm2_finetunes_and_acts(tmp_path):
     """The embedded model: loads offline (converted once into $ASCIIVLA_CACHE), trains, acts in the env."""
     import time
+    from pathlib import Path
 
-    from asciivla import sim
+    from safetensors import safe_open
+
+    from asciivla import models, sim
 
     data = make_dataset(tmp_path / "data", seeds=(0,), regimes=("simple",), max_steps=1)
     t0 = time.perf_counter()
@@ -105,14 +124,22 @@ def test_smollm2_finetunes_and_acts(tmp_path):
     assert res.steps == 1 and len(res.losses) == 1 and 0 < res.losses[0] < 20
     print(f"smollm2: 1 step (1 row) in {res.seconds:.1f} s; load+train {time.perf_counter() - t0:.1f} s")
     pol = load_policy(f"hf:{tmp_path / 'smol'}")
+    # The trained adapter is in the policy's weights: its target modules moved off the base, others did not.
+    attn = pol.model.model.layers[0].self_attn
+    with safe_open(str(Path(models.resolve_model("smollm2-135m")) / "model.safetensors"), "pt") as f:
+        for name, trained in (("q_proj", True), ("v_proj", True), ("k_proj", False), ("o_proj", False)):
+            base = f.get_tensor(f"model.layers.0.self_attn.{name}.weight").to(getattr(attn, name).weight.dtype)
+            assert bool((getattr(attn, name).weight != base).any()) == trained, name
     # Two closed-loop steps in the simulator (an invalid first action ends the episode: also fine).
     scene = generate_scene(2_000_000_000, "simple")
     st, actions = sim.initial_state(scene), []
     for _ in range(2):
-        raw = pol.act([Observation(scene.instruction, render.encode_scene(scene, st), tuple(actions))])[0]
-        assert isinstance(raw, str)
+        ob = Observation(scene.instruction, render.encode_scene(scene, st), tuple(actions))
+        raw = pol.act([ob])[0]
+        assert_same_answers(pol, [ob], [raw], [hf_greedy(pol, ob)])  # asciivla's decoding == transformers'
         st, result = sim.step(scene, st, raw)
+        parsed = dsl.try_parse(raw)[0]
+        assert result.action == parsed and (result.error is None) == (parsed is not None), (raw, result)
         actions.append(raw)
-        assert (result.action is None) == (result.error is not None)
         if st.done:
             break

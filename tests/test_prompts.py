@@ -53,15 +53,18 @@ def test_blob_view_follows_a_teacher_episode():
     object on a target of another colour stays visible."""
     scene = generate_scene(split_seed("test", 4200), "simple")
     teacher, state = Teacher(scene), initial_state(scene)
-    views = []
+    held = 0
     while not state.done:
-        views.append(prompts.blob_view(encode_scene(scene, state)))
-        state, _ = step(scene, state, teacher.act(state))
-    assert len(views) >= 2
-    for view in views:
+        view = prompts.blob_view(encode_scene(scene, state))
         got = _listed(view)
-        assert got["Objects"], view
-        assert len(got["Targets"]) <= len(scene.targets)
+        gx, gy = map(int, re.match(r"Gripper: (\d+),(\d+)\n", view).groups())
+        assert math.dist((state.gripper[0] / CELL_PX, state.gripper[1] / CELL_PX), (gx, gy)) <= TOL, view
+        # every object where the state has it (a held one moves with the gripper), every target in view
+        assert _near([(c, x, y) for c, (x, y) in state.objects], got["Objects"]), (state.objects, view)
+        assert _near([(t.color, t.x, t.y) for t in scene.targets], got["Targets"]), view
+        held += state.held is not None
+        state, _ = step(scene, state, teacher.act(state))
+    assert held >= 2 and state.objects != initial_state(scene).objects  # carried, then placed
 
 
 def test_blob_view_of_an_empty_raster_says_so():
@@ -130,8 +133,10 @@ def test_slot_view_marks_border_walls_and_closed_rings():
         else:
             closed += " closed" in obstacles
     assert walls >= 10 and closed >= 3
-    scene = generate_scene(split_seed("test", 4500), "simple")
-    assert " closed" not in prompts.slot_view(encode_scene(scene)) or scene.obstacles
+    scene = generate_scene(split_seed("test", 4500), "simple")  # three solid blobs out in the open
+    line = prompts.slot_view(encode_scene(scene)).split("\n")[3]
+    blobs = line.removeprefix("Obstacles: ").split("; ")
+    assert len(blobs) == len(scene.obstacles) == 3 and not any(" closed" in b or " edge " in b for b in blobs), line
     blank = "\n".join(" " * 96 for _ in range(54))
     assert prompts.slot_view(blank) == ("Gripper: not seen\nObjects: red none; green none; blue none\n"
                                         "Targets: red none; green none; blue none\nObstacles: none")

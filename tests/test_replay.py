@@ -72,8 +72,11 @@ def test_frame_has_rgb_ascii_and_text_side_by_side(runs):
     # The policy path (orange) or its next move is drawn over the frame once the gripper moved.
     last = replay.draw_frame(rep, len(rep.raws), scale=0.25)[:270, :480]
     orange = (last[..., 0] > 230) & (np.abs(last[..., 1].astype(int) - 150) < 30) & (last[..., 2] < 60)
-    if any(s.gripper != rep.states[0].gripper for s in rep.states):
-        assert orange.sum() > 20
+    a, b = rep.states[0].gripper, rep.states[1].gripper
+    assert a != b, "the random episode's first move must move the gripper: pick another episode"
+    assert orange.sum() > 20
+    x, y = (round((a[0] + b[0]) / 2 * 0.25), round((a[1] + b[1]) / 2 * 0.25))  # the path's first segment
+    assert orange[y - 2:y + 3, x - 2:x + 3].any(), (a, b)
     cyan = (last[..., 0] < 40) & (last[..., 1] > 200) & (last[..., 2] > 230)
     assert cyan.sum() > 5  # the teacher's path (its start point at least)
 

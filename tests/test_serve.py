@@ -19,7 +19,10 @@ pytest.importorskip("openai")
 
 from test_policies_hf import observations, train_tiny  # noqa: E402
 from test_train import cache, make_dataset  # noqa: E402,F401
+from ties import assert_same_answers, dtype  # noqa: E402
 
+from asciivla import dsl, sim  # noqa: E402
+from asciivla.generate import generate_scene  # noqa: E402
 from asciivla.policies import load_policy  # noqa: E402
 
 
@@ -82,11 +85,12 @@ def test_openai_client_matches_in_process_policy(served):
     obs = observations(4)
     r = client.chat.completions.create(model="asciivla-test", messages=policy.messages(obs[0]), temperature=0,
                                        max_tokens=12)
-    assert r.choices[0].message.content == policy.act([obs[0]])[0]
+    # exact in fp32; in bf16 the server's batch make-up (its 5 ms window) may part an answer at a near-tie
+    assert_same_answers(policy, obs[:1], [r.choices[0].message.content], policy.act([obs[0]]))
     assert r.usage.prompt_tokens > 300 and 1 <= r.usage.completion_tokens <= 12
     remote = load_policy(f"openai:{srv.url}")  # concurrent requests: the server batches them
     assert remote.model == "asciivla-test"
-    assert remote.act(obs) == policy.act(obs)
+    assert_same_answers(policy, obs, remote.act(obs), policy.act(obs))
 
 
 @pytest.mark.parametrize("body,status", [
@@ -111,12 +115,22 @@ def test_bad_requests_get_json_4xx(served, body, status):
     assert code == 200 and isinstance(ok["choices"][0]["message"]["content"], str)
 
 
-def test_openai_policy_survives_malformed_replies(served):
+def test_openai_policy_survives_malformed_replies(cache):
     """A reply that is not an action comes back raw (the env records it invalid)."""
-    _, srv = served
-    pol = load_policy(f"openai:{srv.url}", max_tokens=2)
-    out = pol.act(observations(2))
-    assert len(out) == 2 and all(isinstance(a, str) for a in out)
+    # An untrained model writes garbage (torn UTF-8, newlines, nothing at all); fp32: the same on every CPU.
+    policy = load_policy("hf:tiny-qwen3", dtype="fp32")
+    srv = serve(policy)
+    try:
+        obs = observations(4)
+        out = load_policy(f"openai:{srv.url}", max_tokens=2).act(obs)
+        want = [text for text, _, _ in policy.generate([policy.messages(o) for o in obs], max_new_tokens=2)]
+        assert out == want  # each reply as the model wrote it
+    finally:
+        srv.stop()
+    scene = generate_scene(0, "simple")
+    for a in out:
+        st, res = sim.step(scene, sim.initial_state(scene), a)
+        assert dsl.try_parse(a)[0] is None and res.action is None and res.error and st.outcome is sim.Outcome.INVALID, a
 
 
 def test_unreachable_endpoint_raises_after_retries():
@@ -139,12 +153,13 @@ def test_serve_cli_help(capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.smollm2
 def test_smollm2_served_equals_in_process():
     policy = load_policy("hf:smollm2-135m")
     srv = serve(policy)
     try:
         obs = observations(2)
-        assert load_policy(f"openai:{srv.url}").act(obs) == policy.act(obs)
+        assert_same_answers(policy, obs, load_policy(f"openai:{srv.url}").act(obs), policy.act(obs))
     finally:
         srv.stop()
 
@@ -153,7 +168,8 @@ def test_vision_policy_served(cache, tmp_path):
     """A --vision run behind the server: the frame travels as a PNG data URL, the actions match."""
     data = make_dataset(tmp_path / "vdata", seeds=(0,), regimes=("simple",), rgb=True, max_steps=2)
     train_tiny(tmp_path / "vrun", data, steps=1, model="tiny-qwen2-vl", vision=True)
-    policy = load_policy(f"hf:{tmp_path / 'vrun'}")
+    policy = load_policy(f"hf:{tmp_path / 'vrun'}", dtype="fp32")  # fp32: any batch make-up, the same answers
+    assert str(dtype(policy)) == "torch.float32"
     srv = serve(policy)
     try:
         obs = observations(3, rgb=True)

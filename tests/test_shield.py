@@ -136,7 +136,14 @@ def test_history_shows_what_ran_and_metrics_replays_count_the_shield():
     assert m["shield.stops"] == sum(e.outcome == "shield_stop" for e in logs)
     assert "shield.detours" not in compute_metrics(run_episodes(RandomPolicy(0), episode_specs("test", 2, ("complex",))))
     stops = [e for e in logs if e.outcome == "shield_stop"]
-    assert all(e.n_invalid == 0 or any(s.error for s in e.steps) for e in stops)  # a stop is no invalid output
+    assert stops, "no shield stop in these episodes: pick other seeds"
+    for e in stops:  # the stop ends the episode in place of a valid MOVE, and is no invalid output
+        last = e.steps[-1]
+        assert (last.shield.kind, last.event, last.action, last.error) == ("stop", "stopped", None, None)
+        assert isinstance(dsl.try_parse(last.raw)[0], dsl.Move)
+        assert e.n_invalid == sum(s.error is not None for s in e.steps)
+    steps = [s for e in logs for s in e.steps]
+    assert m["invalid_action_rate"] == 100.0 * sum(s.error is not None for s in steps) / len(steps)
     for e in logs:  # replays re-simulate the executed actions
         rec = json.loads(json.dumps(episode_record(e)))
         rep = resimulate(rec, with_teacher=False)

@@ -14,6 +14,7 @@ from asciivla.policies.shipped import default_policy_spec, shipped_dir  # noqa: 
 
 
 @pytest.mark.slow
+@pytest.mark.smollm2
 def test_shipped_adapter_loads_offline_and_acts():
     d = shipped_dir()
     if d is None:

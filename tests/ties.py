@@ -1,0 +1,50 @@
+"""Greedy answers compared across batch make-up or shapes: exactly in fp32, up to measured near-ties in bf16.
+
+A policy runs in bf16 on a CPU with bf16 units (AMX / AVX512-BF16) or CUDA, else in fp32. bf16 kernels
+sum in another order for another batch shape, so two greedy decodes of one prompt may part where the
+model is at a near-tie. `assert_same_answers` therefore asserts equality when the model runs in fp32;
+in bf16 an answer may differ only where `tie_gap`, measured with an fp32 copy of the policy's model, is
+below MARGIN (then the top-2 logit margin at that token is below MARGIN too). The answers are
+re-tokenized from their text: fine for DSL-shaped text, not for torn UTF-8 (compare such output in fp32).
+"""
+
+from __future__ import annotations
+
+import copy
+
+MARGIN = 0.5  # logits of ~20 carry ~0.1 of bf16 rounding; 30 layers of it stay well under this
+
+
+def dtype(pol):
+    """The dtype the policy's model runs in."""
+    return next(pol.model.parameters()).dtype
+
+
+def tie_gap(model, tok, prompt: str, a: str, b: str) -> float:
+    """At the first token where answers `a` and `b` (texts, each followed by EOS) part, after `prompt`
+    and their common prefix: how far the lower of their two tokens' logits lies below the best logit."""
+    import torch
+
+    ids = [tok(t + tok.eos_token, add_special_tokens=False)["input_ids"] for t in (a, b)]
+    j = next(k for k, (x, y) in enumerate(zip(*ids)) if x != y)
+    p = tok(prompt, add_special_tokens=False)["input_ids"]
+    with torch.inference_mode():
+        logits = model(input_ids=torch.tensor([p + ids[0][:j]])).logits[0, -1].float()
+    return float(logits.max() - torch.minimum(logits[ids[0][j]], logits[ids[1][j]]))
+
+
+def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float = MARGIN) -> None:
+    """`got == want` for an fp32 HFPolicy `pol`; in bf16 each differing answer parts at a near-tie."""
+    import torch
+
+    from asciivla import models
+
+    assert len(got) == len(want), (got, want)
+    if dtype(pol) == torch.float32:
+        assert got == want, "fp32: the same answers expected"
+        return
+    differ = [i for i, (g, w) in enumerate(zip(got, want)) if g != w]
+    ref = copy.deepcopy(pol.model).float() if differ else None
+    for i in differ:
+        gap = tie_gap(ref, pol.tok, models.chat_prompt(pol.tok, pol.messages(obs[i])), want[i], got[i])
+        assert gap < bound, f"answer {i}: {got[i]!r} != {want[i]!r} at a logit gap of {gap:.3f} (bound {bound})"
