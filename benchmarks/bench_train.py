@@ -20,7 +20,7 @@ configuration in its own process so its peak RSS and system time are its own):
   recipe/fp32  the shipped controller's recipe (blobs, batch 8 length-grouped, r=16) in plain fp32,
              default malloc: what a CPU without bf16 units ran before
   new        the shipped recipe as `asciivla train --engine fast` runs it here (capability dtype,
-             kept memory, the fused LoRA forward `fast_train.fuse_lora`)
+             kept memory)
 Inference (greedy, one decision = one action of the shipped controller, models/smollm2-135m-ascii, on
 its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode steps per answer):
   baseline   HFPolicy as before: fp32, `generate`
@@ -65,7 +65,7 @@ TRAIN_CONFIGS = {
     "+blobs": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=4, r=16),
     "recipe/fp32": dict(dtype="fp32", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True,
                         keepmem=False),
-    "new": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True, fused=True),
+    "new": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True),
 }
 QUICK = ("baseline", "+keepmem", "+labels", "recipe/fp32", "new")
 # the AVX2 path on an AVX-512/AMX machine: torch's kernels, oneDNN and MKL all capped at AVX2 (bf16 off)
@@ -141,8 +141,6 @@ def train_one(name: str, steps: int) -> dict:
     if c.get("keepmem", True):
         models.keep_freed_memory()
     model, tok = _model(c["dtype"], c["r"])
-    if c.get("fused"):
-        ft.fuse_lora(model)
     model.train()
     # every configuration trains on the same 8 * (steps + 1) examples, so tokens per example match
     rows = real_rows(8 * (steps + 1))
@@ -363,7 +361,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3, help="timed training steps per configuration (after one warm-up)")
     ap.add_argument("--quick", action="store_true", help=f"training configurations {', '.join(QUICK)} only")
     ap.add_argument("--inference-only", action="store_true", help="skip the training configurations")
-    ap.add_argument("--no-emulate", action="store_true", help="skip the AVX2-emulated inference rows")
+    ap.add_argument("--train-only", action="store_true", help="skip the inference rows")
+    ap.add_argument("--no-emulate", action="store_true", help="skip the AVX2-emulated rows")
     ap.add_argument("--agreement", type=int, default=0, metavar="N",
                     help="also compare the product path's answers with fp32 greedy on N held-out prompts")
     ap.add_argument("--json", default=None, help="also write the figures here")
@@ -397,6 +396,21 @@ def main() -> None:
             print(f"| {r['name']} | {r['dtype']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | "
                   f"{r['step_s']:.2f} | {100 * r['system_share']:.0f} % | {r['batch']} | {r['tokens_per_example']:.0f} | "
                   f"{r['peak_rss_gb']:.1f} |")
+        if not a.no_emulate and cap.aten.upper() == "AVX512":
+            emu = [_subprocess("train", n, a.steps, env=AVX2_ENV) for n in ("recipe/fp32", "new")]
+            print(f"\ntraining with the AVX2 path emulated ({' '.join(f'{k}={v}' for k, v in AVX2_ENV.items())})")
+            print("| training config | dtype | examples/s | x recipe/fp32 | s/step | system time |")
+            print("|---|---|---|---|---|---|")
+            for r in emu:
+                print(f"| {r['name']} | {r['dtype']} | {r['examples_per_s']:.3f} | "
+                      f"{r['examples_per_s'] / emu[0]['examples_per_s']:.2f}x | {r['step_s']:.2f} | "
+                      f"{100 * r['system_share']:.0f} % |")
+            train += [{**r, "name": r["name"] + " [avx2]"} for r in emu]
+    if a.train_only:
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"capability": cap.as_dict(), "train": train}, f, indent=2)
+        return
     inf = [_subprocess("infer", n, a.steps, a.adapter) for n in ("baseline", "+decoder", "new")]
     b0 = inf[0]
     what = (f"adapter {a.adapter}, {b0['profile']} profile on every row, answers end at end-of-turn"

@@ -180,43 +180,6 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
     return F.cross_entropy(logits.float(), tgt)
 
 
-def fuse_lora(model) -> int:
-    """Train the LoRA matrices with a cheaper forward of the same function: the scale multiplies the
-    r-wide product x A^T instead of the full-width update, and the update is added inside the second
-    GEMM (addmm), so each adapted matrix costs two full-size elementwise passes (and their backward)
-    fewer. Applies to plain single-adapter LoRA linears (no DoRA or other variant, no LoRA bias, not
-    merged); returns how many were switched."""
-    import types
-
-    from peft.tuners.lora.layer import Linear
-
-    n = 0
-    for m in model.modules():
-        if not isinstance(m, Linear) or m.merged or len(m.active_adapters) != 1:
-            continue
-        name = m.active_adapters[0]
-        if name in m.lora_variant or name not in m.lora_A or m.lora_B[name].bias is not None:
-            continue
-        m.forward = types.MethodType(_fused_lora_forward, m)
-        n += 1
-    return n
-
-
-def _fused_lora_forward(self, x, *args, **kwargs):
-    import torch
-    import torch.nn.functional as F
-
-    name = self.active_adapters[0]
-    result = self.base_layer(x, *args, **kwargs)
-    if self.disable_adapters:
-        return result
-    a, b = self.lora_A[name].weight, self.lora_B[name].weight
-    xa = F.linear(self.lora_dropout[name](x.to(a.dtype)), a) * self.scaling[name]  # (..., r): cheap to scale
-    out = torch.addmm(result.reshape(-1, result.shape[-1]), xa.reshape(-1, xa.shape[-1]).to(result.dtype),
-                      b.t().to(result.dtype))
-    return out.view(result.shape)
-
-
 # --- probes -----------------------------------------------------------------------------------------
 
 def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
@@ -399,7 +362,6 @@ def train_fast(cfg) -> train_run.TrainResult:
     for p in model.parameters():
         if p.requires_grad and p.dtype != torch.float32:
             p.data = p.data.float()  # LoRA weights and their optimizer state stay fp32
-    fuse_lora(model)  # same function, ~1.4x faster steps on a 2-core CPU (see its doc)
     autocast = dtype if dtype != torch.float32 else None
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0, betas=(0.9, 0.99))
