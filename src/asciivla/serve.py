@@ -218,8 +218,10 @@ def build(cfg: ServeConfig):
     from .policies.hf import HFPolicy
 
     policy = HFPolicy(cfg.policy[3:], constrained=cfg.constrained)
-    return make_app(policy, cfg.model_name or cfg.policy, cfg.max_batch, cfg.batch_wait_ms, cfg.max_request_bytes,
-                    cfg.max_tokens_cap)
+    app = make_app(policy, cfg.model_name or cfg.policy, cfg.max_batch, cfg.batch_wait_ms, cfg.max_request_bytes,
+                   cfg.max_tokens_cap)
+    app.state.capability = policy.capability
+    return app
 
 
 def cli_main(argv: list[str]) -> int:
@@ -228,5 +230,6 @@ def cli_main(argv: list[str]) -> int:
     cfg = parse_args(ServeConfig, argv, "serve")
     app = build(cfg)
     print(f"serving {cfg.policy} at http://{cfg.host}:{cfg.port}/v1/chat/completions")
+    print(f"on this machine: {app.state.capability.line()}")
     uvicorn.run(app, host=cfg.host, port=cfg.port, log_level="info")
     return 0

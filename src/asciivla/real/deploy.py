@@ -116,7 +116,8 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     stamp = time.strftime("%Y%m%d-%H%M%S")
     log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
     (log_dir / "frames").mkdir(parents=True, exist_ok=True)
-    meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": pcfg.source, "to_base_rms": to_base.rms, "started": stamp}
+    meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": pcfg.source, "to_base_rms": to_base.rms, "started": stamp,
+            **({"capability": policy.capability.as_dict()} if getattr(policy, "capability", None) else {})}
     (log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
     records = open(log_dir / "steps.jsonl", "w")
     earlier: list[Step] = []  # the steps so far: the next prompt's history
