@@ -73,8 +73,8 @@ def test_this_machine_is_read():
     assert cap.aten == torch.backends.cpu.get_cpu_capability() and cap.threads == torch.get_num_threads()
     if os.environ.get("ATEN_CPU_CAPABILITY", "").lower() == "avx2":  # CI's second pass: the AVX2 path
         assert cap.aten == "AVX2" and cap.dtype == "fp32" and not cap.bf16_units
-    if sys.platform.startswith("linux") and os.uname().machine == "x86_64":
-        assert "avx2" in cap.isa or cap.isa == ()  # every x86-64 CPU this project meets has AVX2
+    if sys.platform.startswith("linux") and os.uname().machine == "x86_64" and os.path.exists("/proc/cpuinfo"):
+        assert "avx2" in cap.isa and cap.cpu != "unknown CPU"  # every x86-64 CPU this project meets has AVX2
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")

@@ -136,7 +136,9 @@ def test_slot_view_marks_border_walls_and_closed_rings():
     scene = generate_scene(split_seed("test", 4500), "simple")  # three solid blobs out in the open
     line = prompts.slot_view(encode_scene(scene)).split("\n")[3]
     blobs = line.removeprefix("Obstacles: ").split("; ")
-    assert len(blobs) == len(scene.obstacles) == 3 and not any(" closed" in b or " edge " in b for b in blobs), line
+    assert len(blobs) == len(scene.obstacles) == 3, line
+    assert not any(" closed" in b for b in blobs), line
+    assert not any(" edge " in b for b in blobs), line
     blank = "\n".join(" " * 96 for _ in range(54))
     assert prompts.slot_view(blank) == ("Gripper: not seen\nObjects: red none; green none; blue none\n"
                                         "Targets: red none; green none; blue none\nObstacles: none")
