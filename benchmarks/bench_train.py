@@ -230,7 +230,8 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     new = name != "baseline"
     cap = models.capability()
     dtype = cap.dtype if new else "fp32"
-    models.keep_freed_memory() if name == "new" else None
+    if name == "new":
+        models.keep_freed_memory()
     if adapter:
         model, tok = _adapter_model(dtype, adapter)
         max_new = MAX_NEW

@@ -44,7 +44,8 @@ def test_draft_copies_a_prompt_pair_inside_a_move():
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from test_lean import BF16_MARGIN, _tiny_llama, first_parting_margin  # noqa: E402
+from test_lean import _tiny_llama  # noqa: E402
+from ties import MARGIN as BF16_MARGIN, first_parting_margin  # noqa: E402
 from test_train import cache  # noqa: E402,F401 - the shared fixture
 
 

@@ -18,6 +18,8 @@ pytest.importorskip("transformers")
 
 from test_train import cache  # noqa: E402,F401 - the shared fixture
 
+from ties import MARGIN as BF16_MARGIN, first_parting_margin  # noqa: E402
+
 from asciivla import lean, models  # noqa: E402
 from asciivla.decode import greedy_ids  # noqa: E402
 
@@ -57,17 +59,6 @@ def test_lean_decoder_matches_the_hf_modules_in_fp32(cache, packed):
     assert dec.greedy_ids([], **KW) == []
 
 
-def first_parting_margin(model, prompt: list[int], a: list[int], b: list[int], eos: int = 2) -> float:
-    """How far fp32 `model` prefers answer a's token over b's at the first position where they part
-    (its logit difference there, after the prompt and their common prefix): ~0 at a near-tie."""
-    j = next((k for k, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
-    x, y = (a + [eos])[j], (b + [eos])[j]
-    with torch.inference_mode():
-        logits = model(input_ids=torch.tensor([prompt + a[:j]])).logits[0, -1].float()
-    return float(logits[x] - logits[y])
-
-
-BF16_MARGIN = 0.5  # bf16 keeps 8 bits: logits of ~10-20 carry ~0.05-0.1 of rounding per layer's sums
 
 
 def test_lean_decoder_in_bf16_parts_from_fp32_only_at_near_ties(cache):

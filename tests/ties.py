@@ -48,3 +48,16 @@ def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float 
     for i in differ:
         gap = tie_gap(ref, pol.tok, models.chat_prompt(pol.tok, pol.messages(obs[i])), want[i], got[i])
         assert gap < bound, f"answer {i}: {got[i]!r} != {want[i]!r} at a logit gap of {gap:.3f} (bound {bound})"
+
+
+def first_parting_margin(model, prompt: list[int], a: list[int], b: list[int], eos: int = 2) -> float:
+    """How far fp32 `model` prefers answer a's token over b's at the first position where they part
+    (its logit difference there, after the prompt and their common prefix): ~0 at a near-tie.
+    Token ids, for decoders compared below the text level (`tests/test_lean.py`, `test_draft.py`)."""
+    import torch
+
+    j = next((k for k, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+    x, y = (a + [eos])[j], (b + [eos])[j]
+    with torch.inference_mode():
+        logits = model(input_ids=torch.tensor([prompt + a[:j]])).logits[0, -1].float()
+    return float(logits[x] - logits[y])
