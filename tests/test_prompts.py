@@ -142,3 +142,39 @@ def test_slot_view_marks_border_walls_and_closed_rings():
     blank = "\n".join(" " * 96 for _ in range(54))
     assert prompts.slot_view(blank) == ("Gripper: not seen\nObjects: red none; green none; blue none\n"
                                         "Targets: red none; green none; blue none\nObstacles: none")
+
+
+@pytest.mark.parametrize("regime", REGIMES)
+def test_class_raster_gives_back_the_exact_raster_along_an_episode(regime):
+    """The "raster" view is lossless: every raster of a teacher episode comes back byte for byte."""
+    scene = generate_scene(split_seed("test", 4400 + REGIMES.index(regime)), regime)
+    st, teacher = initial_state(scene), Teacher(scene)
+    for _ in range(12):
+        raster = encode_scene(scene, st)
+        view = prompts.class_raster(raster)
+        assert len(view) < len(raster) and not any(c in view for c in "-|/\\")
+        assert prompts.full_raster(view) == raster
+        if st.done:
+            break
+        st, _ = step(scene, st, teacher.act(st))
+
+
+def test_full_raster_refuses_a_view_of_another_size():
+    raster = encode_scene(generate_scene(split_seed("test", 4410), "simple"))
+    view = prompts.class_raster(raster)
+    with pytest.raises(ValueError, match="54 rows"):
+        prompts.full_raster(view + "\n")
+    with pytest.raises(ValueError, match="96 characters"):
+        prompts.full_raster(view.replace("\n", "\n" + " " * 97, 1))
+
+
+def test_slots_and_raster_shows_the_picture_then_the_slot_lines():
+    scene = generate_scene(split_seed("test", 4420), "complex")
+    raster = encode_scene(scene)
+    user = prompts.user_message(scene.instruction, raster, profile="slots+raster")
+    shown = user.split("Image:\n", 1)[1]
+    assert shown == prompts.class_raster(raster) + "\n" + prompts.slot_view(raster)
+    rows = [r for r in prompts.class_raster(raster).split("\n") if r.strip()]
+    assert rows and all(r in shown.split("\n") for r in rows)  # every non-blank row verbatim
+    assert prompts.user_message(scene.instruction, raster, profile="raster").endswith(prompts.class_raster(raster))
+    assert set(prompts.READS) == set(prompts.PROFILES)

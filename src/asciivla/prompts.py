@@ -32,6 +32,13 @@ meta.json, and eval, serve, play and deploy apply the same one):
   "none", so an instruction naming an absent entity points at a "none"; and each obstacle blob with
   the raster borders it touches ("edge top+left") and "closed" when it encloses free floor that the
   border cannot reach (a ring). Still read from the raster alone: no planner, no path.
+- "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
+  trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
+  is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
+  tokens (the outline characters split the space runs that the tokenizer otherwise merges).
+- "slots+raster": no system prompt; the "raster" view and then the "slots" lines: the picture, in
+  which obstacle shapes, gaps and walls can be read, beside the entity list a small model copies
+  coordinates from.
 """
 
 from __future__ import annotations
@@ -43,7 +50,7 @@ from .scene import GRID_H, GRID_W
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs", "slots")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "raster", "slots+raster")
 DEFAULT_PROFILE = "paper"
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
@@ -52,6 +59,8 @@ READS = {
     "sparse": "the ASCII raster's non-blank rows, run-length coded with grid coordinates",
     "blobs": "a list of entities parsed from the ASCII raster, with grid coordinates",
     "slots": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), not the raster itself",
+    "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
+    "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
 }
 
 _SEEN_ASCII = (
@@ -133,6 +142,31 @@ def sparse_raster(raster: str) -> str:
         if runs:
             out.append(f"y{r * _CELLS_Y}: " + " ".join(runs))
     return "\n".join(out) if out else "(empty)"
+
+
+def class_raster(raster: str) -> str:
+    """The "raster" view: the raster without its edge characters, each row's trailing blanks trimmed.
+
+    Lossless: `full_raster(class_raster(r)) == r` for every raster `ascii.encode` makes."""
+    from .ascii import cells_from_raster, raster_from_cells
+
+    plain = raster_from_cells(cells_from_raster(raster), edges=False)
+    return "\n".join(line.rstrip() for line in plain.split("\n"))
+
+
+def full_raster(view: str, cols: int = DEFAULT_COLS, rows: int = DEFAULT_ROWS) -> str:
+    """The raster a `class_raster` view came from: rows padded to `cols`, edge characters redrawn."""
+    from .ascii import cells_from_raster, raster_from_cells
+
+    lines = view.split("\n")
+    if len(lines) != rows or any(len(line) > cols for line in lines):
+        raise ValueError(f"a class raster has {rows} rows of at most {cols} characters")
+    return raster_from_cells(cells_from_raster("\n".join(line.ljust(cols) for line in lines)))
+
+
+def slots_and_raster(raster: str) -> str:
+    """The "slots+raster" view: the class raster, then the slot lines."""
+    return class_raster(raster) + "\n" + slot_view(raster)
 
 
 # A coloured blob is a target when it has at least this many cells or spans this many columns or
@@ -264,7 +298,8 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
-    view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view}.get(check_profile(profile))
+    view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "raster": class_raster,
+            "slots+raster": slots_and_raster}.get(check_profile(profile))
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
