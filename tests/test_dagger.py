@@ -12,6 +12,7 @@ import pytest
 from asciivla import data as data_mod
 from asciivla import datagen
 from asciivla import render, replay, sim
+from asciivla import dagger
 from asciivla.dagger import DaggerConfig, apply_preset, build_mixture
 from asciivla.generate import generate_scene
 from asciivla.scene import REGIMES
@@ -51,6 +52,38 @@ def test_relabeling_is_on_policy(tmp_path):
             st, _ = sim.step(scene, st, r["policy_action"])
         assert st.done
     assert differs > 0  # the learner did not simply follow the teacher
+
+
+def test_collect_resumes_after_a_kill_without_duplicates_or_loss(tmp_path, monkeypatch):
+    """`asciivla dagger-collect`: shards already written are kept, the rest rolled out, and the
+    result holds the same rows as an uninterrupted run, each labelled by the teacher."""
+    mix = "simple=3,blocked=2"
+    whole = dagger.collect("random:3", tmp_path / "whole", mix, 2, shard_episodes=2)
+    assert whole["totals"]["episodes"] == 5 and whole["config"]["dagger_stage"] == 2
+    real = dagger.run_episodes
+    calls = []
+
+    def dies_on_the_second_shard(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(dagger, "run_episodes", dies_on_the_second_shard)
+    with pytest.raises(KeyboardInterrupt):
+        dagger.collect("random:3", tmp_path / "cut", mix, 2, shard_episodes=2)
+    assert not data_mod.complete(tmp_path / "cut") and data_mod.complete(tmp_path / "cut" / "parts" / "00000")
+    calls.clear()
+    monkeypatch.setattr(dagger, "run_episodes", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = dagger.collect("random:3", tmp_path / "cut", mix, 2, shard_episodes=2)
+    assert len(calls) == 2  # shards 2 and 3 of 3; shard 1 was kept
+    a, b = _rows(tmp_path / "whole"), _rows(tmp_path / "cut")
+    key = [(r["episode_id"], r["step"]) for r in b]
+    assert [(r["episode_id"], r["step"]) for r in a] == key and len(set(key)) == len(b)
+    assert [r["action"] for r in a] == [r["action"] for r in b]
+    assert all(r["label_source"] == "teacher_relabel" and split_of(r["seed"]) == "train" for r in b)
+    assert {r["seed"] for r in b} == {episode_seed("train", 2, i) for i in range(3)}
+    assert again["totals"] == whole["totals"] and not (tmp_path / "cut" / "parts").exists()
 
 
 def test_mixture_fraction(tmp_path):
@@ -102,13 +135,13 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
     assert [s["stage"] for s in stages] == [0, 1]
     trained = {(r["regime"], r["seed"]) for r in _rows(out / "stage00" / "data")}
     for s in stages:
-        for split in ("train", "test"):
+        for split in ("train", "val"):
             recs = replay.read_jsonl(out / f"stage{s['stage']:02d}" / f"eval_{split}" / "episodes.jsonl")
             assert [r["regime"] for r in recs] == [g for g in REGIMES for _ in range(2)]
-            if split == "train":  # scenes the stage-0 data was made from; test: held-out seeds
+            if split == "train":  # scenes the stage-0 data was made from; val: held-out seeds
                 assert {(r["regime"], r["seed"]) for r in recs} <= trained
             else:
-                assert all(split_of(r["seed"]) == "test" for r in recs)
+                assert all(split_of(r["seed"]) == "val" for r in recs)
             # the stage's numbers are those of its recorded episodes, and each record re-simulates
             m, steps = s[split], [st for r in recs for st in r["steps"]]
             per = [100.0 * sum(r["success"] for r in recs if r["regime"] == g) / 2 for g in REGIMES]
@@ -146,11 +179,11 @@ def test_resume_reads_a_stage_whose_rates_were_undefined(tmp_path, capsys):
          "per_regime.blocked.success": float("nan"), "reachable.success": 50.0, "unreachable.detect": float("nan")}
     (tmp_path / "stage00").mkdir()
     (tmp_path / "stage00" / "done.json").write_text(json.dumps(
-        {"stage": 0, "train": json_metrics(m), "test": json_metrics(m), "data": {}, "train_steps": 1,
+        {"stage": 0, "train": json_metrics(m), "val": json_metrics(m), "data": {}, "train_steps": 1,
          "final_loss": 1.0, "seconds": 1.0}, allow_nan=False))
     stages = dagger.run(cfg)
-    assert "stage 0: done earlier (test macro success 50.0%)" in capsys.readouterr().out
-    assert stages[0]["test"]["per_regime.blocked.success"] != stages[0]["test"]["per_regime.blocked.success"]  # NaN
-    row = next(line for line in (tmp_path / "stages.md").read_text().splitlines() if line.startswith("| 0 | test |"))
+    assert "stage 0: done earlier (val macro success 50.0%)" in capsys.readouterr().out
+    assert stages[0]["val"]["per_regime.blocked.success"] != stages[0]["val"]["per_regime.blocked.success"]  # NaN
+    row = next(line for line in (tmp_path / "stages.md").read_text().splitlines() if line.startswith("| 0 | val |"))
     assert row.split(" | ")[2:4] == ["50.0", "50.0"] and "n/a" in row
     json.loads((tmp_path / "stages.json").read_text(), parse_constant=lambda c: pytest.fail(f"stages.json holds {c}"))

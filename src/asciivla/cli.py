@@ -24,6 +24,8 @@ COMMANDS = {
     "train": ("asciivla.train:cli_main", "LoRA fine-tuning of an LLM/VLM on a dataset"),
     "serve": ("asciivla.serve:cli_main", "OpenAI-compatible /v1/chat/completions for a policy"),
     "dagger": ("asciivla.dagger:cli_main", "staged DAgger: rollouts, teacher relabels, training, eval"),
+    "dagger-collect": ("asciivla.dagger:collect_main", "one DAgger stage's data: a policy's rollouts relabelled by the teacher"),
+    "compare": ("asciivla.compare:cli_main", "rates with 95 % intervals; two runs paired on the same seeds (McNemar)"),
     "report": ("asciivla.report:cli_main", "self-contained HTML report of a run directory"),
     "replay": ("asciivla.replay:cli_main", "GIF/MP4 replays of recorded episodes"),
     "play": ("asciivla.play:cli_main", "drive the gripper yourself (pygame window)"),

@@ -5,7 +5,8 @@ Stage k >= 1: roll the current policy out on fresh training seeds (same mixture)
 every state the learner visits until the episode ends; the stage's training set holds all DAgger
 rows of stages 1..k plus a deterministic sample of the teacher rows, sized so that DAgger rows are
 `dagger_fraction` of it (0.25 by default, the paper's choice; 0.5 for Gemma); the adapter keeps
-training from the previous stage's weights; then both splits are evaluated.
+training from the previous stage's weights; then train and val seeds are evaluated (val: the
+split stages are compared and chosen on; test seeds are left for the row a shipped stage reports).
 
 Run layout (resumable at stage granularity, and inside a stage through data and training resume):
 
@@ -13,7 +14,7 @@ Run layout (resumable at stage granularity, and inside a stage through data and 
     RUN/stage00/data/          teacher dataset (asciivla generate)
     RUN/stage00/adapter/       LoRA run dir (meta.json, checkpoints, loss.png)
     RUN/stage00/eval_train/    metrics.json, metrics.md, episodes.jsonl
-    RUN/stage00/eval_test/
+    RUN/stage00/eval_val/
     RUN/stage00/done.json      written last: the stage's summary
     RUN/stageKK/dagger_data/   learner rollouts relabelled by the teacher
     RUN/stageKK/mix/           the stage's training mixture
@@ -30,6 +31,7 @@ from pathlib import Path
 
 from . import data as data_mod
 from .cli_common import parse_args
+from .errors import InputError
 from .datagen import DEFAULT_MIX, GenerateConfig, generate, parse_mix
 from .evaluate import compute_metrics, json_metrics, markdown_table, metrics_from_json, write_results
 from .rollout import EpisodeSpec, run_episodes
@@ -50,7 +52,7 @@ PRESETS = {
 
 @dataclass
 class DaggerConfig:
-    """Stage 0 (teacher data + LoRA SFT) then K DAgger stages, each evaluated on train and test seeds."""
+    """Stage 0 (teacher data + LoRA SFT) then K DAgger stages, each evaluated on train and val seeds."""
 
     out: Path = Path("runs/dagger")
     """run directory (re-running the same command resumes it)"""
@@ -91,7 +93,7 @@ class DaggerConfig:
     engine: str = "trainer"
     """training engine of each stage: trainer (HF Trainer; GPUs, --vision) or fast (the lean CPU loop)"""
     profile: str = "paper"
-    """prompt profile with --engine fast: paper, compact or sparse (the learner's rollouts use the same)"""
+    """prompt profile with --engine fast (`asciivla train --help` lists them; the learner's rollouts use the same)"""
     init_adapter: Path | None = None
     """continue this LoRA adapter in stage 0 instead of starting a fresh one (e.g. models/smollm2-135m-ascii)"""
 
@@ -131,34 +133,61 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
 
     policy = load_policy(f"hf:{adapter}")
     result = {}
-    for split in ("train", "test"):
+    for split in ("train", "val"):
         out = stage_dir / f"eval_{split}"
         if (out / "metrics.json").exists():
             result[split] = json.loads((out / "metrics.json").read_text())
             continue
-        # train: scenes of the stage-0 training data; test: held-out seeds
-        seeds = [episode_seed("train", 0, i) if split == "train" else split_seed("test", i) for i in range(cfg.eval_episodes)]
+        # train: scenes of the stage-0 training data; val: held-out seeds, the split choices are made on
+        # (test seeds stay for the row a shipped increment reports, measured once with `asciivla eval`)
+        seeds = [episode_seed("train", 0, i) if split == "train" else split_seed("val", i) for i in range(cfg.eval_episodes)]
         specs = [EpisodeSpec(r, s) for r in REGIMES for s in seeds]
         logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, want_rgb=cfg.vision, progress=f"eval {split}")
         result[split] = write_results(out, logs, f"{cfg.model} {stage_dir.name} ({split})")
     return result
 
 
-def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
+def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
+            batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES) -> dict:
+    """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
+    regime's count from `mix`), and the teacher labels every state it visits until the episode ends
+    (its collisions included: the state just before one is labelled with the teacher's move).
+
+    Resumable at shard granularity: finished shards are kept and only the missing ones are rolled out.
+    Each shard gets a freshly loaded policy, so its rows depend on the policy and its seeds only (a
+    seeded random learner too), and a run resumed after a kill holds the rows of an unbroken one.
+    Returns the dataset's manifest."""
     from .policies import load_policy
 
-    out = _stage_dir(cfg, k) / "dagger_data"
+    out = Path(out)
     if data_mod.complete(out):
-        return out
-    if out.exists():
-        shutil.rmtree(out)  # an interrupted write: greedy rollouts are deterministic, so redo them
-    policy = load_policy(f"hf:{prev_adapter}")
-    mix = parse_mix(cfg.mix)
-    specs = [EpisodeSpec(r, episode_seed("train", k, i)) for r, n in mix.items() for i in range(n)]
-    logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, label_with_teacher=True, want_rgb=cfg.rgb,
-                        progress=f"stage {k} rollouts")
-    data_mod.write_dataset(out, logs, split="train", stage=k, history=cfg.history, rgb=cfg.rgb,
-                           source=f"policy:hf:{prev_adapter}", extra={"dagger_stage": k})
+        return data_mod.read_manifest(out)
+    specs = [EpisodeSpec(r, episode_seed("train", stage, i)) for r, n in parse_mix(mix).items() for i in range(n)]
+    parts = out / "parts"
+    dirs = []
+    for j in range(0, len(specs), shard_episodes):
+        part = parts / f"{j // shard_episodes:05d}"
+        dirs.append(part)
+        if data_mod.complete(part):
+            continue
+        if part.exists():
+            shutil.rmtree(part)  # an interrupted write
+        policy = load_policy(policy_ref)
+        chunk = specs[j:j + shard_episodes]
+        logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, want_rgb=rgb,
+                            progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}")
+        data_mod.write_dataset(part, logs, split="train", stage=stage, history=history, rgb=rgb,
+                               shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra={"dagger_stage": stage})
+    config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
+              "dagger_stage": stage, "mix": mix}
+    man = data_mod.write_rows(out, (list(data_mod.read_records(d)) for d in dirs), config, f"policy:{policy_ref}")
+    shutil.rmtree(parts)
+    return man
+
+
+def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
+    out = _stage_dir(cfg, k) / "dagger_data"
+    collect(f"hf:{prev_adapter}", out, cfg.mix, k, history=cfg.history, rgb=cfg.rgb, batch_size=cfg.rollout_batch)
     return out
 
 
@@ -189,7 +218,7 @@ def build_mixture(out: Path, teacher_dir: Path, dagger_dirs: list[Path], fractio
 
 
 def plot_stages(stages: list[dict], path: Path) -> None:
-    """The paper's figure: a 2x5 grid (train/test x regimes) of success rate against stage."""
+    """The paper's figure: a 2x5 grid (train/val x regimes) of success rate against stage."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -198,7 +227,7 @@ def plot_stages(stages: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(2, 5, figsize=(16, 6), sharex=True, sharey=True)
     xs = [s["stage"] for s in stages]
-    for i, split in enumerate(("train", "test")):
+    for i, split in enumerate(("train", "val")):
         for j, r in enumerate(REGIMES):
             ax = axes[i, j]
             ys = [s[split].get(f"per_regime.{r}.success", float("nan")) for s in stages]
@@ -212,7 +241,7 @@ def plot_stages(stages: list[dict], path: Path) -> None:
                 ax.set_ylabel(f"{split}\nsuccess (%)")
             if i == 1:
                 ax.set_xlabel("stage")
-    fig.suptitle("Stage-wise success rates (rows: train / test seeds)")
+    fig.suptitle("Stage-wise success rates (rows: train / val seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -225,17 +254,17 @@ def _pct(v) -> str:
 
 def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
     # an undefined rate (NaN, e.g. detection with no unreachable episode) is null: stages.json stays valid JSON
-    safe = [{k: json_metrics(v) if k in ("train", "test") else v for k, v in s.items()} for s in stages]
+    safe = [{k: json_metrics(v) if k in ("train", "val") else v for k, v in s.items()} for s in stages]
     (cfg.out / "stages.json").write_text(json.dumps(safe, indent=2, allow_nan=False))
     lines = ["| Stage | Split | Macro success (%) | " + " | ".join(REGIME_NAMES[r] for r in REGIMES) + " |",
              "|---|---|---|" + "---|" * len(REGIMES)]
     for s in stages:
-        for split in ("train", "test"):
+        for split in ("train", "val"):
             m = s[split]
             lines.append(f"| {s['stage']} | {split} | {_pct(m.get('macro_success'))} | "
                          + " | ".join(_pct(m.get(f"per_regime.{r}.success")) for r in REGIMES) + " |")
     last = stages[-1]
-    table = markdown_table({f"{cfg.model} stage {last['stage']} (test)": last["test"]})
+    table = markdown_table({f"{cfg.model} stage {last['stage']} (val)": last["val"]})
     (cfg.out / "stages.md").write_text("\n".join(lines) + "\n\n" + table + "\n")
     plot_stages(stages, cfg.out / "stages.png")
 
@@ -262,12 +291,12 @@ def run(cfg: DaggerConfig) -> list[dict]:
         if (sd / "done.json").exists():
             summary = json.loads((sd / "done.json").read_text())
             # its undefined rates were stored as null (json_metrics): NaN again for the tables
-            summary.update({s: metrics_from_json(summary[s]) for s in ("train", "test") if s in summary})
+            summary.update({s: metrics_from_json(summary[s]) for s in ("train", "val") if s in summary})
             stages.append(summary)
             prev_adapter = adapter
             if k > 0:
                 dagger_dirs.append(sd / "dagger_data")
-            print(f"stage {k}: done earlier (test macro success {_pct(summary['test'].get('macro_success'))}%)")
+            print(f"stage {k}: done earlier (val macro success {_pct(summary['val'].get('macro_success'))}%)")
             continue
         t0 = time.time()
         sd.mkdir(parents=True, exist_ok=True)
@@ -283,18 +312,62 @@ def run(cfg: DaggerConfig) -> list[dict]:
             info = man["config"]["mixture"]
         res = _train(cfg, train_dir, adapter, prev_adapter)
         metrics = _evaluate(cfg, adapter, sd)
-        summary = {"stage": k, "train": metrics["train"], "test": metrics["test"], "data": info,
+        summary = {"stage": k, "train": metrics["train"], "val": metrics["val"], "data": info,
                    "train_steps": res.steps, "final_loss": res.losses[-1] if res.losses else None,
                    "seconds": round(time.time() - t0, 1)}
         (sd / "done.json").write_text(json.dumps({**summary, "train": json_metrics(summary["train"]),
-                                                  "test": json_metrics(summary["test"])}, indent=2, allow_nan=False))
+                                                  "val": json_metrics(summary["val"])}, indent=2, allow_nan=False))
         stages.append(summary)
         _summaries(cfg, stages)
         prev_adapter = adapter
-        print(f"stage {k}: test macro success {_pct(summary['test'].get('macro_success'))}%, "
+        print(f"stage {k}: val macro success {_pct(summary['val'].get('macro_success'))}%, "
               f"train {_pct(summary['train'].get('macro_success'))}% ({summary['seconds']:.0f} s)")
     _summaries(cfg, stages)
     return stages
+
+
+@dataclass
+class CollectConfig:
+    """One DAgger stage's data: a policy's rollouts on fresh train seeds, every visited state labelled by the teacher."""
+
+    policy: str
+    """the learner: hf:RUN_DIR, default (the shipped adapter) or any `asciivla eval --policy` value"""
+    out: Path
+    """new dataset directory (re-running the same command resumes it, shard by shard)"""
+    stage: int = 1
+    """stage index: its train seeds are disjoint from every other stage's (use one no dataset of yours used)"""
+    mix: str = "simple=500,complex=500,blocked=250,narrow=250,undefined=250"
+    """episodes per regime"""
+    history: str = "actions"
+    """prompt history stored with the rows: none | actions | frames:K"""
+    rgb: bool = False
+    """also store the 96x54 frames (for --vision training)"""
+    batch_size: int = 64
+    """episodes stepped together"""
+    shard_episodes: int = 250
+    """episodes per shard (the unit of resume)"""
+
+
+def collect_main(argv: list[str]) -> int:
+    from .policies import check_spec
+
+    cfg = parse_args(CollectConfig, argv, "dagger-collect")
+    ref = cfg.policy
+    if ref == "default":
+        from .policies.shipped import default_policy
+
+        ref, why = default_policy()
+        if why:
+            raise InputError(f"policy default: the shipped controller cannot run here ({why})")
+    check_spec(ref)
+    if cfg.stage < 1:
+        raise InputError("--stage must be >= 1 (stage 0 holds the teacher's own rollouts: asciivla generate)")
+    parse_mix(cfg.mix)
+    man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
+                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes)
+    t = man["totals"]
+    print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
+    return 0
 
 
 def cli_main(argv: list[str]) -> int:

@@ -10,7 +10,7 @@ What it does differently from the Hugging Face `Trainer` path (`--engine trainer
   run's meta.json and applied the same way by eval, serve, play and deploy;
 - batches grouped by length (little padding), examples tokenized once up front;
 - learning probes: every `--probe-every` optimizer steps, greedy decoding on a fixed set of held-out
-  teacher states (test-split seeds), logged in train_log.jsonl and plotted beside the loss.
+  teacher states (val-split seeds), logged in train_log.jsonl and plotted beside the loss.
 
 The run directory has the same layout as the Trainer path (adapter, meta.json, train_log.jsonl,
 loss.png), plus `state.pt` (optimizer, step, data position) for exact resume and `probe.png`.
@@ -31,7 +31,7 @@ from . import data, models, prompts, train_run
 from .decode import body_and_head
 from .observation import Observation, from_prompt, prompt
 
-PROBE_START = 500_000_000  # probe states come from test seeds far from the evaluation's (which start at 0)
+PROBE_START = 500_000_000  # probe states: val seeds far from those a val evaluation uses (which start at 0)
 
 
 # --- hardware ---------------------------------------------------------------------------------------
@@ -183,7 +183,7 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
 # --- probes -----------------------------------------------------------------------------------------
 
 def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
-    """A fixed set of >= n held-out teacher states: every step of teacher episodes on test seeds,
+    """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),
     regimes in turn (reachable episodes give several states each, unreachable ones one)."""
     from .splits import split_seed
     from .policies.base import TeacherPolicy
@@ -193,7 +193,7 @@ def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
     states: list[dict] = []
     i = 0
     while len(states) < n:
-        specs = [EpisodeSpec(regimes[k % 5], split_seed("test", start + k)) for k in range(i, i + 20)]
+        specs = [EpisodeSpec(regimes[k % 5], split_seed("val", start + k)) for k in range(i, i + 20)]
         i += 20
         for log in run_episodes(TeacherPolicy(), specs, batch_size=20):
             states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]

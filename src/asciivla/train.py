@@ -104,7 +104,7 @@ class TrainConfig:
     probe_at_start: bool = True
     """fast engine: also probe before the first step (the baseline point of the curve)"""
     probe_states: int = 300
-    """fast engine: number of held-out teacher states (test-split seeds) in the probe"""
+    """fast engine: number of held-out teacher states (val-split seeds) in the probe"""
     max_minutes: float | None = None
     """fast engine: stop (and save) after this much training time; rerunning resumes"""
     save_minutes: float = 5.0
