@@ -27,7 +27,7 @@ LAYERS = {
     "models": {"models", "decode", "draft", "lean", "constrained", "policies", "policies.hf", "policies.openai_api",
                "policies.shipped"},
     "training": {"train_run", "fast_train", "train"},
-    "evaluation": {"evaluate", "live", "replay", "report"},
+    "evaluation": {"evaluate", "compare", "live", "replay", "report"},
     "apps": {"dagger", "demo", "play", "serve", "tokens", "env", "cli_core", "cli", "real", "real.calibration",
              "real.camera", "real.cli", "real.deploy", "real.masks", "real.pipeline", "real.robot", "real.synthetic",
              "real.transform", "real.workspace"},
