@@ -166,3 +166,18 @@ def test_init_adapter_continues_the_same_weights(cache, data, tmp_path):
     assert any(not bool((a[k] == c[k]).all()) for k in a)
     # and it did not start from scratch: lora_B is non-zero from the first step on
     assert moved.losses[0] < first.losses[0]
+
+
+@pytest.mark.parametrize("engine, flag, value", [
+    ("fast", "--grad-accum", "4"), ("fast", "--save-steps", "10"), ("fast", "--gradient-checkpointing", None),
+    ("trainer", "--later-steps", "0.3"), ("trainer", "--extra-data", "data"), ("trainer", "--max-minutes", "5"),
+    ("trainer", "--no-probe-at-start", None),
+])
+def test_each_engine_refuses_the_flags_it_would_ignore(tmp_path, capsys, engine, flag, value):
+    from asciivla.cli import main
+
+    argv = ["train", "--engine", engine, "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"), flag]
+    assert main(argv + ([value] if value is not None else [])) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"--engine {engine} does not use --{flag.removeprefix('--').removeprefix('no-')}" in err
+    assert not (tmp_path / "run").exists()

@@ -22,6 +22,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from .errors import InputError
 from . import data as data_mod
 from . import models, prompts, train_run
 from .cli_common import parse_args
@@ -312,8 +313,30 @@ def train(cfg: TrainConfig) -> TrainResult:
     return TrainResult(out=out, steps=step, losses=train_run.losses(out), seconds=seconds, trainer=trainer)
 
 
+# The flags each engine reads alone: the other engine refuses them (one line, exit 2) rather than ignore them.
+# (--resume is not refused by fast: it resumes from its state.pt on its own; --profile other than paper and
+# --vision with fast are refused by the engines themselves.)
+FAST_ONLY = ("extra_data", "later_steps", "dtype", "threads", "probe_every", "max_batch_tokens", "probe_at_start",
+             "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state")
+TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_total_limit")
+
+
+def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
+    """Refuse a flag the chosen engine would not use (`given`: the field names set on the command line)."""
+    unused = {"fast": TRAINER_ONLY, "trainer": FAST_ONLY}.get(cfg.engine)
+    if unused is None:
+        raise InputError(f"--engine must be trainer or fast, got {cfg.engine!r}")
+    other = "trainer" if cfg.engine == "fast" else "fast"
+    bad = [f"--{k.replace('_', '-')}" for k in unused if k in given]
+    if bad:
+        raise InputError(f"--engine {cfg.engine} does not use {', '.join(bad)} (only --engine {other} does): "
+                         f"drop {'it' if len(bad) == 1 else 'them'} or use --engine {other}")
+
+
 def cli_main(argv: list[str]) -> int:
     cfg = parse_args(TrainConfig, argv, "train")
+    given = {a[2:].split("=")[0].replace("-", "_").removeprefix("no_") for a in argv if a.startswith("--")}
+    check_engine_flags(cfg, given)
     for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
         data_mod.verify(d)
     res = train(cfg)
