@@ -18,7 +18,10 @@ from __future__ import annotations
 import re
 from typing import Sequence
 
-_FIXED = ("GRIP(PICK)", "GRIP(DROP)", "UNREACHABLE(BLOCKED)", "UNREACHABLE(NARROW)", "UNREACHABLE(UNDEFINED)")
+from .dsl import GRIP_MODES, REASONS
+
+# every argument-free action of the DSL, spelt from its own word lists
+_FIXED = tuple(f"GRIP({m})" for m in GRIP_MODES) + tuple(f"UNREACHABLE({r})" for r in REASONS)
 _MOVE = "MOVE("
 _PAIR = re.compile(r"(?<![\d,-])(\d{1,3},\d{1,3})(?![\d,-])")  # not the ends of "86-97,38-49" ranges
 _IN_MOVE = re.compile(r"MOVE\((\d{0,3}(?:,\d{0,3})?)$")
