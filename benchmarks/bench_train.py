@@ -69,7 +69,8 @@ TRAIN_CONFIGS = {
 }
 QUICK = ("baseline", "+keepmem", "+labels", "recipe/fp32", "new")
 # the AVX2 path on an AVX-512/AMX machine: torch's kernels, oneDNN and MKL all capped at AVX2 (bf16 off)
-AVX2_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
+AVX2_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+            "FBGEMM_ENABLE_INSTRUCTIONS": "AVX2"}
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models", "smollm2-135m-ascii")
 MAX_NEW = 16  # a trained controller's answer ends well before this (the longest action is 14 characters)
 
@@ -212,6 +213,23 @@ def _texts(tok, n: int, adapter: str | None, new: bool, seed0: int = 10_000,
     return [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows], profile
 
 
+def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots", _ranges={}):
+    """The CPU decoder `HFPolicy` builds on this machine: int8 with the float referee where the
+    capability picks int8 (calibrated as the policy calibrates, on train-split teacher states), else
+    the float lean decoder."""
+    from asciivla import fast_train as ft
+    from asciivla.lean import LeanLlama, RefereedInt8
+    from asciivla.policies.hf import calibration_states
+
+    if not cap.int8:
+        return LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
+    if id(model) not in _ranges:
+        calib = [tok(ft.prompt_text(tok, ob, "actions", profile), add_special_tokens=False)["input_ids"]
+                 for ob in calibration_states()]
+        _ranges[id(model)] = LeanLlama(model, prefix_cache_mb=0).activation_ranges(calib)
+    return RefereedInt8(model, _ranges[id(model)], prefix_cache_mb=prefix_cache_mb)
+
+
 def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     """Decision latency (one prompt at a time, 8 consecutive steps of episodes), batched decisions/s,
     and cold prefill tokens/s.
@@ -225,7 +243,6 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     from asciivla import models
     from asciivla.decode import greedy_texts
     from asciivla.draft import DSLDraft
-    from asciivla.lean import LeanLlama
 
     new = name != "baseline"
     cap = models.capability()
@@ -241,7 +258,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     model = model.merge_and_unload().eval()
     texts, profile = _texts(tok, n, adapter, new)
     eos = [t for t in {tok.eos_token_id, tok.pad_token_id} if t is not None]
-    dec = LeanLlama(model) if name == "new" else None
+    dec = product_decoder(model, tok, cap, profile=profile) if name == "new" else None
 
     def hf_generate(batch: list[str], m: int) -> list[str]:
         tok.padding_side = "left"
@@ -264,7 +281,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
         return greedy_texts(model, tok, batch, max_new_tokens=m, batch_size=len(batch)) if new else hf_generate(batch, m)
 
     # cold prefill: the prompt and one token, no prefix cache
-    cold = LeanLlama(model, prefix_cache_mb=0) if dec is not None else None
+    cold = product_decoder(model, tok, cap, 0, profile) if dec is not None else None
     run(texts[8:9], 1, cold)
     s = time.perf_counter()
     for t in texts[:8]:
@@ -280,13 +297,15 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     bs = 16
     lock, _ = _texts(tok, 0, adapter, new, rows=lockstep_rows(bs, n // bs))
     if dec is not None:
-        dec = LeanLlama(model)  # a fresh prefix cache: the batched figure's reuse is its own
+        dec = product_decoder(model, tok, cap, profile=profile)  # a fresh prefix cache: the batched figure's reuse is its own
     s = time.perf_counter()
     batched_answers = []
     for k in range(0, len(lock), bs):  # step k of 16 episodes per batch, as `asciivla eval` runs them
         batched_answers += run(lock[k:k + bs])
     batched = len(lock) / (time.perf_counter() - s)
     reuse = (1 - dec.prefilled[1] / dec.prefilled[0]) if dec is not None else 0.0
+    if name == "new" and cap.int8:
+        dtype = "int8+referee"
     return {"name": name, "dtype": dtype, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
             "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers],
             "batched_answers": [a.strip() for a in batched_answers], "prefill_tok_s": prefill_tok_s,
@@ -303,7 +322,7 @@ def agreement(n: int, adapter: str) -> dict:
     from asciivla import models
     from asciivla.decode import greedy_ids
     from asciivla.draft import DSLDraft
-    from asciivla.lean import LeanLlama
+
 
     ref_model, tok = _adapter_model("fp32", adapter)
     ref_model = ref_model.merge_and_unload().eval()
@@ -312,8 +331,8 @@ def agreement(n: int, adapter: str) -> dict:
     if cap.dtype != "fp32":
         model, _ = _adapter_model(cap.dtype, adapter)
         model = model.merge_and_unload().eval()
-    dec = LeanLlama(model)
-    texts, _ = _texts(tok, n, adapter, True, seed0=50_000)
+    texts, profile = _texts(tok, n, adapter, True, seed0=50_000)
+    dec = product_decoder(model, tok, cap, profile=profile)
     enc = [tok(t, add_special_tokens=False)["input_ids"] for t in texts]
     eos = [t for t in {tok.eos_token_id, tok.pad_token_id} if t is not None]
     ref, got = [], []
@@ -335,8 +354,9 @@ def agreement(n: int, adapter: str) -> dict:
         with torch.inference_mode():
             logits = ref_model(input_ids=torch.tensor([p + a[:j]])).logits[0, -1].float()
         margins.append(round(float(logits[x] - logits[y]), 3))
-    return {"n": n, "same": n - len(margins), "margins": margins, "dtype": cap.dtype, "ref_s": t1 - t0,
-            "product_s": t2 - t1, "prefix_reuse": 1 - dec.prefilled[1] / dec.prefilled[0]}
+    return {"n": n, "same": n - len(margins), "margins": margins, "dtype": "int8+referee" if cap.int8 else cap.dtype,
+            "ref_s": t1 - t0, "product_s": t2 - t1, "prefix_reuse": 1 - dec.prefilled[1] / dec.prefilled[0],
+            "refereed": getattr(dec, "refereed", None)}
 
 
 def _subprocess(kind: str, name: str, steps: int, adapter: str | None = None, env: dict | None = None,
@@ -435,7 +455,9 @@ def main() -> None:
         agree = _subprocess("agree", "new", a.steps, a.adapter, n=a.agreement)
         print(f"\nagreement with fp32 greedy on {agree['n']} held-out prompts ({agree['dtype']} product path): "
               f"{agree['same']}/{agree['n']} = {100 * agree['same'] / agree['n']:.1f} %; fp32 logit margins where they "
-              f"part: {agree['margins']}; prompt tokens reused {100 * agree['prefix_reuse']:.0f} %")
+              f"part: {agree['margins']}; prompt tokens reused {100 * agree['prefix_reuse']:.0f} %"
+              + (f"; answers the float referee re-decided: {agree['refereed'][1]}/{agree['refereed'][0]}"
+                 if agree.get("refereed") else ""))
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"capability": cap.as_dict(), "train": train, "inference": inf, "emulated_avx2": emulated,

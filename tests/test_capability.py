@@ -29,6 +29,9 @@ def cpu(monkeypatch):
     return set_cpu
 
 
+FBGEMM = "fbgemm" in torch.backends.quantized.supported_engines
+
+
 @pytest.mark.parametrize("flags, aten, dtype", [
     (AMX, "AVX512", "bf16"),      # AMX-BF16 Xeon
     (AMX, "AVX2", "fp32"),        # the same machine with torch's kernels capped at AVX2 (the AVX2 path emulated)
@@ -40,6 +43,7 @@ def test_dtype_follows_the_bf16_units(cpu, flags, aten, dtype):
     cpu(flags, aten)
     cap = models.capability("cpu")
     assert cap.dtype == dtype and cap.bf16_units == (dtype == "bf16")
+    assert not cap.int8 and "int8" not in cap.decoder  # int8 only when asked for (ASCIIVLA_DTYPE=int8)
     assert models.cpu_has_bf16() == (dtype == "bf16")
     assert models.torch_dtype("auto", "cpu") == (torch.bfloat16 if dtype == "bf16" else torch.float32)
     assert "a test CPU" in cap.line() and cap.dtype in cap.line() and aten in cap.line()
@@ -59,6 +63,16 @@ def test_onednn_cap_and_the_override(cpu, monkeypatch):
     monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")
     assert models.capability("cpu").dtype == "bf16"
     assert fast_train.pick_dtype("auto") == torch.bfloat16  # the training engine asks the same probe
+    if FBGEMM:
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
+        cap = models.capability("cpu")
+        assert cap.dtype == "fp32" and cap.int8 and "int8" in cap.line()
+        assert fast_train.pick_dtype("auto") == torch.float32  # training stays float
+    cpu((), "DEFAULT")
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
+    with pytest.raises(InputError, match="fbgemm"):
+        models.capability("cpu")
+    cpu(ZEN, "AVX2")
     monkeypatch.setenv("ASCIIVLA_DTYPE", "fp16")
     with pytest.raises(InputError, match="ASCIIVLA_DTYPE"):
         models.capability("cpu")

@@ -104,6 +104,108 @@ def test_prefix_cache_reuses_earlier_prompts_and_keeps_the_answers(cache):
     assert tight.greedy_ids([shared], **KW) == [want[0]] and tight.prefilled[1] == 20 + 12 + 24  # evicted: no reuse
 
 
+def _outlier_llama():
+    """The tiny Llama with one large input channel per RMSNorm, as trained LLMs have."""
+    model = _tiny_llama(torch.float32)
+    with torch.no_grad():
+        for layer in model.model.layers:
+            layer.input_layernorm.weight[5] *= 30
+            layer.post_attention_layernorm.weight[7] *= 30
+    return model
+
+
+def _last_logits(dec, prompts_ids):
+    """The LM-head logits after each prompt, from one prefill each (no prefix cache)."""
+    import torch.nn.functional as F
+
+    out = []
+    with torch.inference_mode():
+        for p in prompts_ids:
+            h = dec._forward(torch.tensor([p]), torch.arange(len(p))[None], dec._empty_cache(1, len(p)), 0, None)
+            out.append(F.linear(h[0, -1], dec.head))
+    return torch.stack(out)
+
+
+def test_smoothing_is_exact_in_float_and_makes_int8_closer(cache):
+    """The folded smoothing changes no number beyond float rounding; int8 after it is much nearer
+    the fp32 logits than int8 without it (alpha 0) on a model with outlier channels."""
+    if "fbgemm" not in torch.backends.quantized.supported_engines:
+        pytest.skip("no fbgemm in this torch build")
+    model = _outlier_llama()
+    prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12, 23, 3))
+    ref = _last_logits(lean.LeanLlama(model, prefix_cache_mb=0), prompts_ids)
+    probe = lean.LeanLlama(model, prefix_cache_mb=0, packed=False)
+    ranges = probe.activation_ranges(_prompts(model, (25, 14, 31, 8)))
+    assert len(ranges) == len(probe.layers) and all(r.dim() == 1 and (r > 0).all() for rr in ranges for r in rr)
+    folded = lean.LeanLlama(model, prefix_cache_mb=0, packed=False)
+    folded.layers = [(a, (q, None), (o, None), b, (g, None), (d, None)) for a, q, o, b, g, d in probe.smoothed(ranges)]
+    assert float((_last_logits(folded, prompts_ids) - ref).abs().max()) < 1e-3 * float(ref.abs().max())
+    err = {}
+    for alpha in (0.0, 0.5):
+        q8 = lean.LeanLlama(model, prefix_cache_mb=0, packed=False)
+        q8.quantize_int8(ranges, alpha)
+        assert q8.int8 and all(w[0] is None for layer in q8.layers for w in layer[1:3] + layer[4:])
+        err[alpha] = float((_last_logits(q8, prompts_ids) - ref).abs().mean() / ref.std())
+    assert err[0.5] < 0.5 * err[0.0], err
+    with pytest.raises(ValueError):
+        q8.quantize_int8(ranges)
+    with pytest.raises(ValueError):
+        q8.activation_ranges(prompts_ids)
+
+
+def test_int8_decoder_keeps_most_greedy_answers_and_its_prefix_cache(cache):
+    """int8 greedy decoding mostly starts with the fp32 answer's token (a random model's 10-token
+    answers compound any change, so only their first tokens are compared), and its prefix cache holds
+    keys of the int8 layers (an episode's next step reuses them, with the answer it gets alone)."""
+    if "fbgemm" not in torch.backends.quantized.supported_engines:
+        pytest.skip("no fbgemm in this torch build")
+    model = _outlier_llama()
+    prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12, 23, 3))
+    ref = lean.LeanLlama(model, prefix_cache_mb=0).greedy_ids(prompts_ids, **KW)
+    q8 = lean.LeanLlama(model, prefix_cache_mb=64)
+    q8.greedy_ids([prompts_ids[0]], **KW)  # a float prefix cache entry would be dropped by quantize_int8
+    q8.quantize_int8(q8.activation_ranges(_prompts(model, (25, 14, 31, 8))))
+    assert not q8.prefix.entries
+    got = [q8.greedy_ids([p], **KW)[0] for p in prompts_ids]
+    assert sum(a[:1] == b[:1] for a, b in zip(ref, got)) >= len(ref) // 2, (ref, got)
+    before = q8.prefilled[1]
+    longer = prompts_ids[3] + [7, 8]
+    alone = lean.LeanLlama(model, prefix_cache_mb=0)
+    alone.layers, alone.int8 = q8.layers, True
+    assert q8.greedy_ids([longer], **KW) == alone.greedy_ids([longer], **KW)
+    assert q8.prefilled[1] - before == 2  # only the 2 new tokens ran
+
+
+def test_refereed_int8_hands_near_ties_to_the_float_decoder(cache):
+    """Answers whose smallest top-2 margin is under the bound are the float decoder's (a bound above
+    every margin gives fp32's answers exactly, a bound of 0 int8's own), and the margins reported are
+    those of the decoder whose answer was kept."""
+    if "fbgemm" not in torch.backends.quantized.supported_engines:
+        pytest.skip("no fbgemm in this torch build")
+    model = _outlier_llama()
+    prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12, 23, 3))
+    ranges = lean.LeanLlama(model, prefix_cache_mb=0).activation_ranges(_prompts(model, (25, 14, 31, 8)))
+    fp32, fp32_m = lean.LeanLlama(model, prefix_cache_mb=0), []
+    want = fp32.greedy_ids(prompts_ids, **KW, margins=fp32_m)
+    assert len(fp32_m) == len(prompts_ids) and all(m >= 0 for m in fp32_m)
+    plain = lean.LeanLlama(model, prefix_cache_mb=0, packed=False)
+    plain.quantize_int8(ranges)
+    int8_m = []
+    int8 = plain.greedy_ids(prompts_ids, **KW, margins=int8_m)
+    assert int8 != want  # the random model's long answers part somewhere: the cases below differ
+    always = lean.RefereedInt8(model, ranges, margin=float("inf"), prefix_cache_mb=0)
+    got_m = []
+    assert always.greedy_ids(prompts_ids, **KW, margins=got_m) == want and got_m == pytest.approx(fp32_m)
+    assert always.refereed == [8, 8]
+    never = lean.RefereedInt8(model, ranges, margin=0.0, prefix_cache_mb=0)
+    assert never.greedy_ids(prompts_ids, **KW) == int8 and never.refereed == [8, 0]
+    cut = sorted(int8_m)[3] + 1e-6  # the 4 nearest ties go to the referee
+    some = lean.RefereedInt8(model, ranges, margin=cut, prefix_cache_mb=0)
+    got = some.greedy_ids(prompts_ids, **KW)
+    assert some.refereed == [8, 4]
+    assert got == [w if m < cut else q for w, q, m in zip(want, int8, int8_m)]
+
+
 def test_lean_refuses_what_it_cannot_run(cache):
     from peft import LoraConfig, get_peft_model
 
@@ -145,3 +247,42 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean():
     assert pol.lean.prefilled[1] < pol.lean.prefilled[0]
     assert_same_answers(pol, obs[:4], alone, fast[:4])
     assert_same_answers(pol, obs, fast, ref)
+
+
+@pytest.mark.smollm2
+def test_shipped_controller_on_the_int8_path_when_asked(monkeypatch, tmp_path):
+    """ASCIIVLA_DTYPE=int8: HFPolicy calibrates once (ranges cached per adapter), decodes with int8
+    layers and the float referee, and its answers part from fp32 only at near-ties."""
+    from pathlib import Path
+
+    from ties import assert_same_answers
+
+    from asciivla import observation, sim
+    from asciivla.generate import generate_scene
+    from asciivla.policies.hf import HFPolicy
+    from asciivla.splits import split_seed
+
+    if "fbgemm" not in torch.backends.quantized.supported_engines:
+        pytest.skip("no fbgemm in this torch build")
+    shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
+    if not (shipped / "adapter_model.safetensors").exists():
+        pytest.skip("no shipped adapter in models/")
+    monkeypatch.setattr(models, "cache_dir", lambda: tmp_path)
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
+    pol = HFPolicy(str(shipped), batch_size=8, device="cpu")
+    assert pol.int8 and isinstance(pol.lean, lean.RefereedInt8) and pol.lean.fast.int8
+    cached = list((tmp_path / "int8").glob("*.pt"))
+    assert len(cached) == 1
+    obs = []
+    for k in range(6):
+        s = generate_scene(split_seed("test", 700_000_100 + k), ("simple", "complex", "blocked")[k % 3])
+        obs.append(observation.observe_scene(s, sim.initial_state(s)))
+    got = pol.act(obs)
+    assert pol.lean.refereed[0] == len(obs)
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")
+    ref = HFPolicy(str(shipped), batch_size=8, device="cpu")
+    assert not ref.int8
+    assert_same_answers(pol, obs, got, ref.act(obs))
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
+    again = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the cached ranges: the same int8 layers
+    assert list((tmp_path / "int8").glob("*.pt")) == cached and again.act(obs) == got

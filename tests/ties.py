@@ -1,4 +1,4 @@
-"""Greedy answers compared across batch make-up or shapes: exactly in fp32, up to measured near-ties in bf16.
+"""Greedy answers compared across batch make-up or shapes: exactly in fp32, up to measured near-ties in bf16 and int8.
 
 A policy runs in bf16 on a CPU with bf16 units (AMX / AVX512-BF16) or CUDA, else in fp32. bf16 kernels
 sum in another order for another batch shape, so two greedy decodes of one prompt may part where the
@@ -6,6 +6,11 @@ model is at a near-tie. `assert_same_answers` therefore asserts equality when th
 in bf16 an answer may differ only where `tie_gap`, measured with an fp32 copy of the policy's model, is
 below MARGIN (then the top-2 logit margin at that token is below MARGIN too). The answers are
 re-tokenized from their text: fine for DSL-shaped text, not for torn UTF-8 (compare such output in fp32).
+
+A policy on the int8 CPU path (`pol.int8`, `asciivla.lean.RefereedInt8`) runs fp32 weights beside
+int8 ones and re-decides with them every answer int8 made within 1.0 of a tie; what is left may part
+from fp32 where fp32's own margin is below INT8_MARGIN (the largest measured on 400 val prompts of the
+shipped controller, without the referee, was 3.14).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import copy
 
 MARGIN = 0.5  # logits of ~20 carry ~0.1 of bf16 rounding; 30 layers of it stay well under this
+INT8_MARGIN = 4.0
 
 
 def dtype(pol):
@@ -33,16 +39,22 @@ def tie_gap(model, tok, prompt: str, a: str, b: str) -> float:
     return float(logits.max() - torch.minimum(logits[ids[0][j]], logits[ids[1][j]]))
 
 
-def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float = MARGIN) -> None:
-    """`got == want` for an fp32 HFPolicy `pol`; in bf16 each differing answer parts at a near-tie."""
+def exact(pol) -> bool:
+    """Whether `pol` decodes with fp32 weights only (then batch make-up and shapes change no answer)."""
     import torch
 
+    return dtype(pol) == torch.float32 and not getattr(pol, "int8", False)
+
+
+def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float | None = None) -> None:
+    """`got == want` for an fp32 HFPolicy `pol`; in bf16 or int8 each differing answer parts at a near-tie."""
     from asciivla import models
 
     assert len(got) == len(want), (got, want)
-    if dtype(pol) == torch.float32:
+    if exact(pol):
         assert got == want, "fp32: the same answers expected"
         return
+    bound = bound if bound is not None else INT8_MARGIN if getattr(pol, "int8", False) else MARGIN
     differ = [i for i, (g, w) in enumerate(zip(got, want)) if g != w]
     ref = copy.deepcopy(pol.model).float() if differ else None
     for i in differ:

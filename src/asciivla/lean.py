@@ -114,7 +114,7 @@ class LeanLlama:
             packed = self.dtype == torch.float32 and torch.backends.mkl.is_available()
         if packed and (self.dtype != torch.float32 or not torch.backends.mkl.is_available()):
             raise ValueError("MKL-packed weights need an fp32 model and a torch built with MKL")
-        self.packed = packed
+        self.packed, self.int8 = packed, False
         # (weight, MKL-packed copy or None): _mkl_linear takes both
         pack = (lambda w: (w, torch.ops.mkl._mkl_reorder_linear_weight(w, 1))) if packed else (lambda w: (w, None))
         self.layers = []
@@ -134,13 +134,113 @@ class LeanLlama:
 
     @staticmethod
     def _lin(x, w):
+        """x @ W.T for a layer matrix kept as (weight, None), (weight, MKL-packed) or (None, int8-packed)."""
         import torch
         import torch.nn.functional as F
 
         weight, packed = w
         if packed is None:
             return F.linear(x, weight)
+        if weight is None:  # fbgemm int8, activations quantized per tensor on the fly (7-bit: no VNNI needed)
+            return torch.ops.quantized.linear_dynamic(x, packed, True)
         return torch.ops.mkl._mkl_linear(x, packed, weight, None, x.shape[0] * x.shape[1])
+
+    # -- int8 ----------------------------------------------------------------------------------------
+
+    def activation_ranges(self, prompts_ids: Sequence[Sequence[int]]) -> list:
+        """Per layer, the largest |x| of each input channel of its four matrices (q|k|v, o, gate|up,
+        down) over the prefills of `prompts_ids`: the calibration `quantize_int8` reads. Needs the
+        float weights (call it before quantizing)."""
+        import torch
+
+        if self.int8:
+            raise ValueError("activation ranges are measured on the float weights, before quantize_int8")
+        ranges = [[None] * 4 for _ in self.layers]
+        calls = [0]
+        plain = self._lin
+
+        def record(x, w):  # _forward calls q|k|v, o, gate|up, down in this order, layer by layer
+            li, k = divmod(calls[0], 4)
+            calls[0] += 1
+            m = x.detach().abs().reshape(-1, x.shape[-1]).amax(0).float()
+            ranges[li][k] = m if ranges[li][k] is None else torch.maximum(ranges[li][k], m)
+            return plain(x, w)
+
+        held, self.prefix = self.prefix, None
+        self._lin = record
+        try:
+            with torch.inference_mode():
+                for ids in prompts_ids:
+                    calls[0] = 0
+                    ids_t = torch.tensor([list(ids)])
+                    self._forward(ids_t, torch.arange(len(ids))[None, :], self._empty_cache(1, len(ids)), 0, None)
+        finally:
+            del self._lin
+            self.prefix = held
+        return ranges
+
+    def smoothed(self, ranges, alpha: float = 0.5) -> list:
+        """The layers with SmoothQuant-style smoothing folded in, still float (exact up to rounding):
+        each input channel j of a matrix gets s_j = max|x_j|^alpha / max|W_:,j|^(1-alpha) (`ranges`
+        from `activation_ranges`); W's column j is multiplied by s_j and the input divided by it where
+        that is exact: in the RMSNorm weights before q|k|v and gate|up, in the v rows before o (one scale
+        per v channel, shared by the query heads of its group) and in the up rows before down (the MLP
+        is linear in up). Per-tensor activation quantization then keeps a few large channels from
+        taking its range."""
+        nh, nkv, hd, inter = self.n_heads, self.n_kv, self.head_dim, self.inter
+        group = nh // nkv
+
+        def scale(ax, w):
+            return (ax.clamp_min(1e-5) ** alpha / w.abs().amax(0).float().clamp_min(1e-5) ** (1 - alpha)).clamp_min(1e-5)
+
+        out = []
+        for (ln1, wqkv, wo, ln2, wgu, wd), (a_qkv, a_o, a_gu, a_d) in zip(self.layers, ranges):
+            qkv, o, gu, d = wqkv[0].float(), wo[0].float(), wgu[0].float(), wd[0].float()
+            s1 = scale(a_qkv, qkv)
+            so = scale(a_o, o).view(nkv, group, hd).amax(1)  # one scale per v channel
+            v = slice((nh + nkv) * hd, (nh + 2 * nkv) * hd)
+            qkv = qkv * s1
+            qkv[v] = qkv[v] / so.reshape(-1, 1)
+            o = o * so[:, None, :].expand(nkv, group, hd).reshape(-1)
+            s2 = scale(a_gu, gu)
+            gu = gu * s2
+            sd = scale(a_d, d)
+            gu[inter:] = gu[inter:] / sd[:, None]
+            out.append(((ln1.float() / s1).to(self.dtype), qkv, o, (ln2.float() / s2).to(self.dtype), gu, d * sd))
+        return out
+
+    def quantize_int8(self, ranges, alpha: float = 0.5) -> None:
+        """Smooth (`smoothed`), then quantize every layer matrix to int8 per output channel for
+        fbgemm's dynamic linear, in place. fbgemm quantizes a product's activations per tensor, so a
+        row's numbers depend a little on the rows batched with it (compare answers to fp32 up to
+        near-ties, never exactly across batch make-up). The embedding, final norm and LM head stay float."""
+        import warnings
+
+        import torch
+
+        if self.int8:
+            raise ValueError("already int8")
+
+        def pack(w):
+            w = w.float().contiguous()
+            sc = (w.abs().amax(1).clamp_min(1e-12) / 127).double()
+            with warnings.catch_warnings():  # torch 2.13 marks quantized tensors deprecated; fbgemm's ops still take them
+                warnings.filterwarnings("ignore", message=".*quantized tensor creation functions.*")
+                q = torch.quantize_per_channel(w, sc, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
+            return (None, torch.ops.quantized.linear_prepack(q, None))
+
+        self.layers = [(ln1, pack(q), pack(o), ln2, pack(gu), pack(d))
+                       for ln1, q, o, ln2, gu, d in self.smoothed(ranges, alpha)]
+        self.int8, self.packed = True, False
+        if self.prefix is not None:
+            self.prefix = _PrefixCache(self.prefix.budget)  # keys of the float weights are not this model's
+
+    def _empty_cache(self, b: int, slots: int):
+        import torch
+
+        shape = (b, self.n_kv, slots, self.head_dim)
+        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
+        return [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
 
     # -- pieces ------------------------------------------------------------------------------------
 
@@ -213,9 +313,7 @@ class LeanLlama:
         start = torch.tensor([k for k, _ in held])
         t = int((lens - start).max())
         slots = max(n, int((start + t).max())) + extra
-        shape = (b, self.n_kv, slots, self.head_dim)
-        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
-        cache = [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
+        cache = self._empty_cache(b, slots)
         self.prefilled[0] += int(lens.sum())
         self.prefilled[1] += int((lens - start).sum())
         if int(start.max()) == 0:  # nothing held: one causal prefill from slot 0
@@ -244,21 +342,33 @@ class LeanLlama:
     # -- decoding ----------------------------------------------------------------------------------
 
     def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
-                   pad_id: int, drafts: Sequence | None = None) -> list[list[int]]:
+                   pad_id: int, drafts: Sequence | None = None, margins: list | None = None) -> list[list[int]]:
         """Greedy continuations (token ids, end-of-turn excluded), as `decode.greedy_ids` returns them.
 
         `drafts`: one `draft.DSLDraft`-like callable (or None) per prompt, guessing the next tokens from
         those generated so far; each pass then verifies the guess and keeps the tokens the model itself
         would choose (speculative greedy decoding, see `asciivla.draft`). Without drafts every pass
-        yields one token per row."""
+        yields one token per row. `margins`: a list that gets, per prompt, the smallest top-2 logit
+        margin over the tokens it chose (end-of-turn included): how near the answer came to a tie."""
         if not prompts_ids:
             return []
         drafts = [None] * len(prompts_ids) if drafts is None else list(drafts)
         if len(drafts) != len(prompts_ids):
             raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
-        return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id)
+        return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id,
+                                    margins)
 
-    def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts, pad_id: int) -> list[list[int]]:
+    @staticmethod
+    def _choose(logits, low: list | None):
+        """argmax per position as lists; with `low`, also the top-2 margins (same shape)."""
+        best = logits.argmax(-1).tolist()
+        if low is None:
+            return best, None
+        top = logits.topk(2, dim=-1).values
+        return best, (top[..., 0] - top[..., 1]).tolist()
+
+    def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts, pad_id: int,
+                        margins: list | None = None) -> list[list[int]]:
         """Greedy, with drafted tokens verified in the pass that feeds each row's last token: row i's
         pass sees [last] + guess at its positions, and the model's argmax at each of them says how
         much of the guess is its own choice; a pass always yields at least one token per running row
@@ -276,7 +386,10 @@ class LeanLlama:
         out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
             cache, h_last = self._prefill(prompts, ids, lens, pad_id, 2 * max_new_tokens + 1)
-            last = F.linear(h_last, self.head).float().argmax(-1).tolist()
+            low = [] if margins is not None else None
+            last, m0 = self._choose(F.linear(h_last, self.head).float(), low)
+            if low is not None:
+                low = m0
             running = set()
             for i in range(b):
                 if last[i] not in eos:
@@ -300,12 +413,14 @@ class LeanLlama:
                 mask = ((s_idx[None, None, :] < lens[:, None, None])
                         | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
                 h = self._forward(feed, pos, cache, 0, mask, slot=slot)
-                best = F.linear(h, self.head).float().argmax(-1).tolist()  # (B, t)
+                best, mg = self._choose(F.linear(h, self.head).float(), low)  # (B, t)
                 for i in list(running):
                     g, bi = guesses[i], best[i]
                     k = 0
                     while k < len(g) and g[k] == bi[k] and g[k] not in eos:
                         k += 1
+                    if low is not None:
+                        low[i] = min([low[i], *mg[i][:k + 1]])
                     out[i].extend(g[:k])
                     if bi[k] in eos:
                         running.discard(i)
@@ -313,4 +428,62 @@ class LeanLlama:
                     out[i].append(bi[k])
                     if len(out[i]) >= max_new_tokens:
                         running.discard(i)
+        if margins is not None:
+            margins.extend(low)
+        return out
+
+
+INT8_REFEREE_MARGIN = 1.0  # logits; see `RefereedInt8`
+
+
+class RefereedInt8:
+    """The int8 decoder with the float one as referee: `greedy_ids` decodes with int8 layers
+    (`LeanLlama.quantize_int8`), and each answer that came within `margin` of a tie at one of its
+    tokens (smallest top-2 logit gap) is decoded again with the float weights, whose answer is kept.
+
+    int8 rounding moves logits by a few tenths, so it can only flip a choice the model nearly tied
+    on; the referee re-makes exactly those. Measured on the shipped controller (400 val prompts):
+    where plain int8 left the fp32 answer, fp32's own margin was below 0.35 in 13 of 14 cases.
+
+    Args:
+        model: a merged Llama-architecture causal LM in fp32 (`supports`).
+        ranges: its activation ranges (`LeanLlama.activation_ranges`) on calibration prompts.
+        margin: answers with a smaller top-2 margin go to the referee.
+        referee: the float `LeanLlama` of `model` if one is built already.
+        prefix_cache_mb: each decoder's prefix cache.
+    """
+
+    def __init__(self, model, ranges, *, margin: float = INT8_REFEREE_MARGIN, alpha: float = 0.5,
+                 referee: LeanLlama | None = None, prefix_cache_mb: float = 512):
+        self.referee = referee if referee is not None else LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
+        self.fast = LeanLlama(model, packed=False, prefix_cache_mb=prefix_cache_mb)
+        self.fast.quantize_int8(ranges, alpha)
+        self.margin = margin
+        self.int8 = True
+        self.refereed = [0, 0]  # answers decoded, answers the referee decoded again
+
+    @property
+    def prefilled(self) -> list[int]:
+        """[prompt tokens seen, prompt tokens run through the layers] by both decoders."""
+        return [a + b for a, b in zip(self.fast.prefilled, self.referee.prefilled)]
+
+    def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
+                   pad_id: int, drafts: Sequence | None = None, margins: list | None = None) -> list[list[int]]:
+        """As `LeanLlama.greedy_ids`: int8 answers, the near-ties among them re-decoded in float."""
+        low: list[float] = []
+        out = self.fast.greedy_ids(prompts_ids, max_new_tokens=max_new_tokens, eos_ids=eos_ids, pad_id=pad_id,
+                                   drafts=drafts, margins=low)
+        near = [i for i, m in enumerate(low) if m < self.margin]
+        if near:
+            again_low: list[float] = []
+            again = self.referee.greedy_ids([prompts_ids[i] for i in near], max_new_tokens=max_new_tokens,
+                                            eos_ids=eos_ids, pad_id=pad_id,
+                                            drafts=None if drafts is None else [drafts[i] for i in near],
+                                            margins=again_low)
+            for i, g, m in zip(near, again, again_low):
+                out[i], low[i] = g, m
+        self.refereed[0] += len(out)
+        self.refereed[1] += len(near)
+        if margins is not None:
+            margins.extend(low)
         return out

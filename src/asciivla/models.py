@@ -101,6 +101,7 @@ class Capability:
     dtype: str  # "bf16" or "fp32": what training and inference load the base model in
     decoder: str  # the inference path for a merged Llama-family text model
     why: str
+    int8: bool = False  # the CPU decoder's layer matrices in int8 (smoothed, fbgemm): CPUs without bf16 units
 
     def line(self) -> str:
         isa = "/".join(self.isa) or "no SIMD flags read"
@@ -120,7 +121,11 @@ def capability(device: str | None = None) -> Capability:
     - any other CPU (AVX2 laptops and servers, AMD Zen 1-3, AVX-512 without BF16): fp32, since
       emulated bf16 matmuls are several times slower than fp32 ones.
     On the CPU the decoder is `asciivla.lean` with its prefix cache and drafted tokens.
-    `ASCIIVLA_DTYPE=fp32|bf16` overrides the dtype (e.g. to time the fp32 path on an AMX machine).
+    `ASCIIVLA_DTYPE=fp32|bf16|int8` overrides the pick (fp32: e.g. to time the fp32 path on an AMX
+    machine; int8: fp32 weights with int8 layers in the lean decoder and the float decoder as referee
+    at near-ties, `lean.RefereedInt8`, where torch has fbgemm). int8 is not picked by itself: on the
+    2-core Skylake Xeon it kept too few fp32 answers alone (96.5 %) and was slower than fp32 with the
+    referee (docs/training.md, session 7).
     """
     import torch
 
@@ -134,20 +139,28 @@ def capability(device: str | None = None) -> Capability:
         capped = True
     units = bool({"amx_bf16", "avx512_bf16", "bf16"} & set(isa)) and not capped
     forced = os.environ.get("ASCIIVLA_DTYPE", "auto").strip().lower() or "auto"
-    if forced not in ("auto", "fp32", "bf16"):
-        raise InputError(f"ASCIIVLA_DTYPE={forced!r}: use auto, fp32 or bf16")
+    if forced not in ("auto", "fp32", "bf16", "int8"):
+        raise InputError(f"ASCIIVLA_DTYPE={forced!r}: use auto, fp32, bf16 or int8")
+    fbgemm = "fbgemm" in torch.backends.quantized.supported_engines and "avx2" in isa
+    int8 = False
     if device.startswith("cuda"):
         bf16 = torch.cuda.is_bf16_supported()
-        dtype, decoder, why = ("bf16" if bf16 else "fp32"), "hf modules", "CUDA"
+        dtype, why = ("bf16" if bf16 else "fp32"), "CUDA"
     else:
         dtype = "bf16" if units else "fp32"
-        decoder = "lean decoder + prefix cache + drafted tokens"
+        int8 = False  # measured, not picked: see ASCIIVLA_DTYPE=int8 below and docs/training.md
         why = ("bf16 matrix units" if units else
                "bf16 units present but capped by ATEN_CPU_CAPABILITY/ONEDNN_MAX_CPU_ISA" if {"amx_bf16", "avx512_bf16", "bf16"} & set(isa)
                else "no bf16 units: bf16 would be emulated")
     if forced != "auto":
-        dtype, why = forced, f"ASCIIVLA_DTYPE={forced}"
-    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why)
+        if forced == "int8" and not (fbgemm and device == "cpu"):
+            raise InputError("ASCIIVLA_DTYPE=int8 needs the CPU decoder and torch's fbgemm (x86 with AVX2)")
+        dtype, int8, why = ("fp32" if forced == "int8" else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
+    if device.startswith("cuda"):
+        decoder = "hf modules"
+    else:
+        decoder = "lean decoder" + (" (int8 layers, smoothed)" if int8 else "") + " + prefix cache + drafted tokens"
+    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8)
 
 
 def torch_dtype(name: str = "auto", device: str | None = None):

@@ -4,7 +4,9 @@ Each `act` call decodes the whole batch greedily, so a lockstep rollout of N epi
 forward pass per decode step for all N. The dtype comes from `models.capability()` (bf16 only where
 the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.decode`),
 on the CPU with the lean decoder (`asciivla.lean`: prefix cache across an episode's steps, drafted
-tokens); vision models and `constrained=True` use `generate`. The outputs are returned raw: the
+tokens; on CPUs without bf16 units, int8 layer matrices smoothed from a cached calibration, with
+the float decoder re-deciding near-ties: `lean.RefereedInt8`); vision models and `constrained=True`
+use `generate`. The outputs are returned raw: the
 simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
 makes every output a canonical action (report those results separately: the paper counts malformed
 outputs as failures).
@@ -27,6 +29,22 @@ def _image(rgb):
     return Image.fromarray(rgb)
 
 
+INT8_CALIBRATION = "v1: 24 teacher states, train seeds 990000000+, alpha 0.5"
+
+
+def calibration_states(n: int = 24) -> list[Observation]:
+    """The first `n` teacher states of episodes on train-split seeds far from any dataset's, regimes
+    in turn (every step of each episode): what the int8 calibration measures its ranges on."""
+    from ..policies.base import TeacherPolicy
+    from ..rollout import EpisodeSpec, run_episodes
+    from ..splits import split_seed
+
+    regimes = ("simple", "complex", "blocked", "narrow", "undefined")
+    specs = [EpisodeSpec(regimes[k % 5], split_seed("train", 990_000_000 + k)) for k in range(10)]
+    obs = [ob for log in run_episodes(TeacherPolicy(), specs, batch_size=10) for ob in log.observations()]
+    return obs[:n]
+
+
 class HFPolicy:
     """A local model as a policy.
 
@@ -43,7 +61,8 @@ class HFPolicy:
             greedy tokens but at bf16 near-ties, ~2x faster per decision, and drafted tokens verified
             several per pass, `asciivla.draft`); False keeps the Hugging Face modules.
         profile: prompt profile (`prompts.PROFILES`); default: the run's meta.json, else paper.
-        dtype: "auto" (`models.capability()`: bf16 only with bf16 units), "bf16" or "fp32".
+        dtype: "auto" (`models.capability()`: bf16 only with bf16 units; int8 lean layers where it picks
+            them), "bf16" or "fp32" (float weights throughout).
     """
 
     def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
@@ -58,7 +77,7 @@ class HFPolicy:
         # bf16 where the hardware has bf16 units (CUDA, or a CPU with AMX / AVX512-BF16), else fp32
         self.capability = models.capability(self.device)
         models.keep_freed_memory()
-        dtype = models.torch_dtype(dtype, self.device)
+        requested, dtype = dtype, models.torch_dtype(dtype, self.device)
         p = Path(path)
         self.meta: dict = json.loads((p / "meta.json").read_text()) if (p / "meta.json").exists() else {}
         adapter = (p / "adapter_config.json").exists()
@@ -69,6 +88,7 @@ class HFPolicy:
             base = models.resolve_model(base)
         else:
             base = models.resolve_model(path)
+        self.base = base
         self.vision = bool(self.meta.get("vision", models.is_vision_model(base)))
         self.wants_rgb = self.vision
         self.history = history or self.meta.get("history") or prompts.DEFAULT_HISTORY
@@ -94,6 +114,39 @@ class HFPolicy:
         self.tok.padding_side = "left"
         if self.tok.pad_token_id is None:
             self.tok.pad_token = self.tok.eos_token
+        # int8 layers, the float decoder as referee at near-ties, where the capability picks them (no bf16
+        # units, fbgemm) and no dtype was asked for
+        self.int8 = self.lean is not None and self.capability.int8 and requested == "auto"
+        if self.int8:
+            self.lean = lean_mod.RefereedInt8(self.model, self._int8_ranges(self.lean), referee=self.lean)
+
+    # -- int8 calibration --------------------------------------------------------------------------
+
+    def _int8_ranges(self, float_decoder) -> list:
+        """The activation ranges `LeanLlama.quantize_int8` smooths with, measured with the float weights
+        on this policy's own prompts (its profile and history) of `INT8_CALIBRATION` teacher states
+        on train-split seeds, and cached per adapter under the cache directory (a few hundred kB)."""
+        import hashlib
+        import os
+
+        import torch
+
+        h = hashlib.sha256(f"{INT8_CALIBRATION}|{self.base}|{self.profile}|{self.history}".encode())
+        for name in ("adapter_model.safetensors", "adapter_config.json"):
+            f = Path(self.path) / name
+            if f.exists():
+                h.update(f.read_bytes())
+        path = models.cache_dir() / "int8" / f"{h.hexdigest()[:32]}.pt"
+        if path.exists():
+            return torch.load(path)
+        ranges = float_decoder.activation_ranges(
+            [self.tok(models.chat_prompt(self.tok, self.messages(ob)), add_special_tokens=False)["input_ids"]
+             for ob in calibration_states()])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        torch.save(ranges, tmp)
+        os.replace(tmp, path)
+        return ranges
 
     # -- prompts -----------------------------------------------------------------------------------
 
