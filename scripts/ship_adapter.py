@@ -51,12 +51,15 @@ def closed_loop_md(name: str, m: dict | None) -> str:
     if m is None:
         return ("## Test metrics of the current adapter\n\nNot measured for this increment (see the ledger and the "
                 "closing note of the session); Reachable Success and the rest of the paper's columns come with the next eval.")
-    return (f"## Test metrics of the current adapter ({m['counts.episodes']} held-out episodes, {m['counts.simple']} per regime)"
+    return (f"## {m.get('split', 'test').capitalize()} metrics of the current adapter ({m['counts.episodes']} held-out "
+            f"{m.get('split', 'test')} episodes, {m['counts.simple']} per regime)"
             f"\n\n{markdown_table({name: m}, with_paper=False)}\n\n{regime_table(m)}\n\n"
             f"Invalid action rate: {m['invalid_action_rate']:.1f}% of outputs.")
 
 
 def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str, notes: str) -> str:
+    from asciivla.prompts import READS
+
     cfg = meta["config"]
     ac_path = Path("models") / name / "adapter_config.json"
     ac = json.loads(ac_path.read_text()) if ac_path.exists() else {}
@@ -71,7 +74,7 @@ def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str
             f"{r['train_minutes']:.0f} | {r['hardware']} | {_fmt(p.get('probe/move_err_median'), False)} / "
             f"{_fmt(p.get('probe/move_err_p90'), False)} | {_fmt(100 * p['probe/type_acc'] if p.get('probe/type_acc') is not None else None)} | "
             f"{_fmt(100 * p['probe/unreachable_acc'] if p.get('probe/unreachable_acc') is not None else None)} | "
-            f"{c.get('episodes', '-')} | {_fmt(c.get('reachable.success'))} | {_fmt(c.get('reachable.collision'))} | "
+            f"{c.get('episodes', '-')}{' ' + c['split'] if c.get('split') else ''} | {_fmt(c.get('reachable.success'))} | {_fmt(c.get('reachable.collision'))} | "
             f"{_fmt(c.get('unreachable.detect'))} | {_fmt(c.get('unreachable.subtype_acc'))} | "
             f"{_fmt(c.get('reachable.fp_unreachable'))} | {_fmt(c.get('invalid_action_rate'))} |")
     ledger_md = "\n".join(rows)
@@ -87,14 +90,15 @@ until then those commands use the A* teacher and print why, and `--policy hf:mod
 |---|---|
 | base model | `{meta['model']}` (bf16 on CPUs with AMX/AVX512-BF16, else fp32) |
 | LoRA | r={lora_r}, alpha={lora_alpha}, targets `{targets}` (weights stored in bf16) |
-| prompt | profile `{meta.get('profile', 'paper')}`, history `{meta['history']}` (recorded in meta.json; eval, serve and deploy apply it) |
+| prompt | profile `{meta.get('profile', 'paper')}`: the model reads {READS.get(meta.get('profile', 'paper'), '?')}; history `{meta['history']}` (recorded in meta.json; eval, serve and deploy apply it) |
 | training engine | `{meta.get('engine', 'trainer')}`, batch {cfg['batch_size']}, lr {cfg['lr']} ({cfg.get('schedule', 'cosine')}) |
 | examples seen | {ledger[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
 
 ## Ledger (one row per training increment)
 
-Probe: held-out teacher states (test-split seeds), greedy decoding. Closed loop: held-out test episodes
-(`asciivla eval`), all rates in %.
+Probe: held-out teacher states, greedy decoding (test-split seeds up to increment 5; val-split seeds from
+increment 6 on, the split every choice is made on). Closed loop: held-out episodes of the split named in
+the episodes column (`asciivla eval`; rows without a split are test), all rates in %.
 
 | # | date | profile | stage | examples | total | train min | hardware | probe MOVE err median / p90 (cells) | probe type acc | probe UNREACHABLE acc | episodes | success | collision | detect | subtype | FP | invalid |
 |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
@@ -160,7 +164,8 @@ def main() -> None:
         "profile": meta.get("profile", "paper"),
         "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware or _hardware(meta),
         "probe": {k: v for k, v in last_probe(a.run).items() if k.startswith("probe/")},
-        "closed_loop": {"episodes": m["counts.episodes"], **{k: m.get(k) for k in CLOSED_LOOP}} if m else {},
+        "closed_loop": {"episodes": m["counts.episodes"], "split": m.get("split", "test"),
+                        **{k: m.get(k) for k in CLOSED_LOOP}} if m else {},
         "command": a.command,
     })
     ledger_path.write_text("".join(json.dumps(r) + "\n" for r in ledger))
