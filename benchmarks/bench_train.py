@@ -213,21 +213,18 @@ def _texts(tok, n: int, adapter: str | None, new: bool, seed0: int = 10_000,
     return [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows], profile
 
 
-def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots", _ranges={}):
+def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots", ranges: list | None = None):
     """The CPU decoder `HFPolicy` builds on this machine: int8 with the float referee where the
-    capability picks int8 (calibrated as the policy calibrates, on train-split teacher states), else
-    the float lean decoder."""
-    from asciivla import fast_train as ft
+    capability picks int8 (calibrated as the policy calibrates, `policies.hf.calibration_ids`), else the
+    float lean decoder. `ranges`: activation ranges measured earlier for this model."""
     from asciivla.lean import LeanLlama, RefereedInt8
-    from asciivla.policies.hf import calibration_states
+    from asciivla.policies.hf import calibration_ids
 
     if not cap.int8:
         return LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
-    if id(model) not in _ranges:
-        calib = [tok(ft.prompt_text(tok, ob, "actions", profile), add_special_tokens=False)["input_ids"]
-                 for ob in calibration_states()]
-        _ranges[id(model)] = LeanLlama(model, prefix_cache_mb=0).activation_ranges(calib)
-    return RefereedInt8(model, _ranges[id(model)], prefix_cache_mb=prefix_cache_mb)
+    if ranges is None:
+        ranges = LeanLlama(model, prefix_cache_mb=0).activation_ranges(calibration_ids(tok, "actions", profile))
+    return RefereedInt8(model, ranges, prefix_cache_mb=prefix_cache_mb)
 
 
 def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
@@ -281,7 +278,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
         return greedy_texts(model, tok, batch, max_new_tokens=m, batch_size=len(batch)) if new else hf_generate(batch, m)
 
     # cold prefill: the prompt and one token, no prefix cache
-    cold = product_decoder(model, tok, cap, 0, profile) if dec is not None else None
+    cold = product_decoder(model, tok, cap, 0, profile, getattr(dec, "ranges", None)) if dec is not None else None
     run(texts[8:9], 1, cold)
     s = time.perf_counter()
     for t in texts[:8]:
@@ -297,7 +294,8 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     bs = 16
     lock, _ = _texts(tok, 0, adapter, new, rows=lockstep_rows(bs, n // bs))
     if dec is not None:
-        dec = product_decoder(model, tok, cap, profile=profile)  # a fresh prefix cache: the batched figure's reuse is its own
+        # a fresh prefix cache: the batched figure's reuse is its own
+        dec = product_decoder(model, tok, cap, profile=profile, ranges=getattr(dec, "ranges", None))
     s = time.perf_counter()
     batched_answers = []
     for k in range(0, len(lock), bs):  # step k of 16 episodes per batch, as `asciivla eval` runs them

@@ -17,6 +17,11 @@ def parse_args(spec: Any, argv: Sequence[str], command: str) -> Any:
     return tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
 
 
+def given_flags(argv: Sequence[str]) -> set[str]:
+    """The field names set on a command line (`--later-steps 0.3` and `--no-fresh` give later_steps, fresh)."""
+    return {a[2:].split("=")[0].replace("-", "_").removeprefix("no_") for a in argv if a.startswith("--")}
+
+
 def run_dir(*parts: object, root: Path = RUNS) -> Path:
     """`root/<part>__<part>__...__<YYYYmmdd-HHMMSS>`, the one naming of the run directories commands
     make up themselves: `runs/demo__<time>`, `runs/eval__<policy>__<split>__<time>`,

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from . import data as data_mod
-from .cli_common import parse_args
+from .cli_common import given_flags, parse_args
 from .errors import InputError
 from .datagen import DEFAULT_MIX, GenerateConfig, generate, parse_mix
 from .evaluate import compute_metrics, json_metrics, markdown_table, metrics_from_json, write_results
@@ -372,8 +372,7 @@ def collect_main(argv: list[str]) -> int:
 
 def cli_main(argv: list[str]) -> int:
     cfg = parse_args(DaggerConfig, argv, "dagger")
-    given = {a.lstrip("-").split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
-    cfg = apply_preset(cfg, given)
+    cfg = apply_preset(cfg, given_flags(argv))
     stages = run(cfg)
     print((cfg.out / "stages.md").read_text())
     print(f"{len(stages)} stages; figure {cfg.out / 'stages.png'}")

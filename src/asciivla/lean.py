@@ -359,10 +359,10 @@ class LeanLlama:
                                     margins)
 
     @staticmethod
-    def _choose(logits, low: list | None):
-        """argmax per position as lists; with `low`, also the top-2 margins (same shape)."""
+    def _choose(logits, margins: bool):
+        """argmax per position as lists; with `margins`, also the top-2 margins (same shape), else None."""
         best = logits.argmax(-1).tolist()
-        if low is None:
+        if not margins:
             return best, None
         top = logits.topk(2, dim=-1).values
         return best, (top[..., 0] - top[..., 1]).tolist()
@@ -386,10 +386,8 @@ class LeanLlama:
         out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
             cache, h_last = self._prefill(prompts, ids, lens, pad_id, 2 * max_new_tokens + 1)
-            low = [] if margins is not None else None
-            last, m0 = self._choose(F.linear(h_last, self.head).float(), low)
-            if low is not None:
-                low = m0
+            # low: per row, the smallest top-2 margin over its chosen tokens (None: not asked for)
+            last, low = self._choose(F.linear(h_last, self.head).float(), margins is not None)
             running = set()
             for i in range(b):
                 if last[i] not in eos:
@@ -413,7 +411,7 @@ class LeanLlama:
                 mask = ((s_idx[None, None, :] < lens[:, None, None])
                         | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
                 h = self._forward(feed, pos, cache, 0, mask, slot=slot)
-                best, mg = self._choose(F.linear(h, self.head).float(), low)  # (B, t)
+                best, mg = self._choose(F.linear(h, self.head).float(), low is not None)  # (B, t)
                 for i in list(running):
                     g, bi = guesses[i], best[i]
                     k = 0
@@ -458,7 +456,7 @@ class RefereedInt8:
         self.referee = referee if referee is not None else LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
         self.fast = LeanLlama(model, packed=False, prefix_cache_mb=prefix_cache_mb)
         self.fast.quantize_int8(ranges, alpha)
-        self.margin = margin
+        self.ranges, self.margin = ranges, margin  # the calibration it was built from (another instance can reuse it)
         self.int8 = True
         self.refereed = [0, 0]  # answers decoded, answers the referee decoded again
 

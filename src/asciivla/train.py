@@ -25,7 +25,7 @@ from pathlib import Path
 from .errors import InputError
 from . import data as data_mod
 from . import models, prompts, train_run
-from .cli_common import parse_args
+from .cli_common import given_flags, parse_args
 from .train_run import META_VERSION, TrainResult, plot_losses, trim_log, versions, write_meta
 
 
@@ -335,8 +335,7 @@ def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
 
 def cli_main(argv: list[str]) -> int:
     cfg = parse_args(TrainConfig, argv, "train")
-    given = {a[2:].split("=")[0].replace("-", "_").removeprefix("no_") for a in argv if a.startswith("--")}
-    check_engine_flags(cfg, given)
+    check_engine_flags(cfg, given_flags(argv))
     for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
         data_mod.verify(d)
     res = train(cfg)

@@ -45,6 +45,12 @@ def calibration_states(n: int = 24) -> list[Observation]:
     return obs[:n]
 
 
+def calibration_ids(tok, history: str, profile: str) -> list[list[int]]:
+    """The token ids of the calibration prompts (`calibration_states`) in a policy's history and profile."""
+    return [tok(models.chat_prompt(tok, prompt(ob, history, profile)), add_special_tokens=False)["input_ids"]
+            for ob in calibration_states()]
+
+
 class HFPolicy:
     """A local model as a policy.
 
@@ -139,9 +145,7 @@ class HFPolicy:
         path = models.cache_dir() / "int8" / f"{h.hexdigest()[:32]}.pt"
         if path.exists():
             return torch.load(path)
-        ranges = float_decoder.activation_ranges(
-            [self.tok(models.chat_prompt(self.tok, self.messages(ob)), add_special_tokens=False)["input_ids"]
-             for ob in calibration_states()])
+        ranges = float_decoder.activation_ranges(calibration_ids(self.tok, self.history, self.profile))
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         torch.save(ranges, tmp)
