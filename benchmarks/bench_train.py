@@ -25,8 +25,12 @@ Inference (greedy, one decision = one action of the shipped controller, models/s
 its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode steps per answer):
   baseline   HFPolicy as before: fp32, `generate`
   +decoder   the capability's dtype + merged LoRA + the unmasked right-padded decoder (`asciivla.decode`)
-  new        what `HFPolicy` runs on this CPU: the lean decoder (`asciivla.lean`: fused weights,
-             preallocated KV cache, the prefix cache, drafted tokens) in the capability's dtype
+  new        what `HFPolicy` runs on this CPU (`capability().engine`): llama.cpp on an fp32 GGUF export
+             of the merged model (`asciivla.llamacpp`: KV sequences kept as a prefix cache, drafted
+             tokens) on x86 CPUs with AVX2 but no AVX-512 where llama-cpp-python is installed, else
+             the lean decoder (`asciivla.lean`: fused weights, preallocated KV cache, the prefix
+             cache, drafted tokens) in the capability's dtype
+  lean       (only where llama.cpp is the product) the lean decoder in fp32 beside it
 On an AVX-512 or AMX machine the baseline and new rows are run again with the AVX2 path emulated
 (`ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2`, so bf16 is off):
 the best path for an AVX2-only CPU. One decision is the median over 8 consecutive steps of episodes
@@ -213,13 +217,28 @@ def _texts(tok, n: int, adapter: str | None, new: bool, seed0: int = 10_000,
     return [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows], profile
 
 
-def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots", ranges: list | None = None):
-    """The CPU decoder `HFPolicy` builds on this machine: int8 with the float referee where the
-    capability picks int8 (calibrated as the policy calibrates, `policies.hf.calibration_ids`), else the
-    float lean decoder. `ranges`: activation ranges measured earlier for this model."""
+def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots", ranges: list | None = None,
+                    engine: str | None = None):
+    """The CPU decoder `HFPolicy` builds on this machine: llama.cpp on a GGUF export of the merged
+    model where the capability picks that engine, int8 with the float referee where it picks int8
+    (calibrated as the policy calibrates, `policies.hf.calibration_ids`), else the float lean decoder.
+    `ranges`: activation ranges measured earlier for this model; `engine`: another engine than the
+    capability's ("lean" for the lean row beside llama.cpp); prefix_cache_mb=0: no prefix reuse."""
     from asciivla.lean import LeanLlama, RefereedInt8
     from asciivla.policies.hf import calibration_ids
 
+    engine = engine or cap.engine
+    if engine == "llama.cpp":
+        import hashlib
+
+        from asciivla import llamacpp, models
+
+        h = hashlib.sha256(b"bench")
+        for v in model.state_dict().values():  # the merged weights themselves (~1 s)
+            h.update(v.detach().float().contiguous().numpy().tobytes())
+        tag = h.hexdigest()
+        path = llamacpp.cached_gguf(model, models.source_gguf(models.resolve_model("smollm2-135m")), tag, cap.gguf)
+        return llamacpp.LlamaCppDecoder(path, reuse=prefix_cache_mb > 0)
     if not cap.int8:
         return LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
     if ranges is None:
@@ -243,6 +262,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
 
     new = name != "baseline"
     cap = models.capability()
+    engine = "lean" if name == "lean" else None  # the lean decoder beside llama.cpp where that is the product
     dtype = cap.dtype if new else "fp32"
     if name == "new":
         models.keep_freed_memory()
@@ -255,7 +275,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     model = model.merge_and_unload().eval()
     texts, profile = _texts(tok, n, adapter, new)
     eos = [t for t in {tok.eos_token_id, tok.pad_token_id} if t is not None]
-    dec = product_decoder(model, tok, cap, profile=profile) if name == "new" else None
+    dec = product_decoder(model, tok, cap, profile=profile, engine=engine) if name in ("new", "lean") else None
 
     def hf_generate(batch: list[str], m: int) -> list[str]:
         tok.padding_side = "left"
@@ -278,7 +298,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
         return greedy_texts(model, tok, batch, max_new_tokens=m, batch_size=len(batch)) if new else hf_generate(batch, m)
 
     # cold prefill: the prompt and one token, no prefix cache
-    cold = product_decoder(model, tok, cap, 0, profile, getattr(dec, "ranges", None)) if dec is not None else None
+    cold = product_decoder(model, tok, cap, 0, profile, getattr(dec, "ranges", None), engine) if dec is not None else None
     run(texts[8:9], 1, cold)
     s = time.perf_counter()
     for t in texts[:8]:
@@ -295,7 +315,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     lock, _ = _texts(tok, 0, adapter, new, rows=lockstep_rows(bs, n // bs))
     if dec is not None:
         # a fresh prefix cache: the batched figure's reuse is its own
-        dec = product_decoder(model, tok, cap, profile=profile, ranges=getattr(dec, "ranges", None))
+        dec = product_decoder(model, tok, cap, profile=profile, ranges=getattr(dec, "ranges", None), engine=engine)
     s = time.perf_counter()
     batched_answers = []
     for k in range(0, len(lock), bs):  # step k of 16 episodes per batch, as `asciivla eval` runs them
@@ -304,6 +324,8 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     reuse = (1 - dec.prefilled[1] / dec.prefilled[0]) if dec is not None else 0.0
     if name == "new" and cap.int8:
         dtype = "int8+referee"
+    elif name == "new" and cap.engine == "llama.cpp":
+        dtype = f"{cap.gguf.lower()} (llama.cpp)"
     return {"name": name, "dtype": dtype, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
             "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers],
             "batched_answers": [a.strip() for a in batched_answers], "prefill_tok_s": prefill_tok_s,
@@ -352,7 +374,8 @@ def agreement(n: int, adapter: str) -> dict:
         with torch.inference_mode():
             logits = ref_model(input_ids=torch.tensor([p + a[:j]])).logits[0, -1].float()
         margins.append(round(float(logits[x] - logits[y]), 3))
-    return {"n": n, "same": n - len(margins), "margins": margins, "dtype": "int8+referee" if cap.int8 else cap.dtype,
+    dtype = "int8+referee" if cap.int8 else f"{cap.gguf.lower()} (llama.cpp)" if cap.engine == "llama.cpp" else cap.dtype
+    return {"n": n, "same": n - len(margins), "margins": margins, "dtype": dtype,
             "ref_s": t1 - t0, "product_s": t2 - t1, "prefix_reuse": 1 - dec.prefilled[1] / dec.prefilled[0],
             "refereed": getattr(dec, "refereed", None)}
 
@@ -430,7 +453,8 @@ def main() -> None:
             with open(a.json, "w") as f:
                 json.dump({"capability": cap.as_dict(), "train": train}, f, indent=2)
         return
-    inf = [_subprocess("infer", n, a.steps, a.adapter) for n in ("baseline", "+decoder", "new")]
+    rows = ("baseline", "+decoder", "new") + (("lean",) if cap.engine == "llama.cpp" else ())
+    inf = [_subprocess("infer", n, a.steps, a.adapter) for n in rows]
     b0 = inf[0]
     what = (f"adapter {a.adapter}, {b0['profile']} profile on every row, answers end at end-of-turn"
             if a.adapter else "fresh LoRA, 12 decode steps per answer")

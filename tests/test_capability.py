@@ -20,7 +20,7 @@ SKYLAKE = ("avx2", "fma", "avx512f")
 @pytest.fixture
 def cpu(monkeypatch):
     """Set the CPU the probe reads: cpu(flags, aten) (and clear the dtype/oneDNN variables)."""
-    for var in ("ASCIIVLA_DTYPE", "ONEDNN_MAX_CPU_ISA"):
+    for var in ("ASCIIVLA_DTYPE", "ONEDNN_MAX_CPU_ISA", "ASCIIVLA_ENGINE", "ASCIIVLA_GGUF"):
         monkeypatch.delenv(var, raising=False)
 
     def set_cpu(flags, aten="AVX512"):
@@ -80,6 +80,46 @@ def test_onednn_cap_and_the_override(cpu, monkeypatch):
     with pytest.raises(InputError):
         models.torch_dtype("int4")
     assert fast_train.pick_dtype("fp32") == torch.float32
+
+
+@pytest.mark.parametrize("installed", [True, False])
+def test_engine_is_llama_cpp_only_where_measured_faster_and_installed(cpu, monkeypatch, installed):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: (object() if installed else None) if name == "llama_cpp" else real(name, *a))
+    for flags, aten, engine in [(ZEN, "AVX2", "llama.cpp" if installed else "lean"),  # AVX2 only: Zen 1-3
+                                (SKYLAKE, "AVX512", "lean"),  # AVX-512 without bf16: MKL's wide path
+                                (AMX, "AVX512", "lean"),  # bf16 units: the lean decoder in bf16
+                                ((), "DEFAULT", "lean")]:
+        cpu(flags, aten)
+        cap = models.capability("cpu")
+        assert cap.engine == engine, (flags, cap)
+        assert ("llama.cpp" in cap.decoder) == (engine == "llama.cpp") and cap.gguf == "F32"
+    cpu(ZEN, "AVX2")
+    monkeypatch.setenv("ASCIIVLA_ENGINE", "lean")
+    assert models.capability("cpu").engine == "lean"
+    monkeypatch.setenv("ASCIIVLA_ENGINE", "llama.cpp")
+    if installed:
+        cpu(SKYLAKE)
+        assert models.capability("cpu").engine == "llama.cpp"
+        monkeypatch.setenv("ASCIIVLA_GGUF", "q8_0")
+        assert models.capability("cpu").gguf == "Q8_0" and "Q8_0 GGUF" in models.capability("cpu").decoder
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")
+        with pytest.raises(InputError, match="fp32"):
+            models.capability("cpu")
+        monkeypatch.delenv("ASCIIVLA_DTYPE")
+    else:
+        with pytest.raises(InputError, match="llamacpp"):
+            models.capability("cpu")
+    monkeypatch.setenv("ASCIIVLA_ENGINE", "onnx")
+    with pytest.raises(InputError, match="ASCIIVLA_ENGINE"):
+        models.capability("cpu")
+    monkeypatch.setenv("ASCIIVLA_ENGINE", "auto")
+    monkeypatch.setenv("ASCIIVLA_GGUF", "Q4_K")
+    with pytest.raises(InputError, match="ASCIIVLA_GGUF"):
+        models.capability("cpu")
 
 
 def test_this_machine_is_read():

@@ -220,7 +220,9 @@ def test_lean_refuses_what_it_cannot_run(cache):
 
 
 @pytest.mark.smollm2
-def test_shipped_controller_decodes_the_same_with_and_without_lean():
+@pytest.mark.parametrize("engine", ["lean", "llama.cpp"])
+def test_shipped_controller_decodes_the_same_with_and_without_lean(monkeypatch, engine):
+    """Each CPU engine (ASCIIVLA_ENGINE) against the Hugging Face modules, batched and alone."""
     from pathlib import Path
 
     from ties import assert_same_answers
@@ -233,8 +235,14 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean():
     shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
     if not (shipped / "adapter_model.safetensors").exists():
         pytest.skip("no shipped adapter in models/")
-    pol = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the lean decoder is the CPU path, GPU or not
-    assert pol.lean is not None
+    if engine == "llama.cpp" and not llama_cpp_installed():
+        pytest.skip("llama-cpp-python is not installed (pip install 'asciivla[llamacpp]')")
+    monkeypatch.setenv("ASCIIVLA_ENGINE", engine)
+    monkeypatch.delenv("ASCIIVLA_DTYPE", raising=False)
+    if engine == "llama.cpp" and models.capability("cpu").dtype != "fp32":
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # llama.cpp runs fp32 weights
+    pol = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the CPU decoder is the CPU path, GPU or not
+    assert pol.lean is not None and pol.engine == engine
     obs = []
     for k in range(10):
         s = generate_scene(split_seed("test", 700_000_000 + k), ("simple", "complex", "blocked", "narrow", "undefined")[k % 5])
@@ -247,6 +255,12 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean():
     assert pol.lean.prefilled[1] < pol.lean.prefilled[0]
     assert_same_answers(pol, obs[:4], alone, fast[:4])
     assert_same_answers(pol, obs, fast, ref)
+
+
+def llama_cpp_installed() -> bool:
+    from asciivla import llamacpp
+
+    return llamacpp.available()
 
 
 @pytest.mark.smollm2
@@ -269,6 +283,7 @@ def test_shipped_controller_on_the_int8_path_when_asked(monkeypatch, tmp_path):
         pytest.skip("no shipped adapter in models/")
     monkeypatch.setattr(models, "cache_dir", lambda: tmp_path)
     monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
+    monkeypatch.delenv("ASCIIVLA_ENGINE", raising=False)
     pol = HFPolicy(str(shipped), batch_size=8, device="cpu")
     assert pol.int8 and isinstance(pol.lean, lean.RefereedInt8) and pol.lean.fast.int8
     cached = list((tmp_path / "int8").glob("*.pt"))
@@ -280,6 +295,7 @@ def test_shipped_controller_on_the_int8_path_when_asked(monkeypatch, tmp_path):
     got = pol.act(obs)
     assert pol.lean.refereed[0] == len(obs)
     monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")
+    monkeypatch.setenv("ASCIIVLA_ENGINE", "lean")  # torch's fp32 as the reference, whatever this CPU's engine
     ref = HFPolicy(str(shipped), batch_size=8, device="cpu")
     assert not ref.int8
     assert_same_answers(pol, obs, got, ref.act(obs))

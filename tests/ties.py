@@ -7,6 +7,9 @@ in bf16 an answer may differ only where `tie_gap`, measured with an fp32 copy of
 below MARGIN (then the top-2 logit margin at that token is below MARGIN too). The answers are
 re-tokenized from their text: fine for DSL-shaped text, not for torn UTF-8 (compare such output in fp32).
 
+A policy on the llama.cpp engine (`pol.engine == "llama.cpp"`) runs fp32 weights in llama.cpp's own
+kernels: an answer may part from torch's only where fp32's margin is below LLAMA_CPP_MARGIN.
+
 A policy on the int8 CPU path (`pol.int8`, `asciivla.lean.RefereedInt8`) runs fp32 weights beside
 int8 ones and re-decides with them every answer int8 made within 1.0 of a tie; what is left may part
 from fp32 where fp32's own margin is below INT8_MARGIN (the largest measured on 400 val prompts of the
@@ -19,6 +22,7 @@ import copy
 
 MARGIN = 0.5  # logits of ~20 carry ~0.1 of bf16 rounding; 30 layers of it stay well under this
 INT8_MARGIN = 4.0
+LLAMA_CPP_MARGIN = 0.05  # llama.cpp's fp32 kernels sum in their own order: ~1e-3 of a logit apart from torch's
 
 
 def dtype(pol):
@@ -43,7 +47,8 @@ def exact(pol) -> bool:
     """Whether `pol` decodes with fp32 weights only (then batch make-up and shapes change no answer)."""
     import torch
 
-    return dtype(pol) == torch.float32 and not getattr(pol, "int8", False)
+    return (dtype(pol) == torch.float32 and not getattr(pol, "int8", False)
+            and getattr(pol, "engine", "lean") != "llama.cpp")
 
 
 def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float | None = None) -> None:
@@ -54,7 +59,9 @@ def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float 
     if exact(pol):
         assert got == want, "fp32: the same answers expected"
         return
-    bound = bound if bound is not None else INT8_MARGIN if getattr(pol, "int8", False) else MARGIN
+    if bound is None:
+        bound = (INT8_MARGIN if getattr(pol, "int8", False) else
+                 LLAMA_CPP_MARGIN if getattr(pol, "engine", "") == "llama.cpp" else MARGIN)
     differ = [i for i, (g, w) in enumerate(zip(got, want)) if g != w]
     ref = copy.deepcopy(pol.model).float() if differ else None
     for i in differ:

@@ -102,6 +102,8 @@ class Capability:
     decoder: str  # the inference path for a merged Llama-family text model
     why: str
     int8: bool = False  # the CPU decoder's layer matrices in int8 (smoothed, fbgemm): CPUs without bf16 units
+    engine: str = "lean"  # "hf" (CUDA), "lean" (asciivla.lean) or "llama.cpp" (asciivla.llamacpp)
+    gguf: str = "F32"  # the weights llama.cpp reads where engine is llama.cpp
 
     def line(self) -> str:
         isa = "/".join(self.isa) or "no SIMD flags read"
@@ -120,7 +122,14 @@ def capability(device: str | None = None) -> Capability:
       below AVX-512 or by `ONEDNN_MAX_CPU_ISA` below AVX512_CORE_BF16: bf16.
     - any other CPU (AVX2 laptops and servers, AMD Zen 1-3, AVX-512 without BF16): fp32, since
       emulated bf16 matmuls are several times slower than fp32 ones.
-    On the CPU the decoder is `asciivla.lean` with its prefix cache and drafted tokens.
+    On the CPU the decoder is `asciivla.lean` with its prefix cache and drafted tokens, except on x86
+    CPUs with AVX2 but neither bf16 units nor AVX-512 where llama-cpp-python is installed (the
+    `llamacpp` extra; scripts/setup_venv.sh builds it on such CPUs): there llama.cpp
+    decodes an fp32 GGUF export of the merged model (`asciivla.llamacpp`), 1.65x the lean decoder's
+    speed on the 2-core AMD EPYC (Zen 1) with the same answers (docs/training.md, session 8); the
+    lean decoder stays where a model cannot be exported (not Llama-family, no GGUF to take the
+    tokenizer from). `ASCIIVLA_ENGINE=lean|llama.cpp` overrides that pick, `ASCIIVLA_GGUF=F32|F16|Q8_0`
+    the weights llama.cpp reads (Q8_0 was slower than F32 for a prompt's prefill on Zen 1).
     `ASCIIVLA_DTYPE=fp32|bf16|int8` overrides the pick (fp32: e.g. to time the fp32 path on an AMX
     machine; int8: fp32 weights with int8 layers in the lean decoder and the float decoder as referee
     at near-ties, `lean.RefereedInt8`, where torch has fbgemm). int8 is not picked by itself: on the
@@ -156,11 +165,49 @@ def capability(device: str | None = None) -> Capability:
         if forced == "int8" and not (fbgemm and device == "cpu"):
             raise InputError("ASCIIVLA_DTYPE=int8 needs the CPU decoder and torch's fbgemm (x86 with AVX2)")
         dtype, int8, why = ("fp32" if forced == "int8" else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
-    if device.startswith("cuda"):
+    engine, gguf = _engine(device, dtype, int8, isa)
+    if engine == "hf":
         decoder = "hf modules"
+    elif engine == "llama.cpp":
+        decoder = f"llama.cpp ({gguf} GGUF of the merged model) + prefix cache + drafted tokens"
     else:
         decoder = "lean decoder" + (" (int8 layers, smoothed)" if int8 else "") + " + prefix cache + drafted tokens"
-    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8)
+    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8, engine, gguf)
+
+
+ENGINES = ("lean", "llama.cpp")
+GGUF_TYPES = ("F32", "F16", "Q8_0")
+
+
+def llama_cpp_preferred(isa: tuple[str, ...]) -> bool:
+    """Whether llama.cpp is the faster fp32 CPU engine here: x86 with AVX2 but without AVX-512, where
+    torch's BLAS (MKL) runs its narrow path (measured on the AMD EPYC Zen 1: 1.65x the lean decoder).
+    On AVX-512 CPUs the lean decoder's MKL-packed matrices were measured, llama.cpp was not."""
+    return "avx2" in isa and "avx512f" not in isa
+
+
+def _engine(device: str, dtype: str, int8: bool, isa: tuple[str, ...]) -> tuple[str, str]:
+    """The text decoder for a merged Llama-family model, and the GGUF type llama.cpp would read."""
+    gguf = os.environ.get("ASCIIVLA_GGUF", "F32").strip().upper() or "F32"
+    if gguf not in GGUF_TYPES:
+        raise InputError(f"ASCIIVLA_GGUF={gguf!r}: use one of {', '.join(GGUF_TYPES)}")
+    forced = os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() or "auto"
+    if forced not in ("auto", *ENGINES):
+        raise InputError(f"ASCIIVLA_ENGINE={forced!r}: use auto, {' or '.join(ENGINES)}")
+    if device.startswith("cuda"):
+        return "hf", gguf
+    have = importlib.util.find_spec("llama_cpp") is not None
+    if forced == "llama.cpp":
+        if not have:
+            raise InputError("ASCIIVLA_ENGINE=llama.cpp needs llama-cpp-python: pip install 'asciivla[llamacpp]'")
+        if dtype != "fp32" or int8:
+            raise InputError("ASCIIVLA_ENGINE=llama.cpp runs fp32 weights (or ASCIIVLA_GGUF=Q8_0): "
+                             "leave ASCIIVLA_DTYPE unset or fp32")
+        return "llama.cpp", gguf
+    if forced == "lean":
+        return "lean", gguf
+    # picked where bf16 units are absent (fp32 weights), llama.cpp is installed and measured faster
+    return ("llama.cpp" if have and dtype == "fp32" and not int8 and llama_cpp_preferred(isa) else "lean"), gguf
 
 
 def torch_dtype(name: str = "auto", device: str | None = None):
@@ -213,6 +260,15 @@ def _publish(tmp: Path, final: Path) -> Path:
         shutil.rmtree(final)
     tmp.rename(final)
     return final
+
+
+def source_gguf(model_dir: str | Path) -> Path | None:
+    """The GGUF file a converted checkpoint came from (`ensure_smollm2` records it), if it is still there."""
+    f = Path(model_dir) / "asciivla_source.json"
+    if not f.exists():
+        return None
+    path = Path(json.loads(f.read_text()).get("gguf", ""))
+    return path if path.is_file() else None
 
 
 def smollm2_gguf() -> Path:

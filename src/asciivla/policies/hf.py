@@ -3,10 +3,11 @@
 Each `act` call decodes the whole batch greedily, so a lockstep rollout of N episodes costs one
 forward pass per decode step for all N. The dtype comes from `models.capability()` (bf16 only where
 the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.decode`),
-on the CPU with the lean decoder (`asciivla.lean`: prefix cache across an episode's steps, drafted
-tokens; on CPUs without bf16 units, int8 layer matrices smoothed from a cached calibration, with
-the float decoder re-deciding near-ties: `lean.RefereedInt8`); vision models and `constrained=True`
-use `generate`. The outputs are returned raw: the
+on the CPU with the engine `models.capability()` picks: llama.cpp on an fp32 GGUF export of the
+merged model where bf16 units are absent and llama-cpp-python is installed (`asciivla.llamacpp`),
+else the lean decoder (`asciivla.lean`); both keep a prefix cache across an episode's steps and
+verify drafted tokens (`ASCIIVLA_DTYPE=int8`: int8 lean layers with the float decoder re-deciding
+near-ties, `lean.RefereedInt8`); vision models and `constrained=True` use `generate`. The outputs are returned raw: the
 simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
 makes every output a canonical action (report those results separately: the paper counts malformed
 outputs as failures).
@@ -63,9 +64,10 @@ class HFPolicy:
         batch_size: most observations per `generate` call (larger batches are split).
         device: "cuda", "cpu", ...; default CUDA when available.
         merge: fold the LoRA weights into the base for faster inference.
-        lean: on the CPU, decode merged Llama-family text models with `asciivla.lean.LeanLlama` (the same
-            greedy tokens but at bf16 near-ties, ~2x faster per decision, and drafted tokens verified
-            several per pass, `asciivla.draft`); False keeps the Hugging Face modules.
+        lean: on the CPU, decode merged Llama-family text models with the capability's engine
+            (`self.engine`: "llama.cpp" or "lean"; the same greedy tokens but at near-ties, 2-3x faster
+            per decision, drafted tokens verified several per pass, `asciivla.draft`); False keeps
+            the Hugging Face modules.
         profile: prompt profile (`prompts.PROFILES`); default: the run's meta.json, else paper.
         dtype: "auto" (`models.capability()`: bf16 only with bf16 units; int8 lean layers where it picks
             them), "bf16" or "fp32" (float weights throughout).
@@ -114,17 +116,51 @@ class HFPolicy:
         self.proc = proc
         from .. import lean as lean_mod
 
-        self.lean = (lean_mod.LeanLlama(self.model) if lean and self.device == "cpu" and not self.vision
-                     and lean_mod.supports(self.model) else None)
+        cpu_decoder = lean and self.device == "cpu" and not self.vision and lean_mod.supports(self.model)
+        # the CPU decoder (`self.lean`, whatever its engine): llama.cpp where the capability picks it and
+        # the model can be exported to GGUF, else the lean decoder; None: the Hugging Face modules
+        self.engine = "hf"
+        self.lean = None
+        if cpu_decoder and self.capability.engine == "llama.cpp" and not (requested == "bf16"):
+            gguf = self._gguf()
+            if gguf is not None:
+                from .. import llamacpp
+
+                self.lean, self.engine = llamacpp.LlamaCppDecoder(gguf), "llama.cpp"
+        if cpu_decoder and self.lean is None:
+            self.lean, self.engine = lean_mod.LeanLlama(self.model), "lean"
         self.tok = proc.tokenizer if self.vision else proc
         self.tok.padding_side = "left"
         if self.tok.pad_token_id is None:
             self.tok.pad_token = self.tok.eos_token
         # int8 layers, the float decoder as referee at near-ties, where the capability picks them (no bf16
         # units, fbgemm) and no dtype was asked for
-        self.int8 = self.lean is not None and self.capability.int8 and requested == "auto"
+        self.int8 = self.engine == "lean" and self.capability.int8 and requested == "auto"
         if self.int8:
             self.lean = lean_mod.RefereedInt8(self.model, self._int8_ranges(self.lean), referee=self.lean)
+
+    # -- llama.cpp export ---------------------------------------------------------------------------
+
+    def _gguf(self):
+        """The merged model as a GGUF file for llama.cpp, exported once per adapter and cached; None
+        where there is no GGUF of the base to take the layout and tokenizer from."""
+        from .. import llamacpp
+
+        base_gguf = models.source_gguf(self.base)
+        if base_gguf is None or self.model.config.model_type != "llama":
+            return None
+        return llamacpp.cached_gguf(self.model, base_gguf, self._weights_tag(), self.capability.gguf)
+
+    def _weights_tag(self) -> str:
+        """A digest of what the merged weights come from: the base and the adapter files."""
+        import hashlib
+
+        h = hashlib.sha256(str(self.base).encode())
+        for name in ("adapter_model.safetensors", "adapter_config.json"):
+            f = Path(self.path) / name
+            if f.exists():
+                h.update(f.read_bytes())
+        return h.hexdigest()
 
     # -- int8 calibration --------------------------------------------------------------------------
 
@@ -137,11 +173,7 @@ class HFPolicy:
 
         import torch
 
-        h = hashlib.sha256(f"{INT8_CALIBRATION}|{self.base}|{self.profile}|{self.history}".encode())
-        for name in ("adapter_model.safetensors", "adapter_config.json"):
-            f = Path(self.path) / name
-            if f.exists():
-                h.update(f.read_bytes())
+        h = hashlib.sha256(f"{INT8_CALIBRATION}|{self.profile}|{self.history}|{self._weights_tag()}".encode())
         path = models.cache_dir() / "int8" / f"{h.hexdigest()[:32]}.pt"
         if path.exists():
             return torch.load(path)

@@ -1,0 +1,180 @@
+"""The llama.cpp decoder: the GGUF export puts every weight where llama.cpp reads it, and decoding
+returns the greedy tokens of the fp32 Hugging Face modules.
+
+The export is checked without llama.cpp: the package's own GGUF read back in Hugging Face layout must
+equal what transformers loaded from it (so the q/k row order is right), and an F32 export of a merged
+controller must read back bit for bit. With llama-cpp-python installed (the `llamacpp` extra), the
+shipped controller decoded by llama.cpp from an F32 export is compared with the HF modules on real
+prompts of every regime, one at a time and batched, with and without drafts: equal, or parted at a
+measured fp32 near-tie (llama.cpp sums in its own order, another order for another batch shape).
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+np = pytest.importorskip("numpy")
+torch = pytest.importorskip("torch")
+pytest.importorskip("transformers")
+pytest.importorskip("gguf")
+
+from ties import LLAMA_CPP_MARGIN as FP32_TIE, first_parting_margin  # noqa: E402
+
+from asciivla import llamacpp, models  # noqa: E402
+from asciivla.errors import InputError  # noqa: E402
+
+pytestmark = pytest.mark.smollm2
+SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models", "smollm2-135m-ascii")
+LLAMA_CPP_MISSING = "llama-cpp-python is not installed (pip install 'asciivla[llamacpp]')"
+
+
+def test_hf_names_cover_the_llama_layout():
+    assert llamacpp.hf_name("blk.3.attn_q.weight") == "model.layers.3.self_attn.q_proj.weight"
+    assert llamacpp.hf_name("blk.29.ffn_down.weight") == "model.layers.29.mlp.down_proj.weight"
+    assert llamacpp.hf_name("output_norm.weight") == "model.norm.weight"
+    with pytest.raises(KeyError):
+        llamacpp.hf_name("blk.0.attn_qkv.weight")
+
+
+def test_rope_permute_interleaves_each_head_and_is_inverted_on_read():
+    w = np.arange(2 * 8 * 3, dtype=np.float32).reshape(16, 3)  # 2 heads of 8 rows
+    p = llamacpp.rope_permute(w, 2)
+    # head 0: rows 0..3 are the first halves, 4..7 the second; llama.cpp wants them paired 0,4,1,5,...
+    assert p[:8, 0].tolist() == w[[0, 4, 1, 5, 2, 6, 3, 7], 0].tolist()
+    assert p[8:, 0].tolist() == w[[8, 12, 9, 13, 10, 14, 11, 15], 0].tolist()
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    from peft import PeftModel
+    from transformers import AutoModelForCausalLM
+
+    tok_path = SHIPPED
+    base = AutoModelForCausalLM.from_pretrained(models.resolve_model("smollm2-135m"), dtype=torch.float32)
+    model = PeftModel.from_pretrained(base, SHIPPED).merge_and_unload().eval()
+    from transformers import AutoTokenizer
+
+    return model, AutoTokenizer.from_pretrained(tok_path)
+
+
+def test_the_packages_gguf_reads_back_as_transformers_loaded_it():
+    """Un-permuting q/k on read must give exactly the weights transformers made of the same file."""
+    from transformers import AutoModelForCausalLM
+
+    want = AutoModelForCausalLM.from_pretrained(models.resolve_model("smollm2-135m"), dtype=torch.float32).state_dict()
+    got = llamacpp.dequantized(models.smollm2_gguf())
+    assert len(got) == 272
+    differ = [k for k, v in got.items() if not np.array_equal(v, want[k].numpy())]
+    assert differ == []
+
+
+def test_f32_export_is_exact_and_q8_export_is_close(shipped, tmp_path):
+    model, _ = shipped
+    sd = model.state_dict()
+    f32 = llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "m.f32.gguf", "F32")
+    back = llamacpp.dequantized(f32)
+    assert [k for k, v in back.items() if not np.array_equal(v, sd[k].numpy())] == []
+    q8 = llamacpp.dequantized(llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "m.q8.gguf", "Q8_0"))
+    for k, v in q8.items():
+        w = sd[k].numpy()
+        if w.ndim == 2:  # per block of 32: half a step of its scale d = max |w| / 127, plus d's fp16 rounding
+            d = np.abs(w.reshape(w.shape[0], -1, 32)).max(-1, keepdims=True) / 127
+            assert (np.abs(v - w).reshape(d.shape[0], -1, 32) <= d * (0.5 + 127 * 2.0 ** -11) + 1e-7).all(), k
+        else:
+            assert np.array_equal(v, w), k
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.f32.gguf", "m.q8.gguf"]
+
+
+def test_export_refuses_a_model_that_does_not_fit(shipped, tmp_path):
+    model, _ = shipped
+    sd = dict(model.state_dict())
+    sd["model.norm.weight"] = sd["model.norm.weight"][:10]
+    with pytest.raises(InputError, match="shape"):
+        llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "bad.gguf", "F32")
+    with pytest.raises(InputError, match="GGUF type"):
+        llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "bad.gguf", "Q2_K")
+    assert list(tmp_path.iterdir()) == []  # no half-written file left behind
+
+
+def _prompts(tok, steps: int = 3):
+    """The first steps of a teacher episode of each regime (test-split seeds), in episode order."""
+    from asciivla import fast_train as ft
+    from asciivla.policies.base import TeacherPolicy
+    from asciivla.rollout import EpisodeSpec, run_episodes
+    from asciivla.splits import split_seed
+
+    specs = [EpisodeSpec(r, split_seed("test", 720_000_000 + k))
+             for k, r in enumerate(("simple", "complex", "blocked", "narrow", "undefined", "simple"))]
+    texts = []
+    for log in run_episodes(TeacherPolicy(), specs, batch_size=len(specs)):
+        texts += [ft.prompt_text(tok, ob, "actions", "slots") for ob in list(log.observations())[:steps]]
+    return texts
+
+
+@pytest.fixture(scope="module")
+def decoded(shipped, tmp_path_factory):
+    pytest.importorskip("llama_cpp", reason=LLAMA_CPP_MISSING)
+    from asciivla.decode import greedy_ids
+    from asciivla.draft import DSLDraft
+
+    model, tok = shipped
+    path = llamacpp.export_gguf(model.state_dict(), models.smollm2_gguf(),
+                                tmp_path_factory.mktemp("gguf") / "shipped.f32.gguf", "F32")
+    texts = _prompts(tok)
+    enc = [tok(t, add_special_tokens=False)["input_ids"] for t in texts]
+    eos = [2]
+    kw = dict(max_new_tokens=16, eos_ids=eos, pad_id=tok.pad_token_id)
+    ref = greedy_ids(model, enc, **kw)
+    dec = llamacpp.LlamaCppDecoder(path, threads=torch.get_num_threads(), slots=4)
+    drafts = [DSLDraft(tok, t) for t in texts]
+    runs = {
+        "alone": [dec.greedy_ids([e], **kw)[0] for e in enc],
+        "alone+drafts": [dec.greedy_ids([e], **kw, drafts=[d])[0] for e, d in zip(enc, drafts)],
+        "batched+drafts": dec.greedy_ids(enc, **kw, drafts=drafts),
+    }
+    return model, enc, ref, runs, dec
+
+
+@pytest.mark.parametrize("run", ["alone", "alone+drafts", "batched+drafts"])
+def test_llama_cpp_gives_the_fp32_greedy_tokens(decoded, run):
+    model, enc, ref, runs, _ = decoded
+    assert any(len(r) > 3 for r in ref)
+    got = runs[run]
+    for p, a, b in zip(enc, ref, got):
+        if a != b:
+            margin = abs(first_parting_margin(model, p, a, b))
+            assert margin < FP32_TIE, f"{run}: parted from fp32 at a margin of {margin:.3f}"
+    assert sum(a == b for a, b in zip(ref, got)) >= len(ref) - 1
+
+
+def test_the_prefix_cache_reuses_an_episodes_steps(decoded):
+    *_, dec = decoded
+    asked, fed = dec.prefilled
+    assert fed < 0.8 * asked  # the chat template and instruction at least are not fed again
+
+
+def test_a_prompt_longer_than_a_slot_grows_the_context(decoded):
+    model, enc, ref, runs, dec = decoded
+    before = dec.ctx_per_slot
+    dec.greedy_ids([(enc[0] * 8)[: before + 10]], max_new_tokens=2, eos_ids=[2])
+    assert dec.ctx_per_slot > before
+    assert dec.greedy_ids([enc[0]], max_new_tokens=16, eos_ids=[2]) == runs["alone"][:1]
+
+
+def test_llama_cpp_missing_is_one_clear_error(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_llama_cpp(name, *a, **k):
+        if name == "llama_cpp" or name.startswith("llama_cpp."):
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_llama_cpp)
+    assert not llamacpp.available()
+    with pytest.raises(InputError, match="llamacpp"):
+        llamacpp.LlamaCppDecoder("/nonexistent.gguf")
