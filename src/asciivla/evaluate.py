@@ -33,29 +33,11 @@ from .cli_common import parse_args, run_dir
 from .errors import require
 from .policies import check_spec, resolve_policy
 from .rollout import EpisodeLog, EpisodeSpec, run_episodes
-from .scene import REGIME_NAMES, REGIMES
+from .scene import REGIMES
 from .shield import Shield
 from .splits import SPLIT_SIZE, SPLITS, split_seed
-
-PAPER_COLUMNS = (
-    ("reachable.success", "Reachable Success (%) ↑"),
-    ("reachable.collision", "Reachable Collision (%) ↓"),
-    ("reachable.steps_all", "Reachable Steps (all) ↓"),
-    ("unreachable.detect", "Unreach. Detect (%) ↑"),
-    ("unreachable.subtype_acc", "Unreach. Subtype Acc. (%) ↑"),
-    ("reachable.fp_unreachable", "Reachable FP Unreach. (%) ↓"),
-)
-
-# Stage-20 test rows of the paper's table, for side-by-side reading.
-PAPER_ROWS = {
-    "Qwen3-0.6B": (77.4, 13.1, 8.43, 94.9, 93.9, 5.7),
-    "Qwen3-4B": (80.9, 13.1, 7.72, 97.4, 97.3, 5.4),
-    "Qwen3-14B": (81.2, 12.3, 7.68, 97.8, 96.7, 6.2),
-    "Qwen3-VL-4B-Instruct": (83.6, 8.6, 8.51, 97.4, 99.2, 6.0),
-    "Llama-3.2-1B-Instruct": (63.9, 21.0, 7.81, 97.0, 93.6, 12.8),
-    "Llama-3.2-3B-Instruct": (73.0, 18.1, 8.07, 97.9, 95.4, 5.8),
-}
-
+from . import tables
+from .tables import PAPER_COLUMNS, PAPER_ROWS  # noqa: F401 - re-exported: the paper's columns and rows
 
 def _pct(xs) -> float:
     xs = list(xs)
@@ -109,40 +91,20 @@ def shield_counts(episodes: list[EpisodeLog]) -> dict:
 
 def shield_table(m: dict) -> str:
     """Per-regime shield interventions of a shielded run ("" for a raw run)."""
-    if "shield.detours" not in m:
+    t = tables.shield(m)
+    if t is None:
         return ""
-    lines = ["| Regime | Detours | Stops |", "|---|---|---|"]
-    for r in REGIMES:
-        if f"shield.{r}.detours" in m:
-            lines.append(f"| {REGIME_NAMES[r]} | {m[f'shield.{r}.detours']} | {m[f'shield.{r}.stops']} |")
-    lines.append(f"| all | {m['shield.detours']} of {m['shield.moves']} MOVEs | {m['shield.stops']} |")
-    lines.append(f"\nReachable episodes ended by a shield stop: {_fmt(m['reachable.shield_stop'], '')} %")
-    return "\n".join(lines)
-
-
-def _fmt(v: float, key: str) -> str:
-    return "n/a" if v != v else (f"{v:.2f}" if key.endswith("steps_all") else f"{v:.1f}")
+    return (tables.markdown(t)
+            + f"\n\nReachable episodes ended by a shield stop: {tables.fmt(m.get('reachable.shield_stop'))} %")
 
 
 def markdown_table(rows: dict[str, dict], with_paper: bool = True) -> str:
     """Rows {name: metrics} in the paper's column order, optionally under the paper's own rows."""
-    head = "| Model | " + " | ".join(c for _, c in PAPER_COLUMNS) + " |"
-    lines = [head, "|" + "---|" * (len(PAPER_COLUMNS) + 1)]
-    for name, m in rows.items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(m.get(k, float("nan")), k) for k, _ in PAPER_COLUMNS) + " |")
-    if with_paper:
-        for name, vals in PAPER_ROWS.items():
-            lines.append(f"| paper: {name} | " + " | ".join(_fmt(v, k) for (k, _), v in zip(PAPER_COLUMNS, vals)) + " |")
-    return "\n".join(lines)
+    return tables.markdown(tables.metrics(rows, with_paper))
 
 
 def regime_table(m: dict) -> str:
-    lines = ["| Regime | Episodes | Success (%) |", "|---|---|---|"]
-    for r in REGIMES:
-        if f"per_regime.{r}.success" in m:
-            lines.append(f"| {REGIME_NAMES[r]} | {m[f'counts.{r}']} | {m[f'per_regime.{r}.success']:.1f} |")
-    lines.append(f"| macro | {m['counts.episodes']} | {m['macro_success']:.1f} |")
-    return "\n".join(lines)
+    return tables.markdown(tables.regimes(m))
 
 
 def episode_record(e: EpisodeLog) -> dict:

@@ -26,7 +26,7 @@ from tyro.conf import Positional
 from .cli_common import parse_args
 from . import replay
 from .errors import InputError
-from .evaluate import PAPER_COLUMNS, PAPER_ROWS
+from . import tables
 from .scene import REGIME_NAMES, REGIMES
 
 GALLERY_MAX = 12
@@ -190,44 +190,23 @@ def stage_curves(stages: list[dict]) -> tuple[str | None, list[str], list[dict]]
 
 # ---- HTML pieces ---------------------------------------------------------------------------------
 
-def _fmt(v, key: str = "") -> str:
-    if not isinstance(v, (int, float)) or v != v:
-        return "n/a"
-    return f"{v:.2f}" if key.endswith("steps_all") else f"{v:.1f}"
-
-
 def metric_table(rows: dict[str, dict]) -> str:
     """The paper's six columns: this run's rows, then the paper's Stage-20 test rows."""
-    head = "<tr><th>Model</th>" + "".join(f"<th>{html.escape(c)}</th>" for _, c in PAPER_COLUMNS) + "</tr>"
-    body = []
-    for name, m in rows.items():
-        body.append(f"<tr class=run><td>{html.escape(name)}</td>"
-                    + "".join(f"<td>{_fmt(m.get(k), k)}</td>" for k, _ in PAPER_COLUMNS) + "</tr>")
-    for name, vals in PAPER_ROWS.items():
-        body.append(f"<tr class=paper><td>paper (Stage 20): {html.escape(name)}</td>"
-                    + "".join(f"<td>{_fmt(v, k)}</td>" for (k, _), v in zip(PAPER_COLUMNS, vals)) + "</tr>")
-    return f"<table class=metrics>{head}{''.join(body)}</table>"
+    return tables.html_table(tables.metrics(rows, paper_label="paper (Stage 20): "), "metrics")
 
 
 def regime_table(m: dict) -> str:
-    rows = [f"<tr><td>{REGIME_NAMES[r]}</td><td>{int(m.get(f'counts.{r}', 0))}</td><td>{_fmt(m[f'per_regime.{r}.success'])}</td></tr>"
-            for r in REGIMES if f"per_regime.{r}.success" in m]
-    if "macro_success" in m:
-        rows.append(f"<tr><td>macro</td><td>{int(m.get('counts.episodes', 0))}</td><td>{_fmt(m['macro_success'])}</td></tr>")
     extra = ""
     if "invalid_action_rate" in m:
-        extra = f"<p class=muted>invalid action rate {_fmt(m['invalid_action_rate'])}% of {int(m.get('counts.steps', 0))} outputs</p>"
-    return f"<table class=regimes><tr><th>Regime</th><th>Episodes</th><th>Success (%)</th></tr>{''.join(rows)}</table>{extra}"
+        extra = (f"<p class=muted>invalid action rate {tables.fmt(m['invalid_action_rate'])}% of "
+                 f"{int(m.get('counts.steps', 0))} outputs</p>")
+    return tables.html_table(tables.regimes(m), "regimes") + extra
 
 
 def shield_table(m: dict) -> str:
     """Per-regime detours and stops of a shielded eval (`asciivla eval --shield`)."""
-    rows = [f"<tr><td>{REGIME_NAMES[r]}</td><td>{int(m[f'shield.{r}.detours'])}</td><td>{int(m[f'shield.{r}.stops'])}</td></tr>"
-            for r in REGIMES if f"shield.{r}.detours" in m]
-    rows.append(f"<tr><td>all</td><td>{int(m['shield.detours'])} of {int(m.get('shield.moves', 0))} MOVEs</td>"
-                f"<td>{int(m['shield.stops'])}</td></tr>")
-    return (f"<table class=regimes><tr><th>Regime</th><th>Detours</th><th>Stops</th></tr>{''.join(rows)}</table>"
-            f"<p class=muted>reachable episodes ended by a shield stop: {_fmt(m.get('reachable.shield_stop'))}%; "
+    return (tables.html_table(tables.shield(m), "regimes")
+            + f"<p class=muted>reachable episodes ended by a shield stop: {tables.fmt(m.get('reachable.shield_stop'))}%; "
             "a detour replaces a MOVE whose swept gripper would touch the raster's obstacles by the first waypoint "
             "of a path on the raster, a stop ends the episode with no motion.</p>")
 
@@ -344,7 +323,7 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
             part += f"<img alt='stage-wise metrics' src='{_file_uri(run_dir / 'stages.png')}'>"
         if keys:
             part += ("<table class=stages><tr><th>stage</th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>"
-                     + "".join(f"<tr><td>{int(f.get('stage', i))}</td>" + "".join(f"<td>{_fmt(f.get(k))}</td>" for k in keys) + "</tr>"
+                     + "".join(f"<tr><td>{int(f.get('stage', i))}</td>" + "".join(f"<td>{tables.fmt(f.get(k))}</td>" for k in keys) + "</tr>"
                                for i, f in enumerate(flat)) + "</table>")
         sections.append(part)
     elif (run_dir / "stages.png").exists():
