@@ -178,3 +178,21 @@ def test_llama_cpp_missing_is_one_clear_error(monkeypatch):
     assert not llamacpp.available()
     with pytest.raises(InputError, match="llamacpp"):
         llamacpp.LlamaCppDecoder("/nonexistent.gguf")
+
+
+def test_hf_policy_keeps_the_lean_decoder_for_a_model_without_a_gguf(monkeypatch, tmp_path):
+    """A model not converted from a GGUF file (here the tiny Llama preset) cannot be exported: the
+    policy decodes with the lean decoder, and refuses in one line where llama.cpp was asked for."""
+    from asciivla.policies.hf import HFPolicy
+
+    monkeypatch.setenv("ASCIIVLA_CACHE", str(tmp_path))
+    monkeypatch.delenv("ASCIIVLA_DTYPE", raising=False)
+    monkeypatch.setenv("ASCIIVLA_ENGINE", "auto")
+    path = models.resolve_model("tiny-llama")
+    assert models.source_gguf(path) is None
+    pol = HFPolicy(str(path), device="cpu", dtype="fp32")
+    assert pol.engine == "lean"
+    if llamacpp.available():
+        monkeypatch.setenv("ASCIIVLA_ENGINE", "llama.cpp")
+        with pytest.raises(InputError, match="cannot be exported"):
+            HFPolicy(str(path), device="cpu", dtype="fp32")

@@ -198,13 +198,14 @@ class LlamaCppDecoder:
     again).
 
     `threads`: llama.cpp's threads (default: torch's thread count where torch is loaded, else the CPUs
-    this process may use). `ctx_per_slot`: tokens of prompt + answer one sequence holds; a longer
-    prompt rebuilds the context with room for it. `reuse=False`: every prompt fed whole (timing a cold
+    this process may use). `slots`: KV sequences; a larger batch rebuilds the context with one per
+    prompt (up to `max_slots`). `ctx_per_slot`: tokens of prompt + answer one sequence holds; a
+    longer prompt rebuilds the context with room for it. `reuse=False`: every prompt fed whole (timing a cold
     prefill). KV entries are kept in fp32 (46 kB a token for
-    SmolLM2-135M, so 8 slots of 1,024 take ~380 MB)."""
+    SmolLM2-135M: 16 slots of 512 take ~380 MB)."""
 
     def __init__(self, gguf_path: str | Path, *, threads: int | None = None, slots: int = 8,
-                 ctx_per_slot: int = 1024, n_batch: int = 512, reuse: bool = True):
+                 ctx_per_slot: int = 512, n_batch: int = 512, reuse: bool = True, max_slots: int = 64):
         self.llama_cpp = _need_llama_cpp()
         from llama_cpp import _internals
         from llama_cpp._logger import set_verbose
@@ -216,7 +217,7 @@ class LlamaCppDecoder:
         if not Path(self.path).exists():
             raise InputError(f"no GGUF file at {self.path}")
         self.threads = threads or _default_threads()
-        self.slots, self.n_batch, self.reuse = slots, n_batch, reuse
+        self.slots, self.n_batch, self.reuse, self.max_slots = slots, n_batch, reuse, max(slots, max_slots)
         lc = self.llama_cpp
         mp = lc.llama_model_default_params()
         self._model = _internals.LlamaModel(path_model=self.path, params=mp, verbose=False)
@@ -228,9 +229,10 @@ class LlamaCppDecoder:
         self._open(ctx_per_slot)
         self.prefilled = [0, 0]  # prompt tokens asked for, prompt tokens actually fed (the rest reused)
 
-    def _open(self, ctx_per_slot: int) -> None:
+    def _open(self, ctx_per_slot: int, slots: int | None = None) -> None:
         lc = self.llama_cpp
         self._close_ctx()
+        self.slots = slots or self.slots
         cp = lc.llama_context_default_params()
         cp.n_ctx = ctx_per_slot * self.slots
         cp.n_batch = cp.n_ubatch = self.n_batch
@@ -329,8 +331,11 @@ class LlamaCppDecoder:
             raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
         prompts = [list(p) for p in prompts_ids]
         longest = max(len(p) for p in prompts) + 2 * max_new_tokens + 1
-        if longest > self.ctx_per_slot:
-            self._open(1 << (longest - 1).bit_length())
+        wide = min(len(prompts), self.max_slots)
+        if longest > self.ctx_per_slot or wide > self.slots:
+            # room for the longest prompt, and a sequence per prompt of the batch (each episode of a
+            # batched eval keeps its own prefix); the cache starts over once
+            self._open(max(self.ctx_per_slot, 1 << (longest - 1).bit_length()), max(self.slots, wide))
         out: list[list[int]] = []
         low: list[float] = []
         for k in range(0, len(prompts), self.slots):

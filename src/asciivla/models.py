@@ -104,6 +104,7 @@ class Capability:
     int8: bool = False  # the CPU decoder's layer matrices in int8 (smoothed, fbgemm): CPUs without bf16 units
     engine: str = "lean"  # "hf" (CUDA), "lean" (asciivla.lean) or "llama.cpp" (asciivla.llamacpp)
     gguf: str = "F32"  # the weights llama.cpp reads where engine is llama.cpp
+    why_engine: str = "auto"  # "auto" (picked from the CPU) or "ASCIIVLA_ENGINE" (asked for)
 
     def line(self) -> str:
         isa = "/".join(self.isa) or "no SIMD flags read"
@@ -125,8 +126,9 @@ def capability(device: str | None = None) -> Capability:
     On the CPU the decoder is `asciivla.lean` with its prefix cache and drafted tokens, except on x86
     CPUs with AVX2 but neither bf16 units nor AVX-512 where llama-cpp-python is installed (the
     `llamacpp` extra; scripts/setup_venv.sh builds it on such CPUs): there llama.cpp
-    decodes an fp32 GGUF export of the merged model (`asciivla.llamacpp`), 1.65x the lean decoder's
-    speed on the 2-core AMD EPYC (Zen 1) with the same answers (docs/training.md, session 8); the
+    decodes an fp32 GGUF export of the merged model (`asciivla.llamacpp`): on the 2-core AMD EPYC
+    (Zen 1) 0.61 s per decision against 0.88 for the lean decoder, a 250-episode eval in 353 s
+    against 508, the same answers (docs/training.md, session 8); the
     lean decoder stays where a model cannot be exported (not Llama-family, no GGUF to take the
     tokenizer from). `ASCIIVLA_ENGINE=lean|llama.cpp` overrides that pick, `ASCIIVLA_GGUF=F32|F16|Q8_0`
     the weights llama.cpp reads (Q8_0 was slower than F32 for a prompt's prefill on Zen 1).
@@ -172,7 +174,9 @@ def capability(device: str | None = None) -> Capability:
         decoder = f"llama.cpp ({gguf} GGUF of the merged model) + prefix cache + drafted tokens"
     else:
         decoder = "lean decoder" + (" (int8 layers, smoothed)" if int8 else "") + " + prefix cache + drafted tokens"
-    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8, engine, gguf)
+    asked = "ASCIIVLA_ENGINE" if os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() not in ("", "auto") else "auto"
+    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8, engine, gguf,
+                      asked)
 
 
 ENGINES = ("lean", "llama.cpp")
@@ -181,7 +185,7 @@ GGUF_TYPES = ("F32", "F16", "Q8_0")
 
 def llama_cpp_preferred(isa: tuple[str, ...]) -> bool:
     """Whether llama.cpp is the faster fp32 CPU engine here: x86 with AVX2 but without AVX-512, where
-    torch's BLAS (MKL) runs its narrow path (measured on the AMD EPYC Zen 1: 1.65x the lean decoder).
+    torch's BLAS (MKL) runs its narrow path (measured on the AMD EPYC Zen 1: 1.45x the lean decoder).
     On AVX-512 CPUs the lean decoder's MKL-packed matrices were measured, llama.cpp was not."""
     return "avx2" in isa and "avx512f" not in isa
 

@@ -127,8 +127,18 @@ class HFPolicy:
                 from .. import llamacpp
 
                 self.lean, self.engine = llamacpp.LlamaCppDecoder(gguf), "llama.cpp"
+            elif self.capability.why_engine == "ASCIIVLA_ENGINE":
+                from ..errors import InputError
+
+                raise InputError(f"ASCIIVLA_ENGINE=llama.cpp: {base} cannot be exported to GGUF (a Llama model "
+                                 "converted from a GGUF file is needed, e.g. smollm2-135m); unset it for the lean decoder")
         if cpu_decoder and self.lean is None:
             self.lean, self.engine = lean_mod.LeanLlama(self.model), "lean"
+        if self.engine != self.capability.engine:  # what this policy runs, where it is not the machine's pick
+            import dataclasses
+
+            what = "hf modules" if self.engine == "hf" else "lean decoder + prefix cache + drafted tokens"
+            self.capability = dataclasses.replace(self.capability, engine=self.engine, decoder=what)
         self.tok = proc.tokenizer if self.vision else proc
         self.tok.padding_side = "left"
         if self.tok.pad_token_id is None:
