@@ -130,11 +130,12 @@ def decoded(shipped, tmp_path_factory):
     ref = greedy_ids(model, enc, **kw)
     dec = llamacpp.LlamaCppDecoder(path, threads=torch.get_num_threads(), slots=4)
     drafts = [DSLDraft(tok, t) for t in texts]
-    runs = {
-        "alone": [dec.greedy_ids([e], **kw)[0] for e in enc],
+    runs = {"alone": [dec.greedy_ids([e], **kw)[0] for e in enc]}
+    runs["alone: prompt tokens asked, fed"] = list(dec.prefilled)
+    runs.update({
         "alone+drafts": [dec.greedy_ids([e], **kw, drafts=[d])[0] for e, d in zip(enc, drafts)],
         "batched+drafts": dec.greedy_ids(enc, **kw, drafts=drafts),
-    }
+    })
     return model, enc, ref, runs, dec
 
 
@@ -150,10 +151,16 @@ def test_llama_cpp_gives_the_fp32_greedy_tokens(decoded, run):
     assert sum(a == b for a, b in zip(ref, got)) >= len(ref) - 1
 
 
-def test_the_prefix_cache_reuses_an_episodes_steps(decoded):
-    *_, dec = decoded
-    asked, fed = dec.prefilled
-    assert fed < 0.8 * asked  # the chat template and instruction at least are not fed again
+def test_the_prefix_cache_reuses_an_episodes_steps(decoded, shipped):
+    """One prompt at a time, an episode's step after the first feeds only what follows the prefix it
+    shares with the step before (the chat template, the instruction, the earlier actions)."""
+    _, enc, _, runs, _ = decoded
+    asked, fed = runs["alone: prompt tokens asked, fed"]
+    assert asked == sum(len(e) for e in enc)
+    shared = [next((k for k, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+              for a, b in zip(enc, enc[1:])]
+    assert fed <= asked - sum(shared) + len(enc)  # every shared prefix reused (less one token a prompt)
+    assert fed < 0.8 * asked
 
 
 def test_a_prompt_longer_than_a_slot_grows_the_context(decoded):

@@ -4,11 +4,13 @@ Each `act` call decodes the whole batch greedily, so a lockstep rollout of N epi
 forward pass per decode step for all N. The dtype comes from `models.capability()` (bf16 only where
 the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.decode`),
 on the CPU with the engine `models.capability()` picks: llama.cpp on an fp32 GGUF export of the
-merged model where bf16 units are absent and llama-cpp-python is installed (`asciivla.llamacpp`),
+merged model on x86 CPUs with AVX2 but no AVX-512 or bf16 units, where llama-cpp-python is
+installed (`asciivla.llamacpp`),
 else the lean decoder (`asciivla.lean`); both keep a prefix cache across an episode's steps and
 verify drafted tokens (`ASCIIVLA_DTYPE=int8`: int8 lean layers with the float decoder re-deciding
-near-ties, `lean.RefereedInt8`); vision models and `constrained=True` use `generate`. The outputs are returned raw: the
-simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
+near-ties, `lean.RefereedInt8`); vision models and `constrained=True` use `generate` (left-padded).
+The prompt is built in the run's profile (any of `prompts.PROFILES`). The outputs are returned raw:
+the simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
 makes every output a canonical action (report those results separately: the paper counts malformed
 outputs as failures).
 """
@@ -75,7 +77,7 @@ class HFPolicy:
 
     def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
                  batch_size: int = 64, device: str | None = None, merge: bool = True, profile: str | None = None,
-                 dtype: str = "auto", lean: bool = True, **_ignored):
+                 dtype: str = "auto", lean: bool = True):
         import torch
 
         self.name = f"hf:{path}" + ("+constrained" if constrained else "")  # reported apart from raw decoding
