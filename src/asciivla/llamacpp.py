@@ -200,9 +200,9 @@ class LlamaCppDecoder:
     `threads`: llama.cpp's threads (default: torch's thread count where torch is loaded, else the CPUs
     this process may use). `slots`: KV sequences; a larger batch rebuilds the context with one per
     prompt (up to `max_slots`). `ctx_per_slot`: tokens of prompt + answer one sequence holds; a
-    longer prompt rebuilds the context with room for it. `reuse=False`: every prompt fed whole (timing a cold
-    prefill). KV entries are kept in fp32 (46 kB a token for
-    SmolLM2-135M: 16 slots of 512 take ~380 MB)."""
+    longer prompt rebuilds the context with room for it. `reuse=False`: every prompt fed whole
+    (timing a cold prefill). KV entries are kept in fp32 (46 kB a token for SmolLM2-135M: 16 slots
+    of 512 take ~380 MB)."""
 
     def __init__(self, gguf_path: str | Path, *, threads: int | None = None, slots: int = 8,
                  ctx_per_slot: int = 512, n_batch: int = 512, reuse: bool = True, max_slots: int = 64):
@@ -274,6 +274,8 @@ class LlamaCppDecoder:
         lc = self.llama_cpp
         flat = [(f, j) for f, (_, toks, _) in enumerate(feeds) for j in range(len(toks))]
         base = [len(self._kv[s]) for s, _, _ in feeds]
+        for s, n in zip((f[0] for f in feeds), base):  # cells an interrupted call may have left past the record
+            lc.llama_memory_seq_rm(self._ctx.memory, s, n, -1)
         rows: list[list[np.ndarray]] = [[] for _ in feeds]
         b = self._batch.batch
         for c in range(0, len(flat), self.n_batch):
