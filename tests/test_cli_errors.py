@@ -33,6 +33,8 @@ CASES = [
     ("eval-regimes", ["eval", "--regimes", "simple", "bogus"], "bogus"),
     ("eval-policy", ["eval", "--policy", "bogus"], "'bogus'"),
     ("eval-start", ["eval", "--start", "-5"], "--start -5"),
+    ("eval-constrained-openai", ["eval", "--policy", "openai:http://127.0.0.1:9", "--constrained"], "--constrained"),
+    ("eval-constrained-teacher", ["eval", "--policy", "teacher", "--constrained"], "--constrained"),
     ("eval-episodes-negative", ["eval", "--episodes-per-regime", "-1", "--out", "{tmp}/ev"], "--episodes-per-regime -1"),
     ("eval-openai-dead", ["eval", "--policy", "openai:http://127.0.0.1:9", "--episodes-per-regime", "1",
                           "--out", "{tmp}/ev"], "http://127.0.0.1:9"),

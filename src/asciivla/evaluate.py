@@ -190,6 +190,9 @@ class EvalArgs:
         bad = [r for r in self.regimes if r not in REGIMES]
         require(not bad, f"--regimes {' '.join(bad)}: choose from {', '.join(REGIMES)}")
         require(self.batch_size >= 1, f"--batch-size {self.batch_size}: must be at least 1")
+        require(not self.constrained or self.policy.startswith("hf:") or self.policy == "default",
+                f"--constrained with --policy {self.policy}: grammar-constrained decoding needs an hf: policy "
+                "(an openai: endpoint or the teacher would ignore it)")
 
 
 def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
