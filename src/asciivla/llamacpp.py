@@ -262,10 +262,8 @@ class LlamaCppDecoder:
     # -- llama.cpp calls -----------------------------------------------------------------------------
 
     def _rewind(self, s: int, n: int) -> None:
-        """Keep the first n tokens of sequence s."""
-        if len(self._kv[s]) > n:
-            self.llama_cpp.llama_memory_seq_rm(self._ctx.memory, s, n, -1)
-            del self._kv[s][n:]
+        """Keep the first n tokens of sequence s (the cells past them go at its next `_feed`)."""
+        del self._kv[s][n:]
 
     def _feed(self, feeds: list[tuple[int, list[int], int]]) -> list[np.ndarray]:
         """Append each (sequence, tokens, logits_from) after what that sequence holds, in as few
@@ -274,8 +272,8 @@ class LlamaCppDecoder:
         lc = self.llama_cpp
         flat = [(f, j) for f, (_, toks, _) in enumerate(feeds) for j in range(len(toks))]
         base = [len(self._kv[s]) for s, _, _ in feeds]
-        for s, n in zip((f[0] for f in feeds), base):  # cells an interrupted call may have left past the record
-            lc.llama_memory_seq_rm(self._ctx.memory, s, n, -1)
+        for s, n in zip((f[0] for f in feeds), base):  # the one place llama.cpp's cells follow the record:
+            lc.llama_memory_seq_rm(self._ctx.memory, s, n, -1)  # rewound tokens, an interrupted call's leftovers
         rows: list[list[np.ndarray]] = [[] for _ in feeds]
         b = self._batch.batch
         for c in range(0, len(flat), self.n_batch):

@@ -123,7 +123,7 @@ class HFPolicy:
         # the model can be exported to GGUF, else the lean decoder; None: the Hugging Face modules
         self.engine = "hf"
         self.lean = None
-        if cpu_decoder and self.capability.engine == "llama.cpp" and not (requested == "bf16"):
+        if cpu_decoder and self.capability.engine == "llama.cpp" and requested != "bf16":
             gguf = self._gguf()
             if gguf is not None:
                 from .. import llamacpp
