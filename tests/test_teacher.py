@@ -149,3 +149,33 @@ def test_a_move_copied_a_cell_off_still_clears():
 
     old = (pl.PLAN_MARGIN, pl.VERIFY_MARGIN)  # the berth tier made equal to the next: the old teacher
     assert _jittered_collisions(SEEDS, 1, margins=old) >= 0.1
+
+
+def test_ways_teacher_solves_every_seed_and_detours_through_listed_points():
+    from asciivla import prompts
+    from asciivla.render import encode_scene
+
+    listed = moves_n = 0
+    for seed in SEEDS[:25]:
+        for regime in ("complex", "simple"):
+            s = generate_scene(seed, regime)
+            teacher = Teacher(s, ways=True)
+            pts = {p for ps in prompts.way_points(encode_scene(s)) for p in ps}
+            st, res, moves = run(s, teacher=teacher)
+            assert res.success, (regime, seed, st.outcome)
+            assert st.t <= 30
+            for m in moves:
+                a = dsl.parse(m)
+                moves_n += 1
+                listed += (a.x, a.y) in pts
+    assert listed > 0.2 * moves_n  # detours copy the prompt's way points (about half the complex moves)
+
+
+def test_ways_teacher_is_the_astar_teacher_without_obstacles():
+    s = generate_scene(SEEDS[0], "simple")
+    s = replace(s, obstacles=())
+    a, w = Teacher(s), Teacher(s, ways=True)
+    st = sim.initial_state(s)
+    while not st.done:
+        assert a.act(st) == w.act(st)
+        st, _ = sim.step(s, st, a.act(st))

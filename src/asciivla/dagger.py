@@ -32,7 +32,7 @@ from pathlib import Path
 from . import data as data_mod
 from .cli_common import given_flags, parse_args
 from .errors import InputError
-from .datagen import DEFAULT_MIX, GenerateConfig, generate, parse_mix
+from .datagen import DEFAULT_MIX, GenerateConfig, check_teacher, generate, parse_mix
 from .evaluate import compute_metrics, json_metrics, markdown_table, metrics_from_json, write_results
 from .rollout import EpisodeSpec, run_episodes
 from .scene import REGIME_NAMES, REGIMES
@@ -148,10 +148,11 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
 
 
 def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
-            batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES) -> dict:
+            batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar") -> dict:
     """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
     regime's count from `mix`), and the teacher labels every state it visits until the episode ends
-    (its collisions included: the state just before one is labelled with the teacher's move).
+    (its collisions included: the state just before one is labelled with the teacher's move); `teacher`
+    "ways" labels detours with the way points of the "ways" prompt profile.
 
     Resumable at shard granularity: finished shards are kept and only the missing ones are rolled out.
     Each shard gets a freshly loaded policy, so its rows depend on the policy and its seeds only (a
@@ -174,12 +175,12 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
             shutil.rmtree(part)  # an interrupted write
         policy = load_policy(policy_ref)
         chunk = specs[j:j + shard_episodes]
-        logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, want_rgb=rgb,
+        logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, teacher=teacher, want_rgb=rgb,
                             progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}")
         data_mod.write_dataset(part, logs, split="train", stage=stage, history=history, rgb=rgb,
                                shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra={"dagger_stage": stage})
     config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
-              "dagger_stage": stage, "mix": mix}
+              "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {})}
     man = data_mod.write_rows(out, (list(data_mod.read_records(d)) for d in dirs), config, f"policy:{policy_ref}")
     shutil.rmtree(parts)
     return man
@@ -346,6 +347,8 @@ class CollectConfig:
     """episodes stepped together"""
     shard_episodes: int = 250
     """episodes per shard (the unit of resume)"""
+    teacher: str = "astar"
+    """which teacher labels the states: astar, or ways (detours through the "ways" profile's way points)"""
 
 
 def collect_main(argv: list[str]) -> int:
@@ -363,8 +366,12 @@ def collect_main(argv: list[str]) -> int:
     if cfg.stage < 1:
         raise InputError("--stage must be >= 1 (stage 0 holds the teacher's own rollouts: asciivla generate)")
     parse_mix(cfg.mix)
+    try:
+        check_teacher(cfg.teacher)
+    except ValueError as e:
+        raise InputError(str(e)) from None
     man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
-                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes)
+                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher)
     t = man["totals"]
     print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
     return 0

@@ -47,6 +47,8 @@ class GenerateConfig:
     """history in the prompt: none | actions | frames:K"""
     rgb: bool = True
     """also store the 96x54 RGB frame as PNG bytes (for VLM training)"""
+    teacher: str = "astar"
+    """astar: the A* teacher's waypoints; ways: detours through the way points the "ways" prompt profile lists"""
     shard_episodes: int = data.SHARD_EPISODES
     """episodes per Parquet shard (also the unit of parallel work and of resume)"""
     workers: int = 0
@@ -66,11 +68,22 @@ class GenerateConfig:
         parse_mix(self.mix)
         if self.shard_episodes < 1:
             raise ValueError("shard_episodes must be >= 1")
+        check_teacher(self.teacher)
 
     def data_config(self) -> dict:
-        """The fields that define the output bytes (what resume compares)."""
+        """The fields that define the output bytes (what resume compares; `teacher` only when not the
+        default, so datasets made before it existed still resume)."""
         d = asdict(self)
-        return {k: v for k, v in d.items() if k not in EXECUTION_FIELDS}
+        return {k: v for k, v in d.items() if k not in EXECUTION_FIELDS and not (k == "teacher" and v == "astar")}
+
+
+TEACHERS = ("astar", "ways")
+
+
+def check_teacher(name: str) -> str:
+    if name not in TEACHERS:
+        raise ValueError(f"teacher must be one of {', '.join(TEACHERS)}, got {name!r}")
+    return name
 
 
 def parse_mix(text: str) -> dict[str, int]:
@@ -103,6 +116,7 @@ class ShardJob:
     count: int
     history: str
     rgb: bool
+    teacher: str = "astar"
 
     @property
     def name(self) -> str:
@@ -115,7 +129,7 @@ class ShardJob:
 def shard_jobs(cfg: GenerateConfig) -> list[ShardJob]:
     """The fixed job list: regimes in mix order, each cut into `shard_episodes` chunks."""
     chunks = [(r, s, min(cfg.shard_episodes, n - s)) for r, n in parse_mix(cfg.mix).items() for s in range(0, n, cfg.shard_episodes)]
-    return [ShardJob(i, len(chunks), cfg.split, cfg.stage, r, s, c, cfg.history, cfg.rgb) for i, (r, s, c) in enumerate(chunks)]
+    return [ShardJob(i, len(chunks), cfg.split, cfg.stage, r, s, c, cfg.history, cfg.rgb, cfg.teacher) for i, (r, s, c) in enumerate(chunks)]
 
 
 def run_shard(job: ShardJob) -> tuple[bytes, dict]:
@@ -124,7 +138,7 @@ def run_shard(job: ShardJob) -> tuple[bytes, dict]:
     for sp in specs:  # the leak guard at the source: a job only ever draws seeds of its own split
         if split_of(sp.seed) != job.split:
             raise data.LeakError(f"seed {sp.seed} of split {split_of(sp.seed)} in a {job.split} job")
-    logs = run_episodes(TeacherPolicy(), specs, batch_size=len(specs), want_rgb=job.rgb)
+    logs = run_episodes(TeacherPolicy(ways=job.teacher == "ways"), specs, batch_size=len(specs), want_rgb=job.rgb)
     rows = [r for log in logs for r in data.episode_rows(log, job.stage, job.history, job.rgb)]
     shard = data.shard_bytes(rows)
     return shard, data.shard_meta(job.name, shard, rows, job.start)

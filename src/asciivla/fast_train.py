@@ -182,9 +182,10 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
 
 # --- probes -----------------------------------------------------------------------------------------
 
-def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
+def probe_states(n: int = 300, start: int = PROBE_START, ways: bool = False) -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),
-    regimes in turn (reachable episodes give several states each, unreachable ones one)."""
+    regimes in turn (reachable episodes give several states each, unreachable ones one). `ways`: the
+    teacher that detours through the listed way points (the one the "ways" profile's data holds)."""
     from .splits import split_seed
     from .policies.base import TeacherPolicy
     from .rollout import EpisodeSpec, run_episodes
@@ -195,7 +196,7 @@ def probe_states(n: int = 300, start: int = PROBE_START) -> list[dict]:
     while len(states) < n:
         specs = [EpisodeSpec(regimes[k % 5], split_seed("val", start + k)) for k in range(i, i + 20)]
         i += 20
-        for log in run_episodes(TeacherPolicy(), specs, batch_size=20):
+        for log in run_episodes(TeacherPolicy(ways=ways), specs, batch_size=20):
             states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
     return states[:max(n, 0)] if len(states) > n else states
 
@@ -383,7 +384,7 @@ def train_fast(cfg) -> train_run.TrainResult:
           f"{cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
           f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
 
-    probe = probe_states(cfg.probe_states) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
+    probe = probe_states(cfg.probe_states, ways=cfg.profile == "ways") if cfg.probe_every > 0 and cfg.probe_states > 0 else []
     probe_texts = [prompt_text(tok, s["obs"], history, profile) for s in probe]
 
     meta = {"format_version": train_run.META_VERSION, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,

@@ -39,6 +39,13 @@ meta.json, and eval, serve, play and deploy apply the same one):
 - "slots+raster": no system prompt; the "raster" view and then the "slots" lines: the picture, in
   which obstacle shapes, gaps and walls can be read, beside the entity list a small model copies
   coordinates from.
+- "ways": the "slots+raster" view whose obstacle slots also list their way-round points (`way_points`:
+  each corner of the obstacle's box moved `WAY_CELLS` cells out on both axes, kept where the gripper
+  fits on the raster's free floor) and whose object and target slots say "blocked" when the gripper's
+  straight way there, read off the raster, crosses obstacle cells. A detour is then a MOVE to a listed
+  point (the `ways` teacher picks its detours from the same list), so a small model copies it instead of
+  inventing coordinates. Still read from the raster alone: the cues are geometry of the picture, the
+  choice of way is the model's.
 """
 
 from __future__ import annotations
@@ -50,7 +57,7 @@ from .scene import GRID_H, GRID_W
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "raster", "slots+raster")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
@@ -61,6 +68,8 @@ READS = {
     "slots": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), not the raster itself",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
+    "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
+            "points beside each obstacle and which entities the straight way reaches",
 }
 
 _SEEN_ASCII = (
@@ -169,6 +178,11 @@ def slots_and_raster(raster: str) -> str:
     return class_raster(raster) + "\n" + slot_view(raster)
 
 
+def ways_view(raster: str) -> str:
+    """The "ways" view: the class raster, then the slot lines with way points and blocked marks."""
+    return class_raster(raster) + "\n" + slot_view(raster, ways=True)
+
+
 # A coloured blob is a target when it has at least this many cells or spans this many columns or
 # rows (objects are discs of 2-6 cells at 96x54; targets are X shapes of 9-18 cells, 5-8 across).
 _TARGET_CELLS, _TARGET_SPAN = 7, 4
@@ -250,10 +264,74 @@ def _enclosed(cells):
     return inside
 
 
-def slot_view(raster: str) -> str:
+# A way point sits this many action-grid cells beyond its obstacle box's corner on each axis: the
+# gripper's radius (4.5 cells) plus the teacher's two-cell berth, rounded up.
+WAY_CELLS = 7
+# The gripper fits at a way point when no obstacle cell lies within this many raster cells of it
+# (3 cells = 60 px > the 45 px radius), and the point keeps this many grid cells from the border.
+_WAY_FIT, _WAY_BORDER = 3, 5
+# A straight way is "blocked" when an obstacle cell's centre lies within this of the swept segment,
+# in px: the gripper radius plus half a raster cell's diagonal (45 + 14).
+_BLOCK_PX = 59.0
+
+
+def _way_points_of(obstacles, cells) -> list[list[tuple[int, int]]]:
+    import numpy as np
+
+    from .ascii import OBSTACLE
+
+    rows, cols = cells.shape
+    wall = cells == OBSTACLE
+    out = []
+    for _, cc, rr in obstacles:
+        x0, x1 = int(cc.min()) * _CELLS_X - WAY_CELLS, int(cc.max()) * _CELLS_X + _CELLS_X - 1 + WAY_CELLS
+        y0, y1 = int(rr.min()) * _CELLS_Y - WAY_CELLS, int(rr.max()) * _CELLS_Y + _CELLS_Y - 1 + WAY_CELLS
+        pts = []
+        for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
+            if not (_WAY_BORDER <= x < GRID_W - _WAY_BORDER and _WAY_BORDER <= y < GRID_H - _WAY_BORDER):
+                continue
+            c, r = x // _CELLS_X, y // _CELLS_Y
+            near = wall[max(r - _WAY_FIT, 0):r + _WAY_FIT + 1, max(c - _WAY_FIT, 0):c + _WAY_FIT + 1]
+            if not np.any(near):
+                pts.append((x, y))
+        out.append(pts)
+    return out
+
+
+def way_points(raster: str) -> list[list[tuple[int, int]]]:
+    """Per obstacle blob of the raster (the order of the slot view), its way-round points in action-grid
+    cells: the corners of its box moved `WAY_CELLS` out on both axes, kept when they lie inside the
+    workspace and the gripper fits there on free floor (`_WAY_FIT`). Computed from the raster alone."""
+    _, _, _, obstacles, cells = _read_blobs(raster)
+    return _way_points_of(obstacles, cells)
+
+
+def straight_way_blocked(cells, start: tuple[int, int], end: tuple[int, int]) -> bool:
+    """Does the gripper's straight way from grid cell `start` to `end` pass within `_BLOCK_PX` of an
+    obstacle cell's centre of the raster's class map `cells`?"""
+    import numpy as np
+
+    from .ascii import OBSTACLE
+
+    rr, cc = np.nonzero(cells == OBSTACLE)
+    if not len(rr):
+        return False
+    cell_w, cell_h = _CELLS_X * 10.0, _CELLS_Y * 10.0  # raster cells in px (an action-grid cell is 10 px)
+    p = np.stack([cc * cell_w + cell_w / 2, rr * cell_h + cell_h / 2], axis=1)
+    a = np.array([start[0] * 10.0 + 5.0, start[1] * 10.0 + 5.0])
+    b = np.array([end[0] * 10.0 + 5.0, end[1] * 10.0 + 5.0])
+    d = b - a
+    t = np.clip(((p - a) @ d) / max(float(d @ d), 1e-9), 0.0, 1.0)
+    gap = np.hypot(*(p - (a + t[:, None] * d)).T)
+    return bool(gap.min() < _BLOCK_PX)
+
+
+def slot_view(raster: str, ways: bool = False) -> str:
     """The "slots" view of a raster (see the module docstring): the blobs view with one slot per colour
     for objects and for targets ("none" when the raster shows none), and each obstacle blob with the
-    raster borders it touches and whether it closes off free floor."""
+    raster borders it touches and whether it closes off free floor. With `ways` (the "ways" profile),
+    each obstacle also lists its way points and each entity the gripper's straight way cannot take
+    says "blocked"."""
     import cv2
     import numpy as np
 
@@ -262,8 +340,13 @@ def slot_view(raster: str) -> str:
     grip, objects, targets, obstacles, cells = _read_blobs(raster)
     words = [CLASS_NAMES[c] for c in (RED, GREEN, BLUE)]
 
+    def at(x, y):
+        if ways and grip is not None and straight_way_blocked(cells, grip, (x, y)):
+            return f"{x},{y} blocked"
+        return f"{x},{y}"
+
     def slots(found):
-        return "; ".join(w + " " + (" ".join(f"{x},{y}" for y, x, c in found if c == w) or "none") for w in words)
+        return "; ".join(w + " " + (" ".join(at(x, y) for y, x, c in found if c == w) or "none") for w in words)
 
     lines = [f"Gripper: {grip[0]},{grip[1]}" if grip else "Gripper: not seen",
              "Objects: " + slots(objects), "Targets: " + slots(targets)]
@@ -278,6 +361,9 @@ def slot_view(raster: str) -> str:
         if around[rr, cc].any():
             text += " closed"
         obs.append(text)
+    if ways:
+        obs = [t + " ways " + (" ".join(f"{x},{y}" for x, y in pts) or "none")
+               for t, pts in zip(obs, _way_points_of(obstacles, cells))]
     lines.append("Obstacles: " + ("; ".join(obs) or "none"))
     return "\n".join(lines)
 
@@ -299,7 +385,7 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "raster": class_raster,
-            "slots+raster": slots_and_raster}.get(check_profile(profile))
+            "slots+raster": slots_and_raster, "ways": ways_view}.get(check_profile(profile))
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)

@@ -105,6 +105,7 @@ def run_episodes(
     *,
     batch_size: int = 32,
     label_with_teacher: bool = False,
+    teacher: str = "astar",
     want_rgb: bool = False,
     on_episode: Callable[[int, EpisodeLog], None] | None = None,
     progress: bool | str = False,
@@ -117,12 +118,13 @@ def run_episodes(
         specs: which (regime, seed) episodes to run.
         batch_size: how many episodes step together (one policy call per lockstep step).
         label_with_teacher: also record the teacher's action for every visited state (DAgger).
+        teacher: which teacher labels them: "astar" or "ways" (detours through listed way points).
         want_rgb: also give policies (and logs) the 54x96 RGB frame.
         on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
         progress: show a tqdm bar (a string is its description).
         shield: check every output against the raster first (detours and stops, see `shield.py`).
     """
-    teacher = TeacherPolicy() if label_with_teacher else None
+    labeller = TeacherPolicy(ways=teacher == "ways") if label_with_teacher else None
     results: list[EpisodeLog | None] = [None] * len(specs)
     bar = None
     if progress:
@@ -147,7 +149,7 @@ def run_episodes(
         raws = policy.act(obs)
         if len(raws) != len(obs):
             raise RuntimeError(f"policy {getattr(policy, 'name', policy)} returned {len(raws)} actions for {len(obs)} observations")
-        labels = teacher.act(obs) if teacher is not None else [None] * len(obs)
+        labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
         still = []
         for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
             raw = raw if isinstance(raw, str) else ""

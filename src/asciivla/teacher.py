@@ -15,6 +15,12 @@ berth does not exist (a goal close to an obstacle, a gap), or costs a way round 
 `BERTH_DETOUR` times as long (the horizon is 30 actions), the plan falls back to `PLAN_MARGIN` /
 `VERIFY_MARGIN`; states a learner reaches that sit closer to obstacles than the margins are handled
 by relaxing the inflation step by step.
+
+With `ways=True` (the data of the "ways" prompt profile) a detour goes through the way points that
+profile lists (`prompts.way_points` of the scene's raster: obstacle box corners moved out by the berth):
+when the A* move is not the last leg, the teacher moves instead to the listed point that one straight,
+clear move reaches and from which A* finishes shortest, if that way is at most `WAY_DETOUR` times the
+A* way (+ 2 cells); else it keeps the A* waypoint. The label of a detour is then a point in the prompt.
 """
 
 from __future__ import annotations
@@ -27,14 +33,17 @@ from . import dsl
 from . import planner as pl
 from .generate import label_scene
 from .scene import CELL_PX, GRASP_THRESHOLD, PLACE_THRESHOLD, VISIT_THRESHOLD, Scene, grid_to_px, px_to_grid
-from .sim import State, swept_collides
+from .sim import State, swept_collides, swept_collides_many
+
+WAY_DETOUR = 1.15  # a way-point detour may be this much longer than the A* way (+ 2 cells)
 
 
 class Teacher:
     """Expert policy for one scene (build once per episode; `act` is cheap)."""
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, ways: bool = False):
         self.scene = scene
+        self.ways = _scene_ways(scene) if ways else None
         self.cs = pl.CSpace.of(scene)
         self.label = label_scene(scene, self.cs)
         r = scene.gripper.radius
@@ -105,6 +114,10 @@ class Teacher:
                 k = pl.shortcut_first(scene, start, path, check)
                 if k is not None:
                     row, col = path[k]
+                    if self.ways is not None and k < len(path) - 1 and i <= 1:
+                        way = self._way(start, path, k, i, check, point)
+                        if way is not None:
+                            return way
                     return dsl.Move(int(col), int(row))
         # Last resort (a pocket only the exact radius fits): head straight for the point's cell.
         gx, gy = px_to_grid(*point)
@@ -112,6 +125,40 @@ class Teacher:
             return dsl.Move(gx, gy)
         cx, cy = px_to_grid(*start)
         return dsl.Move(cx, cy)
+
+
+    def _way(self, start, path, k: int, tier: int, check: float, point) -> dsl.Move | None:
+        """The listed way point to detour through instead of A*'s waypoint `path[k]` (see the module
+        docstring), or None when none is clear, finishes, and is short enough."""
+        if not self.ways:
+            return None
+        pts = np.array([grid_to_px(x, y) for x, y in self.ways])
+        far = np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]) > 2 * CELL_PX
+        clear = far & ~swept_collides_many(self.scene, start, pts, check)
+        if not clear.any():
+            return None
+        row, col = path[k]
+        own = math.dist(start, grid_to_px(int(col), int(row))) + _length(path[k:])
+        left = _length(path)  # A*'s way to the goal from here: a way point must bring the goal closer
+        best, best_cost = None, WAY_DETOUR * own + 2 * CELL_PX
+        for j in np.flatnonzero(clear):
+            x, y = self.ways[j]
+            rest = self._plan((y, x), self._tiers[tier][0], point)
+            if rest is None:
+                continue
+            after = _length(rest) if len(rest) > 1 else 0.0
+            cost = math.dist(start, pts[j]) + after
+            if after < left - 2 * CELL_PX and cost < best_cost:  # progress on A*'s distance: no cycles
+                best, best_cost = (x, y), cost
+        return None if best is None else dsl.Move(int(best[0]), int(best[1]))
+
+
+def _scene_ways(scene: Scene) -> list[tuple[int, int]]:
+    """The way points the "ways" prompt lists for this scene's obstacles (from its raster at the start)."""
+    from .prompts import way_points
+    from .render import encode_scene
+
+    return [p for pts in way_points(encode_scene(scene)) for p in pts]
 
 
 def _length(path) -> float:

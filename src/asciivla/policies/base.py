@@ -21,13 +21,15 @@ class Policy(Protocol):
 
 
 class TeacherPolicy:
-    """The A* expert, reading the privileged scene and state."""
+    """The A* expert, reading the privileged scene and state (`ways`: detours through the way points
+    of the "ways" prompt profile, `teacher.Teacher`)."""
 
     name = "teacher"
 
-    def __init__(self, cache: int = 256):
+    def __init__(self, cache: int = 256, ways: bool = False):
         self._teachers: OrderedDict[int, tuple] = OrderedDict()
         self._cache = cache
+        self.ways = ways
 
     def teacher_for(self, scene: Scene):
         from ..teacher import Teacher
@@ -35,7 +37,7 @@ class TeacherPolicy:
         key = id(scene)  # scenes are immutable; the entry keeps its scene alive, so ids stay unique
         hit = self._teachers.get(key)
         if hit is None or hit[0] is not scene:
-            hit = self._teachers[key] = (scene, Teacher(scene))
+            hit = self._teachers[key] = (scene, Teacher(scene, ways=self.ways))
             if len(self._teachers) > self._cache:
                 self._teachers.popitem(last=False)
         return hit[1]
