@@ -11,10 +11,27 @@ RUNS = Path("runs")
 
 def parse_args(spec: Any, argv: Sequence[str], command: str) -> Any:
     """The flags of `asciivla <command>` as an instance of `spec` (a dataclass, or a Union of
-    subcommands); `--help` prints the usage and exits."""
+    subcommands); `--help` prints the usage and exits. A value the dataclass's own check
+    (`__post_init__`) refuses is an `InputError` (one line, exit 2), not tyro's boxed report."""
+    import dataclasses
+
     import tyro
 
-    return tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
+    from .errors import InputError
+
+    check = getattr(spec, "__post_init__", None) if dataclasses.is_dataclass(spec) else None
+    if check is None:
+        return tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
+    spec.__post_init__ = lambda self: None  # parse first, check after: tyro boxes errors raised inside it
+    try:
+        raw = tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
+    finally:
+        spec.__post_init__ = check
+    try:
+        check(raw)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    return raw
 
 
 def given_flags(argv: Sequence[str]) -> set[str]:
