@@ -19,8 +19,8 @@ ROOT = Path(asciivla.__file__).parent
 
 # The data's way, earliest first (docs/architecture.md): a module may import its own layer and earlier ones.
 LAYERS = {
-    "world": {"asciivla", "errors", "cli_common", "splits", "scene", "dsl", "ascii", "planner", "sim", "render",
-              "generate", "teacher", "shield"},
+    "world": {"asciivla", "errors", "cli_common", "jsonl", "splits", "scene", "dsl", "ascii", "planner", "sim", "render",
+              "generate", "ways", "teacher", "shield"},
     "observation": {"prompts", "observation"},
     "rollout": {"policies.base", "rollout"},
     "data": {"data", "datagen"},
@@ -199,4 +199,22 @@ def test_only_the_builder_makes_observations_and_prompts():
                     bad.append(f"{m}:{node.lineno} calls prompts.{f.attr} (use observation.prompt)")
             elif isinstance(node, ast.ImportFrom) and _from_base(m, node) == ["prompts"]:
                 bad += [f"{m}:{node.lineno} imports prompts.{a.name}" for a in node.names if a.name in builders]
+    assert bad == []
+
+
+def test_only_jsonl_reads_json_lines():
+    """json.loads applied line by line (over splitlines() or an open file) is `jsonl.read_jsonl`'s job."""
+    bad = []
+    for m, tree in TREES.items():
+        if m == "jsonl":
+            continue
+        for node in ast.walk(tree):
+            loops = [g.iter for g in node.generators] if isinstance(node, (ast.ListComp, ast.GeneratorExp, ast.SetComp, ast.DictComp)) \
+                else [node.iter] if isinstance(node, ast.For) else []
+            for it in loops:
+                src = ast.unparse(it)
+                by_line = "splitlines" in src or "readlines" in src or src.startswith("open(") or src in ("f", "fh")
+                loads = any(isinstance(c, ast.Call) and ast.unparse(c.func).endswith("json.loads") for c in ast.walk(node))
+                if by_line and loads:
+                    bad.append(f"{m}:{node.lineno} parses JSON lines itself (use jsonl.read_jsonl)")
     assert bad == []

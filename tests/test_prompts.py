@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from asciivla import prompts, sim
+from asciivla import prompts, sim, ways
 from asciivla.generate import generate_scene
 from asciivla.splits import split_seed
 from asciivla.render import encode_scene
@@ -186,9 +186,9 @@ def test_ways_profile_shows_the_raster_then_slots_with_way_points():
     shown = prompts.user_message(scene.instruction, raster, profile="ways").split("Image:\n", 1)[1]
     assert shown.startswith(prompts.class_raster(raster) + "\n")
     obstacles = shown.split("Obstacles: ", 1)[1].split("; ")
-    ways = prompts.way_points(raster)
-    assert len(obstacles) == len(ways) == len(prompts.slot_view(raster).split("Obstacles: ", 1)[1].split("; "))
-    for text, pts in zip(obstacles, ways):
+    listed_ways = ways.way_points(raster)
+    assert len(obstacles) == len(listed_ways) == len(prompts.slot_view(raster).split("Obstacles: ", 1)[1].split("; "))
+    for text, pts in zip(obstacles, listed_ways):
         listed = text.split(" ways ", 1)[1]
         assert listed == (" ".join(f"{x},{y}" for x, y in pts) or "none")
 
@@ -201,14 +201,14 @@ def test_way_points_lie_off_the_box_where_the_gripper_fits():
         scene = generate_scene(split_seed("test", 4430 + i), "complex")
         raster = encode_scene(scene)
         boxes = prompts.slot_view(raster).split("Obstacles: ", 1)[1].split("; ")
-        for box, pts in zip(boxes, prompts.way_points(raster)):
+        for box, pts in zip(boxes, ways.way_points(raster)):
             xs, ys = box.split(" ")[0].split(",")
             x0, x1 = map(int, xs.split("-"))
             y0, y1 = map(int, ys.split("-"))
             for x, y in pts:
                 n_pts += 1
-                assert x in (x0 - prompts.WAY_CELLS, x1 + prompts.WAY_CELLS)
-                assert y in (y0 - prompts.WAY_CELLS, y1 + prompts.WAY_CELLS)
+                assert x in (x0 - ways.WAY_CELLS, x1 + ways.WAY_CELLS)
+                assert y in (y0 - ways.WAY_CELLS, y1 + ways.WAY_CELLS)
                 assert 0 <= x < 192 and 0 <= y < 108
                 # the real obstacles (not just their raster cells) leave room for the gripper there
                 assert not sim.swept_collides(scene, grid_to_px(x, y), grid_to_px(x, y), GRIPPER_RADIUS)
@@ -222,8 +222,8 @@ def test_blocked_marks_the_entities_behind_an_obstacle_only():
     cells = cells_from_raster(encode_scene(scene)).copy()
     cells[:, :] = 0
     cells[20:34, 40:44] = OBSTACLE  # a wall across raster columns 40-43 (grid x 80-87), rows 20-33
-    assert prompts.straight_way_blocked(cells, (40, 54), (130, 54))  # straight through the wall
-    assert not prompts.straight_way_blocked(cells, (40, 54), (40, 100))  # beside it, far off
-    assert not prompts.straight_way_blocked(cells, (40, 10), (130, 10))  # above it, 20 grid cells clear
-    assert prompts.straight_way_blocked(cells, (40, 36), (130, 36))  # 45 px above its top cells' centres
-    assert not prompts.straight_way_blocked(cells, (40, 34), (130, 34))  # 65 px above them: clear
+    assert ways.straight_way_blocked(cells, (40, 54), (130, 54))  # straight through the wall
+    assert not ways.straight_way_blocked(cells, (40, 54), (40, 100))  # beside it, far off
+    assert not ways.straight_way_blocked(cells, (40, 10), (130, 10))  # above it, 20 grid cells clear
+    assert ways.straight_way_blocked(cells, (40, 36), (130, 36))  # 45 px above its top cells' centres
+    assert not ways.straight_way_blocked(cells, (40, 34), (130, 34))  # 65 px above them: clear

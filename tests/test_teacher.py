@@ -152,15 +152,15 @@ def test_a_move_copied_a_cell_off_still_clears():
 
 
 def test_ways_teacher_solves_every_seed_and_detours_through_listed_points():
-    from asciivla import prompts
     from asciivla.render import encode_scene
+    from asciivla.ways import way_points
 
     listed = moves_n = 0
     for seed in SEEDS[:25]:
         for regime in ("complex", "simple"):
             s = generate_scene(seed, regime)
             teacher = Teacher(s, ways=True)
-            pts = {p for ps in prompts.way_points(encode_scene(s)) for p in ps}
+            pts = {p for ps in way_points(encode_scene(s)) for p in ps}
             st, res, moves = run(s, teacher=teacher)
             assert res.success, (regime, seed, st.outcome)
             assert st.t <= 30

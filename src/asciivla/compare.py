@@ -10,12 +10,12 @@ directories holding `episodes.jsonl`.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import InputError
+from .jsonl import read_jsonl
 from .scene import REGIME_NAMES, REGIMES
 
 Z95 = 1.959963984540054
@@ -60,11 +60,10 @@ def read_episodes(run: Path) -> dict[tuple[str, int], dict]:
     path = Path(run) / "episodes.jsonl"
     if not path.exists():
         raise InputError(f"{run}: no episodes.jsonl (give an `asciivla eval` output directory)")
-    out = {}
-    for line in path.read_text().splitlines():
-        if line.strip():
-            e = json.loads(line)
-            out[(e["regime"], int(e["seed"]))] = e
+    try:
+        out = {(e["regime"], int(e["seed"])): e for e in read_jsonl(path)}
+    except ValueError as e:
+        raise InputError(str(e)) from None
     if not out:
         raise InputError(f"{path}: no episodes")
     return out

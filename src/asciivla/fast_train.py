@@ -271,7 +271,9 @@ def plot_run(out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [json.loads(x) for x in (out / "train_log.jsonl").read_text().splitlines() if x.strip()]
+    from .jsonl import read_jsonl
+
+    rows = read_jsonl(out / "train_log.jsonl")
     steps = [r for r in rows if "loss" in r]
     probes = [r for r in rows if "probe/n" in r]
     fig, axes = plt.subplots(1, 3 if probes else 1, figsize=(13 if probes else 6, 3.5), squeeze=False)

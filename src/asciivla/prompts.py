@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 from .ascii import DEFAULT_COLS, DEFAULT_ROWS
 from .scene import GRID_H, GRID_W
+from .ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_points_of
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
@@ -125,8 +126,7 @@ def check_profile(profile: str) -> str:
 
 
 _EDGE = set("-|/\\")
-_CELLS_X = GRID_W // DEFAULT_COLS  # action-grid cells per raster column (2)
-_CELLS_Y = GRID_H // DEFAULT_ROWS
+_CELLS_X, _CELLS_Y = CELLS_X, CELLS_Y  # action-grid cells per raster column and row (2)
 
 
 def sparse_raster(raster: str) -> str:
@@ -188,24 +188,6 @@ def ways_view(raster: str) -> str:
 _TARGET_CELLS, _TARGET_SPAN = 7, 4
 
 
-def _blobs(mask, join: bool):
-    """Blobs of a boolean class mask: (cells, cols, rows) per blob, 8-connected; with `join`, cells
-    at most two blank cells apart belong to one blob (a target's X broken by a cell it shares)."""
-    import cv2
-    import numpy as np
-
-    m = mask.astype(np.uint8)
-    grow = cv2.dilate(m, np.ones((3, 3), np.uint8)) if join else m
-    n, lab = cv2.connectedComponents(grow, connectivity=8)
-    out = []
-    for i in range(1, n):
-        rr, cc = np.nonzero((lab == i) & mask)
-        if len(rr):
-            out.append((len(rr), cc, rr))
-    out.sort(key=lambda b: (int(b[2].min()), int(b[1].min())))
-    return out
-
-
 def _read_blobs(raster: str):
     """The raster's entities in action-grid units: gripper centre (or None), objects and targets as
     (y, x, colour word) sorted by position, obstacle blobs as (cells, cols, rows), and the cell map."""
@@ -222,12 +204,12 @@ def _read_blobs(raster: str):
     objects, targets = [], []
     for cls in (RED, GREEN, BLUE):
         word = CLASS_NAMES[cls]  # the colour words of the instructions
-        for n, cc, rr in _blobs(cells == cls, join=True):
+        for n, cc, rr in blobs(cells == cls, join=True):
             x = int(round(float(cc.mean()) * _CELLS_X + _CELLS_X / 2 - 0.5))
             y = int(round(float(rr.mean()) * _CELLS_Y + _CELLS_Y / 2 - 0.5))
             span = max(int(cc.max() - cc.min()), int(rr.max() - rr.min())) + 1
             (targets if n >= _TARGET_CELLS or span >= _TARGET_SPAN else objects).append((y, x, word))
-    return grip, sorted(objects), sorted(targets), _blobs(cells == OBSTACLE, join=False), cells
+    return grip, sorted(objects), sorted(targets), blobs(cells == OBSTACLE, join=False), cells
 
 
 def _box(n, cc, rr) -> str:
@@ -262,68 +244,6 @@ def _enclosed(cells):
         if i not in border:
             inside |= lab == i
     return inside
-
-
-# A way point sits this many action-grid cells beyond its obstacle box's corner on each axis: the
-# gripper's radius (4.5 cells) plus the teacher's two-cell berth, rounded up.
-WAY_CELLS = 7
-# The gripper fits at a way point when no obstacle cell lies within this many raster cells of it
-# (3 cells = 60 px > the 45 px radius), and the point keeps this many grid cells from the border.
-_WAY_FIT, _WAY_BORDER = 3, 5
-# A straight way is "blocked" when an obstacle cell's centre lies within this of the swept segment,
-# in px: the gripper radius plus half a raster cell's diagonal (45 + 14).
-_BLOCK_PX = 59.0
-
-
-def _way_points_of(obstacles, cells) -> list[list[tuple[int, int]]]:
-    import numpy as np
-
-    from .ascii import OBSTACLE
-
-    rows, cols = cells.shape
-    wall = cells == OBSTACLE
-    out = []
-    for _, cc, rr in obstacles:
-        x0, x1 = int(cc.min()) * _CELLS_X - WAY_CELLS, int(cc.max()) * _CELLS_X + _CELLS_X - 1 + WAY_CELLS
-        y0, y1 = int(rr.min()) * _CELLS_Y - WAY_CELLS, int(rr.max()) * _CELLS_Y + _CELLS_Y - 1 + WAY_CELLS
-        pts = []
-        for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1)):
-            if not (_WAY_BORDER <= x < GRID_W - _WAY_BORDER and _WAY_BORDER <= y < GRID_H - _WAY_BORDER):
-                continue
-            c, r = x // _CELLS_X, y // _CELLS_Y
-            near = wall[max(r - _WAY_FIT, 0):r + _WAY_FIT + 1, max(c - _WAY_FIT, 0):c + _WAY_FIT + 1]
-            if not np.any(near):
-                pts.append((x, y))
-        out.append(pts)
-    return out
-
-
-def way_points(raster: str) -> list[list[tuple[int, int]]]:
-    """Per obstacle blob of the raster (the order of the slot view), its way-round points in action-grid
-    cells: the corners of its box moved `WAY_CELLS` out on both axes, kept when they lie inside the
-    workspace and the gripper fits there on free floor (`_WAY_FIT`). Computed from the raster alone."""
-    _, _, _, obstacles, cells = _read_blobs(raster)
-    return _way_points_of(obstacles, cells)
-
-
-def straight_way_blocked(cells, start: tuple[int, int], end: tuple[int, int]) -> bool:
-    """Does the gripper's straight way from grid cell `start` to `end` pass within `_BLOCK_PX` of an
-    obstacle cell's centre of the raster's class map `cells`?"""
-    import numpy as np
-
-    from .ascii import OBSTACLE
-
-    rr, cc = np.nonzero(cells == OBSTACLE)
-    if not len(rr):
-        return False
-    cell_w, cell_h = _CELLS_X * 10.0, _CELLS_Y * 10.0  # raster cells in px (an action-grid cell is 10 px)
-    p = np.stack([cc * cell_w + cell_w / 2, rr * cell_h + cell_h / 2], axis=1)
-    a = np.array([start[0] * 10.0 + 5.0, start[1] * 10.0 + 5.0])
-    b = np.array([end[0] * 10.0 + 5.0, end[1] * 10.0 + 5.0])
-    d = b - a
-    t = np.clip(((p - a) @ d) / max(float(d @ d), 1e-9), 0.0, 1.0)
-    gap = np.hypot(*(p - (a + t[:, None] * d)).T)
-    return bool(gap.min() < _BLOCK_PX)
 
 
 def slot_view(raster: str, ways: bool = False) -> str:
@@ -363,7 +283,7 @@ def slot_view(raster: str, ways: bool = False) -> str:
         obs.append(text)
     if ways:
         obs = [t + " ways " + (" ".join(f"{x},{y}" for x, y in pts) or "none")
-               for t, pts in zip(obs, _way_points_of(obstacles, cells))]
+               for t, pts in zip(obs, way_points_of(obstacles, cells))]
     lines.append("Obstacles: " + ("; ".join(obs) or "none"))
     return "\n".join(lines)
 

@@ -13,7 +13,6 @@ dependency). `asciivla replay RUN_DIR` writes one replay per episode, failures f
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ import cv2
 import numpy as np
 from tyro.conf import Positional
 
-from . import dsl, render, sim
+from . import dsl, jsonl, render, sim
 from .cli_common import parse_args
 from .generate import generate_scene
 from .rollout import shielded_step
@@ -66,20 +65,7 @@ class Replay:
         return sim.is_success(self.scene, self.states[-1])
 
 
-def read_jsonl(path: Path) -> list[dict]:
-    """The records of a JSONL file such as `episodes.jsonl`: none when it is missing, and a line that
-    does not parse (blank, or still being written by a running eval) is skipped."""
-    out = []
-    try:
-        with open(path) as f:
-            for line in f:
-                try:
-                    out.append(json.loads(line))
-                except ValueError:
-                    continue
-    except OSError:
-        pass
-    return out
+read_jsonl = jsonl.read_jsonl  # the records of an `episodes.jsonl` (the one reader, `asciivla.jsonl`)
 
 
 def gallery_order(records: list[dict]) -> list[dict]:

@@ -155,8 +155,8 @@ class Teacher:
 
 def _scene_ways(scene: Scene) -> list[tuple[int, int]]:
     """The way points the "ways" prompt lists for this scene's obstacles (from its raster at the start)."""
-    from .prompts import way_points
     from .render import encode_scene
+    from .ways import way_points
 
     return [p for pts in way_points(encode_scene(scene)) for p in pts]
 

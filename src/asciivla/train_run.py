@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import prompts
+from .jsonl import read_jsonl
 
 META_VERSION = 1
 
@@ -49,8 +50,7 @@ def write_meta(path: Path, meta: dict, step: int) -> None:
 
 def log_rows(out: Path) -> list[dict]:
     """The lines of `train_log.jsonl` (none when there is no log yet)."""
-    log = Path(out) / "train_log.jsonl"
-    return [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+    return read_jsonl(Path(out) / "train_log.jsonl")
 
 
 def losses(out: Path) -> list[float]:
@@ -62,8 +62,8 @@ def trim_log(out: Path, step: int) -> None:
     """On resume, drop log lines past the checkpoint (they are about to be trained again)."""
     log = Path(out) / "train_log.jsonl"
     if log.exists():
-        keep = [x for x in log.read_text().splitlines() if x.strip() and json.loads(x)["step"] <= step]
-        log.write_text("".join(k + "\n" for k in keep))
+        keep = [r for r in read_jsonl(log) if r["step"] <= step]
+        log.write_text("".join(json.dumps(r) + "\n" for r in keep))
 
 
 def plot_losses(out: Path) -> None:

@@ -35,10 +35,10 @@ def missed_bars(closed_loop: dict) -> list[str]:
 
 def not_ready(d: Path) -> str | None:
     """Why the adapter in `d` is not the default yet (its latest held-out eval is below READY), or None."""
-    import json
+    from ..jsonl import read_jsonl
 
     ledger = d / "ledger.jsonl"
-    rows = [json.loads(x) for x in ledger.read_text().splitlines() if x.strip()] if ledger.exists() else []
+    rows = read_jsonl(ledger)
     if not rows:
         return None  # an adapter shipped without a ledger: trust it
     c = rows[-1].get("closed_loop", {})
@@ -71,13 +71,13 @@ def default_policy_spec() -> str:
 
 def summary(d: Path | None = None) -> str | None:
     """One line on the shipped controller's training and held-out results (its ledger's last row)."""
-    import json
+    from ..jsonl import read_jsonl
 
     d = d or shipped_dir()
     ledger = d / "ledger.jsonl" if d is not None else None
     if ledger is None or not ledger.exists():
         return None
-    rows = [json.loads(x) for x in ledger.read_text().splitlines() if x.strip()]
+    rows = read_jsonl(ledger)
     if not rows:
         return None
     r, c = rows[-1], rows[-1].get("closed_loop", {})
