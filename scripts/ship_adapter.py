@@ -40,7 +40,9 @@ def copy_adapter(src: Path, dest: Path) -> None:
 
 def last_probe(run: Path) -> dict:
     log = run / "train_log.jsonl"
-    rows = [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+    from asciivla.jsonl import read_jsonl
+
+    rows = read_jsonl(log)
     probes = [r for r in rows if "probe/n" in r]
     return probes[-1] if probes else {}
 
@@ -154,7 +156,9 @@ def main() -> None:
         shutil.copy2(Path(a.eval) / "metrics.json", dest / "eval_metrics.json")
 
     ledger_path = dest / "ledger.jsonl"
-    ledger = [json.loads(x) for x in ledger_path.read_text().splitlines() if x.strip()] if ledger_path.exists() else []
+    from asciivla.jsonl import read_jsonl
+
+    ledger = read_jsonl(ledger_path)
     examples = int(meta.get("examples_seen") or meta["step"] * meta["config"]["batch_size"]) + a.examples_before
     ledger.append({
         "increment": len(ledger) + 1, "date": time.strftime("%Y-%m-%d"), "stage": a.stage,
