@@ -37,6 +37,7 @@ CASES = [
     ("eval-constrained-teacher", ["eval", "--policy", "teacher", "--constrained"], "--constrained"),
     ("generate-mix", ["generate", "--out", "{tmp}/g", "--mix", "bogus=3"], "'bogus=3'"),
     ("generate-teacher", ["generate", "--out", "{tmp}/g", "--teacher", "bogus"], "'bogus'"),
+    ("dagger-teacher", ["dagger", "--out", "{tmp}/dg", "--teacher", "bogus"], "'bogus'"),
     ("dagger-collect-teacher", ["dagger-collect", "--policy", "random", "--out", "{tmp}/d", "--teacher", "bogus"], "'bogus'"),
     ("eval-episodes-negative", ["eval", "--episodes-per-regime", "-1", "--out", "{tmp}/ev"], "--episodes-per-regime -1"),
     ("eval-openai-dead", ["eval", "--policy", "openai:http://127.0.0.1:9", "--episodes-per-regime", "1",

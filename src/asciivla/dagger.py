@@ -96,12 +96,15 @@ class DaggerConfig:
     """prompt profile with --engine fast (`asciivla train --help` lists them; the learner's rollouts use the same)"""
     init_adapter: Path | None = None
     """continue this LoRA adapter in stage 0 instead of starting a fresh one (e.g. models/smollm2-135m-ascii)"""
+    teacher: str = "astar"
+    """which teacher makes stage 0's data and labels the rollouts: astar, or ways (detours through the way points of --profile ways)"""
 
     def __post_init__(self):
         self.out = Path(self.out)
         if not 0 < self.dagger_fraction < 1:
             raise ValueError("--dagger-fraction must lie strictly between 0 and 1")
         parse_mix(self.mix)
+        check_teacher(self.teacher)
 
 
 def apply_preset(cfg: DaggerConfig, given: set[str]) -> DaggerConfig:
@@ -188,7 +191,8 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
 
 def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
     out = _stage_dir(cfg, k) / "dagger_data"
-    collect(f"hf:{prev_adapter}", out, cfg.mix, k, history=cfg.history, rgb=cfg.rgb, batch_size=cfg.rollout_batch)
+    collect(f"hf:{prev_adapter}", out, cfg.mix, k, history=cfg.history, rgb=cfg.rgb, batch_size=cfg.rollout_batch,
+            teacher=cfg.teacher)
     return out
 
 
@@ -277,7 +281,8 @@ def run(cfg: DaggerConfig) -> list[dict]:
     conf = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     if conf_path.exists():
         old = json.loads(conf_path.read_text())
-        changed = {k for k in conf if k not in ("stages",) and old.get(k) != conf[k]}
+        # a run started before a setting existed ran with its default (teacher: astar)
+        changed = {k for k in conf if k not in ("stages",) and old.get(k, "astar" if k == "teacher" else None) != conf[k]}
         if changed:
             raise ValueError(f"{cfg.out} was started with other settings ({', '.join(sorted(changed))}); use a new --out")
     conf_path.write_text(json.dumps(conf, indent=2))
@@ -303,7 +308,7 @@ def run(cfg: DaggerConfig) -> list[dict]:
         sd.mkdir(parents=True, exist_ok=True)
         if k == 0:
             generate(GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix, history=cfg.history,
-                                    rgb=cfg.rgb, workers=cfg.workers, ray=cfg.ray))
+                                    rgb=cfg.rgb, teacher=cfg.teacher, workers=cfg.workers, ray=cfg.ray))
             train_dir = teacher_dir
             info = {"teacher_rows": data_mod.read_manifest(teacher_dir)["totals"]["rows"], "dagger_rows": 0, "dagger_fraction": 0.0}
         else:
