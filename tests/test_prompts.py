@@ -189,8 +189,8 @@ def test_ways_profile_shows_the_raster_then_slots_with_way_points():
     listed_ways = ways.way_points(raster)
     assert len(obstacles) == len(listed_ways) == len(prompts.slot_view(raster).split("Obstacles: ", 1)[1].split("; "))
     for text, pts in zip(obstacles, listed_ways):
-        listed = text.split(" ways ", 1)[1]
-        assert listed == (" ".join(f"{x},{y}" for x, y in pts) or "none")
+        expected = " ".join(f"{x},{y}" for x, y in pts) if pts else "none"
+        assert text.split(" ways ", 1)[1] == expected
 
 
 def test_way_points_lie_off_the_box_where_the_gripper_fits():

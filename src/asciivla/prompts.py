@@ -126,7 +126,6 @@ def check_profile(profile: str) -> str:
 
 
 _EDGE = set("-|/\\")
-_CELLS_X, _CELLS_Y = CELLS_X, CELLS_Y  # action-grid cells per raster column and row (2)
 
 
 def sparse_raster(raster: str) -> str:
@@ -146,10 +145,10 @@ def sparse_raster(raster: str) -> str:
             e = c
             while e < n and line[e] == ch:
                 e += 1
-            runs.append(f"{c * _CELLS_X}={line[c:e]}")
+            runs.append(f"{c * CELLS_X}={line[c:e]}")
             c = e
         if runs:
-            out.append(f"y{r * _CELLS_Y}: " + " ".join(runs))
+            out.append(f"y{r * CELLS_Y}: " + " ".join(runs))
     return "\n".join(out) if out else "(empty)"
 
 
@@ -199,22 +198,22 @@ def _read_blobs(raster: str):
     g = np.nonzero(cells == GRIPPER)
     grip = None
     if len(g[0]):  # the gripper disc's bounding-box centre: objects drawn over it leave holes, not shifts
-        grip = ((int(g[1].min()) + int(g[1].max()) + 1) * _CELLS_X // 2,
-                (int(g[0].min()) + int(g[0].max()) + 1) * _CELLS_Y // 2)
+        grip = ((int(g[1].min()) + int(g[1].max()) + 1) * CELLS_X // 2,
+                (int(g[0].min()) + int(g[0].max()) + 1) * CELLS_Y // 2)
     objects, targets = [], []
     for cls in (RED, GREEN, BLUE):
         word = CLASS_NAMES[cls]  # the colour words of the instructions
         for n, cc, rr in blobs(cells == cls, join=True):
-            x = int(round(float(cc.mean()) * _CELLS_X + _CELLS_X / 2 - 0.5))
-            y = int(round(float(rr.mean()) * _CELLS_Y + _CELLS_Y / 2 - 0.5))
+            x = int(round(float(cc.mean()) * CELLS_X + CELLS_X / 2 - 0.5))
+            y = int(round(float(rr.mean()) * CELLS_Y + CELLS_Y / 2 - 0.5))
             span = max(int(cc.max() - cc.min()), int(rr.max() - rr.min())) + 1
             (targets if n >= _TARGET_CELLS or span >= _TARGET_SPAN else objects).append((y, x, word))
     return grip, sorted(objects), sorted(targets), blobs(cells == OBSTACLE, join=False), cells
 
 
 def _box(n, cc, rr) -> str:
-    return (f"{int(cc.min()) * _CELLS_X}-{int(cc.max()) * _CELLS_X + _CELLS_X - 1},"
-            f"{int(rr.min()) * _CELLS_Y}-{int(rr.max()) * _CELLS_Y + _CELLS_Y - 1} n{n}")
+    return (f"{int(cc.min()) * CELLS_X}-{int(cc.max()) * CELLS_X + CELLS_X - 1},"
+            f"{int(rr.min()) * CELLS_Y}-{int(rr.max()) * CELLS_Y + CELLS_Y - 1} n{n}")
 
 
 def blob_view(raster: str) -> str:

@@ -17,7 +17,7 @@ berth does not exist (a goal close to an obstacle, a gap), or costs a way round 
 by relaxing the inflation step by step.
 
 With `ways=True` (the data of the "ways" prompt profile) a detour goes through the way points that
-profile lists (`prompts.way_points` of the scene's raster: obstacle box corners moved out by the berth):
+profile lists (`ways.way_points` of the scene's raster: obstacle box corners moved out by the berth):
 when the A* move is not the last leg, the teacher moves instead to the listed point that one straight,
 clear move reaches and from which A* finishes shortest, if that way is at most `WAY_DETOUR` times the
 A* way (+ 2 cells); else it keeps the A* waypoint. The label of a detour is then a point in the prompt.
@@ -44,6 +44,8 @@ class Teacher:
     def __init__(self, scene: Scene, ways: bool = False):
         self.scene = scene
         self.ways = _scene_ways(scene) if ways else None
+        # their centres in px, for the swept test from each state (computed once per scene)
+        self._ways_px = np.array([grid_to_px(x, y) for x, y in self.ways]) if self.ways else None
         self.cs = pl.CSpace.of(scene)
         self.label = label_scene(scene, self.cs)
         r = scene.gripper.radius
@@ -126,13 +128,12 @@ class Teacher:
         cx, cy = px_to_grid(*start)
         return dsl.Move(cx, cy)
 
-
     def _way(self, start, path, k: int, tier: int, check: float, point) -> dsl.Move | None:
         """The listed way point to detour through instead of A*'s waypoint `path[k]` (see the module
         docstring), or None when none is clear, finishes, and is short enough."""
         if not self.ways:
             return None
-        pts = np.array([grid_to_px(x, y) for x, y in self.ways])
+        pts = self._ways_px
         far = np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1]) > 2 * CELL_PX
         clear = far & ~swept_collides_many(self.scene, start, pts, check)
         if not clear.any():
