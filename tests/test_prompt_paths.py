@@ -82,6 +82,41 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     assert got == rollout
 
 
+@pytest.mark.parametrize("history", ["frames:2", "frames:1"])
+def test_frames_dataset_trains_with_the_earlier_rasters_of_the_rollout(history, tmp_path):
+    """The fast engine rebuilds a frames:K prompt from the dataset's columns, earlier rasters included,
+    byte for byte as the rollout showed it (a prompt parsed back from text would have lost them)."""
+    pytest.importorskip("pyarrow")
+    pytest.importorskip("torch")
+    from asciivla import data, fast_train
+
+    log, seen = _rollout()
+    rollout = [prompts.messages(ob.instruction, ob.ascii, history, ob.actions, ob.frames, profile="paper")
+               for ob in seen]
+    assert sum("Earlier image" in m[-1]["content"] for m in rollout) >= 3  # the earlier rasters are shown
+    data.write_dataset(tmp_path, [log], history=history, rgb=False)
+    assert [r["prompt"] for r in data.read_records(tmp_path)] == rollout
+    stored = fast_train.read_rows([tmp_path])
+    assert [r["action"] for r in stored] == [s.action for s in log.steps]
+    for profile in ("paper", "ways"):
+        rebuilt = [prompts.messages(r["obs"].instruction, r["obs"].ascii, history, r["obs"].actions,
+                                    r["obs"].frames, profile=profile) for r in stored]
+        assert rebuilt == [prompts.messages(ob.instruction, ob.ascii, history, ob.actions, ob.frames, profile=profile)
+                           for ob in seen]
+
+
+def test_an_episode_with_a_missing_step_is_refused(tmp_path):
+    pytest.importorskip("pyarrow")
+    pytest.importorskip("torch")
+    from asciivla import data, fast_train
+
+    log, _ = _rollout()
+    del log.steps[2]
+    data.write_dataset(tmp_path, [log], rgb=False)
+    with pytest.raises(ValueError, match="cannot be rebuilt"):
+        fast_train.read_rows([tmp_path])
+
+
 def test_play_and_deploy_histories_match_the_rollout(tmp_path):
     log, seen = _rollout()
     from asciivla.play import PlaySession

@@ -123,6 +123,8 @@ def episode_rows(log, stage: int, history: str = prompts.DEFAULT_HISTORY, rgb: b
         rec = prompts.record(prompt(ob, spec), action)
         if rgb and st.rgb96 is None:
             raise ValueError(f"{eid}: rgb=True needs a rollout with want_rgb=True")
+        if st.shield is not None:  # training rebuilds the history from policy_action, which a shield overrides
+            raise ValueError(f"{eid} step {st.t}: a shielded rollout cannot be written as training data")
         rows.append(
             {
                 "episode_id": eid,

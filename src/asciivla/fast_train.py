@@ -29,7 +29,7 @@ from pathlib import Path
 
 from . import data, models, prompts, train_run
 from .decode import body_and_head
-from .observation import Observation, from_prompt, prompt
+from .observation import Observation, Step, observe, prompt
 
 PROBE_START = 500_000_000  # probe states: val seeds far from those a val evaluation uses (which start at 0)
 
@@ -62,19 +62,28 @@ def keep_row(episode_id: str, step: int, later_steps: float, seed: int = 0) -> b
 
 
 def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) -> list[dict]:
-    """Training rows of one or more datasets (their demonstrations): the observation each stored
-    prompt was built from, so any prompt profile can be built from it, and the label; with
-    `later_steps` < 1 only that fraction of the rows after each episode's first step (`keep_row`)."""
+    """Training rows of one or more datasets (their demonstrations): each step's observation rebuilt
+    from the dataset's columns (instruction, raster, and the episode's earlier steps: what they output
+    and the rasters they saw), so any prompt profile and history mode, frames:K included, can be built
+    from it; and the label. With `later_steps` < 1 only that fraction of the rows after each episode's
+    first step (`keep_row`). An episode with a step missing is refused: its history cannot be rebuilt."""
     if not 0.0 <= later_steps <= 1.0:
         raise ValueError(f"later_steps must be in [0, 1], got {later_steps}")
     rows = []
     for d in data_dirs:
-        for r in data.read_records(d, ["episode_id", "step", "prompt", "completion"], demonstrations=True):
-            if not keep_row(r["episode_id"], int(r["step"]), later_steps, seed):
-                continue
-            user = next(m["content"] for m in r["prompt"] if m["role"] == "user")
-            action = next(m["content"] for m in r["completion"] if m["role"] == "assistant")
-            rows.append({"obs": from_prompt(user), "action": action})
+        episodes: dict[str, list[dict]] = {}  # in the order the dataset stores them
+        for r in data.read_records(d, ["episode_id", "step", "instruction", "ascii", "policy_action", "action"],
+                                   demonstrations=True):
+            episodes.setdefault(r["episode_id"], []).append(r)
+        for eid, steps in episodes.items():
+            steps.sort(key=lambda r: int(r["step"]))
+            if [int(r["step"]) for r in steps] != list(range(len(steps))):
+                raise ValueError(f"{d}: episode {eid} has steps {[int(r['step']) for r in steps]}, not 0..n-1: "
+                                 "the history of its later steps cannot be rebuilt")
+            earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # no shield runs in data collection
+            for i, r in enumerate(steps):
+                if keep_row(eid, i, later_steps, seed):
+                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": r["action"]})
     return rows
 
 

@@ -69,24 +69,6 @@ def observe_scene(scene: Scene, state: State, earlier: Sequence[Earlier] = (), *
     return observe(scene.instruction, raster, earlier, rgb=frame, scene=scene, state=state)
 
 
-def from_prompt(user_text: str) -> Observation:
-    """The observation a stored paper/compact user message was built from (instruction, previous
-    actions, raster), so training can build the same step's prompt in any profile."""
-    head, sep, raster = user_text.partition("\nImage:\n")
-    if not sep:
-        raise ValueError("a stored prompt without an 'Image:' raster (vision or sparse records cannot be re-rendered)")
-    lines = head.split("\n")
-    if not lines[0].startswith("Instruction: "):
-        raise ValueError("a stored prompt without an 'Instruction:' line")
-    actions: tuple[str, ...] = ()
-    for line in lines:
-        if line.startswith("Previous actions: "):
-            rest = line[len("Previous actions: "):].strip()
-            actions = () if rest == "none" else tuple(rest.split(" "))
-            break
-    return Observation(lines[0][len("Instruction: "):], raster, actions)
-
-
 def prompt(ob: Observation, history: str | prompts.HistorySpec = prompts.DEFAULT_HISTORY,
            profile: str = prompts.DEFAULT_PROFILE, vision: bool = False) -> list[dict]:
     """The prompt messages of an observation (`prompts.messages`); with `vision`, the VLM form whose
