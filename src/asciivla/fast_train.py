@@ -337,14 +337,157 @@ def _adapter_files(model, tok, out: Path, meta: dict) -> None:
     tmp.rmdir()
 
 
-def train_fast(cfg) -> train_run.TrainResult:
-    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train_run.TrainResult`."""
-    import numpy as np
+def lr_at(cfg, total: int, s: int) -> float:
+    """The learning rate of optimizer step `s` of `total`: linear warmup, then constant or cosine to 10 %."""
+    if s < cfg.warmup_steps:
+        return cfg.lr * (s + 1) / cfg.warmup_steps
+    if cfg.schedule == "constant":
+        return cfg.lr
+    frac = (s - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
+
+
+def _lora_model(cfg, base_path: str, dtype, device: str):
+    """The tokenizer and the base model with its LoRA adapter (`--init-adapter`'s, else a fresh one over
+    `--target-modules`); the trainable LoRA weights are fp32 whatever the base dtype."""
     import torch
-    from peft import LoraConfig, PeftModel, get_peft_model
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from .decode import greedy_texts
+    tok = AutoTokenizer.from_pretrained(base_path)
+    if tok.pad_token_id is None:
+        tok.pad_token = tok.eos_token
+    model = AutoModelForCausalLM.from_pretrained(base_path, dtype=dtype).to(device)
+    torch.manual_seed(cfg.seed)  # here, not earlier: building a model preset on first use draws random numbers
+    model = train_run.with_lora(model, cfg)
+    for p in model.parameters():
+        if p.requires_grad and p.dtype != torch.float32:
+            p.data = p.data.float()  # LoRA weights and their optimizer state stay fp32
+    return tok, model
+
+
+def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
+    """The tokenized examples (ids as int32 arrays, completion length) and the run's batches of example
+    indices: length-grouped, one shuffle per epoch, cut to a fractional `--epochs`."""
+    import numpy as np
+
+    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed)
+    examples = [(np.asarray(x, dtype=np.int32), n) for x, n in encode_rows(tok, rows, history, profile, cfg.max_length)]
+    del rows
+    release_memory()  # the tokenizer's Python lists were several GB for 64k examples
+    lengths = [len(x) for x, _ in examples]
+    epochs = max(1, math.ceil(cfg.epochs))
+    batches = []
+    for e in range(epochs):
+        batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e, max_tokens=cfg.max_batch_tokens or None)
+    if cfg.epochs < epochs:
+        batches = batches[:int(len(batches) / epochs * cfg.epochs)]
+    return examples, batches
+
+
+def _optimizer_step(model, opt, params, batch, pad_id: int, lr: float, device: str, autocast) -> tuple[float, int]:
+    """One optimizer step on one batch at learning rate `lr`: (its loss, its unpadded tokens)."""
+    import torch
+
+    ids, mask, rows, pos, tgt = collate(batch, pad_id)
+    for g in opt.param_groups:
+        g["lr"] = lr
+    loss_t = label_loss(model, ids.to(device), mask.to(device), rows, pos, tgt.to(device), autocast)
+    loss_t.backward()
+    loss_v = loss_t.item()
+    torch.nn.utils.clip_grad_norm_(params, 1.0)
+    opt.step()
+    opt.zero_grad(set_to_none=True)
+    return loss_v, int(mask.sum())
+
+
+def _run_meta(cfg, base_path: str, data_dirs: list[Path], history: str, profile: str, dtype, device: str) -> dict:
+    """What meta.json records of a fast run (eval, serve and deploy read profile and history from it)."""
+    return {"format_version": train_run.META_VERSION, "engine": "fast", "model": cfg.model, "base_path": base_path,
+            "vision": False, "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,
+            "data": [str(d) for d in data_dirs], "data_manifest_sha256": data.manifest_sha256(data_dirs[0]),
+            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
+            "dtype": str(dtype).replace("torch.", ""), "capability": models.capability(device).as_dict(),
+            "versions": train_run.versions()}
+
+
+class _Checkpointer:
+    """The run directory's adapter, meta.json and `state.pt` (optimizer, step, examples seen, seconds,
+    RNG): `resume` picks a run up where its last save left it, `save` writes all of it atomically."""
+
+    def __init__(self, out: Path, model, tok, opt, meta: dict, n_batches: int, profile: str, keep_state: bool):
+        self.out, self.model, self.tok, self.opt, self.meta = out, model, tok, opt, meta
+        self.n_batches, self.profile, self.keep_state = n_batches, profile, keep_state
+        self.state_path = out / "state.pt"
+        self.log_path = out / "train_log.jsonl"
+
+    def resume(self, fresh: bool) -> tuple[int, int, float]:
+        """(step, examples seen, seconds trained before) of the run in `out`: zeros for a new run (whose
+        old log is removed); an earlier run over other data or another profile is refused."""
+        import torch
+
+        if not self.state_path.exists() or fresh:
+            if self.log_path.exists():
+                self.log_path.unlink()
+            return 0, 0, 0.0
+        st = torch.load(self.state_path, weights_only=False)
+        if st["n_batches"] != self.n_batches or st["profile"] != self.profile:
+            raise ValueError(f"{self.out} holds a run over other data or another profile; use another --out or --fresh")
+        from peft import set_peft_model_state_dict
+        from safetensors.torch import load_file
+
+        set_peft_model_state_dict(self.model, load_file(str(self.out / "adapter_model.safetensors")))
+        self.opt.load_state_dict(st["optimizer"])
+        if "rng" in st:  # LoRA dropout continues the same random stream
+            torch.set_rng_state(st["rng"])
+        train_run.trim_log(self.out, st["step"])
+        print(f"resuming at step {st['step']} ({st['seen']} examples)", flush=True)
+        return st["step"], st["seen"], st["seconds"]
+
+    def log(self, row: dict) -> None:
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def save(self, step: int, seen: int, seconds: float, final: bool = False) -> None:
+        """The adapter and meta (always), the resume state (unless a finished run keeps none), the plots."""
+        import torch
+
+        m = {**self.meta, "step": step, "examples_seen": seen, "train_seconds": round(seconds, 1)}
+        _adapter_files(self.model, self.tok, self.out, m)
+        if not final or self.keep_state:
+            tmp = self.state_path.with_suffix(".tmp")
+            torch.save({"step": step, "seen": seen, "optimizer": self.opt.state_dict(), "n_batches": self.n_batches,
+                        "profile": self.profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state()}, tmp)
+            os.replace(tmp, self.state_path)
+        elif self.state_path.exists():
+            self.state_path.unlink()  # a finished run without --keep-state leaves no resume state behind
+        plot_run(self.out)
+
+
+class _Prober:
+    """Greedy decoding on the fixed held-out probe states; each probe is logged and printed once."""
+
+    def __init__(self, model, tok, states: list[dict], texts: list[str], autocast, ckpt: _Checkpointer):
+        self.model, self.tok, self.states, self.texts, self.autocast, self.ckpt = model, tok, states, texts, autocast, ckpt
+
+    def __call__(self, step: int, seen: int) -> None:
+        from .decode import greedy_texts
+
+        self.model.eval()
+        t = time.perf_counter()
+        m = probe_metrics(greedy_texts(self.model, self.tok, self.texts, autocast_dtype=self.autocast), self.states)
+        m["probe/seconds"] = round(time.perf_counter() - t, 1)
+        self.model.train()
+        self.ckpt.log({"step": step, "examples": seen, **m})
+        print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
+
+
+def train_fast(cfg) -> train_run.TrainResult:
+    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `train_run.TrainResult`.
+
+    Reads top to bottom: the model and its adapter, the examples and batches, the probe states, the
+    checkpointer (resume or start), then the loop: one optimizer step per batch, a log row per step, a
+    probe every `--probe-every` steps, a save every `--save-minutes`, a stop at `--max-minutes`."""
+    import torch
 
     if cfg.vision:
         raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
@@ -359,156 +502,57 @@ def train_fast(cfg) -> train_run.TrainResult:
     dtype = pick_dtype(cfg.dtype)
     base_path = models.resolve_model(cfg.model)
     device = "cuda" if torch.cuda.is_available() else "cpu"
-
-    tok = AutoTokenizer.from_pretrained(base_path)
-    if tok.pad_token_id is None:
-        tok.pad_token = tok.eos_token
-    model = AutoModelForCausalLM.from_pretrained(base_path, dtype=dtype).to(device)
-    torch.manual_seed(cfg.seed)  # here, not earlier: building a model preset on first use draws random numbers
-    if cfg.init_adapter is not None:
-        model = PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
-    else:
-        targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
-        model = get_peft_model(model, LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
-                                                 target_modules=targets, task_type="CAUSAL_LM"))
-    for p in model.parameters():
-        if p.requires_grad and p.dtype != torch.float32:
-            p.data = p.data.float()  # LoRA weights and their optimizer state stay fp32
+    tok, model = _lora_model(cfg, base_path, dtype, device)
     autocast = dtype if dtype != torch.float32 else None
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0, betas=(0.9, 0.99))
 
     t_load = time.perf_counter()
-    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed)
-    examples = [(np.asarray(x, dtype=np.int32), n) for x, n in encode_rows(tok, rows, history, profile, cfg.max_length)]
-    del rows
-    release_memory()  # the tokenizer's Python lists were several GB for 64k examples
-    lengths = [len(x) for x, _ in examples]
-    epochs = max(1, math.ceil(cfg.epochs))
-    batches = []
-    for e in range(epochs):
-        batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e, max_tokens=cfg.max_batch_tokens or None)
-    if cfg.epochs < epochs:
-        batches = batches[:int(len(batches) / epochs * cfg.epochs)]
+    examples, batches = _batches(cfg, tok, data_dirs, history, profile)
     total = len(batches) if cfg.max_steps < 0 else min(cfg.max_steps, len(batches))
-    print(f"{len(examples)} examples ({sum(lengths) / max(1, len(lengths)):.0f} tokens mean), {total} steps of "
-          f"{cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
+    print(f"{len(examples)} examples ({sum(len(x) for x, _ in examples) / max(1, len(examples)):.0f} tokens mean), "
+          f"{total} steps of {cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
           f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
 
-    probe = probe_states(cfg.probe_states, ways=cfg.profile == "ways") if cfg.probe_every > 0 and cfg.probe_states > 0 else []
-    probe_texts = [prompt_text(tok, s["obs"], history, profile) for s in probe]
+    meta = _run_meta(cfg, base_path, data_dirs, history, profile, dtype, device)
+    ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), profile, cfg.keep_state)
+    states = probe_states(cfg.probe_states, ways=profile == "ways") if cfg.probe_every > 0 and cfg.probe_states > 0 else []
+    probe = _Prober(model, tok, states, [prompt_text(tok, s["obs"], history, profile) for s in states], autocast, ckpt)
+    step, seen, prior_seconds = ckpt.resume(cfg.fresh)
 
-    meta = {"format_version": train_run.META_VERSION, "engine": "fast", "model": cfg.model, "base_path": base_path, "vision": False,
-            "history": history, "profile": profile, "prompt_version": prompts.PROMPT_VERSION,
-            "data": [str(d) for d in data_dirs], "data_manifest_sha256": data.manifest_sha256(data_dirs[0]),
-            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
-            "dtype": str(dtype).replace("torch.", ""), "capability": models.capability(device).as_dict(),
-            "versions": train_run.versions()}
-    log_path = out / "train_log.jsonl"
-    state_path = out / "state.pt"
-    step, seen, prior_seconds = 0, 0, 0.0
-    if state_path.exists() and not cfg.fresh:
-        st = torch.load(state_path, weights_only=False)
-        if st["n_batches"] != len(batches) or st["profile"] != profile:
-            raise ValueError(f"{out} holds a run over other data or another profile; use another --out or --fresh")
-        from peft import set_peft_model_state_dict
-        from safetensors.torch import load_file
-
-        set_peft_model_state_dict(model, load_file(str(out / "adapter_model.safetensors")))
-        opt.load_state_dict(st["optimizer"])
-        if "rng" in st:  # LoRA dropout continues the same random stream
-            torch.set_rng_state(st["rng"])
-        step, seen, prior_seconds = st["step"], st["seen"], st["seconds"]
-        train_run.trim_log(out, step)
-        print(f"resuming at step {step} ({seen} examples)", flush=True)
-    elif log_path.exists():
-        log_path.unlink()
-
-    def lr_at(s: int) -> float:
-        if s < cfg.warmup_steps:
-            return cfg.lr * (s + 1) / cfg.warmup_steps
-        if cfg.schedule == "constant":
-            return cfg.lr
-        frac = (s - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
-        return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
-
-    def log(row: dict) -> None:
-        with open(log_path, "a") as f:
-            f.write(json.dumps(row) + "\n")
-
-    def run_probe() -> dict:
-        model.eval()
-        t = time.perf_counter()
-        preds = greedy_texts(model, tok, probe_texts, autocast_dtype=autocast)
-        m = probe_metrics(preds, probe)
-        m["probe/seconds"] = round(time.perf_counter() - t, 1)
-        model.train()
-        return m
-
-    def save(final: bool = False) -> None:
-        m = {**meta, "step": step, "examples_seen": seen, "train_seconds": round(prior_seconds + time.perf_counter() - t0, 1)}
-        _adapter_files(model, tok, out, m)
-        if not final or cfg.keep_state:
-            tmp = state_path.with_suffix(".tmp")
-            torch.save({"step": step, "seen": seen, "optimizer": opt.state_dict(), "n_batches": len(batches),
-                        "profile": profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state()}, tmp)
-            os.replace(tmp, state_path)
-        plot_run(out)
-
-    t0 = time.perf_counter()
+    t0 = last_save = time.perf_counter()
     deadline = t0 + cfg.max_minutes * 60 if cfg.max_minutes else None
-    last_save = time.perf_counter()
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=total, initial=step, desc="train", unit="step", dynamic_ncols=True)
     model.train()
-    if probe and step == 0 and cfg.probe_at_start:
-        m = run_probe()
-        log({"step": 0, "examples": 0, **m})
-        print(json.dumps(m), flush=True)
+    if states and step == 0 and cfg.probe_at_start:
+        probe(0, 0)
     while step < total:
         batch = [examples[i] for i in batches[step]]
-        ids, mask, rws, pos, tgt = collate(batch, tok.pad_token_id)
-        for g in opt.param_groups:
-            g["lr"] = lr_at(step)
         ts = time.perf_counter()
-        loss_t = label_loss(model, ids.to(device), mask.to(device), rws, pos, tgt.to(device), autocast)
-        loss_t.backward()
-        loss_v = loss_t.item()
-        torch.nn.utils.clip_grad_norm_(params, 1.0)
-        opt.step()
-        opt.zero_grad(set_to_none=True)
-        step += 1
-        seen += len(batch)
-        dt = time.perf_counter() - ts
-        del loss_t
+        loss_v, tokens = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step), device, autocast)
+        step, seen, dt = step + 1, seen + len(batch), time.perf_counter() - ts
         if step % 10 == 0:
             release_memory()
-        log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(step - 1),
-             "seconds": round(dt, 3), "tokens": int(mask.sum()), "rss_gb": round(rss_gb(), 2)})
+        ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1),
+                  "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2)})
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")
-        if probe and step % cfg.probe_every == 0:
-            m = run_probe()
-            log({"step": step, "examples": seen, **m})
-            print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
+        if states and step % cfg.probe_every == 0:
+            probe(step, seen)
         if time.perf_counter() - last_save > cfg.save_minutes * 60:
-            save()
+            ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0)
             last_save = time.perf_counter()
         if deadline is not None and time.perf_counter() > deadline:
             print(f"time budget of {cfg.max_minutes} min reached at step {step}", flush=True)
             break
     if bar is not None:
         bar.close()
-    if probe and step % cfg.probe_every != 0:
-        m = run_probe()
-        log({"step": step, "examples": seen, **m})
-        print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
-    save(final=step >= total)
-    if step >= total and state_path.exists() and not cfg.keep_state:
-        state_path.unlink()
-    seconds = time.perf_counter() - t0
-    return train_run.TrainResult(out=out, steps=step, losses=train_run.losses(out), seconds=seconds)
+    if states and step % cfg.probe_every != 0:
+        probe(step, seen)
+    ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0, final=step >= total)
+    return train_run.TrainResult(out=out, steps=step, losses=train_run.losses(out), seconds=time.perf_counter() - t0)

@@ -26,7 +26,7 @@ from .errors import InputError
 from . import data as data_mod
 from . import models, prompts, train_run
 from .cli_common import given_flags, parse_args
-from .train_run import META_VERSION, TrainResult, plot_losses, trim_log, versions, write_meta
+from .train_run import META_VERSION, TrainResult, plot_losses, trim_log, versions, with_lora, write_meta
 
 
 @dataclass
@@ -245,7 +245,6 @@ def train(cfg: TrainConfig) -> TrainResult:
     if cfg.profile != "paper":
         raise ValueError("--engine trainer reads the prompts stored in the dataset (profile paper); use --engine fast for other profiles")
     import torch
-    from peft import LoraConfig, get_peft_model
     from transformers import Trainer, TrainingArguments, set_seed
 
     out = Path(cfg.out)
@@ -264,16 +263,7 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     set_seed(cfg.seed)
     model, proc = models.load_base(base_path, vision)
-    targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
-    lora = LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
-                      target_modules=targets, task_type="CAUSAL_LM")
-    if cfg.init_adapter is not None:
-        from peft import PeftModel
-
-        # the adapter's own rank and targets win, so a later stage continues the same weights
-        model = PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
-    else:
-        model = get_peft_model(model, lora)
+    model = with_lora(model, cfg)
     records = data_mod.load_records(cfg.data, ["prompt", "completion"] + (["rgb96_png"] if vision else []),
                                     demonstrations=True)
     collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)

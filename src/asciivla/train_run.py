@@ -34,6 +34,19 @@ def history(requested: str | None, manifest: dict) -> str:
     return h
 
 
+def with_lora(model, cfg):
+    """`model` with the run's LoRA adapter, for both engines: `--init-adapter`'s (its own rank and
+    targets win, so a later stage continues the same weights), else a fresh one of `--lora-r`,
+    `--lora-alpha`, `--lora-dropout` over `--target-modules` (comma-separated, or all-linear)."""
+    from peft import LoraConfig, PeftModel, get_peft_model
+
+    if cfg.init_adapter is not None:
+        return PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
+    targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
+    return get_peft_model(model, LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
+                                            target_modules=targets, task_type="CAUSAL_LM"))
+
+
 def versions() -> dict:
     import peft
     import torch
