@@ -170,3 +170,14 @@ def test_eval_cli_reports_shielded_results_under_their_own_name(tmp_path):
     assert "random+shield" in (out / "metrics.md").read_text()
     rec = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
     assert all("shield" in s for s in rec["steps"])
+
+
+def test_what_runs_is_the_one_rule_for_sim_and_robot():
+    from asciivla.shield import what_runs
+
+    assert what_runs(" MOVE(3,4) ", None, None) == " MOVE(3,4) "  # no shield: the output as given
+    assert what_runs("MOVE(3,4)", "pass", "MOVE(3,4)") == "MOVE(3,4)"
+    assert what_runs("MOVE(3,4)", "detour", "MOVE(9,9)") == "MOVE(9,9)"
+    assert what_runs("MOVE(3,4)", "stop", None) is None
+    with pytest.raises(ValueError, match="waypoint"):
+        what_runs("MOVE(3,4)", "detour", None)

@@ -22,7 +22,7 @@ from .generate import generate_scene
 from .observation import Observation, observe, observe_scene
 from .policies.base import Policy, TeacherPolicy
 from .scene import Scene
-from .shield import Decision, Shield
+from .shield import Decision, Shield, what_runs
 from .splits import split_of
 
 
@@ -94,9 +94,20 @@ def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = N
     """The simulator step of one policy output after a shield decision of `kind` (None: no shield): a
     "stop" ends the episode in place, a "detour" runs the shield's `executed` waypoint, else `raw` runs.
     Rollouts and replays (which re-simulate a logged decision) both step through here."""
-    if kind == "stop":
-        return sim.stop(scene, state)
-    return sim.step(scene, state, executed if kind == "detour" else raw)
+    run = what_runs(raw, kind, executed)
+    return sim.stop(scene, state) if run is None else sim.step(scene, state, run)
+
+
+def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str | None, shield: Shield | None) -> sim.State:
+    """Run one policy output in one episode (through the shield when there is one), log it, and
+    return the next state."""
+    dec = shield.decide(ob.ascii, raw) if shield is not None else None
+    new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
+    log.steps.append(StepLog(t=st.t, raster=ob.ascii, actions_before=ob.actions, raw=raw,
+                             action=dsl.format_action(res.action) if res.action is not None else None,
+                             error=res.error, event=res.event.value, outcome=new.outcome.value, state=st,
+                             teacher=label, rgb96=ob.rgb, shield=dec))
+    return new
 
 
 def run_episodes(
@@ -152,25 +163,7 @@ def run_episodes(
         labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
         still = []
         for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
-            raw = raw if isinstance(raw, str) else ""
-            dec = shield.decide(ob.ascii, raw) if shield is not None else None
-            new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
-            log.steps.append(
-                StepLog(
-                    t=st.t,
-                    raster=ob.ascii,
-                    actions_before=ob.actions,
-                    raw=raw,
-                    action=dsl.format_action(res.action) if res.action is not None else None,
-                    error=res.error,
-                    event=res.event.value,
-                    outcome=new.outcome.value,
-                    state=st,
-                    teacher=lab,
-                    rgb96=ob.rgb,
-                    shield=dec,
-                )
-            )
+            new = _step(log, st, ob, raw if isinstance(raw, str) else "", lab, shield)
             if new.done:
                 log.final = new
                 results[i] = log

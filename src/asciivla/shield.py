@@ -85,6 +85,19 @@ class Decision:
                 "gripper": g}
 
 
+def what_runs(raw: str, kind: str | None, executed: str | None) -> str | None:
+    """The one rule for what a shield decision lets run, in simulation and on the robot: the policy's
+    `raw` output when the shield passed it (or no shield ran: `kind` None), the detour's waypoint
+    `executed` for "detour", nothing (None: no motion, the episode ends) for "stop"."""
+    if kind == "stop":
+        return None
+    if kind == "detour":
+        if executed is None:
+            raise ValueError("a shield detour without the waypoint it executes")
+        return executed
+    return raw
+
+
 @lru_cache(maxsize=4)
 def _disk_patterns(radius: float, cell: int) -> np.ndarray:
     """(cell, cell, _WIN, _WIN) bool: the `@` cells of a disk whose centre lies at pixel offset (oy, ox)

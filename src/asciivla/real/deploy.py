@@ -25,7 +25,7 @@ from ..cli_common import run_dir
 from ..observation import Step, history, observe
 from ..policies import load_policy
 from ..render import downsample
-from ..shield import Shield
+from ..shield import Shield, what_runs
 from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
 from .pipeline import load_config, perceive
@@ -105,142 +105,163 @@ def _write_image(path: Path, rgb: np.ndarray) -> None:
     cv2.imwrite(str(path), rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 85])
 
 
+class _Run:
+    """One deployment's state and its step: the run folder and its steps.jsonl, the history so far,
+    the previous perception, and the stop reason once the run ends."""
+
+    def __init__(self, cfg: DeployConfig, pcfg, to_base: Transform2D, camera: Camera, robot: Robot, policy, input_fn, log):
+        self.cfg, self.pcfg, self.to_base, self.camera, self.robot = cfg, pcfg, to_base, camera, robot
+        self.policy, self.input_fn, self.log = policy, input_fn, log
+        self.shield = Shield() if cfg.shield else None
+        self.sim_robot = isinstance(robot, SimRobot)
+        self.use_robot = not cfg.dry_run or self.sim_robot  # a dry run never moves: real robots are not even connected
+        self.moves = self.use_robot and not cfg.dry_run
+        self.log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
+        (self.log_dir / "frames").mkdir(parents=True, exist_ok=True)
+        meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": self.pcfg.source,
+                "to_base_rms": self.to_base.rms, "started": time.strftime("%Y%m%d-%H%M%S"),
+                **({"capability": policy.capability.as_dict()} if getattr(policy, "capability", None) else {})}
+        (self.log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
+        self.records = open(self.log_dir / "steps.jsonl", "w")
+        self.earlier: list[Step] = []  # the steps so far: the next prompt's history
+        self.prior = None  # previous perception: static obstacles hidden by the raised gripper
+        self.stop, self.t = "horizon", 0
+
+    def record(self, **kw) -> None:
+        self.records.write(json.dumps({"t": self.t, "time": time.time(), **kw}) + "\n")
+        self.records.flush()
+
+    def end(self, stop: str, message: str | None, halt: bool = False, **kw) -> bool:
+        """End the run with `stop` (recorded as its event, logged with `message`); with `halt`, the
+        robot is sent a stop (blind now: an exception does the same through `with robot`)."""
+        self.stop = stop
+        self.record(**kw)
+        if message:
+            self.log(f"[{self.t}] {message}")
+        if halt and self.moves:
+            self.robot.stop()
+        return True
+
+    def perceive(self):
+        """The step's perception, or None after ending the run (a camera error or a perception refusal:
+        no motion)."""
+        try:
+            frame = self.camera.read()
+        except CameraError as e:
+            self.end("camera", f"camera: {e}", halt=True, event="camera_error", error=str(e))
+            return None
+        try:
+            per = perceive(frame, self.pcfg, prior=self.prior)
+        except PerceptionError as e:
+            self.end("perception_failure", f"perception failure, no motion: {e}", halt=True,
+                     event="perception_failure", error=str(e))
+            return None
+        self.prior = per
+        if self.cfg.save_frames:
+            _write_image(self.log_dir / "frames" / f"{self.t:03d}_camera.jpg", frame)
+            _write_image(self.log_dir / "frames" / f"{self.t:03d}_canvas.jpg", per.canvas)
+        return per
+
+    def decide(self, per, instruction: str):
+        """(the action that runs, the step's log fields) for the policy's answer on `per`; the action
+        is None after ending the run (an invalid output, a shield stop)."""
+        robot, sim_robot = self.robot, self.sim_robot
+        obs = observe(instruction, per.raster, self.earlier, rgb=downsample(per.canvas),
+                      scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None)
+        raw = self.policy.act([obs])[0]
+        base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
+                    gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
+        try:
+            act = dsl.parse(raw)
+        except dsl.DSLError as e:
+            self.earlier.append(Step(per.raster, raw))
+            self.end("invalid_action", f"invalid action {raw!r}: {e}", event="invalid_action",
+                     error=f"{type(e).__name__}: {e}", **base)
+            return None, base
+        if self.shield is not None:
+            dec = self.shield.decide(per.raster, raw)
+            base["shield"] = dec.record()
+            run = what_runs(raw, dec.kind, dec.executed)
+            if run is None:
+                self.earlier.append(Step(per.raster, raw))
+                self.end("shield_stop", f"shield stop, no motion: {dsl.format_action(act)}: {dec.reason}",
+                         event="shield_stop", action=None, **base)
+                return None, base
+            if dec.kind == "detour":
+                self.log(f"[{self.t}] shield: {dec.proposed} -> {dec.executed} ({dec.reason})")
+            act = dsl.parse(run)
+        self.earlier.append(Step(per.raster, raw, dsl.format_action(act)))  # the history shows what runs
+        return act, base
+
+    def execute(self, act, base: dict) -> bool:
+        """Check and run one parsed action; True when the run ends with it."""
+        cfg, robot, text, target = self.cfg, self.robot, dsl.format_action(act), None
+        if isinstance(act, dsl.Move):
+            if not in_grid(act.x, act.y, cfg.margin_cells):
+                return self.end("out_of_bounds", f"{text} is outside the workspace bounds; stopping",
+                                event="out_of_bounds", action=text, **base)
+            target = [float(v) for v in self.to_base.apply(grid_to_workspace(act.x, act.y))]
+        self.log(f"[{self.t}] {text}" + (f" -> base ({target[0]:.3f}, {target[1]:.3f}) m" if target else ""))
+        if isinstance(act, dsl.Unreachable):
+            if self.use_robot:
+                robot.declare(act.reason)
+            return self.end("unreachable", None, event="declared", action=text, **base)
+        if cfg.confirm and not cfg.dry_run:
+            if self.input_fn(f"execute {text}? [y/N] ").strip().lower() not in ("y", "yes"):
+                return self.end("declined", None, event="declined", action=text, **base)
+        if not cfg.dry_run:
+            if isinstance(act, dsl.Move):
+                robot.move_to(*target)
+            elif act.mode == "PICK":
+                robot.grip()
+            else:
+                robot.release()
+        self.record(event="executed" if not cfg.dry_run else "dry_run", action=text, target_base_m=target, **base)
+        if self.use_robot and robot.outcome() is not None:
+            self.stop = "episode_over"
+            return True
+        return False
+
+    def loop(self) -> None:
+        cfg, robot = self.cfg, self.robot
+        with robot if self.use_robot else _Null(), self.camera:
+            if self.moves:
+                robot.home()
+            instruction = cfg.instruction or (robot.scene.instruction if self.sim_robot else "")
+            if not instruction:
+                raise ValueError("--instruction is required with a real robot")
+            for self.t in range(cfg.horizon):
+                per = self.perceive()
+                if per is None:
+                    break
+                act, base = self.decide(per, instruction)
+                if act is None or self.execute(act, base):
+                    break
+
+
 def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | None = None, policy=None, input_fn=input, log=print) -> DeployResult:
     """Run one closed-loop episode; `camera`/`robot`/`policy` override the ones `cfg` names."""
     pcfg = load_config(cfg.config)
     to_base = Transform2D.load(cfg.transform) if cfg.transform else Transform2D.identity()
     robot = robot or make_robot(cfg)
     camera = camera or open_camera(CameraConfig(cfg.camera, timeout_s=cfg.camera_timeout_s), world=robot)
-    policy = policy or load_policy(cfg.policy)
-    shield = Shield() if cfg.shield else None
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    log_dir = Path(cfg.log_dir or run_dir("deploy", cfg.seed))
-    (log_dir / "frames").mkdir(parents=True, exist_ok=True)
-    meta = {"format_version": 1, "config": json.loads(json.dumps(asdict(cfg), default=str)), "perception": pcfg.source, "to_base_rms": to_base.rms, "started": stamp,
-            **({"capability": policy.capability.as_dict()} if getattr(policy, "capability", None) else {})}
-    (log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
-    records = open(log_dir / "steps.jsonl", "w")
-    earlier: list[Step] = []  # the steps so far: the next prompt's history
-    stop, t = "horizon", 0
-    prior = None  # previous perception: static obstacles hidden by the raised gripper
-    sim_robot = isinstance(robot, SimRobot)
-    # a dry run never moves: real robots are not even connected
-    use_robot = not cfg.dry_run or sim_robot
-
-    def record(**kw) -> None:
-        records.write(json.dumps({"t": t, "time": time.time(), **kw}) + "\n")
-        records.flush()
-
-    def halt() -> None:
-        """Blind now: stop the robot (an exception does the same through `with robot`)."""
-        if use_robot and not cfg.dry_run:
-            robot.stop()
-
+    run = _Run(cfg, pcfg, to_base, camera, robot, policy or load_policy(cfg.policy), input_fn, log)
     try:
-        with robot if use_robot else _Null(), camera:
-            if use_robot and not cfg.dry_run:
-                robot.home()
-            instruction = cfg.instruction or (robot.scene.instruction if sim_robot else "")
-            if not instruction:
-                raise ValueError("--instruction is required with a real robot")
-            for t in range(cfg.horizon):
-                try:
-                    frame = camera.read()
-                except CameraError as e:
-                    stop = "camera"
-                    record(event="camera_error", error=str(e))
-                    log(f"[{t}] camera: {e}")
-                    halt()
-                    break
-                try:
-                    per = perceive(frame, pcfg, prior=prior)
-                except PerceptionError as e:
-                    stop = "perception_failure"
-                    record(event="perception_failure", error=str(e))
-                    log(f"[{t}] perception failure, no motion: {e}")
-                    halt()
-                    break
-                prior = per
-                if cfg.save_frames:
-                    _write_image(log_dir / "frames" / f"{t:03d}_camera.jpg", frame)
-                    _write_image(log_dir / "frames" / f"{t:03d}_canvas.jpg", per.canvas)
-                obs = observe(instruction, per.raster, earlier, rgb=downsample(per.canvas),
-                              scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None)
-                raw = policy.act([obs])[0]
-                base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
-                            gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
-                try:
-                    act = dsl.parse(raw)
-                except dsl.DSLError as e:
-                    earlier.append(Step(per.raster, raw))
-                    stop = "invalid_action"
-                    record(event="invalid_action", error=f"{type(e).__name__}: {e}", **base)
-                    log(f"[{t}] invalid action {raw!r}: {e}")
-                    break
-                if shield is not None:
-                    dec = shield.decide(per.raster, raw)
-                    base["shield"] = dec.record()
-                    if dec.kind == "stop":
-                        earlier.append(Step(per.raster, raw))
-                        stop = "shield_stop"
-                        record(event="shield_stop", action=None, **base)
-                        log(f"[{t}] shield stop, no motion: {dsl.format_action(act)}: {dec.reason}")
-                        break
-                    if dec.kind == "detour":
-                        log(f"[{t}] shield: {dec.proposed} -> {dec.executed} ({dec.reason})")
-                        act = dsl.parse(dec.executed)
-                # the history shows what runs (the shield's waypoint after a detour)
-                earlier.append(Step(per.raster, raw, dsl.format_action(act)))
-                target = None
-                if isinstance(act, dsl.Move):
-                    if not in_grid(act.x, act.y, cfg.margin_cells):
-                        stop = "out_of_bounds"
-                        record(event="out_of_bounds", action=dsl.format_action(act), **base)
-                        log(f"[{t}] {dsl.format_action(act)} is outside the workspace bounds; stopping")
-                        break
-                    ws = grid_to_workspace(act.x, act.y)
-                    target = [float(v) for v in to_base.apply(ws)]
-                text = dsl.format_action(act)
-                log(f"[{t}] {text}" + (f" -> base ({target[0]:.3f}, {target[1]:.3f}) m" if target else ""))
-                if isinstance(act, dsl.Unreachable):
-                    if use_robot:
-                        robot.declare(act.reason)
-                    stop = "unreachable"
-                    record(event="declared", action=text, **base)
-                    break
-                if cfg.confirm and not cfg.dry_run:
-                    answer = input_fn(f"execute {text}? [y/N] ").strip().lower()
-                    if answer not in ("y", "yes"):
-                        stop = "declined"
-                        record(event="declined", action=text, **base)
-                        break
-                if not cfg.dry_run:
-                    if isinstance(act, dsl.Move):
-                        robot.move_to(*target)
-                    elif act.mode == "PICK":
-                        robot.grip()
-                    else:
-                        robot.release()
-                record(event="executed" if not cfg.dry_run else "dry_run", action=text, target_base_m=target, **base)
-                if use_robot and robot.outcome() is not None:
-                    stop = "episode_over"
-                    break
+        run.loop()
     except KeyboardInterrupt:
-        stop = "interrupted"
-        record(event="interrupted")
+        run.end("interrupted", None, event="interrupted")
         log("interrupted: robot stopped")
     except RobotUnavailable:
         raise  # an adapter whose library is missing: a setup error, not a run
     except RobotError as e:
-        stop = "robot_error"
-        record(event="robot_error", error=str(e))
+        run.end("robot_error", None, event="robot_error", error=str(e))
         log(f"robot error: {e}")
     finally:
-        records.close()
-    outcome = robot.outcome() if use_robot else None
-    summary = {"steps": len(earlier), "stop": stop, "outcome": outcome}
-    (log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return DeployResult(len(earlier), stop, outcome, log_dir, list(history(earlier)))
+        run.records.close()
+    outcome = robot.outcome() if run.use_robot else None
+    summary = {"steps": len(run.earlier), "stop": run.stop, "outcome": outcome}
+    (run.log_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return DeployResult(len(run.earlier), run.stop, outcome, run.log_dir, list(history(run.earlier)))
 
 
 class _Null:
