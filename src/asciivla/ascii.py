@@ -104,7 +104,10 @@ _kernel = None
 
 
 def _get_kernel():
-    """Compile (once, cached on disk) the fused classify-and-count kernel."""
+    """Compile (once, cached on disk) the fused classify-and-count kernel.
+
+    Over 80 lines on purpose: the numba functions are defined inside it so that importing this module
+    never needs numba or compiles anything; they are one kernel, read best together."""
     global _kernel
     if _kernel is None:
         from numba import njit

@@ -271,29 +271,10 @@ def episode_card(rec: dict, scale: float, fps: float) -> str:
 
 # ---- the report ----------------------------------------------------------------------------------
 
-def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_MAX, scale: float = 0.3,
-                 fps: float = 2.0) -> Path:
-    """Write one self-contained HTML report of `run_dir` (default `run_dir/report.html`); returns its path.
-
-    Args:
-        run_dir: an eval, training or DAgger run directory (anything missing is left out; a directory
-            with none of their files is refused with `InputError`, and no page is written).
-        out: the HTML file to write.
-        gallery: at most this many episodes get a replay (failures first).
-        scale: replay frame size relative to the 1920x1080 workspace (0.3: 576x324, raster beside it).
-        fps: replay decisions per second.
-    """
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"no run directory {run_dir}")
-    out = Path(out) if out else run_dir / "report.html"
-    sections = []
-    meta = _read_json(run_dir / "meta.json")
-    evals = eval_dirs(run_dir)
-    stages = load_stages(run_dir)
-
-    # Metrics: the run's own (or each stage's) rows beside the paper.
-    rows, main_m, main_dir = {}, None, None
+def _metric_sections(run_dir: Path, evals: list[Path]) -> list[str]:
+    """The run's own (or each stage's) metric rows beside the paper, the last one's per-regime success
+    and, for a shielded run, its interventions."""
+    sections, rows, main_m, main_dir = [], {}, None, None
     for d in evals:
         m = _read_json(d / "metrics.json")
         if isinstance(m, dict):
@@ -312,51 +293,80 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
                         + regime_table(main_m) + "</div>")
         if "shield.detours" in main_m:
             sections.append("<h2>Safety shield interventions</h2>" + shield_table(main_m))
+    return sections
 
-    # DAgger stage curves.
-    if stages:
-        uri, keys, flat = stage_curves(stages)
-        part = "<h2>DAgger stages</h2>"
-        if uri:
-            part += f"<img alt='stage-wise metrics' src='{uri}'>"
-        elif (run_dir / "stages.png").exists():
-            part += f"<img alt='stage-wise metrics' src='{_file_uri(run_dir / 'stages.png')}'>"
-        if keys:
-            part += ("<table class=stages><tr><th>stage</th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>"
-                     + "".join(f"<tr><td>{int(f.get('stage', i))}</td>" + "".join(f"<td>{tables.fmt(f.get(k))}</td>" for k in keys) + "</tr>"
-                               for i, f in enumerate(flat)) + "</table>")
-        sections.append(part)
-    elif (run_dir / "stages.png").exists():
-        sections.append(f"<h2>DAgger stages</h2><img alt='stage-wise metrics' src='{_file_uri(run_dir / 'stages.png')}'>")
 
-    # Training loss: this dir's log, else those of its (stage) subdirectories.
+def _stage_sections(run_dir: Path) -> list[str]:
+    """DAgger stage curves and their table (or a stages.png drawn earlier)."""
+    stages = load_stages(run_dir)
+    png = (run_dir / "stages.png").exists()
+    if not stages:
+        return [f"<h2>DAgger stages</h2><img alt='stage-wise metrics' src='{_file_uri(run_dir / 'stages.png')}'>"] if png else []
+    uri, keys, flat = stage_curves(stages)
+    part = "<h2>DAgger stages</h2>"
+    if uri:
+        part += f"<img alt='stage-wise metrics' src='{uri}'>"
+    elif png:
+        part += f"<img alt='stage-wise metrics' src='{_file_uri(run_dir / 'stages.png')}'>"
+    if keys:
+        part += ("<table class=stages><tr><th>stage</th>" + "".join(f"<th>{html.escape(k)}</th>" for k in keys) + "</tr>"
+                 + "".join(f"<tr><td>{int(f.get('stage', i))}</td>" + "".join(f"<td>{tables.fmt(f.get(k))}</td>" for k in keys) + "</tr>"
+                           for i, f in enumerate(flat)) + "</table>")
+    return [part]
+
+
+def _loss_sections(run_dir: Path) -> list[str]:
+    """Training loss: this directory's log, else those of its (stage) subdirectories, else a loss.png."""
     logs = {}
     for p in [run_dir / "train_log.jsonl", *sorted(run_dir.glob("*/train_log.jsonl"), key=lambda p: _natural(str(p)))]:
         if p.exists():
             logs[str(p.parent.relative_to(run_dir)) if p.parent != run_dir else "train"] = replay.read_jsonl(p)
     loss = loss_curves(logs)
     if loss:
-        sections.append(f"<h2>Training loss</h2><img alt='loss curve' src='{loss}'>")
-    elif (run_dir / "loss.png").exists():
-        sections.append(f"<h2>Training loss</h2><img alt='loss curve' src='{_file_uri(run_dir / 'loss.png')}'>")
+        return [f"<h2>Training loss</h2><img alt='loss curve' src='{loss}'>"]
+    if (run_dir / "loss.png").exists():
+        return [f"<h2>Training loss</h2><img alt='loss curve' src='{_file_uri(run_dir / 'loss.png')}'>"]
+    return []
 
-    if isinstance(meta, dict):
-        sections.append("<h2>Run metadata (meta.json)</h2>" + kv_table(meta))
 
-    # Gallery: the last eval dir that has episodes.
+def _gallery_sections(run_dir: Path, evals: list[Path], gallery: int, scale: float, fps: float) -> list[str]:
+    """Replays of the last eval directory that has episodes, failures first."""
     ep_dir = next((d for d in reversed(evals) if (d / "episodes.jsonl").exists()), None)
-    if ep_dir is not None:
-        recs = replay.read_jsonl(ep_dir / "episodes.jsonl")
-        chosen = replay.gallery_order(recs)[:gallery]
-        n_fail = sum(1 for r in recs if not r.get("success"))
-        where = f" ({html.escape(str(ep_dir.relative_to(run_dir)))})" if ep_dir != run_dir else ""
-        sections.append(
-            f"<h2>Episodes{where}: {len(chosen)} of {len(recs)} shown, failures first ({n_fail} failed)</h2>"
+    if ep_dir is None:
+        return []
+    recs = replay.read_jsonl(ep_dir / "episodes.jsonl")
+    chosen = replay.gallery_order(recs)[:gallery]
+    n_fail = sum(1 for r in recs if not r.get("success"))
+    where = f" ({html.escape(str(ep_dir.relative_to(run_dir)))})" if ep_dir != run_dir else ""
+    return [f"<h2>Episodes{where}: {len(chosen)} of {len(recs)} shown, failures first ({n_fail} failed)</h2>"
             "<p class=muted>Each replay: the frame with the policy's path (orange; a colliding move in red) and the "
             "teacher's own path from the same start (cyan, dashed), the ASCII raster the policy saw, and its raw output, "
             "parsed action and the teacher's action for the same state.</p>"
-            + "".join(episode_card(r, scale, fps) for r in chosen))
+            + "".join(episode_card(r, scale, fps) for r in chosen)]
 
+
+def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_MAX, scale: float = 0.3,
+                 fps: float = 2.0) -> Path:
+    """Write one self-contained HTML report of `run_dir` (default `run_dir/report.html`); returns its path.
+
+    Args:
+        run_dir: an eval, training or DAgger run directory (anything missing is left out; a directory
+            with none of their files is refused with `InputError`, and no page is written).
+        out: the HTML file to write.
+        gallery: at most this many episodes get a replay (failures first).
+        scale: replay frame size relative to the 1920x1080 workspace (0.3: 576x324, raster beside it).
+        fps: replay decisions per second.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"no run directory {run_dir}")
+    out = Path(out) if out else run_dir / "report.html"
+    meta = _read_json(run_dir / "meta.json")
+    evals = eval_dirs(run_dir)
+    sections = [*_metric_sections(run_dir, evals), *_stage_sections(run_dir), *_loss_sections(run_dir)]
+    if isinstance(meta, dict):
+        sections.append("<h2>Run metadata (meta.json)</h2>" + kv_table(meta))
+    sections += _gallery_sections(run_dir, evals, gallery, scale, fps)
     if not sections:
         raise InputError(f"{run_dir}: not an eval, training or DAgger run (no metrics.json, episodes.jsonl, "
                          "stages.json, train_log.jsonl, loss.png or meta.json found)")
