@@ -59,6 +59,12 @@ def closed_loop_md(name: str, m: dict | None) -> str:
             f"Invalid action rate: {m['invalid_action_rate']:.1f}% of outputs.")
 
 
+def _shipped(ledger: list[dict]) -> list[dict]:
+    """The ledger rows whose adapter was shipped (a row with "shipped": false was measured on val and
+    kept as history, while the adapter in models/NAME stayed the one before it)."""
+    return [r for r in ledger if r.get("shipped", True)]
+
+
 def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str, notes: str) -> str:
     from asciivla.prompts import READS
 
@@ -72,7 +78,7 @@ def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str
     for r in ledger:
         p, c = r.get("probe", {}), r.get("closed_loop", {})
         rows.append(
-            f"| {r['increment']} | {r['date']} | {r.get('profile', '-')} | {r['stage']} | {r['examples']:,} | {r['examples_total']:,} | "
+            f"| {r['increment']}{'' if r.get('shipped', True) else ' (measured, not shipped)'} | {r['date']} | {r.get('profile', '-')} | {r['stage']} | {r['examples']:,} | {r['examples_total']:,} | "
             f"{r['train_minutes']:.0f} | {r['hardware']} | {_fmt(p.get('probe/move_err_median'), False)} / "
             f"{_fmt(p.get('probe/move_err_p90'), False)} | {_fmt(100 * p['probe/type_acc'] if p.get('probe/type_acc') is not None else None)} | "
             f"{_fmt(100 * p['probe/unreachable_acc'] if p.get('probe/unreachable_acc') is not None else None)} | "
@@ -94,7 +100,7 @@ until then those commands use the A* teacher and print why, and `--policy hf:mod
 | LoRA | r={lora_r}, alpha={lora_alpha}, targets `{targets}` (weights stored in bf16) |
 | prompt | profile `{meta.get('profile', 'paper')}`: the model reads {READS.get(meta.get('profile', 'paper'), '?')}; history `{meta['history']}` (recorded in meta.json; eval, serve and deploy apply it) |
 | training engine | `{meta.get('engine', 'trainer')}`, batch {cfg['batch_size']}, lr {cfg['lr']} ({cfg.get('schedule', 'cosine')}) |
-| examples seen | {ledger[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
+| examples seen | {_shipped(ledger)[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
 
 ## Ledger (one row per training increment)
 
@@ -164,7 +170,8 @@ def main() -> None:
         "increment": len(ledger) + 1, "date": time.strftime("%Y-%m-%d"), "stage": a.stage,
         "init_adapter": meta["config"].get("init_adapter"), "examples": examples,
         # a run without --init-adapter is a new adapter: its count starts again (earlier rows stay as history)
-        "examples_total": (ledger[-1]["examples_total"] if ledger and meta["config"].get("init_adapter") else 0) + examples,
+        # a row measured but not shipped (its adapter was not kept) counts for no later total
+        "examples_total": (_shipped(ledger)[-1]["examples_total"] if _shipped(ledger) and meta["config"].get("init_adapter") else 0) + examples,
         "profile": meta.get("profile", "paper"),
         "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware or _hardware(meta),
         "probe": {k: v for k, v in last_probe(a.run).items() if k.startswith("probe/")},

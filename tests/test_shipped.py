@@ -62,3 +62,20 @@ def test_missed_bars_name_each_bar_a_row_misses():
     assert missed_bars({**ok, "reachable.fp_unreachable": 41.0, "invalid_action_rate": 2.5}) == [
         "reachable.fp_unreachable", "invalid_action_rate"]
     assert missed_bars({}) == ["reachable.success", "unreachable.detect", "reachable.fp_unreachable", "invalid_action_rate"]
+
+
+def test_a_measured_but_not_shipped_row_is_history_only(tmp_path):
+    from asciivla.policies.shipped import not_ready, shipped_rows, summary
+
+    good = {"reachable.success": 45.0, "unreachable.detect": 95.0, "reachable.fp_unreachable": 0.0,
+            "invalid_action_rate": 0.0, "reachable.collision": 50.0}
+    bad = {**good, "reachable.success": 10.0}
+    rows = [{"increment": 1, "examples_total": 100, "closed_loop": {"episodes": 250, **good}},
+            {"increment": 2, "examples_total": 150, "shipped": False, "closed_loop": {"episodes": 250, **bad}}]
+    (tmp_path / "ledger.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert [r["increment"] for r in shipped_rows(tmp_path / "ledger.jsonl")] == [1]
+    assert not_ready(tmp_path) is None  # judged on increment 1, whose adapter is the one in the folder
+    assert "increment 1, 100 training examples" in summary(tmp_path)
+    rows[1]["shipped"] = True
+    (tmp_path / "ledger.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert "reachable.success" in not_ready(tmp_path)

@@ -33,12 +33,17 @@ def missed_bars(closed_loop: dict) -> list[str]:
             + [k for k, v in READY_AT_MOST.items() if c.get(k) is None or c[k] >= v])
 
 
-def not_ready(d: Path) -> str | None:
-    """Why the adapter in `d` is not the default yet (its latest held-out eval is below READY), or None."""
+def shipped_rows(ledger: Path) -> list[dict]:
+    """The rows of a ledger.jsonl whose adapter was shipped: a row with "shipped": false was measured
+    (on val) and kept as history while the adapter stayed the one before it."""
     from ..jsonl import read_jsonl
 
-    ledger = d / "ledger.jsonl"
-    rows = read_jsonl(ledger)
+    return [r for r in read_jsonl(ledger) if r.get("shipped", True)]
+
+
+def not_ready(d: Path) -> str | None:
+    """Why the adapter in `d` is not the default yet (its latest held-out eval is below READY), or None."""
+    rows = shipped_rows(d / "ledger.jsonl")
     if not rows:
         return None  # an adapter shipped without a ledger: trust it
     c = rows[-1].get("closed_loop", {})
@@ -70,14 +75,12 @@ def default_policy_spec() -> str:
 
 
 def summary(d: Path | None = None) -> str | None:
-    """One line on the shipped controller's training and held-out results (its ledger's last row)."""
-    from ..jsonl import read_jsonl
-
+    """One line on the shipped controller's training and held-out results (its ledger's last shipped row)."""
     d = d or shipped_dir()
     ledger = d / "ledger.jsonl" if d is not None else None
     if ledger is None or not ledger.exists():
         return None
-    rows = read_jsonl(ledger)
+    rows = shipped_rows(ledger)
     if not rows:
         return None
     r, c = rows[-1], rows[-1].get("closed_loop", {})
