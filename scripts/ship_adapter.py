@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from asciivla.policies.shipped import shipped_only
+
 KEEP = ("adapter_config.json", "tokenizer.json", "tokenizer_config.json", "special_tokens_map.json",
         "chat_template.jinja", "train_log.jsonl", "loss.png", "probe.png")
 CLOSED_LOOP = ("reachable.success", "reachable.collision", "reachable.steps_all", "unreachable.detect",
@@ -59,12 +61,6 @@ def closed_loop_md(name: str, m: dict | None) -> str:
             f"Invalid action rate: {m['invalid_action_rate']:.1f}% of outputs.")
 
 
-def _shipped(ledger: list[dict]) -> list[dict]:
-    """The ledger rows whose adapter was shipped (a row with "shipped": false was measured on val and
-    kept as history, while the adapter in models/NAME stayed the one before it)."""
-    return [r for r in ledger if r.get("shipped", True)]
-
-
 def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str, notes: str) -> str:
     from asciivla.prompts import READS
 
@@ -100,7 +96,7 @@ until then those commands use the A* teacher and print why, and `--policy hf:mod
 | LoRA | r={lora_r}, alpha={lora_alpha}, targets `{targets}` (weights stored in bf16) |
 | prompt | profile `{meta.get('profile', 'paper')}`: the model reads {READS.get(meta.get('profile', 'paper'), '?')}; history `{meta['history']}` (recorded in meta.json; eval, serve and deploy apply it) |
 | training engine | `{meta.get('engine', 'trainer')}`, batch {cfg['batch_size']}, lr {cfg['lr']} ({cfg.get('schedule', 'cosine')}) |
-| examples seen | {_shipped(ledger)[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
+| examples seen | {shipped_only(ledger)[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
 
 ## Ledger (one row per training increment)
 
@@ -171,7 +167,7 @@ def main() -> None:
         "init_adapter": meta["config"].get("init_adapter"), "examples": examples,
         # a run without --init-adapter is a new adapter: its count starts again (earlier rows stay as history)
         # a row measured but not shipped (its adapter was not kept) counts for no later total
-        "examples_total": (_shipped(ledger)[-1]["examples_total"] if _shipped(ledger) and meta["config"].get("init_adapter") else 0) + examples,
+        "examples_total": (shipped_only(ledger)[-1]["examples_total"] if shipped_only(ledger) and meta["config"].get("init_adapter") else 0) + examples,
         "profile": meta.get("profile", "paper"),
         "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware or _hardware(meta),
         "probe": {k: v for k, v in last_probe(a.run).items() if k.startswith("probe/")},

@@ -33,12 +33,17 @@ def missed_bars(closed_loop: dict) -> list[str]:
             + [k for k, v in READY_AT_MOST.items() if c.get(k) is None or c[k] >= v])
 
 
+def shipped_only(rows: list[dict]) -> list[dict]:
+    """The ledger rows whose adapter was shipped: a row with "shipped": false was measured (on val)
+    and kept as history while the adapter stayed the one before it."""
+    return [r for r in rows if r.get("shipped", True)]
+
+
 def shipped_rows(ledger: Path) -> list[dict]:
-    """The rows of a ledger.jsonl whose adapter was shipped: a row with "shipped": false was measured
-    (on val) and kept as history while the adapter stayed the one before it."""
+    """`shipped_only` of a ledger.jsonl's rows."""
     from ..jsonl import read_jsonl
 
-    return [r for r in read_jsonl(ledger) if r.get("shipped", True)]
+    return shipped_only(read_jsonl(ledger))
 
 
 def not_ready(d: Path) -> str | None:
