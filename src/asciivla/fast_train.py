@@ -77,8 +77,9 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) ->
             episodes.setdefault(r["episode_id"], []).append(r)
         for eid, steps in episodes.items():
             steps.sort(key=lambda r: int(r["step"]))
-            if [int(r["step"]) for r in steps] != list(range(len(steps))):
-                raise ValueError(f"{d}: episode {eid} has steps {[int(r['step']) for r in steps]}, not 0..n-1: "
+            found = [int(r["step"]) for r in steps]
+            if found != list(range(len(steps))):
+                raise ValueError(f"{d}: episode {eid} has steps {found}, not 0..n-1: "
                                  "the history of its later steps cannot be rebuilt")
             earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # no shield runs in data collection
             for i, r in enumerate(steps):
