@@ -21,13 +21,13 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
-from asciivla import ascii as A  # noqa: E402
-from asciivla import planner as pl  # noqa: E402
-from asciivla import render, sim  # noqa: E402
-from asciivla.generate import generate_scene, plan_points  # noqa: E402
-from asciivla.splits import split_seed  # noqa: E402
-from asciivla.scene import REGIMES  # noqa: E402
-from asciivla.teacher import Teacher  # noqa: E402
+from asciivla.core import ascii as A  # noqa: E402
+from asciivla.core import planner as pl  # noqa: E402
+from asciivla.core import render, sim  # noqa: E402
+from asciivla.core.scene import REGIMES  # noqa: E402
+from asciivla.core.scenes import generate_scene, plan_points  # noqa: E402
+from asciivla.core.splits import split_seed  # noqa: E402
+from asciivla.core.teacher import Teacher  # noqa: E402
 
 cv2.setNumThreads(1)
 

@@ -23,13 +23,13 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import cv2  # noqa: E402
 
-from asciivla import ascii as A  # noqa: E402
-from asciivla import data, datagen  # noqa: E402
-from asciivla import dsl, render, sim  # noqa: E402
-from asciivla.generate import MIXTURE, generate_scene  # noqa: E402
-from asciivla.policies.base import Observation, TeacherPolicy  # noqa: E402
-from asciivla.rollout import EpisodeLog, StepLog, run_episodes  # noqa: E402
-from asciivla.teacher import Teacher  # noqa: E402
+from asciivla.acting.policy import Observation, TeacherPolicy  # noqa: E402
+from asciivla.acting.rollout import EpisodeLog, StepLog, run_episodes  # noqa: E402
+from asciivla.core import ascii as A  # noqa: E402
+from asciivla.core import dsl, render, sim  # noqa: E402
+from asciivla.core.scenes import MIXTURE, generate_scene  # noqa: E402
+from asciivla.core.teacher import Teacher  # noqa: E402
+from asciivla.data import dataset, generate  # noqa: E402
 
 cv2.setNumThreads(1)
 
@@ -39,7 +39,7 @@ def scaled_mix(n: int) -> str:
     return ",".join(f"{r}={max(1, round(n * c / total))}" for r, c in MIXTURE.items())
 
 
-def naive_shard(job: datagen.ShardJob) -> list[dict]:
+def naive_shard(job: generate.ShardJob) -> list[dict]:
     """The obvious loop: full-resolution colour frame per step, HSV-classified to ASCII and
     area-downsampled for the PNG, the teacher looked up by scene hash. Same records as the fast path."""
     policy = TeacherPolicy()
@@ -58,8 +58,8 @@ def naive_shard(job: datagen.ShardJob) -> list[dict]:
                                      res.event.value, new.outcome.value, state, None, ob.rgb))
             state = new
         log.final = state
-        rows += data.episode_rows(log, job.stage, job.history, job.rgb)
-    data.shard_bytes(rows)
+        rows += dataset.episode_rows(log, job.stage, job.history, job.rgb)
+    dataset.shard_bytes(rows)
     return rows
 
 
@@ -85,22 +85,22 @@ def breakdown(logs) -> dict[str, float]:
             t["encode"] += timed(render.encode_scene, log.scene, st.state)[1]
             rgb, dt = timed(lambda: render.downsample(render.render(log.scene, st.state, scale=0.25)))
             t["rgb"] += dt
-            t["png"] += timed(data.png_bytes, rgb)[1]
-        rows, dt = timed(data.episode_rows, log, 0, "actions", False)
+            t["png"] += timed(dataset.png_bytes, rgb)[1]
+        rows, dt = timed(dataset.episode_rows, log, 0, "actions", False)
         t["records"] += dt
         rows_all.append(rows)
     for rows, log in zip(rows_all, logs):  # write the same bytes the shards get (PNGs included)
         for r, st in zip(rows, log.steps):
-            r["rgb96_png"] = data.png_bytes(st.rgb96)
-    t["write"] = timed(data.shard_bytes, [r for rows in rows_all for r in rows])[1]
+            r["rgb96_png"] = dataset.png_bytes(st.rgb96)
+    t["write"] = timed(dataset.shard_bytes, [r for rows in rows_all for r in rows])[1]
     return t
 
 
 def run_generate(out: Path, mix: str, workers: int) -> float:
     shutil.rmtree(out, ignore_errors=True)
     # shards of 25 episodes, so a scaled-down mix still spreads evenly over the workers
-    cfg = datagen.GenerateConfig(out=out, mix=mix, workers=workers, shard_episodes=25, progress=False)
-    _, dt = timed(datagen.generate, cfg)
+    cfg = generate.GenerateConfig(out=out, mix=mix, workers=workers, shard_episodes=25, progress=False)
+    _, dt = timed(generate.generate, cfg)
     return dt
 
 
@@ -112,31 +112,32 @@ def main() -> None:
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_data_"))
     mix = scaled_mix(a.episodes)
-    n = sum(datagen.parse_mix(mix).values())
+    n = sum(generate.parse_mix(mix).values())
     print(f"mixture {mix} ({n} episodes), {os.cpu_count()} cores")
 
     # fast path, one process (warm-up shard first so numba/JIT caches are not timed)
-    datagen.run_shard(datagen.shard_jobs(datagen.GenerateConfig(out=tmp, mix="simple=2"))[0])
+    generate.run_shard(generate.shard_jobs(generate.GenerateConfig(out=tmp, mix="simple=2"))[0])
     dt1 = run_generate(tmp / "w1", mix, 1)
     dt2 = run_generate(tmp / "w2", mix, 2)
     same = all((tmp / "w1" / s["file"]).read_bytes() == (tmp / "w2" / s["file"]).read_bytes()
-               for s in data.read_manifest(tmp / "w1")["shards"])
-    m = data.read_manifest(tmp / "w1")
+               for s in dataset.read_manifest(tmp / "w1")["shards"])
+    m = dataset.read_manifest(tmp / "w1")
     steps = m["totals"]["rows"] / m["totals"]["episodes"]
 
     # naive baseline on a smaller slice of the same mixture; its shards must equal the fast ones
     nmix = scaled_mix(a.naive_episodes)
-    nn = sum(datagen.parse_mix(nmix).values())
-    jobs = datagen.shard_jobs(datagen.GenerateConfig(out=tmp, mix=nmix))
+    nn = sum(generate.parse_mix(nmix).values())
+    jobs = generate.shard_jobs(generate.GenerateConfig(out=tmp, mix=nmix))
     t0 = time.perf_counter()
     naive = [naive_shard(j) for j in jobs]
     dtn = time.perf_counter() - t0
     # same records except the PNG (a full-resolution frame area-averaged vs the 1/4-scale render)
-    import pyarrow.parquet as pq
     import io
 
+    import pyarrow.parquet as pq
+
     strip = lambda rows: [{k: v for k, v in r.items() if k != "rgb96_png"} for r in rows]  # noqa: E731
-    fast = [pq.read_table(io.BytesIO(datagen.run_shard(j)[0])).to_pylist() for j in jobs]
+    fast = [pq.read_table(io.BytesIO(generate.run_shard(j)[0])).to_pylist() for j in jobs]
     naive_ok = [strip(r) for r in naive] == [strip(r) for r in fast]
 
     eps1, eps2, epsn = n / dt1, n / dt2, nn / dtn
@@ -158,9 +159,9 @@ def main() -> None:
 
     if a.full is not None:
         shutil.rmtree(a.full, ignore_errors=True)
-        cfg = datagen.GenerateConfig(out=a.full, workers=2, progress=True)
-        _, dt = timed(datagen.generate, cfg)
-        mf = data.read_manifest(a.full)
+        cfg = generate.GenerateConfig(out=a.full, workers=2, progress=True)
+        _, dt = timed(generate.generate, cfg)
+        mf = dataset.read_manifest(a.full)
         size = sum(s["bytes"] for s in mf["shards"])
         print(f"\nfull stage: {mf['totals']['episodes']} episodes, {mf['totals']['rows']} records, "
               f"{len(mf['shards'])} shards, {size / 1e6:.0f} MB, {dt / 60:.2f} min ({mf['totals']['episodes'] / dt:.1f} episodes/s)")

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_int8.py [--prompts 200] [--alpha 0.5]
 
-A measurement, not yet a product path (`asciivla.models.capability()` still picks fp32 there).
+A measurement, not yet a product path (`asciivla.inference.hardware.capability()` still picks fp32 there).
 fbgemm's dynamic-quantized linear quantizes activations per tensor (7-bit without VNNI), which lost
 the fp32 answer on 3 of 64 prompts when applied to the shipped controller as it is. Smoothing first
 moves each input channel's range into the weights, exactly in fp32, before quantizing:
@@ -13,7 +13,7 @@ moves each input channel's range into the weights, exactly in fp32, before quant
 
 with s_j = max|x_j|^alpha / max|W_:,j|^(1 - alpha) from fp32 prefills of 24 calibration prompts
 (val-split teacher states of other episodes). Then every layer matrix is int8 per output channel and
-the decoder is `asciivla.lean` with its drafted tokens (no prefix cache, so the figure is prefill
+the decoder is `asciivla.inference.lean` with its drafted tokens (no prefix cache, so the figure is prefill
 plus decode). The bench prints the capability line, the agreement of the smoothed fp32 weights (the
 folding is exact: all answers must agree) and of int8 with the fp32 greedy answers on held-out val
 prompts, and one decision's median time for fp32 lean and int8 in the same run.
@@ -83,19 +83,19 @@ def _pack_int8(w):
 
 
 def main() -> None:
+    import bench_train as bt
     import torch
 
-    import bench_train as bt
-    from asciivla import models
-    from asciivla.draft import DSLDraft
-    from asciivla.lean import LeanLlama
+    from asciivla.inference import hardware
+    from asciivla.inference.drafts import DSLDraft
+    from asciivla.inference.lean import LeanLlama
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--prompts", type=int, default=200, help="held-out val prompts compared with fp32 greedy")
     ap.add_argument("--alpha", type=float, default=0.5, help="smoothing strength (0: none, 1: all into the weights)")
     a = ap.parse_args()
-    print(f"capability: {models.capability().line()}")
-    models.keep_freed_memory()
+    print(f"capability: {hardware.capability().line()}")
+    hardware.keep_freed_memory()
     model, tok = bt._adapter_model("fp32", bt.SHIPPED)
     model = model.merge_and_unload().eval()
     texts, _ = bt._texts(tok, a.prompts, bt.SHIPPED, True, seed0=50_000)

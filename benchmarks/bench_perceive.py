@@ -23,13 +23,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import cv2  # noqa: E402
 
-from asciivla import ascii as A  # noqa: E402
-from asciivla.generate import generate_scene  # noqa: E402
+from asciivla.core import ascii as A  # noqa: E402
+from asciivla.core.scene import REGIMES  # noqa: E402
+from asciivla.core.scenes import generate_scene  # noqa: E402
+from asciivla.core.sim import initial_state  # noqa: E402
 from asciivla.real.pipeline import load_config, perceive  # noqa: E402
-from asciivla.real.workspace import PerceptionError  # noqa: E402
 from asciivla.real.synthetic import SyntheticRig  # noqa: E402
-from asciivla.scene import REGIMES  # noqa: E402
-from asciivla.sim import initial_state  # noqa: E402
+from asciivla.real.workspace import PerceptionError  # noqa: E402
 
 cv2.setNumThreads(1)
 

@@ -16,9 +16,9 @@ import time
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+from asciivla.acting.rollout import EpisodeSpec, run_episodes  # noqa: E402
+from asciivla.core.scene import REGIMES  # noqa: E402
 from asciivla.policies import load_policy  # noqa: E402
-from asciivla.rollout import EpisodeSpec, run_episodes  # noqa: E402
-from asciivla.scene import REGIMES  # noqa: E402
 
 
 def timed(policy, specs, batch: int) -> tuple[int, float, list[str]]:

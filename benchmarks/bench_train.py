@@ -3,14 +3,14 @@ and the product's path on THIS CPU side by side in one run, each lever added one
 
     python benchmarks/bench_train.py [--steps 3] [--quick] [--inference-only] [--agreement 200] [--json out.json]
 
-The first line is `asciivla.models.capability()`: the CPU, its vector/matrix extensions, and the dtype
+The first line is `asciivla.inference.hardware.capability()`: the CPU, its vector/matrix extensions, and the dtype
 and decoder the product picks from them (bf16 only where there are bf16 units: AMX-BF16, AVX512-BF16).
 
 Training (LoRA all-linear, AdamW, forward + backward + step on stage-0 teacher prompts; each
 configuration in its own process so its peak RSS and system time are its own):
   baseline   fp32, paper profile (system prompt + raster), logits over every position, padding mask,
              batch 4, LoRA r=16, glibc malloc as it comes: what `asciivla train --engine trainer` runs
-  +keepmem   malloc keeps freed memory (`models.keep_freed_memory`: no mmap/munmap per large buffer)
+  +keepmem   malloc keeps freed memory (`hardware.keep_freed_memory`: no mmap/munmap per large buffer)
   +dtype     the capability's dtype (bf16 base weights under autocast with bf16 units, else fp32)
   +labels    the LM head only at label positions
   +nomask    right padding without an attention mask (exact under causal attention)
@@ -24,11 +24,11 @@ configuration in its own process so its peak RSS and system time are its own):
 Inference (greedy, one decision = one action of the shipped controller, models/smollm2-135m-ascii, on
 its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode steps per answer):
   baseline   HFPolicy as before: fp32, `generate`
-  +decoder   the capability's dtype + merged LoRA + the unmasked right-padded decoder (`asciivla.decode`)
+  +decoder   the capability's dtype + merged LoRA + the unmasked right-padded decoder (`asciivla.inference.greedy`)
   new        what `HFPolicy` runs on this CPU (`capability().engine`): llama.cpp on an fp32 GGUF export
-             of the merged model (`asciivla.llamacpp`: KV sequences kept as a prefix cache, drafted
+             of the merged model (`asciivla.inference.llamacpp`: KV sequences kept as a prefix cache, drafted
              tokens) on x86 CPUs with AVX2 but no AVX-512 where llama-cpp-python is installed, else
-             the lean decoder (`asciivla.lean`: fused weights, preallocated KV cache, the prefix
+             the lean decoder (`asciivla.inference.lean`: fused weights, preallocated KV cache, the prefix
              cache, drafted tokens) in the capability's dtype
   lean       (only where llama.cpp is the product) the lean decoder in fp32 beside it
 On an AVX-512 or AMX machine the baseline and new rows are run again with the AVX2 path emulated
@@ -47,7 +47,6 @@ warm-up batch); every figure is printed with its ratio to the baseline measured 
 from __future__ import annotations
 
 import argparse
-from contextlib import nullcontext
 import json
 import os
 import resource
@@ -55,6 +54,7 @@ import statistics
 import subprocess
 import sys
 import time
+from contextlib import nullcontext
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -82,9 +82,9 @@ MAX_NEW = 16  # a trained controller's answer ends well before this (the longest
 def real_rows(n: int, seed0: int = 0, split: str = "train") -> list[dict]:
     """Teacher states of `split` episodes in the paper's regime mix (every step, in episode order).
     Training rows are train-split; inference and agreement rows val-split (held out from training)."""
-    from asciivla.policies.base import TeacherPolicy
-    from asciivla.rollout import EpisodeSpec, run_episodes
-    from asciivla.splits import split_seed
+    from asciivla.acting.policy import TeacherPolicy
+    from asciivla.acting.rollout import EpisodeSpec, run_episodes
+    from asciivla.core.splits import split_seed
 
     regimes = ("simple",) * 4 + ("complex", "blocked", "narrow", "undefined")
     rows, k = [], 0
@@ -110,9 +110,9 @@ def lockstep_rows(episodes: int, steps: int, split: str = "val") -> list[dict]:
 
 
 def _dtype(name: str):
-    from asciivla import models
+    from asciivla.inference import hardware
 
-    return models.torch_dtype(name)
+    return hardware.torch_dtype(name)
 
 
 def _model(dtype: str, r: int):
@@ -120,9 +120,9 @@ def _model(dtype: str, r: int):
     from peft import LoraConfig, get_peft_model
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from asciivla import models
+    from asciivla.inference import loading
 
-    path = models.resolve_model("smollm2-135m")
+    path = loading.resolve_model("smollm2-135m")
     tok = AutoTokenizer.from_pretrained(path)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=_dtype(dtype))
     model = get_peft_model(model, LoraConfig(r=r, lora_alpha=2 * r, lora_dropout=0.0, target_modules="all-linear",
@@ -138,13 +138,13 @@ def train_one(name: str, steps: int) -> dict:
     the share of the timed steps' CPU time spent in the kernel."""
     import torch
 
-    from asciivla import fast_train as ft
-    from asciivla import models
-    from asciivla.decode import body_and_head
+    from asciivla.inference import hardware
+    from asciivla.inference.greedy import body_and_head
+    from asciivla.training import fast as ft
 
     c = TRAIN_CONFIGS[name]
     if c.get("keepmem", True):
-        models.keep_freed_memory()
+        hardware.keep_freed_memory()
     model, tok = _model(c["dtype"], c["r"])
     model.train()
     # every configuration trains on the same 8 * (steps + 1) examples, so tokens per example match
@@ -197,9 +197,9 @@ def _adapter_model(dtype: str, adapter: str):
     from peft import PeftModel
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from asciivla import models
+    from asciivla.inference import loading
 
-    path = models.resolve_model(json.loads(open(os.path.join(adapter, "meta.json")).read())["model"])
+    path = loading.resolve_model(json.loads(open(os.path.join(adapter, "meta.json")).read())["model"])
     tok = AutoTokenizer.from_pretrained(path)
     base = AutoModelForCausalLM.from_pretrained(path, dtype=_dtype(dtype))
     return PeftModel.from_pretrained(base, adapter), tok
@@ -207,7 +207,7 @@ def _adapter_model(dtype: str, adapter: str):
 
 def _texts(tok, n: int, adapter: str | None, new: bool, seed0: int = 10_000,
            rows: list[dict] | None = None) -> tuple[list[str], str]:
-    from asciivla import fast_train as ft
+    from asciivla.training import fast as ft
 
     if adapter:
         profile = json.loads(open(os.path.join(adapter, "meta.json")).read()).get("profile", "paper")
@@ -224,20 +224,20 @@ def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str 
     (calibrated as the policy calibrates, `policies.hf.calibration_ids`), else the float lean decoder.
     `ranges`: activation ranges measured earlier for this model; `engine`: another engine than the
     capability's ("lean" for the lean row beside llama.cpp); prefix_cache_mb=0: no prefix reuse."""
-    from asciivla.lean import LeanLlama, RefereedInt8
+    from asciivla.inference.lean import LeanLlama, RefereedInt8
     from asciivla.policies.hf import calibration_ids
 
     engine = engine or cap.engine
     if engine == "llama.cpp":
         import hashlib
 
-        from asciivla import llamacpp, models
+        from asciivla.inference import llamacpp, loading
 
         h = hashlib.sha256(b"bench")
         for v in model.state_dict().values():  # the merged weights themselves (~1 s)
             h.update(v.detach().float().contiguous().numpy().tobytes())
         tag = h.hexdigest()
-        path = llamacpp.cached_gguf(model, models.source_gguf(models.resolve_model("smollm2-135m")), tag, cap.gguf)
+        path = llamacpp.cached_gguf(model, loading.source_gguf(loading.resolve_model("smollm2-135m")), tag, cap.gguf)
         return llamacpp.LlamaCppDecoder(path, reuse=prefix_cache_mb > 0)
     if not cap.int8:
         return LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
@@ -256,16 +256,16 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     exactly 12 decode steps; the baseline row then uses the paper profile."""
     import torch
 
-    from asciivla import models
-    from asciivla.decode import greedy_texts
-    from asciivla.draft import DSLDraft
+    from asciivla.inference import hardware
+    from asciivla.inference.drafts import DSLDraft
+    from asciivla.inference.greedy import greedy_texts
 
     new = name != "baseline"
-    cap = models.capability()
+    cap = hardware.capability()
     engine = "lean" if name == "lean" else None  # the lean decoder beside llama.cpp where that is the product
     dtype = cap.dtype if new else "fp32"
     if name == "new":
-        models.keep_freed_memory()
+        hardware.keep_freed_memory()
     if adapter:
         model, tok = _adapter_model(dtype, adapter)
         max_new = MAX_NEW
@@ -339,14 +339,14 @@ def agreement(n: int, adapter: str) -> dict:
     two tokens at the first differing position (a near-tie is a margin near 0)."""
     import torch
 
-    from asciivla import models
-    from asciivla.decode import greedy_ids
-    from asciivla.draft import DSLDraft
+    from asciivla.inference import hardware
+    from asciivla.inference.drafts import DSLDraft
+    from asciivla.inference.greedy import greedy_ids
 
 
     ref_model, tok = _adapter_model("fp32", adapter)
     ref_model = ref_model.merge_and_unload().eval()
-    cap = models.capability()
+    cap = hardware.capability()
     model = ref_model
     if cap.dtype != "fp32":
         model, _ = _adapter_model(cap.dtype, adapter)
@@ -423,9 +423,9 @@ def main() -> None:
         return
     import torch
 
-    from asciivla import models
+    from asciivla.inference import hardware
 
-    cap = models.capability()
+    cap = hardware.capability()
     print(f"capability: {cap.line()}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, smollm2-135m, real stage-0 prompts")
     names = () if a.inference_only else QUICK if a.quick else tuple(TRAIN_CONFIGS)

@@ -42,7 +42,7 @@ def copy_adapter(src: Path, dest: Path) -> None:
 
 def last_probe(run: Path) -> dict:
     log = run / "train_log.jsonl"
-    from asciivla.jsonl import read_jsonl
+    from asciivla.core.jsonl import read_jsonl
 
     rows = read_jsonl(log)
     probes = [r for r in rows if "probe/n" in r]
@@ -50,7 +50,7 @@ def last_probe(run: Path) -> dict:
 
 
 def closed_loop_md(name: str, m: dict | None) -> str:
-    from asciivla.evaluate import markdown_table, regime_table
+    from asciivla.evaluation.evaluate import markdown_table, regime_table
 
     if m is None:
         return ("## Test metrics of the current adapter\n\nNot measured for this increment (see the ledger and the "
@@ -62,7 +62,7 @@ def closed_loop_md(name: str, m: dict | None) -> str:
 
 
 def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str, notes: str) -> str:
-    from asciivla.prompts import READS
+    from asciivla.acting.prompts import READS
 
     cfg = meta["config"]
     ac_path = Path("models") / name / "adapter_config.json"
@@ -158,7 +158,7 @@ def main() -> None:
         shutil.copy2(Path(a.eval) / "metrics.json", dest / "eval_metrics.json")
 
     ledger_path = dest / "ledger.jsonl"
-    from asciivla.jsonl import read_jsonl
+    from asciivla.core.jsonl import read_jsonl
 
     ledger = read_jsonl(ledger_path)
     examples = int(meta.get("examples_seen") or meta["step"] * meta["config"]["batch_size"]) + a.examples_before

@@ -2,9 +2,9 @@
 
 from pathlib import Path
 
-from asciivla import ascii as A
-from asciivla import render
-from asciivla.generate import generate_scene
+from asciivla.core import ascii as A
+from asciivla.core import render
+from asciivla.core.scenes import generate_scene
 
 GOLDEN = [(3, "simple"), (8, "complex"), (21, "blocked"), (34, "narrow"), (55, "undefined")]
 DIR = Path(__file__).parent / "artifacts" / "golden"

@@ -2,10 +2,10 @@
 
 - No import circle among asciivla's modules, counting every `import` anywhere in a module (imports
   inside functions too), relative or absolute.
-- Every import follows the data's way through the layers: a module imports only from its own layer
-  or an earlier one (training never from evaluation, inference never from training, ...).
-- data.py is the only module that opens a shard or a manifest.
-- observation.py is the only module that builds an observation or a prompt.
+- Every import follows the data's way through the layers, which are the folders: a module imports
+  only from its own folder or an earlier one (training never from evaluation, inference never from training, ...).
+- data/dataset.py is the only module that opens a shard or a manifest.
+- acting/observation.py is the only module that builds an observation or a prompt.
 """
 
 from __future__ import annotations
@@ -17,22 +17,22 @@ import asciivla
 
 ROOT = Path(asciivla.__file__).parent
 
-# The data's way, earliest first (docs/architecture.md): a module may import its own layer and earlier ones.
-LAYERS = {
-    "world": {"asciivla", "errors", "cli_common", "jsonl", "splits", "scene", "dsl", "ascii", "planner", "sim", "render",
-              "generate", "ways", "teacher", "shield"},
-    "observation": {"prompts", "observation"},
-    "rollout": {"policies.base", "rollout"},
-    "data": {"data", "datagen"},
-    "models": {"models", "decode", "draft", "lean", "llamacpp", "constrained", "policies", "policies.hf", "policies.openai_api",
-               "policies.shipped"},
-    "training": {"train_run", "fast_train", "train"},
-    "evaluation": {"tables", "evaluate", "compare", "live", "replay", "report"},
-    "apps": {"dagger", "demo", "play", "serve", "tokens", "env", "cli_core", "cli", "real", "real.calibration",
-             "real.camera", "real.cli", "real.deploy", "real.masks", "real.pipeline", "real.robot", "real.synthetic",
-             "real.transform", "real.workspace"},
-}
-RANK = {m: i for i, mods in enumerate(LAYERS.values()) for m in mods}
+# The data's way, earliest first (docs/architecture.md): each folder of src/asciivla is a layer, and a
+# module imports only from its own folder and earlier ones. The package root holds only the public
+# faces, `asciivla.env` (the Gymnasium IDs) and `asciivla.cli`, which sit above every folder.
+FOLDERS = ("core", "acting", "data", "inference", "policies", "training", "evaluation", "apps", "real")
+ENTRY = "entry points"
+ROOT_MODULES = {"env", "cli"}
+
+
+def _layer(mod: str) -> str:
+    """A module's layer, read from its folder (the package itself is imported by all: the first)."""
+    if mod == "asciivla":
+        return FOLDERS[0]
+    top = mod.split(".")[0]
+    return top if top in FOLDERS else ENTRY if mod in ROOT_MODULES else "no layer"
+
+
 
 
 def _modules() -> dict[str, Path]:
@@ -46,6 +46,8 @@ def _modules() -> dict[str, Path]:
 
 
 MODULES = _modules()
+LAYERS = FOLDERS + (ENTRY,)
+RANK = {m: LAYERS.index(_layer(m)) for m in MODULES if _layer(m) in LAYERS}
 TREES = {m: ast.parse(p.read_text()) for m, p in MODULES.items()}
 
 
@@ -127,10 +129,10 @@ def _cycles() -> list[list[str]]:
 
 
 def test_the_walker_sees_relative_absolute_and_lazy_imports():
-    assert {"generate", "observation", "policies.base", "splits"} <= GRAPH["rollout"].keys()
+    assert {"core.scenes", "acting.observation", "acting.policy", "core.splits"} <= GRAPH["acting.rollout"].keys()
     assert "policies.hf" in GRAPH["policies"]  # inside load_policy
-    assert "datagen" in GRAPH["models"]  # inside _tiny_tokenizer
-    assert "real.camera" in GRAPH["real.deploy"] and "sim" in GRAPH["real.deploy"]
+    assert "data.generate" in GRAPH["inference.loading"]  # inside _tiny_tokenizer
+    assert "real.camera" in GRAPH["real.deploy"] and "core.sim" in GRAPH["real.deploy"]
 
 
 def test_no_import_circle():
@@ -138,17 +140,16 @@ def test_no_import_circle():
 
 
 def test_every_module_has_a_layer():
-    assert set(MODULES) == set(RANK), "place a new module in LAYERS (and in docs/architecture.md)"
+    """Every module lies in a layer folder, or is one of the root's public faces; every folder is a layer."""
+    assert sorted(m for m in MODULES if m not in RANK) == [], "put a new module in a layer folder"
+    folders = {p.name for p in ROOT.iterdir() if (p / "__init__.py").exists()}
+    assert folders == set(FOLDERS), "a new folder is a new layer: place it in FOLDERS and docs/architecture.md"
 
 
 def test_imports_follow_the_data():
     against = [f"{MODULES[m].relative_to(ROOT)}:{line} ({m}, {_layer(m)}) imports {t} ({_layer(t)})"
                for m, targets in GRAPH.items() for t, line in targets.items() if RANK[t] > RANK[m]]
     assert against == []
-
-
-def _layer(mod: str) -> str:
-    return next(name for name, mods in LAYERS.items() if mod in mods)
 
 
 def _names_bound_to(tree: ast.AST, mod: str, target: str) -> set[str]:
@@ -165,7 +166,7 @@ def _names_bound_to(tree: ast.AST, mod: str, target: str) -> set[str]:
 def test_only_data_opens_shards_and_manifests():
     bad = []
     for m, tree in TREES.items():
-        if m == "data":
+        if m == "data.dataset":
             continue
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
@@ -186,9 +187,9 @@ def test_only_the_builder_makes_observations_and_prompts():
     builders = ("messages", "user_message", "history_entry")
     bad = []
     for m, tree in TREES.items():
-        if m in ("observation", "prompts"):
+        if m in ("acting.observation", "acting.prompts"):
             continue
-        prompts_names = _names_bound_to(tree, m, "prompts")
+        prompts_names = _names_bound_to(tree, m, "acting.prompts")
         for node in ast.walk(tree):
             if isinstance(node, ast.Call):
                 f = node.func
@@ -197,7 +198,7 @@ def test_only_the_builder_makes_observations_and_prompts():
                 if isinstance(f, ast.Attribute) and f.attr in builders and isinstance(f.value, ast.Name) \
                         and f.value.id in prompts_names:
                     bad.append(f"{m}:{node.lineno} calls prompts.{f.attr} (use observation.prompt)")
-            elif isinstance(node, ast.ImportFrom) and _from_base(m, node) == ["prompts"]:
+            elif isinstance(node, ast.ImportFrom) and _from_base(m, node) == ["acting", "prompts"]:
                 bad += [f"{m}:{node.lineno} imports prompts.{a.name}" for a in node.names if a.name in builders]
     assert bad == []
 
@@ -206,7 +207,7 @@ def test_only_jsonl_reads_json_lines():
     """json.loads applied line by line (over splitlines() or an open file) is `jsonl.read_jsonl`'s job."""
     bad = []
     for m, tree in TREES.items():
-        if m == "jsonl":
+        if m == "core.jsonl":
             continue
         for node in ast.walk(tree):
             loops = [g.iter for g in node.generators] if isinstance(node, (ast.ListComp, ast.GeneratorExp, ast.SetComp, ast.DictComp)) \

@@ -5,10 +5,10 @@ import cv2
 import numpy as np
 import pytest
 
-from asciivla import ascii as A
-from asciivla import render, sim
-from asciivla.generate import generate_scene
-from asciivla.scene import REGIMES, MovableObject, Target
+from asciivla.core import ascii as A
+from asciivla.core import render, sim
+from asciivla.core.scene import REGIMES, MovableObject, Target
+from asciivla.core.scenes import generate_scene
 
 GOLDEN_DIR = Path(__file__).parent / "artifacts" / "golden"
 GOLDEN = [(3, "simple"), (8, "complex"), (21, "blocked"), (34, "narrow"), (55, "undefined")]
@@ -116,7 +116,7 @@ def test_objects_and_targets_of_one_colour_differ_in_shape():
 
 
 def render_rgb(color, rng):
-    from asciivla.generate import NOMINAL_RGB
+    from asciivla.core.scenes import NOMINAL_RGB
 
     return tuple(int(v) for v in np.clip(np.array(NOMINAL_RGB[color]) + rng.integers(-18, 19, 3), 0, 255))
 

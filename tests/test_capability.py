@@ -9,8 +9,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from asciivla import fast_train, models  # noqa: E402
-from asciivla.errors import InputError  # noqa: E402
+from asciivla.core.errors import InputError  # noqa: E402
+from asciivla.inference import hardware  # noqa: E402
 
 AMX = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16")
 ZEN = ("avx2", "fma")
@@ -24,7 +24,7 @@ def cpu(monkeypatch):
         monkeypatch.delenv(var, raising=False)
 
     def set_cpu(flags, aten="AVX512"):
-        monkeypatch.setattr(models, "_cpuinfo", lambda: ("a test CPU", tuple(flags)))
+        monkeypatch.setattr(hardware, "_cpuinfo", lambda: ("a test CPU", tuple(flags)))
         monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: aten)
     return set_cpu
 
@@ -41,11 +41,11 @@ FBGEMM = "fbgemm" in torch.backends.quantized.supported_engines
 ])
 def test_dtype_follows_the_bf16_units(cpu, flags, aten, dtype):
     cpu(flags, aten)
-    cap = models.capability("cpu")
+    cap = hardware.capability("cpu")
     assert cap.dtype == dtype and cap.bf16_units == (dtype == "bf16")
     assert not cap.int8 and "int8" not in cap.decoder  # int8 only when asked for (ASCIIVLA_DTYPE=int8)
-    assert models.cpu_has_bf16() == (dtype == "bf16")
-    assert models.torch_dtype("auto", "cpu") == (torch.bfloat16 if dtype == "bf16" else torch.float32)
+    assert hardware.cpu_has_bf16() == (dtype == "bf16")
+    assert hardware.torch_dtype("auto", "cpu") == (torch.bfloat16 if dtype == "bf16" else torch.float32)
     assert "a test CPU" in cap.line() and cap.dtype in cap.line() and aten in cap.line()
     assert cap.as_dict()["isa"] == list(flags)
 
@@ -53,33 +53,33 @@ def test_dtype_follows_the_bf16_units(cpu, flags, aten, dtype):
 def test_onednn_cap_and_the_override(cpu, monkeypatch):
     cpu(AMX)
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX2")
-    assert models.capability("cpu").dtype == "fp32"
+    assert hardware.capability("cpu").dtype == "fp32"
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE_AMX")
-    assert models.capability("cpu").dtype == "bf16"
+    assert hardware.capability("cpu").dtype == "bf16"
     monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # time the fp32 path on an AMX machine
-    cap = models.capability("cpu")
+    cap = hardware.capability("cpu")
     assert cap.dtype == "fp32" and cap.bf16_units and "ASCIIVLA_DTYPE" in cap.why
     cpu(ZEN, "AVX2")
     monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")
-    assert models.capability("cpu").dtype == "bf16"
-    assert fast_train.pick_dtype("auto") == torch.bfloat16  # the training engine asks the same probe
+    assert hardware.capability("cpu").dtype == "bf16"
+    assert hardware.torch_dtype("auto") == torch.bfloat16  # what both training engines and HFPolicy load
     if FBGEMM:
         monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
-        cap = models.capability("cpu")
+        cap = hardware.capability("cpu")
         assert cap.dtype == "fp32" and cap.int8 and "int8" in cap.line()
-        assert fast_train.pick_dtype("auto") == torch.float32  # training stays float
+        assert hardware.torch_dtype("auto") == torch.float32  # training stays float
     cpu((), "DEFAULT")
     monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
     with pytest.raises(InputError, match="fbgemm"):
-        models.capability("cpu")
+        hardware.capability("cpu")
     cpu(ZEN, "AVX2")
     monkeypatch.setenv("ASCIIVLA_DTYPE", "fp16")
     with pytest.raises(InputError, match="ASCIIVLA_DTYPE"):
-        models.capability("cpu")
+        hardware.capability("cpu")
     monkeypatch.delenv("ASCIIVLA_DTYPE")
     with pytest.raises(InputError):
-        models.torch_dtype("int4")
-    assert fast_train.pick_dtype("fp32") == torch.float32
+        hardware.torch_dtype("int4")
+    assert hardware.torch_dtype("fp32") == torch.float32
 
 
 @pytest.mark.parametrize("installed", [True, False])
@@ -94,36 +94,36 @@ def test_engine_is_llama_cpp_only_where_measured_faster_and_installed(cpu, monke
                                 (AMX, "AVX512", "lean"),  # bf16 units: the lean decoder in bf16
                                 ((), "DEFAULT", "lean")]:
         cpu(flags, aten)
-        cap = models.capability("cpu")
+        cap = hardware.capability("cpu")
         assert cap.engine == engine, (flags, cap)
         assert ("llama.cpp" in cap.decoder) == (engine == "llama.cpp") and cap.gguf == "F32"
     cpu(ZEN, "AVX2")
     monkeypatch.setenv("ASCIIVLA_ENGINE", "lean")
-    assert models.capability("cpu").engine == "lean"
+    assert hardware.capability("cpu").engine == "lean"
     monkeypatch.setenv("ASCIIVLA_ENGINE", "llama.cpp")
     if installed:
         cpu(SKYLAKE)
-        assert models.capability("cpu").engine == "llama.cpp"
+        assert hardware.capability("cpu").engine == "llama.cpp"
         monkeypatch.setenv("ASCIIVLA_GGUF", "q8_0")
-        assert models.capability("cpu").gguf == "Q8_0" and "Q8_0 GGUF" in models.capability("cpu").decoder
+        assert hardware.capability("cpu").gguf == "Q8_0" and "Q8_0 GGUF" in hardware.capability("cpu").decoder
         monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")
         with pytest.raises(InputError, match="fp32"):
-            models.capability("cpu")
+            hardware.capability("cpu")
         monkeypatch.delenv("ASCIIVLA_DTYPE")
     else:
         with pytest.raises(InputError, match="llamacpp"):
-            models.capability("cpu")
+            hardware.capability("cpu")
     monkeypatch.setenv("ASCIIVLA_ENGINE", "onnx")
     with pytest.raises(InputError, match="ASCIIVLA_ENGINE"):
-        models.capability("cpu")
+        hardware.capability("cpu")
     monkeypatch.setenv("ASCIIVLA_ENGINE", "auto")
     monkeypatch.setenv("ASCIIVLA_GGUF", "Q4_K")
     with pytest.raises(InputError, match="ASCIIVLA_GGUF"):
-        models.capability("cpu")
+        hardware.capability("cpu")
 
 
 def test_this_machine_is_read():
-    cap = models.capability("cpu")
+    cap = hardware.capability("cpu")
     assert cap.aten == torch.backends.cpu.get_cpu_capability() and cap.threads == torch.get_num_threads()
     if os.environ.get("ATEN_CPU_CAPABILITY", "").lower() == "avx2":  # CI's second pass: the AVX2 path
         assert cap.aten == "AVX2" and cap.dtype == "fp32" and not cap.bf16_units
@@ -137,7 +137,7 @@ def test_keep_freed_memory_takes_on_glibc():
 
     if ctypes.util.find_library("c") is None:
         pytest.skip("no libc found by ctypes")
-    assert models.keep_freed_memory() is True
+    assert hardware.keep_freed_memory() is True
     a = torch.empty(64 * 2**20 // 4)  # 64 MB, over glibc's largest mmap threshold: now from the heap
     a.fill_(1.0)
     assert float(a.sum()) == a.numel()

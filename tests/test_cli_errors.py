@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from asciivla import data, datagen
+from asciivla.data import dataset, generate
 
 # (id, arguments, what stderr must name); {tmp} is the test's own folder, holding a regular file `afile`.
 CASES = [
@@ -65,21 +65,21 @@ def places(tmp_path_factory) -> dict[str, str]:
     """A tiny dataset, a copy with a truncated shard, a copy with an older format_version, and a PNG."""
     import cv2
 
-    from asciivla import render
-    from asciivla.generate import generate_scene
+    from asciivla.core import render
+    from asciivla.core.scenes import generate_scene
 
     root = tmp_path_factory.mktemp("inputs")
     good = root / "data"
-    datagen.generate(datagen.GenerateConfig(out=good, mix="simple=2", shard_episodes=1, rgb=False, workers=1, progress=False))
+    generate.generate(generate.GenerateConfig(out=good, mix="simple=2", shard_episodes=1, rgb=False, workers=1, progress=False))
     truncated = root / "truncated"
     shutil.copytree(good, truncated)
-    shard = truncated / json.loads((good / data.MANIFEST).read_text())["shards"][1]["file"]
+    shard = truncated / json.loads((good / dataset.MANIFEST).read_text())["shards"][1]["file"]
     shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])  # a torn copy
     old = root / "old"
     shutil.copytree(good, old)
-    m = json.loads((old / data.MANIFEST).read_text())
-    m["format_version"] = data.FORMAT_VERSION - 1
-    (old / data.MANIFEST).write_text(json.dumps(m))
+    m = json.loads((old / dataset.MANIFEST).read_text())
+    m["format_version"] = dataset.FORMAT_VERSION - 1
+    (old / dataset.MANIFEST).write_text(json.dumps(m))
     image = root / "frame.png"
     cv2.imwrite(str(image), render.render(generate_scene(0), scale=0.25)[..., ::-1])
     return {"data": str(good), "truncated": str(truncated), "truncated_shard": str(shard), "old": str(old),

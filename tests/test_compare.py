@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from asciivla import compare
 from asciivla.cli import main
-from asciivla.errors import InputError
+from asciivla.core.errors import InputError
+from asciivla.evaluation import compare
 
 
 def test_wilson_interval_matches_known_values():

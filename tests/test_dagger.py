@@ -9,17 +9,18 @@ import time
 
 import pytest
 
-from asciivla import data as data_mod
-from asciivla import datagen
-from asciivla import render, replay, sim
-from asciivla import dagger
-from asciivla.dagger import DaggerConfig, apply_preset, build_mixture
-from asciivla.generate import generate_scene
-from asciivla.scene import REGIMES
-from asciivla.splits import episode_seed, split_of
-from asciivla.policies.base import RandomPolicy
-from asciivla.rollout import EpisodeSpec, run_episodes
-from asciivla.teacher import Teacher
+from asciivla.acting.policy import RandomPolicy
+from asciivla.acting.rollout import EpisodeSpec, run_episodes
+from asciivla.apps import dagger
+from asciivla.apps.dagger import DaggerConfig, apply_preset, build_mixture
+from asciivla.core import render, sim
+from asciivla.core.scene import REGIMES
+from asciivla.core.scenes import generate_scene
+from asciivla.core.splits import episode_seed, split_of
+from asciivla.core.teacher import Teacher
+from asciivla.data import dataset as data_mod
+from asciivla.data import generate
+from asciivla.evaluation import replay
 
 
 def _rows(d):
@@ -88,7 +89,7 @@ def test_collect_resumes_after_a_kill_without_duplicates_or_loss(tmp_path, monke
 
 def test_mixture_fraction(tmp_path):
     teacher = tmp_path / "t"
-    datagen.generate(datagen.GenerateConfig(out=teacher, mix="simple=6,complex=2", rgb=False, workers=1, progress=False))
+    generate.generate(generate.GenerateConfig(out=teacher, mix="simple=6,complex=2", rgb=False, workers=1, progress=False))
     logs = run_episodes(RandomPolicy(1), [EpisodeSpec("simple", episode_seed("train", 1, i)) for i in range(4)],
                         label_with_teacher=True)
     data_mod.write_dataset(tmp_path / "d1", logs, stage=1, rgb=False)
@@ -158,10 +159,11 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
 
 def test_stages_train_with_the_chosen_engine_and_profile(tmp_path, monkeypatch):
     """--engine/--profile/--init-adapter reach every stage's TrainConfig (stage 0 continues the init adapter)."""
-    from asciivla import dagger, train
+    from asciivla.apps import dagger
+    from asciivla.training import trainer
 
     seen = []
-    monkeypatch.setattr(train, "train", lambda tc: seen.append(tc) or tc)
+    monkeypatch.setattr(trainer, "train", lambda tc: seen.append(tc) or tc)
     cfg = DaggerConfig(out=tmp_path, model="tiny-qwen3", engine="fast", profile="sparse", init_adapter=tmp_path / "a")
     dagger._train(cfg, tmp_path / "d0", tmp_path / "s0", None)
     dagger._train(cfg, tmp_path / "d1", tmp_path / "s1", tmp_path / "s0")
@@ -171,8 +173,8 @@ def test_stages_train_with_the_chosen_engine_and_profile(tmp_path, monkeypatch):
 
 def test_resume_reads_a_stage_whose_rates_were_undefined(tmp_path, capsys):
     """done.json stores an undefined rate (no episode of a regime) as null; resuming prints it as n/a."""
-    from asciivla import dagger
-    from asciivla.evaluate import json_metrics
+    from asciivla.apps import dagger
+    from asciivla.evaluation.evaluate import json_metrics
 
     cfg = DaggerConfig(out=tmp_path, model="tiny-qwen3", stages=0)
     m = {"counts.episodes": 4, "macro_success": 50.0, "per_regime.simple.success": 50.0,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from asciivla.draft import DSLDraft, forced_text
+from asciivla.inference.drafts import DSLDraft, forced_text
 
 
 class CharTok:
@@ -45,14 +45,15 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 from test_lean import _tiny_llama  # noqa: E402
-from ties import MARGIN as BF16_MARGIN, first_parting_margin  # noqa: E402
 from test_train import cache  # noqa: E402,F401 - the shared fixture
+from ties import MARGIN as BF16_MARGIN  # noqa: E402
+from ties import first_parting_margin
 
 
 def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache):
     """Exact in fp32 (the bookkeeping): one at a time and batched, with right, wrong, partial and no
     drafts per row."""
-    from asciivla import lean
+    from asciivla.inference import lean
 
     model = _tiny_llama(torch.float32)
     dec = lean.LeanLlama(model, prefix_cache_mb=0)
@@ -97,7 +98,7 @@ def test_drafted_decoding_keeps_the_greedy_answer_whatever_the_draft(cache):
 def test_drafted_decoding_in_bf16_parts_from_fp32_only_at_near_ties(cache):
     """bf16: a drafted pass feeds more tokens than a plain one, so its sums round differently (and
     differently per CPU); an answer may leave the fp32 greedy one only at a near-tie of fp32."""
-    from asciivla import lean
+    from asciivla.inference import lean
 
     ref_model = _tiny_llama(torch.float32)
     dec = lean.LeanLlama(_tiny_llama(torch.bfloat16), prefix_cache_mb=0)

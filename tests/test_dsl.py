@@ -2,7 +2,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from asciivla import dsl
+from asciivla.core import dsl
 
 
 @pytest.mark.parametrize(

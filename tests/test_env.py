@@ -4,8 +4,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import asciivla.env  # noqa: F401  (registers the IDs)
+from asciivla.acting.policy import Observation, TeacherPolicy
 from asciivla.env import ENV_IDS
-from asciivla.policies.base import Observation, TeacherPolicy
 
 
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
@@ -70,7 +70,7 @@ def test_render_modes():
                          ids=["None", "int", "float", "bytes", "list", "two-commands"])
 def test_non_dsl_action_is_the_invalid_outcome(action):
     """Anything that is not one DSL command, strings or not, ends the episode as `invalid` (no exception)."""
-    from asciivla import sim
+    from asciivla.core import sim
 
     env = gym.make("asciivla/Manip-Simple-v0")
     env.reset(seed=0)

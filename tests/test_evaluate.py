@@ -3,9 +3,9 @@ import math
 
 import pytest
 
-from asciivla import evaluate as ev
-from asciivla.policies.base import RandomPolicy, TeacherPolicy
-from asciivla.rollout import EpisodeSpec, run_episodes
+from asciivla.acting.policy import RandomPolicy, TeacherPolicy
+from asciivla.acting.rollout import EpisodeSpec, run_episodes
+from asciivla.evaluation import evaluate as ev
 
 
 class Scripted:
@@ -32,8 +32,8 @@ def test_teacher_scores_perfectly():
 
 
 def test_metric_definitions_on_scripted_outcomes():
-    from asciivla.generate import generate_scene
-    from asciivla.splits import split_seed
+    from asciivla.core.scenes import generate_scene
+    from asciivla.core.splits import split_seed
 
     sp = [EpisodeSpec("simple", split_seed("test", i)) for i in range(2)] + [
         EpisodeSpec("blocked", split_seed("test", 10 + i)) for i in range(3)]

@@ -19,9 +19,10 @@ pytest.importorskip("peft")
 
 from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtures and data builder
 
-from asciivla import prompts, render, sim  # noqa: E402
-from asciivla.ascii import CLASS_CHARS  # noqa: E402
-from asciivla.generate import generate_scene  # noqa: E402
+from asciivla.acting import prompts
+from asciivla.core import render, sim  # noqa: E402
+from asciivla.core.ascii import CLASS_CHARS  # noqa: E402
+from asciivla.core.scenes import generate_scene  # noqa: E402
 
 
 def _from_sparse(text: str, cols: int = 96, rows: int = 54) -> list[str]:
@@ -70,7 +71,7 @@ def data(cache, tmp_path_factory):
 
 
 def _cfg(data, out, **kw):
-    from asciivla.train import TrainConfig
+    from asciivla.training.trainer import TrainConfig
 
     base = dict(model="tiny-qwen3", data=data, out=out, engine="fast", profile="sparse", batch_size=4, lr=5e-3,
                 progress=False, save_minutes=1e9, dtype="fp32", epochs=3)
@@ -83,10 +84,10 @@ def test_label_loss_matches_full_logits_loss(data):
     import torch
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from asciivla import fast_train as ft
-    from asciivla import models
+    from asciivla.inference import loading
+    from asciivla.training import fast as ft
 
-    path = models.resolve_model("tiny-qwen3")
+    path = loading.resolve_model("tiny-qwen3")
     tok = AutoTokenizer.from_pretrained(path)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
     ex = ft.encode_rows(tok, ft.read_rows([data])[:4], "actions", "sparse")
@@ -104,11 +105,10 @@ def test_greedy_decoder_matches_generate_one_at_a_time(data):
     import torch
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from asciivla import decode
-    from asciivla import fast_train as ft
-    from asciivla import models
+    from asciivla.inference import greedy, loading
+    from asciivla.training import fast as ft
 
-    path = models.resolve_model("tiny-qwen3")
+    path = loading.resolve_model("tiny-qwen3")
     tok = AutoTokenizer.from_pretrained(path)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
     rows = ft.read_rows([data])[:6]
@@ -120,11 +120,11 @@ def test_greedy_decoder_matches_generate_one_at_a_time(data):
         g = model.generate(**enc, do_sample=False, max_new_tokens=8, pad_token_id=tok.pad_token_id,
                            eos_token_id=tok.eos_token_id, temperature=None, top_p=None, top_k=None)
         ref.append(tok.decode(g[0, enc["input_ids"].shape[1]:], skip_special_tokens=True).strip())
-    assert decode.greedy_texts(model, tok, texts, max_new_tokens=8, batch_size=4) == ref
+    assert greedy.greedy_texts(model, tok, texts, max_new_tokens=8, batch_size=4) == ref
 
 
 def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
-    from asciivla.train import train
+    from asciivla.training.trainer import train
 
     full = train(_cfg(data, tmp_path / "full", max_steps=6, probe_every=3, probe_states=12))
     assert full.steps == 6 and len(full.losses) == 6
@@ -150,7 +150,7 @@ def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
 
 def test_hf_policy_applies_the_run_profile(data, tmp_path):
     from asciivla.policies import Observation, load_policy
-    from asciivla.train import train
+    from asciivla.training.trainer import train
 
     train(_cfg(data, tmp_path / "run", max_steps=2))
     pol = load_policy(f"hf:{tmp_path / 'run'}")
@@ -163,7 +163,7 @@ def test_hf_policy_applies_the_run_profile(data, tmp_path):
 
 
 def test_probe_metrics_count_what_they_say():
-    from asciivla.fast_train import probe_metrics
+    from asciivla.training.fast import probe_metrics
 
     states = [{"action": "MOVE(10,10)"}, {"action": "MOVE(50,50)"}, {"action": "GRIP(PICK)"},
               {"action": "UNREACHABLE(NARROW)"}, {"action": "UNREACHABLE(BLOCKED)"}]
@@ -177,11 +177,12 @@ def test_probe_metrics_count_what_they_say():
 
 
 def test_probe_metrics_closed_loop_proxies_use_the_states_scene():
-    from asciivla import observation, sim
-    from asciivla.fast_train import probe_metrics
-    from asciivla.generate import generate_scene
-    from asciivla.scene import px_to_grid
-    from asciivla.splits import split_seed
+    from asciivla.acting import observation
+    from asciivla.core import sim
+    from asciivla.core.scene import px_to_grid
+    from asciivla.core.scenes import generate_scene
+    from asciivla.core.splits import split_seed
+    from asciivla.training.fast import probe_metrics
 
     scene = generate_scene(split_seed("test", 7), "complex")
     state = sim.initial_state(scene)
@@ -201,7 +202,7 @@ def test_probe_metrics_closed_loop_proxies_use_the_states_scene():
 
 
 def test_later_steps_keeps_every_first_step_and_a_fixed_share_of_the_rest(data):
-    from asciivla.fast_train import keep_row, read_rows
+    from asciivla.training.fast import keep_row, read_rows
 
     full = read_rows([data])
     assert read_rows([data], 1.0) == full

@@ -5,16 +5,10 @@ import numpy as np
 import pytest
 import shapely
 
-from asciivla import planner as pl
-from asciivla.generate import (
-    certify,
-    generate_scene,
-    label_scene,
-    missing_entities,
-    plan_points,
-)
-from asciivla.splits import SPLIT_SIZE, split_of, split_seed
-from asciivla.scene import REGIME_LABEL, REGIMES
+from asciivla.core import planner as pl
+from asciivla.core.scene import REGIME_LABEL, REGIMES
+from asciivla.core.scenes import certify, generate_scene, label_scene, missing_entities, plan_points
+from asciivla.core.splits import SPLIT_SIZE, split_of, split_seed
 
 STEP = 4.0  # px, the independent check's grid
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from asciivla.jsonl import read_jsonl
+from asciivla.core.jsonl import read_jsonl
 
 
 def test_records_in_order_blank_lines_skipped(tmp_path):

@@ -1,6 +1,6 @@
 """The lean CPU decoder returns the tokens of the Hugging Face modules it replaces.
 
-`LeanLlama` is checked against `decode.greedy_ids` (itself checked against `generate` in
+`LeanLlama` is checked against `greedy.greedy_ids` (itself checked against `generate` in
 test_fast_train) on a tiny Llama with distinct prompt lengths, one at a time and batched: exactly in
 fp32, and in bf16 up to measured near-ties (bf16 kernels differ by CPU and by shape); its prefix cache
 keeps the answers; the shipped SmolLM2 controller is checked on real prompts of every regime.
@@ -17,17 +17,17 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 from test_train import cache  # noqa: E402,F401 - the shared fixture
+from ties import MARGIN as BF16_MARGIN  # noqa: E402
+from ties import first_parting_margin
 
-from ties import MARGIN as BF16_MARGIN, first_parting_margin  # noqa: E402
-
-from asciivla import lean, models  # noqa: E402
-from asciivla.decode import greedy_ids  # noqa: E402
+from asciivla.inference import hardware, lean, loading  # noqa: E402
+from asciivla.inference.greedy import greedy_ids  # noqa: E402
 
 
 def _tiny_llama(dtype):
     from transformers import AutoModelForCausalLM
 
-    path = models.resolve_model("tiny-llama")
+    path = loading.resolve_model("tiny-llama")
     torch.manual_seed(0)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=dtype).eval()
     with torch.no_grad():  # a random model with larger weights than its init: confident, varied tokens
@@ -216,7 +216,7 @@ def test_lean_refuses_what_it_cannot_run(cache):
         lean.LeanLlama(peft_model)
     from transformers import AutoModelForCausalLM
 
-    assert not lean.supports(AutoModelForCausalLM.from_pretrained(models.resolve_model("tiny-qwen3")))
+    assert not lean.supports(AutoModelForCausalLM.from_pretrained(loading.resolve_model("tiny-qwen3")))
 
 
 @pytest.mark.smollm2
@@ -227,10 +227,11 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean(monkeypatch, 
 
     from ties import assert_same_answers
 
-    from asciivla import observation, sim
-    from asciivla.generate import generate_scene
+    from asciivla.acting import observation
+    from asciivla.core import sim
+    from asciivla.core.scenes import generate_scene
+    from asciivla.core.splits import split_seed
     from asciivla.policies.hf import HFPolicy
-    from asciivla.splits import split_seed
 
     shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
     if not (shipped / "adapter_model.safetensors").exists():
@@ -239,7 +240,7 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean(monkeypatch, 
         pytest.skip("llama-cpp-python is not installed (pip install 'asciivla[llamacpp]')")
     monkeypatch.setenv("ASCIIVLA_ENGINE", engine)
     monkeypatch.delenv("ASCIIVLA_DTYPE", raising=False)
-    if engine == "llama.cpp" and models.capability("cpu").dtype != "fp32":
+    if engine == "llama.cpp" and hardware.capability("cpu").dtype != "fp32":
         monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # llama.cpp runs fp32 weights
     pol = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the CPU decoder is the CPU path, GPU or not
     assert pol.lean is not None and pol.engine == engine
@@ -258,7 +259,7 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean(monkeypatch, 
 
 
 def llama_cpp_installed() -> bool:
-    from asciivla import llamacpp
+    from asciivla.inference import llamacpp
 
     return llamacpp.available()
 
@@ -271,17 +272,18 @@ def test_shipped_controller_on_the_int8_path_when_asked(monkeypatch, tmp_path):
 
     from ties import assert_same_answers
 
-    from asciivla import observation, sim
-    from asciivla.generate import generate_scene
+    from asciivla.acting import observation
+    from asciivla.core import sim
+    from asciivla.core.scenes import generate_scene
+    from asciivla.core.splits import split_seed
     from asciivla.policies.hf import HFPolicy
-    from asciivla.splits import split_seed
 
     if "fbgemm" not in torch.backends.quantized.supported_engines:
         pytest.skip("no fbgemm in this torch build")
     shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
     if not (shipped / "adapter_model.safetensors").exists():
         pytest.skip("no shipped adapter in models/")
-    monkeypatch.setattr(models, "cache_dir", lambda: tmp_path)
+    monkeypatch.setattr(loading, "cache_dir", lambda: tmp_path)
     monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
     monkeypatch.delenv("ASCIIVLA_ENGINE", raising=False)
     pol = HFPolicy(str(shipped), batch_size=8, device="cpu")

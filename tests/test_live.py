@@ -2,10 +2,10 @@
 
 import io
 
-from asciivla.evaluate import episode_specs
-from asciivla.live import HOME_CLEAR, LiveView
+from asciivla.acting.rollout import run_episodes
+from asciivla.evaluation.evaluate import episode_specs
+from asciivla.evaluation.live import HOME_CLEAR, LiveView
 from asciivla.policies import load_policy
-from asciivla.rollout import run_episodes
 
 
 class FakeTTY(io.StringIO):

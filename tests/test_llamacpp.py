@@ -21,10 +21,11 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 pytest.importorskip("gguf")
 
-from ties import LLAMA_CPP_MARGIN as FP32_TIE, first_parting_margin  # noqa: E402
+from ties import LLAMA_CPP_MARGIN as FP32_TIE  # noqa: E402
+from ties import first_parting_margin
 
-from asciivla import llamacpp, models  # noqa: E402
-from asciivla.errors import InputError  # noqa: E402
+from asciivla.core.errors import InputError  # noqa: E402
+from asciivla.inference import llamacpp, loading  # noqa: E402
 
 pytestmark = pytest.mark.smollm2
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models", "smollm2-135m-ascii")
@@ -53,7 +54,7 @@ def shipped():
     from transformers import AutoModelForCausalLM
 
     tok_path = SHIPPED
-    base = AutoModelForCausalLM.from_pretrained(models.resolve_model("smollm2-135m"), dtype=torch.float32)
+    base = AutoModelForCausalLM.from_pretrained(loading.resolve_model("smollm2-135m"), dtype=torch.float32)
     model = PeftModel.from_pretrained(base, SHIPPED).merge_and_unload().eval()
     from transformers import AutoTokenizer
 
@@ -64,8 +65,8 @@ def test_the_packages_gguf_reads_back_as_transformers_loaded_it():
     """Un-permuting q/k on read must give exactly the weights transformers made of the same file."""
     from transformers import AutoModelForCausalLM
 
-    want = AutoModelForCausalLM.from_pretrained(models.resolve_model("smollm2-135m"), dtype=torch.float32).state_dict()
-    got = llamacpp.dequantized(models.smollm2_gguf())
+    want = AutoModelForCausalLM.from_pretrained(loading.resolve_model("smollm2-135m"), dtype=torch.float32).state_dict()
+    got = llamacpp.dequantized(loading.smollm2_gguf())
     assert len(got) == 272
     differ = [k for k, v in got.items() if not np.array_equal(v, want[k].numpy())]
     assert differ == []
@@ -74,10 +75,10 @@ def test_the_packages_gguf_reads_back_as_transformers_loaded_it():
 def test_f32_export_is_exact_and_q8_export_is_close(shipped, tmp_path):
     model, _ = shipped
     sd = model.state_dict()
-    f32 = llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "m.f32.gguf", "F32")
+    f32 = llamacpp.export_gguf(sd, loading.smollm2_gguf(), tmp_path / "m.f32.gguf", "F32")
     back = llamacpp.dequantized(f32)
     assert [k for k, v in back.items() if not np.array_equal(v, sd[k].numpy())] == []
-    q8 = llamacpp.dequantized(llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "m.q8.gguf", "Q8_0"))
+    q8 = llamacpp.dequantized(llamacpp.export_gguf(sd, loading.smollm2_gguf(), tmp_path / "m.q8.gguf", "Q8_0"))
     for k, v in q8.items():
         w = sd[k].numpy()
         if w.ndim == 2:  # per block of 32: half a step of its scale d = max |w| / 127, plus d's fp16 rounding
@@ -93,18 +94,18 @@ def test_export_refuses_a_model_that_does_not_fit(shipped, tmp_path):
     sd = dict(model.state_dict())
     sd["model.norm.weight"] = sd["model.norm.weight"][:10]
     with pytest.raises(InputError, match="shape"):
-        llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "bad.gguf", "F32")
+        llamacpp.export_gguf(sd, loading.smollm2_gguf(), tmp_path / "bad.gguf", "F32")
     with pytest.raises(InputError, match="GGUF type"):
-        llamacpp.export_gguf(sd, models.smollm2_gguf(), tmp_path / "bad.gguf", "Q2_K")
+        llamacpp.export_gguf(sd, loading.smollm2_gguf(), tmp_path / "bad.gguf", "Q2_K")
     assert list(tmp_path.iterdir()) == []  # no half-written file left behind
 
 
 def _prompts(tok, steps: int = 3):
     """The first steps of a teacher episode of each regime (test-split seeds), in episode order."""
-    from asciivla import fast_train as ft
-    from asciivla.policies.base import TeacherPolicy
-    from asciivla.rollout import EpisodeSpec, run_episodes
-    from asciivla.splits import split_seed
+    from asciivla.acting.policy import TeacherPolicy
+    from asciivla.acting.rollout import EpisodeSpec, run_episodes
+    from asciivla.core.splits import split_seed
+    from asciivla.training import fast as ft
 
     specs = [EpisodeSpec(r, split_seed("test", 720_000_000 + k))
              for k, r in enumerate(("simple", "complex", "blocked", "narrow", "undefined", "simple"))]
@@ -117,11 +118,11 @@ def _prompts(tok, steps: int = 3):
 @pytest.fixture(scope="module")
 def decoded(shipped, tmp_path_factory):
     pytest.importorskip("llama_cpp", reason=LLAMA_CPP_MISSING)
-    from asciivla.decode import greedy_ids
-    from asciivla.draft import DSLDraft
+    from asciivla.inference.drafts import DSLDraft
+    from asciivla.inference.greedy import greedy_ids
 
     model, tok = shipped
-    path = llamacpp.export_gguf(model.state_dict(), models.smollm2_gguf(),
+    path = llamacpp.export_gguf(model.state_dict(), loading.smollm2_gguf(),
                                 tmp_path_factory.mktemp("gguf") / "shipped.f32.gguf", "F32")
     texts = _prompts(tok)
     enc = [tok(t, add_special_tokens=False)["input_ids"] for t in texts]
@@ -195,8 +196,8 @@ def test_hf_policy_keeps_the_lean_decoder_for_a_model_without_a_gguf(monkeypatch
     monkeypatch.setenv("ASCIIVLA_CACHE", str(tmp_path))
     monkeypatch.delenv("ASCIIVLA_DTYPE", raising=False)
     monkeypatch.setenv("ASCIIVLA_ENGINE", "auto")
-    path = models.resolve_model("tiny-llama")
-    assert models.source_gguf(path) is None
+    path = loading.resolve_model("tiny-llama")
+    assert loading.source_gguf(path) is None
     pol = HFPolicy(str(path), device="cpu", dtype="fp32")
     assert pol.engine == "lean"
     if llamacpp.available():

@@ -12,8 +12,10 @@ pytest.importorskip("transformers")
 
 from test_train import cache  # noqa: E402,F401
 
-from asciivla import models, prompts, render  # noqa: E402
-from asciivla.generate import generate_scene  # noqa: E402
+from asciivla.acting import prompts
+from asciivla.core import render  # noqa: E402
+from asciivla.core.scenes import generate_scene  # noqa: E402
+from asciivla.inference import loading
 
 
 def _prompt():
@@ -22,7 +24,7 @@ def _prompt():
 
 
 def test_qwen3_tokenizer_offline(cache):
-    tok = models.load_tokenizer("qwen3")
+    tok = loading.load_tokenizer("qwen3")
     assert len(tok) == 151669
     assert tok("hello world")["input_ids"] == [14990, 1879]
     assert tok.convert_tokens_to_ids(["<|im_start|>", "<|im_end|>", "</think>"]) == [151644, 151645, 151668]
@@ -37,7 +39,7 @@ def test_qwen3_tokenizer_offline(cache):
 
 
 def test_tiny_tokenizer_and_presets(cache):
-    tok = models.load_tokenizer("tiny")
+    tok = loading.load_tokenizer("tiny")
     assert len(tok) == 2048 and tok.eos_token == "<|im_end|>" and tok.pad_token == "<|endoftext|>"
     assert len(tok("MOVE(191,107)")["input_ids"]) <= 8
     text = tok.apply_chat_template(_prompt(), tokenize=False, add_generation_prompt=True)
@@ -45,11 +47,11 @@ def test_tiny_tokenizer_and_presets(cache):
     from transformers import AutoConfig
 
     for preset, kind in (("tiny-qwen3", "qwen3"), ("tiny-llama", "llama"), ("tiny-qwen2-vl", "qwen2_vl")):
-        cfg = AutoConfig.from_pretrained(models.resolve_model(preset))
+        cfg = AutoConfig.from_pretrained(loading.resolve_model(preset))
         assert cfg.model_type == kind
-    assert models.is_vision_model(models.resolve_model("tiny-qwen2-vl"))
-    assert not models.is_vision_model(models.resolve_model("tiny-qwen3"))
-    assert models.resolve_model("Qwen/Qwen3-0.6B") == "Qwen/Qwen3-0.6B"  # hub IDs pass through
+    assert loading.is_vision_model(loading.resolve_model("tiny-qwen2-vl"))
+    assert not loading.is_vision_model(loading.resolve_model("tiny-qwen3"))
+    assert loading.resolve_model("Qwen/Qwen3-0.6B") == "Qwen/Qwen3-0.6B"  # hub IDs pass through
 
 
 def test_vision_messages_replace_the_raster():
@@ -67,15 +69,15 @@ def test_smollm2_loads_offline_and_is_cached():
 
     from transformers import AutoModelForCausalLM
 
-    path = models.resolve_model("smollm2-135m")  # converts on the first run, then reuses
+    path = loading.resolve_model("smollm2-135m")  # converts on the first run, then reuses
     t0 = time.perf_counter()
-    assert models.resolve_model("smollm2-135m") == path and time.perf_counter() - t0 < 1.0
-    gguf = models.smollm2_gguf()  # the cache says which GGUF it was converted from
+    assert loading.resolve_model("smollm2-135m") == path and time.perf_counter() - t0 < 1.0
+    gguf = loading.smollm2_gguf()  # the cache says which GGUF it was converted from
     assert json.loads((Path(path) / "asciivla_source.json").read_text()) == {"gguf": str(gguf), "size": gguf.stat().st_size}
     model = AutoModelForCausalLM.from_pretrained(path)
     assert model.config.model_type == "llama" and model.config.num_hidden_layers == 30
     assert 130e6 < sum(p.numel() for p in model.parameters()) < 140e6
-    tok = models.load_tokenizer("smollm2-135m")
+    tok = loading.load_tokenizer("smollm2-135m")
     assert tok.eos_token == "<|im_end|>"
     import torch
 
@@ -92,7 +94,7 @@ def test_smollm2_loads_offline_and_is_cached():
 
 
 def test_vision_prompt_describes_the_image():
-    from asciivla import models, prompts
+    from asciivla.acting import prompts
 
     msgs = prompts.vision_messages(prompts.messages("Visit the red target.", "R" * 10, "actions"))
     assert msgs[0]["content"] == prompts.SYSTEM_PROMPT_VISION and "ASCII" not in msgs[0]["content"]

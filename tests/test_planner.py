@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import shapely
 
-from asciivla import planner as pl
-from asciivla import sim
-from asciivla.generate import generate_scene
-from asciivla.scene import GRID_H, GRID_W, GRIPPER_RADIUS, Obstacle, grid_to_px
+from asciivla.core import planner as pl
+from asciivla.core import sim
+from asciivla.core.scene import GRID_H, GRID_W, GRIPPER_RADIUS, Obstacle, grid_to_px
+from asciivla.core.scenes import generate_scene
 
 
 def test_astar_finds_a_shortest_path_through_the_only_gap():

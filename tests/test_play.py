@@ -7,11 +7,11 @@ import pytest
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 pygame = pytest.importorskip("pygame")
 
-from asciivla import dsl, sim  # noqa: E402
-from asciivla.evaluate import episode_specs  # noqa: E402
-from asciivla.play import KEY_ACTIONS, PlaySession, compose, run_window  # noqa: E402
-from asciivla.scene import grid_to_px  # noqa: E402
-from asciivla.teacher import Teacher  # noqa: E402
+from asciivla.apps.play import KEY_ACTIONS, PlaySession, compose, run_window  # noqa: E402
+from asciivla.core import dsl, sim  # noqa: E402
+from asciivla.core.scene import grid_to_px  # noqa: E402
+from asciivla.core.teacher import Teacher  # noqa: E402
+from asciivla.evaluation.evaluate import episode_specs  # noqa: E402
 
 SCALE = 0.25
 
@@ -54,9 +54,9 @@ def test_scripted_teacher_episode_succeeds_and_saves(tmp_path, on_ascii):
     assert s.state.outcome is sim.Outcome.SUCCESS
     assert [st.action for st in s.log.steps] == actions
     assert len(saved) == 1
-    from asciivla import data
+    from asciivla.data import dataset
 
-    table = list(data.read_records(saved[0]))
+    table = list(dataset.read_records(saved[0]))
     assert [r["completion"][0]["content"] for r in table] == actions
     assert table[0]["prompt"][1]["content"].startswith(f"Instruction: {s.scene.instruction}")
     assert table[0]["ascii"] in table[0]["prompt"][1]["content"]

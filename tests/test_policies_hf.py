@@ -12,9 +12,9 @@ pytest.importorskip("torch")
 from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtures and data builder
 from ties import assert_same_answers, dtype  # noqa: E402
 
-from asciivla import dsl, render  # noqa: E402
-from asciivla.constrained import is_complete, is_prefix  # noqa: E402
-from asciivla.generate import generate_scene  # noqa: E402
+from asciivla.core import dsl, render  # noqa: E402
+from asciivla.core.scenes import generate_scene  # noqa: E402
+from asciivla.inference.constrained import is_complete, is_prefix  # noqa: E402
 from asciivla.policies import Observation, load_policy  # noqa: E402
 
 
@@ -28,7 +28,7 @@ def observations(n: int = 4, rgb: bool = False) -> list[Observation]:
 
 
 def train_tiny(out, data, steps: int = 12, model: str = "tiny-qwen3", **kw):
-    from asciivla.train import TrainConfig, train
+    from asciivla.training.trainer import TrainConfig, train
 
     return train(TrainConfig(model=model, data=data, out=out, max_steps=steps, batch_size=4, lr=1e-2, save_steps=1000,
                              progress=False, **kw))
@@ -69,7 +69,7 @@ def test_constrained_decoding_is_always_valid(cache):
 
 def test_closed_loop_smoke(run):
     """tiny data -> tiny model -> closed-loop episodes: every step logged, malformed outputs recorded."""
-    from asciivla.rollout import EpisodeSpec, run_episodes
+    from asciivla.acting.rollout import EpisodeSpec, run_episodes
 
     pol = load_policy(f"hf:{run}")
     specs = [EpisodeSpec("simple", 2_000_000_000 + i) for i in range(3)]
@@ -97,9 +97,9 @@ def hf_greedy(pol, ob: Observation) -> str:
     """The policy's model decoded with transformers' own `generate` (not asciivla's decoders)."""
     import torch
 
-    from asciivla import models
+    from asciivla.inference import loading
 
-    enc = pol.tok(models.chat_prompt(pol.tok, pol.messages(ob)), add_special_tokens=False, return_tensors="pt")
+    enc = pol.tok(loading.chat_prompt(pol.tok, pol.messages(ob)), add_special_tokens=False, return_tensors="pt")
     with torch.inference_mode():
         out = pol.model.generate(**enc, do_sample=False, max_new_tokens=pol.max_new_tokens, temperature=None,
                                  top_p=None, top_k=None, pad_token_id=pol.tok.pad_token_id,
@@ -116,7 +116,8 @@ def test_smollm2_finetunes_and_acts(tmp_path):
 
     from safetensors import safe_open
 
-    from asciivla import models, sim
+    from asciivla.core import sim
+    from asciivla.inference import loading
 
     data = make_dataset(tmp_path / "data", seeds=(0,), regimes=("simple",), max_steps=1)
     t0 = time.perf_counter()
@@ -126,7 +127,7 @@ def test_smollm2_finetunes_and_acts(tmp_path):
     pol = load_policy(f"hf:{tmp_path / 'smol'}")
     # The trained adapter is in the policy's weights: its target modules moved off the base, others did not.
     attn = pol.model.model.layers[0].self_attn
-    with safe_open(str(Path(models.resolve_model("smollm2-135m")) / "model.safetensors"), "pt") as f:
+    with safe_open(str(Path(loading.resolve_model("smollm2-135m")) / "model.safetensors"), "pt") as f:
         for name, trained in (("q_proj", True), ("v_proj", True), ("k_proj", False), ("o_proj", False)):
             base = f.get_tensor(f"model.layers.0.self_attn.{name}.weight").to(getattr(attn, name).weight.dtype)
             assert bool((getattr(attn, name).weight != base).any()) == trained, name

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from asciivla import prompts
-from asciivla.generate import generate_scene
-from asciivla.policies.base import TeacherPolicy
-from asciivla.rollout import EpisodeSpec, run_episodes
+from asciivla.acting import prompts
+from asciivla.acting.policy import TeacherPolicy
+from asciivla.acting.rollout import EpisodeSpec, run_episodes
+from asciivla.core.scenes import generate_scene
 
 SEED, REGIME = 8, "simple"  # a pick-and-place episode of several steps
 
@@ -43,7 +43,7 @@ def test_history_entry_is_canonical():
 @pytest.mark.parametrize("profile", prompts.PROFILES)
 def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     pytest.importorskip("pyarrow")
-    from asciivla import data
+    from asciivla.data import dataset
 
     log, seen = _rollout()
     assert [ob.actions for ob in seen] == [s.actions_before for s in log.steps]
@@ -51,13 +51,13 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     rollout = [prompts.messages(ob.instruction, ob.ascii, "actions", ob.actions, profile=profile) for ob in seen]
 
     # data generation writes the paper prompt; the training engine rebuilds any profile from its fields
-    data.write_dataset(tmp_path, [log], rgb=False)
+    dataset.write_dataset(tmp_path, [log], rgb=False)
     if profile == "paper":
-        assert [r["prompt"] for r in data.read_records(tmp_path)] == rollout
+        assert [r["prompt"] for r in dataset.read_records(tmp_path)] == rollout
     pytest.importorskip("torch")
-    from asciivla import fast_train
+    from asciivla.training import fast
 
-    stored = fast_train.read_rows([tmp_path])
+    stored = fast.read_rows([tmp_path])
     rebuilt = [prompts.messages(r["obs"].instruction, r["obs"].ascii, "actions", r["obs"].actions, profile=profile)
                for r in stored]
     assert rebuilt == rollout
@@ -88,15 +88,16 @@ def test_frames_dataset_trains_with_the_earlier_rasters_of_the_rollout(history, 
     byte for byte as the rollout showed it (a prompt parsed back from text would have lost them)."""
     pytest.importorskip("pyarrow")
     pytest.importorskip("torch")
-    from asciivla import data, fast_train
+    from asciivla.data import dataset
+    from asciivla.training import fast
 
     log, seen = _rollout()
     rollout = [prompts.messages(ob.instruction, ob.ascii, history, ob.actions, ob.frames, profile="paper")
                for ob in seen]
     assert sum("Earlier image" in m[-1]["content"] for m in rollout) >= 3  # the earlier rasters are shown
-    data.write_dataset(tmp_path, [log], history=history, rgb=False)
-    assert [r["prompt"] for r in data.read_records(tmp_path)] == rollout
-    stored = fast_train.read_rows([tmp_path])
+    dataset.write_dataset(tmp_path, [log], history=history, rgb=False)
+    assert [r["prompt"] for r in dataset.read_records(tmp_path)] == rollout
+    stored = fast.read_rows([tmp_path])
     assert [r["action"] for r in stored] == [s.action for s in log.steps]
     for profile in ("paper", "ways"):
         rebuilt = [prompts.messages(r["obs"].instruction, r["obs"].ascii, history, r["obs"].actions,
@@ -108,18 +109,19 @@ def test_frames_dataset_trains_with_the_earlier_rasters_of_the_rollout(history, 
 def test_an_episode_with_a_missing_step_is_refused(tmp_path):
     pytest.importorskip("pyarrow")
     pytest.importorskip("torch")
-    from asciivla import data, fast_train
+    from asciivla.data import dataset
+    from asciivla.training import fast
 
     log, _ = _rollout()
     del log.steps[2]
-    data.write_dataset(tmp_path, [log], rgb=False)
+    dataset.write_dataset(tmp_path, [log], rgb=False)
     with pytest.raises(ValueError, match="cannot be rebuilt"):
-        fast_train.read_rows([tmp_path])
+        fast.read_rows([tmp_path])
 
 
 def test_play_and_deploy_histories_match_the_rollout(tmp_path):
     log, seen = _rollout()
-    from asciivla.play import PlaySession
+    from asciivla.apps.play import PlaySession
 
     play = PlaySession(SEED, REGIME)
     for s in log.steps:

@@ -7,13 +7,14 @@ import re
 
 import pytest
 
-from asciivla import prompts, sim, ways
-from asciivla.generate import generate_scene
-from asciivla.splits import split_seed
-from asciivla.render import encode_scene
-from asciivla.scene import CELL_PX, REGIMES
-from asciivla.sim import initial_state, step
-from asciivla.teacher import Teacher
+from asciivla.acting import prompts
+from asciivla.core import sim, ways
+from asciivla.core.render import encode_scene
+from asciivla.core.scene import CELL_PX, REGIMES
+from asciivla.core.scenes import generate_scene
+from asciivla.core.sim import initial_state, step
+from asciivla.core.splits import split_seed
+from asciivla.core.teacher import Teacher
 
 TOL = 2.0  # action-grid cells: one raster column is 2 cells, so a centre is known to about one
 
@@ -194,7 +195,7 @@ def test_ways_profile_shows_the_raster_then_slots_with_way_points():
 
 
 def test_way_points_lie_off_the_box_where_the_gripper_fits():
-    from asciivla.scene import GRIPPER_RADIUS, grid_to_px
+    from asciivla.core.scene import GRIPPER_RADIUS, grid_to_px
 
     n_pts = 0
     for i in range(12):
@@ -216,7 +217,7 @@ def test_way_points_lie_off_the_box_where_the_gripper_fits():
 
 
 def test_blocked_marks_the_entities_behind_an_obstacle_only():
-    from asciivla.ascii import OBSTACLE, cells_from_raster
+    from asciivla.core.ascii import OBSTACLE, cells_from_raster
 
     scene = generate_scene(split_seed("test", 4450), "simple")
     cells = cells_from_raster(encode_scene(scene)).copy()

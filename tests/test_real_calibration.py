@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from asciivla.generate import generate_scene
-from asciivla.render import encode_scene
-from asciivla.sim import initial_state
+from asciivla.core.render import encode_scene
+from asciivla.core.scenes import generate_scene
+from asciivla.core.sim import initial_state
 from asciivla.real.calibration import CalibrationError, CameraCalibration, calibrate_folder, calibrate_images, undistort
 from asciivla.real.pipeline import gripper_cell, load_config, perceive, raster_agreement
 from asciivla.real.synthetic import SyntheticConfig, SyntheticRig

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import yaml
 
-from asciivla.generate import generate_scene
+from asciivla.core.scenes import generate_scene
+from asciivla.core.sim import initial_state
 from asciivla.real.camera import CameraConfig, CameraError, FolderCamera, SyntheticCamera, VideoCamera, open_camera
 from asciivla.real.deploy import DeployConfig, run_deploy
 from asciivla.real.robot import FlexivRobot, RobotConfig, RobotUnavailable, ROS2Robot, SimRobot
 from asciivla.real.synthetic import SyntheticConfig, SyntheticRig
-from asciivla.sim import initial_state
 
 
 def _config(tmp_path, seed: int):
@@ -185,7 +185,7 @@ def test_shielded_teacher_still_completes_on_the_perceived_raster(tmp_path):
 
 
 def test_shield_stops_a_move_into_an_obstacle_before_any_motion(tmp_path):
-    from asciivla.scene import px_to_grid
+    from asciivla.core.scene import px_to_grid
 
     cfg = _cfg(tmp_path, seed=6, regime="complex", shield=True)
     robot, cam = _robot_and_camera(cfg)

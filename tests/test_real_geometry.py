@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from asciivla.generate import generate_scene
-from asciivla.sim import initial_state
+from asciivla.core.scenes import generate_scene
+from asciivla.core.sim import initial_state
 from asciivla.real.pipeline import load_config, perceive
 from asciivla.real.synthetic import SyntheticConfig, SyntheticRig
 from asciivla.real.workspace import WorkspaceError, check_tags, locate_tags, workspace_homography

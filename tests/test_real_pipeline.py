@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from asciivla import ascii as A
-from asciivla.generate import generate_scene
-from asciivla.render import encode_scene
-from asciivla.sim import initial_state
+from asciivla.core import ascii as A
+from asciivla.core.render import encode_scene
+from asciivla.core.scenes import generate_scene
+from asciivla.core.sim import initial_state
 from asciivla.real import masks as mk
 from asciivla.real.pipeline import gripper_cell, load_config, perceive, raster_agreement
 from asciivla.real.synthetic import SyntheticRig, fit_parallax

@@ -20,14 +20,14 @@ import numpy as np
 import pytest
 import yaml
 
-from asciivla import dsl, sim
-from asciivla.generate import generate_scene
-from asciivla.policies.base import TeacherPolicy
+from asciivla.acting.policy import TeacherPolicy
+from asciivla.core import dsl, sim
+from asciivla.core.scenes import generate_scene
+from asciivla.core.teacher import Teacher
 from asciivla.real.camera import CameraConfig, CameraError, ROS2Camera, image_to_rgb, open_camera
 from asciivla.real.robot import RobotConfig
 from asciivla.real.synthetic import SyntheticRig
 from asciivla.real.transform import Transform2D, grid_to_workspace, px_to_workspace
-from asciivla.teacher import Teacher
 
 DOWN = (1.0, 0.0, 0.0, 0.0)  # the tool-pointing-down quaternion (x, y, z, w) of every target pose
 IMAGE_TOPIC = "/fake_arm/image_raw"

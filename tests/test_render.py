@@ -5,10 +5,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from asciivla import ascii as A
-from asciivla import render, sim
-from asciivla.generate import generate_scene
-from asciivla.scene import Obstacle
+from asciivla.core import ascii as A
+from asciivla.core import render, sim
+from asciivla.core.scene import Obstacle
+from asciivla.core.scenes import generate_scene
 
 # each of these has objects and obstacles
 CASES = [(1, "simple"), (2, "complex"), (5, "blocked"), (4, "narrow"), (7, "undefined")]

@@ -6,10 +6,10 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from asciivla import replay
-from asciivla.evaluate import episode_specs, write_results
+from asciivla.acting.rollout import run_episodes
+from asciivla.evaluation import replay
+from asciivla.evaluation.evaluate import episode_specs, write_results
 from asciivla.policies import load_policy
-from asciivla.rollout import run_episodes
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_teacher_path_ends_where_the_teacher_episode_ends(runs):
 
 def test_ascii_image_is_the_frame_shape_and_coloured(runs):
     rep = replay.resimulate(runs["teacher"][0])
-    from asciivla.render import encode_scene
+    from asciivla.core.render import encode_scene
 
     img = replay.ascii_image(encode_scene(rep.scene, rep.states[0]), cell=5)
     assert img.shape == (54 * 5, 96 * 5, 3)
@@ -94,7 +94,7 @@ def test_write_replay(runs, tmp_path, ext):
 
 
 def test_replay_cli(runs, tmp_path):
-    from asciivla.replay import cli_main as replay_main
+    from asciivla.evaluation.replay import cli_main as replay_main
 
     d = tmp_path / "run"
     d.mkdir()

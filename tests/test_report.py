@@ -7,10 +7,10 @@ import shutil
 
 import pytest
 
-from asciivla.evaluate import PAPER_ROWS, episode_specs, write_results
+from asciivla.acting.rollout import run_episodes
+from asciivla.evaluation.evaluate import PAPER_ROWS, episode_specs, write_results
+from asciivla.evaluation.report import build_report, cli_main
 from asciivla.policies import load_policy
-from asciivla.report import build_report, cli_main
-from asciivla.rollout import run_episodes
 
 IMG = re.compile(r"<img[^>]*alt='([^']*)'[^>]*src='data:image/(png|gif);base64,([A-Za-z0-9+/=]+)'")
 
@@ -96,7 +96,7 @@ def test_dagger_run_with_stages_loss_and_meta(eval_run, tmp_path):
 
 @pytest.mark.usefixtures("report_extra")
 def test_training_run_with_only_a_loss_png(tmp_path):
-    from asciivla.report import _plt
+    from asciivla.evaluation.report import _plt
 
     plt = _plt()
     fig, ax = plt.subplots()
@@ -114,7 +114,7 @@ def test_missing_run_dir(tmp_path, capsys):
 
 @pytest.mark.usefixtures("report_extra")
 def test_eval_cli_then_report_cli(tmp_path, capsys):
-    from asciivla.evaluate import cli_main as eval_main
+    from asciivla.evaluation.evaluate import cli_main as eval_main
 
     run = tmp_path / "eval"
     assert eval_main(["--policy", "teacher", "--episodes-per-regime", "1", "--regimes", "simple", "narrow",

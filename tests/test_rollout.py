@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 
-from asciivla import prompts, render, sim
-from asciivla.generate import generate_scene
-from asciivla.policies.base import RandomPolicy, TeacherPolicy
-from asciivla.rollout import EpisodeSpec, run_episodes
-from asciivla.scene import REGIME_LABEL, px_to_grid
-from asciivla.teacher import Teacher
+from asciivla.acting import prompts
+from asciivla.acting.policy import RandomPolicy, TeacherPolicy
+from asciivla.acting.rollout import EpisodeSpec, run_episodes
+from asciivla.core import render, sim
+from asciivla.core.scene import REGIME_LABEL, px_to_grid
+from asciivla.core.scenes import generate_scene
+from asciivla.core.teacher import Teacher
 
 
 class Scripted:

@@ -2,8 +2,8 @@ import json
 
 import pytest
 
-from asciivla.generate import generate_scene
-from asciivla.scene import FORMAT_VERSION, REGIMES, Scene, SceneFormatError, grid_to_px, px_to_grid
+from asciivla.core.scene import FORMAT_VERSION, REGIMES, Scene, SceneFormatError, grid_to_px, px_to_grid
+from asciivla.core.scenes import generate_scene
 
 
 @pytest.mark.parametrize("regime", REGIMES)

@@ -21,8 +21,8 @@ from test_policies_hf import observations, train_tiny  # noqa: E402
 from test_train import cache, make_dataset  # noqa: E402,F401
 from ties import assert_same_answers, dtype  # noqa: E402
 
-from asciivla import dsl, sim  # noqa: E402
-from asciivla.generate import generate_scene  # noqa: E402
+from asciivla.core import dsl, sim  # noqa: E402
+from asciivla.core.scenes import generate_scene  # noqa: E402
 from asciivla.policies import load_policy  # noqa: E402
 
 
@@ -51,7 +51,7 @@ class Server:
 
 
 def serve(policy, **kw) -> Server:
-    from asciivla.serve import make_app
+    from asciivla.apps.serve import make_app
 
     return Server(make_app(policy, "asciivla-test", **kw))
 
@@ -145,7 +145,7 @@ def test_unreachable_endpoint_raises_after_retries():
 
 
 def test_serve_cli_help(capsys):
-    from asciivla.serve import cli_main
+    from asciivla.apps.serve import cli_main
 
     with pytest.raises(SystemExit):
         cli_main(["--help"])

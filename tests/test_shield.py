@@ -6,15 +6,15 @@ from dataclasses import replace
 
 import pytest
 
-from asciivla import dsl, render, sim
-from asciivla.evaluate import cli_main as eval_main
-from asciivla.evaluate import compute_metrics, episode_record, episode_specs
-from asciivla.generate import generate_scene
-from asciivla.policies.base import RandomPolicy, TeacherPolicy
-from asciivla.replay import resimulate
-from asciivla.rollout import run_episodes
-from asciivla.scene import Obstacle, grid_to_px
-from asciivla.shield import RasterMap, Shield
+from asciivla.acting.policy import RandomPolicy, TeacherPolicy
+from asciivla.acting.rollout import run_episodes
+from asciivla.core import dsl, render, sim
+from asciivla.core.scene import Obstacle, grid_to_px
+from asciivla.core.scenes import generate_scene
+from asciivla.core.shield import RasterMap, Shield
+from asciivla.evaluation.evaluate import cli_main as eval_main
+from asciivla.evaluation.evaluate import compute_metrics, episode_record, episode_specs
+from asciivla.evaluation.replay import resimulate
 
 DARK = (45, 45, 50)
 START = (500.0, 540.0)
@@ -101,7 +101,7 @@ def test_decisions_depend_only_on_the_raster(monkeypatch):
 
     monkeypatch.setattr(sim, "swept_collides", privileged)
     monkeypatch.setattr(sim, "swept_collides_many", privileged)
-    monkeypatch.setattr("asciivla.planner.CSpace.of", privileged)
+    monkeypatch.setattr("asciivla.core.planner.CSpace.of", privileged)
     for text in (GOAL, "MOVE(30,80)", "MOVE(96,54)", "MOVE(140,10)"):
         assert Shield().decide(ra, text) == Shield().decide(rb, text)
 
@@ -173,7 +173,7 @@ def test_eval_cli_reports_shielded_results_under_their_own_name(tmp_path):
 
 
 def test_what_runs_is_the_one_rule_for_sim_and_robot():
-    from asciivla.shield import what_runs
+    from asciivla.core.shield import what_runs
 
     assert what_runs(" MOVE(3,4) ", None, None) == " MOVE(3,4) "  # no shield: the output as given
     assert what_runs("MOVE(3,4)", "pass", "MOVE(3,4)") == "MOVE(3,4)"

@@ -9,7 +9,8 @@ pytest.importorskip("torch")
 pytest.importorskip("peft")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-from asciivla import dsl, prompts  # noqa: E402
+from asciivla.acting import prompts  # noqa: E402
+from asciivla.core import dsl
 from asciivla.policies.shipped import default_policy_spec, shipped_dir  # noqa: E402
 
 
@@ -37,9 +38,9 @@ def test_shipped_adapter_loads_offline_and_acts():
     assert meta.get("profile") in prompts.PROFILES
     assert (d / "adapter_model.safetensors").stat().st_size < 16 * 2**20
 
-    from asciivla import render, sim
-    from asciivla.generate import generate_scene
-    from asciivla.splits import split_seed
+    from asciivla.core import render, sim
+    from asciivla.core.scenes import generate_scene
+    from asciivla.core.splits import split_seed
     from asciivla.policies import Observation, load_policy
 
     policy = load_policy(f"hf:{d}")

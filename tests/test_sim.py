@@ -2,9 +2,9 @@ from dataclasses import replace
 
 import pytest
 
-from asciivla import dsl, sim
-from asciivla.generate import generate_scene
-from asciivla.scene import GRASP_THRESHOLD, Obstacle, Subgoal, grid_to_px, px_to_grid
+from asciivla.core import dsl, sim
+from asciivla.core.scene import GRASP_THRESHOLD, Obstacle, Subgoal, grid_to_px, px_to_grid
+from asciivla.core.scenes import generate_scene
 
 SEED = 0  # a simple scene with one object (blue) and three targets: the tests below need >= 1 and >= 2
 

@@ -5,11 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from asciivla import dsl, sim
-from asciivla.generate import generate_scene
-from asciivla.splits import split_seed
-from asciivla.scene import REGIME_LABEL, REGIMES, grid_to_px
-from asciivla.teacher import Teacher
+from asciivla.core import dsl, sim
+from asciivla.core.scene import REGIME_LABEL, REGIMES, grid_to_px
+from asciivla.core.scenes import generate_scene
+from asciivla.core.splits import split_seed
+from asciivla.core.teacher import Teacher
 
 SEEDS = [split_seed("test", i) for i in range(40)]
 
@@ -114,8 +114,8 @@ def test_obstacles_beyond_the_workspace_edge_count():
 def _jittered_collisions(seeds, cells: int, margins=None) -> float:
     """Share of reachable episodes that collide when every teacher MOVE lands up to `cells` grid cells
     off (a learner's copying error), with a fixed random stream."""
-    from asciivla import planner as pl
-    from asciivla.scene import GRID_H, GRID_W
+    from asciivla.core import planner as pl
+    from asciivla.core.scene import GRID_H, GRID_W
 
     rng = np.random.default_rng(0)
     hit = n = 0
@@ -145,15 +145,15 @@ def test_a_move_copied_a_cell_off_still_clears():
     # per reachable regime: one-cell jitter collides in 1.0 % of episodes (16.0 % with the old 4 px
     # clearance), two-cell jitter in 4.3 % (27.7 %).
     assert _jittered_collisions(SEEDS, 1) <= 0.03
-    from asciivla import planner as pl
+    from asciivla.core import planner as pl
 
     old = (pl.PLAN_MARGIN, pl.VERIFY_MARGIN)  # the berth tier made equal to the next: the old teacher
     assert _jittered_collisions(SEEDS, 1, margins=old) >= 0.1
 
 
 def test_ways_teacher_solves_every_seed_and_detours_through_listed_points():
-    from asciivla.render import encode_scene
-    from asciivla.ways import way_points
+    from asciivla.core.render import encode_scene
+    from asciivla.core.ways import way_points
 
     listed = moves_n = 0
     for seed in SEEDS[:25]:

@@ -12,18 +12,18 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 pytest.importorskip("torch")
 pytest.importorskip("peft")
 
-from asciivla.policies.base import TeacherPolicy  # noqa: E402
-from asciivla.rollout import EpisodeSpec, run_episodes  # noqa: E402
+from asciivla.acting.policy import TeacherPolicy  # noqa: E402
+from asciivla.acting.rollout import EpisodeSpec, run_episodes  # noqa: E402
 
 
 def make_dataset(out: Path, seeds=(0, 1, 2), regimes=("simple", "blocked"), rgb: bool = False, max_steps: int = 4) -> Path:
     """The first `max_steps` records of teacher rollouts as one dataset shard (+ 96x54 PNG frames)."""
-    from asciivla import data
+    from asciivla.data import dataset
 
     logs = run_episodes(TeacherPolicy(), [EpisodeSpec(r, s) for r in regimes for s in seeds], want_rgb=rgb)
     for log in logs:
         log.steps = log.steps[:max_steps]
-    data.write_dataset(out, logs, rgb=rgb, shard_episodes=len(logs))
+    dataset.write_dataset(out, logs, rgb=rgb, shard_episodes=len(logs))
     return out
 
 
@@ -55,10 +55,10 @@ def _split_params(model):
 def test_lora_trains_only_adapter(preset, cache, data, tmp_path):
     import torch
 
-    from asciivla.train import TrainConfig, train
-    from asciivla import models
+    from asciivla.inference import hardware, loading
+    from asciivla.training.trainer import TrainConfig, train
 
-    base_model, _ = models.load_base(models.resolve_model(preset), vision=False)
+    base_model, _ = loading.load_base(loading.resolve_model(preset), False, hardware.torch_dtype())
     base_before = {n: p.detach().clone() for n, p in base_model.named_parameters()}
     cfg = TrainConfig(model=preset, data=data, out=tmp_path / "run", max_steps=3, batch_size=2, lr=5e-3,
                       save_steps=100, progress=False)
@@ -86,10 +86,10 @@ def test_loss_masks_prompt(cache, data):
     """Only the action (and the end-of-turn token) carry labels."""
     import datasets
 
-    from asciivla import models
-    from asciivla.train import TextCollator
+    from asciivla.inference import loading
+    from asciivla.training.trainer import TextCollator
 
-    tok = models.load_tokenizer(models.resolve_model("tiny-qwen3"))
+    tok = loading.load_tokenizer(loading.resolve_model("tiny-qwen3"))
     row = datasets.load_dataset("parquet", data_dir=str(data), split="train")[0]
     batch = TextCollator(tok, 4096)([row])
     labelled = batch["labels"][0][batch["labels"][0] != -100].tolist()
@@ -98,7 +98,7 @@ def test_loss_masks_prompt(cache, data):
 
 
 def test_exact_resume(cache, data, tmp_path):
-    from asciivla.train import TrainConfig, train
+    from asciivla.training.trainer import TrainConfig, train
 
     full = train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "a", max_steps=4, batch_size=2,
                              lr=5e-3, save_steps=2, save_total_limit=None, progress=False))
@@ -118,7 +118,7 @@ def test_exact_resume(cache, data, tmp_path):
 
 
 def test_vision_trains_a_step(cache, tmp_path):
-    from asciivla.train import TrainConfig, train
+    from asciivla.training.trainer import TrainConfig, train
 
     data = make_dataset(tmp_path / "vdata", seeds=(0,), regimes=("simple",), rgb=True, max_steps=2)
     res = train(TrainConfig(model="tiny-qwen2-vl", data=data, out=tmp_path / "vrun", vision=True, max_steps=1,
@@ -129,14 +129,14 @@ def test_vision_trains_a_step(cache, tmp_path):
 
 
 def test_vision_flag_must_match_model(cache, data, tmp_path):
-    from asciivla.train import TrainConfig, train
+    from asciivla.training.trainer import TrainConfig, train
 
     with pytest.raises(ValueError, match="--vision"):
         train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "x", vision=True, max_steps=1))
 
 
 def test_cli_help_and_smoke(cache, data, tmp_path, capsys):
-    from asciivla.train import cli_main
+    from asciivla.training.trainer import cli_main
 
     with pytest.raises(SystemExit):
         cli_main(["--help"])
@@ -150,7 +150,7 @@ def test_init_adapter_continues_the_same_weights(cache, data, tmp_path):
     """DAgger's continued training: stage k starts from stage k-1's adapter, not a fresh one."""
     from safetensors.torch import load_file
 
-    from asciivla.train import TrainConfig, train
+    from asciivla.training.trainer import TrainConfig, train
 
     first = train(TrainConfig(model="tiny-qwen3", data=data, out=tmp_path / "a", max_steps=2, batch_size=2, lr=5e-3,
                               save_steps=100, progress=False))

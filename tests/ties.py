@@ -10,7 +10,7 @@ re-tokenized from their text: fine for DSL-shaped text, not for torn UTF-8 (comp
 A policy on the llama.cpp engine (`pol.engine == "llama.cpp"`) runs fp32 weights in llama.cpp's own
 kernels: an answer may part from torch's only where fp32's margin is below LLAMA_CPP_MARGIN.
 
-A policy on the int8 CPU path (`pol.int8`, `asciivla.lean.RefereedInt8`) runs fp32 weights beside
+A policy on the int8 CPU path (`pol.int8`, `asciivla.inference.lean.RefereedInt8`) runs fp32 weights beside
 int8 ones and re-decides with them every answer int8 made within 1.0 of a tie; what is left may part
 from fp32 where fp32's own margin is below INT8_MARGIN (the largest measured on 400 val prompts of the
 shipped controller, without the referee, was 3.14).
@@ -53,7 +53,7 @@ def exact(pol) -> bool:
 
 def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float | None = None) -> None:
     """`got == want` for an fp32 HFPolicy `pol`; in bf16 or int8 each differing answer parts at a near-tie."""
-    from asciivla import models
+    from asciivla.inference import loading
 
     assert len(got) == len(want), (got, want)
     if exact(pol):
@@ -65,7 +65,7 @@ def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float 
     differ = [i for i, (g, w) in enumerate(zip(got, want)) if g != w]
     ref = copy.deepcopy(pol.model).float() if differ else None
     for i in differ:
-        gap = tie_gap(ref, pol.tok, models.chat_prompt(pol.tok, pol.messages(obs[i])), want[i], got[i])
+        gap = tie_gap(ref, pol.tok, loading.chat_prompt(pol.tok, pol.messages(obs[i])), want[i], got[i])
         assert gap < bound, f"answer {i}: {got[i]!r} != {want[i]!r} at a logit gap of {gap:.3f} (bound {bound})"
 
 

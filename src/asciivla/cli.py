@@ -10,25 +10,25 @@ import importlib
 import os
 import sys
 
-from .errors import InputError
+from .core.errors import InputError
 
 COMMANDS = {
-    "scene": ("asciivla.cli_core:scene_main", "print a generated scene (JSON or ASCII)"),
-    "render": ("asciivla.cli_core:render_main", "render a scene to a PNG frame"),
-    "encode": ("asciivla.cli_core:encode_main", "print the ASCII raster of any image file"),
-    "demo": ("asciivla.demo:cli_main", "closed-loop episodes across the regimes, shown in the terminal"),
-    "eval": ("asciivla.evaluate:cli_main", "closed-loop evaluation with the paper's metric suite"),
-    "generate": ("asciivla.datagen:cli_main", "teacher rollouts -> versioned Parquet dataset (stage 0)"),
-    "data": ("asciivla.data:data_main", "dataset checks: `data verify DIR` (manifest, format version, every shard's sha256)"),
-    "tokens": ("asciivla.tokens:cli_main", "prompt+completion token statistics of a dataset"),
-    "train": ("asciivla.train:cli_main", "LoRA fine-tuning of an LLM/VLM on a dataset"),
-    "serve": ("asciivla.serve:cli_main", "OpenAI-compatible /v1/chat/completions for a policy"),
-    "dagger": ("asciivla.dagger:cli_main", "staged DAgger: rollouts, teacher relabels, training, eval"),
-    "dagger-collect": ("asciivla.dagger:collect_main", "one DAgger stage's data: a policy's rollouts relabelled by the teacher"),
-    "compare": ("asciivla.compare:cli_main", "rates with 95 % intervals; two runs paired on the same seeds (McNemar)"),
-    "report": ("asciivla.report:cli_main", "self-contained HTML report of a run directory"),
-    "replay": ("asciivla.replay:cli_main", "GIF/MP4 replays of recorded episodes"),
-    "play": ("asciivla.play:cli_main", "drive the gripper yourself (pygame window)"),
+    "scene": ("asciivla.apps.scene_commands:scene_main", "print a generated scene (JSON or ASCII)"),
+    "render": ("asciivla.apps.scene_commands:render_main", "render a scene to a PNG frame"),
+    "encode": ("asciivla.apps.scene_commands:encode_main", "print the ASCII raster of any image file"),
+    "demo": ("asciivla.apps.demo:cli_main", "closed-loop episodes across the regimes, shown in the terminal"),
+    "eval": ("asciivla.evaluation.evaluate:cli_main", "closed-loop evaluation with the paper's metric suite"),
+    "generate": ("asciivla.data.generate:cli_main", "teacher rollouts -> versioned Parquet dataset (stage 0)"),
+    "data": ("asciivla.data.dataset:data_main", "dataset checks: `data verify DIR` (manifest, format version, every shard's sha256)"),
+    "tokens": ("asciivla.apps.tokens:cli_main", "prompt+completion token statistics of a dataset"),
+    "train": ("asciivla.training.trainer:cli_main", "LoRA fine-tuning of an LLM/VLM on a dataset"),
+    "serve": ("asciivla.apps.serve:cli_main", "OpenAI-compatible /v1/chat/completions for a policy"),
+    "dagger": ("asciivla.apps.dagger:cli_main", "staged DAgger: rollouts, teacher relabels, training, eval"),
+    "dagger-collect": ("asciivla.apps.dagger:collect_main", "one DAgger stage's data: a policy's rollouts relabelled by the teacher"),
+    "compare": ("asciivla.evaluation.compare:cli_main", "rates with 95 % intervals; two runs paired on the same seeds (McNemar)"),
+    "report": ("asciivla.evaluation.report:cli_main", "self-contained HTML report of a run directory"),
+    "replay": ("asciivla.evaluation.replay:cli_main", "GIF/MP4 replays of recorded episodes"),
+    "play": ("asciivla.apps.play:cli_main", "drive the gripper yourself (pygame window)"),
     "calibrate": ("asciivla.real.cli:calibrate_main", "checkerboard camera calibration -> JSON"),
     "perceive": ("asciivla.real.cli:perceive_main", "raw camera photo -> 96x54 raster (with debug stages)"),
     "deploy": ("asciivla.real.cli:deploy_main", "closed loop on a camera and a robot (sim, ROS 2, Flexiv)"),

@@ -39,12 +39,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from . import ascii as ascii_mod
-from . import dsl, render, sim
-from .generate import MIXTURE, generate_scene
-from .observation import Step, observe_scene
-from .scene import REGIMES
-from .splits import SPLIT_SIZE, SPLITS
+from .acting.observation import Step, observe_scene
+from .core import ascii as ascii_mod
+from .core import dsl, render, sim
+from .core.scene import REGIMES
+from .core.scenes import MIXTURE, generate_scene
+from .core.splits import SPLIT_SIZE, SPLITS
 
 INSTRUCTION_CHARSET = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 ,.'-"
 ACTION_CHARSET = "ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789(), "
@@ -129,8 +129,9 @@ class ManipEnv(gym.Env):
 def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper") -> list[dict]:
     """The chat prompt of an environment observation, in a trained controller's history mode and prompt
     profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy."""
-    from .observation import observe, prompt as _prompt
-    from .prompts import HistorySpec
+    from .acting.observation import observe
+    from .acting.observation import prompt as _prompt
+    from .acting.prompts import HistorySpec
 
     if HistorySpec.parse(history_mode).mode == "frames":
         raise ValueError("the environment's observation holds no earlier rasters: use history 'none' or 'actions'")

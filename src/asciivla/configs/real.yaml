@@ -35,7 +35,7 @@ denoise:
 gripper:
   scale_radius_by_model: true   # shrink the apparent radius by the parallax model's local scale
 
-# Nominal colours of the recomposed canvas (what asciivla.ascii.encode classifies like the simulator).
+# Nominal colours of the recomposed canvas (what asciivla.core.ascii.encode classifies like the simulator).
 colors:
   background: [128, 128, 120]
   red: [215, 45, 45]

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import sys
 
-from ..errors import InputError
-from .base import Observation, Policy, RandomPolicy, TeacherPolicy
+from ..acting.policy import Observation, Policy, RandomPolicy, TeacherPolicy
+from ..core.errors import InputError
 
 __all__ = ["Observation", "Policy", "check_spec", "load_policy", "resolve_policy"]
 
@@ -24,7 +24,7 @@ def check_spec(spec: str) -> None:
             raise InputError(f"policy {spec!r}: random:SEED takes a non-negative integer seed")
         return
     if spec.startswith("hf:") and spec[3:]:
-        from ..models import check_model_ref
+        from ..inference.loading import check_model_ref
 
         try:
             check_model_ref(spec[3:])

@@ -1,12 +1,12 @@
 """`hf:RUN_OR_PATH`: a transformers model (base + LoRA adapter of an `asciivla train` run) as a batched policy.
 
 Each `act` call decodes the whole batch greedily, so a lockstep rollout of N episodes costs one
-forward pass per decode step for all N. The dtype comes from `models.capability()` (bf16 only where
-the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.decode`),
-on the CPU with the engine `models.capability()` picks: llama.cpp on an fp32 GGUF export of the
+forward pass per decode step for all N. The dtype comes from `hardware.capability()` (bf16 only where
+the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.inference.greedy`),
+on the CPU with the engine `hardware.capability()` picks: llama.cpp on an fp32 GGUF export of the
 merged model on x86 CPUs with AVX2 but no AVX-512 or bf16 units, where llama-cpp-python is
-installed (`asciivla.llamacpp`),
-else the lean decoder (`asciivla.lean`); both keep a prefix cache across an episode's steps and
+installed (`asciivla.inference.llamacpp`),
+else the lean decoder (`asciivla.inference.lean`); both keep a prefix cache across an episode's steps and
 verify drafted tokens (`ASCIIVLA_DTYPE=int8`: int8 lean layers with the float decoder re-deciding
 near-ties, `lean.RefereedInt8`); vision models and `constrained=True` use `generate` (left-padded).
 The prompt is built in the run's profile (any of `prompts.PROFILES`). The outputs are returned raw:
@@ -22,8 +22,9 @@ from functools import partial
 from pathlib import Path
 from typing import Sequence
 
-from .. import models, prompts
-from ..observation import Observation, prompt
+from ..acting import prompts
+from ..acting.observation import Observation, prompt
+from ..inference import hardware, loading
 
 
 def _image(rgb):
@@ -38,9 +39,9 @@ INT8_CALIBRATION = "v1: 24 teacher states, train seeds 990000000+, alpha 0.5"
 def calibration_states(n: int = 24) -> list[Observation]:
     """The first `n` teacher states of episodes on train-split seeds far from any dataset's, regimes
     in turn (every step of each episode): what the int8 calibration measures its ranges on."""
-    from ..policies.base import TeacherPolicy
-    from ..rollout import EpisodeSpec, run_episodes
-    from ..splits import split_seed
+    from ..acting.policy import TeacherPolicy
+    from ..acting.rollout import EpisodeSpec, run_episodes
+    from ..core.splits import split_seed
 
     regimes = ("simple", "complex", "blocked", "narrow", "undefined")
     specs = [EpisodeSpec(regimes[k % 5], split_seed("train", 990_000_000 + k)) for k in range(10)]
@@ -50,7 +51,7 @@ def calibration_states(n: int = 24) -> list[Observation]:
 
 def calibration_ids(tok, history: str, profile: str) -> list[list[int]]:
     """The token ids of the calibration prompts (`calibration_states`) in a policy's history and profile."""
-    return [tok(models.chat_prompt(tok, prompt(ob, history, profile)), add_special_tokens=False)["input_ids"]
+    return [tok(loading.chat_prompt(tok, prompt(ob, history, profile)), add_special_tokens=False)["input_ids"]
             for ob in calibration_states()]
 
 
@@ -68,10 +69,10 @@ class HFPolicy:
         merge: fold the LoRA weights into the base for faster inference.
         lean: on the CPU, decode merged Llama-family text models with the capability's engine
             (`self.engine`: "llama.cpp" or "lean"; the same greedy tokens but at near-ties, 2-3x faster
-            per decision, drafted tokens verified several per pass, `asciivla.draft`); False keeps
+            per decision, drafted tokens verified several per pass, `asciivla.inference.drafts`); False keeps
             the Hugging Face modules.
         profile: prompt profile (`prompts.PROFILES`); default: the run's meta.json, else paper.
-        dtype: "auto" (`models.capability()`: bf16 only with bf16 units; int8 lean layers where it picks
+        dtype: "auto" (`hardware.capability()`: bf16 only with bf16 units; int8 lean layers where it picks
             them), "bf16" or "fp32" (float weights throughout).
     """
 
@@ -85,9 +86,9 @@ class HFPolicy:
         self.max_new_tokens, self.constrained, self.batch_size = max_new_tokens, constrained, batch_size
         self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
         # bf16 where the hardware has bf16 units (CUDA, or a CPU with AMX / AVX512-BF16), else fp32
-        self.capability = models.capability(self.device)
-        models.keep_freed_memory()
-        requested, dtype = dtype, models.torch_dtype(dtype, self.device)
+        self.capability = hardware.capability(self.device)
+        hardware.keep_freed_memory()
+        requested, dtype = dtype, hardware.torch_dtype(dtype, self.device)
         p = Path(path)
         self.meta: dict = json.loads((p / "meta.json").read_text()) if (p / "meta.json").exists() else {}
         adapter = (p / "adapter_config.json").exists()
@@ -95,17 +96,17 @@ class HFPolicy:
             base = self.meta.get("base_path")
             if not base or not Path(base).exists():
                 base = self.meta.get("model") or json.loads((p / "adapter_config.json").read_text())["base_model_name_or_path"]
-            base = models.resolve_model(base)
+            base = loading.resolve_model(base)
         else:
-            base = models.resolve_model(path)
+            base = loading.resolve_model(path)
         self.base = base
-        self.vision = bool(self.meta.get("vision", models.is_vision_model(base)))
+        self.vision = bool(self.meta.get("vision", loading.is_vision_model(base)))
         self.wants_rgb = self.vision
         self.history = history or self.meta.get("history") or prompts.DEFAULT_HISTORY
         prompts.HistorySpec.parse(self.history)
         self.profile = prompts.check_profile(profile or self.meta.get("profile") or prompts.DEFAULT_PROFILE)
 
-        model, proc = models.load_base(base, self.vision, dtype=dtype)
+        model, proc = loading.load_base(base, self.vision, dtype=dtype)
         if adapter:
             from peft import PeftModel
 
@@ -113,10 +114,10 @@ class HFPolicy:
             if merge:
                 model = model.merge_and_unload()
             # The run dir's tokenizer (identical to the base's) is the one training used.
-            proc = models.load_processor(str(p)) if self.vision else _tokenizer(str(p))
+            proc = loading.load_processor(str(p)) if self.vision else _tokenizer(str(p))
         self.model = model.to(self.device).eval()
         self.proc = proc
-        from .. import lean as lean_mod
+        from ..inference import lean as lean_mod
 
         cpu_decoder = lean and self.device == "cpu" and not self.vision and lean_mod.supports(self.model)
         # the CPU decoder (`self.lean`, whatever its engine): llama.cpp where the capability picks it and
@@ -126,11 +127,11 @@ class HFPolicy:
         if cpu_decoder and self.capability.engine == "llama.cpp" and requested != "bf16":
             gguf = self._gguf()
             if gguf is not None:
-                from .. import llamacpp
+                from ..inference import llamacpp
 
                 self.lean, self.engine = llamacpp.LlamaCppDecoder(gguf), "llama.cpp"
             elif self.capability.why_engine == "ASCIIVLA_ENGINE":
-                from ..errors import InputError
+                from ..core.errors import InputError
 
                 raise InputError(f"ASCIIVLA_ENGINE=llama.cpp: {base} cannot be exported to GGUF (a Llama model "
                                  "converted from a GGUF file is needed, e.g. smollm2-135m); unset it for the lean decoder")
@@ -156,9 +157,9 @@ class HFPolicy:
     def _gguf(self):
         """The merged model as a GGUF file for llama.cpp, exported once per adapter and cached; None
         where there is no GGUF of the base to take the layout and tokenizer from."""
-        from .. import llamacpp
+        from ..inference import llamacpp
 
-        base_gguf = models.source_gguf(self.base)
+        base_gguf = loading.source_gguf(self.base)
         if base_gguf is None or self.model.config.model_type != "llama":
             return None
         return llamacpp.cached_gguf(self.model, base_gguf, self._weights_tag(), self.capability.gguf)
@@ -186,7 +187,7 @@ class HFPolicy:
         import torch
 
         h = hashlib.sha256(f"{INT8_CALIBRATION}|{self.profile}|{self.history}|{self._weights_tag()}".encode())
-        path = models.cache_dir() / "int8" / f"{h.hexdigest()[:32]}.pt"
+        path = loading.cache_dir() / "int8" / f"{h.hexdigest()[:32]}.pt"
         if path.exists():
             return torch.load(path)
         ranges = float_decoder.activation_ranges(calibration_ids(self.tok, self.history, self.profile))
@@ -223,11 +224,11 @@ class HFPolicy:
         import torch
         from transformers import LogitsProcessorList
 
-        from ..constrained import LONGEST
+        from ..inference.constrained import LONGEST
 
         if not chats:
             return []
-        texts = [models.chat_prompt(self.tok, c) for c in chats]
+        texts = [loading.chat_prompt(self.tok, c) for c in chats]
         if not self.vision and not self.constrained:
             return self._generate_fast(texts, max_new_tokens)
         if self.vision:
@@ -254,10 +255,11 @@ class HFPolicy:
         return res
 
     def _generate_fast(self, texts: list[str], max_new_tokens: int):
-        """Text models: right-padded unmasked prefill + per-row decode (`asciivla.decode`, or `asciivla.lean`
-        on the CPU), same tokens as running each prompt alone, 1.5-3x faster than `generate` on CPU."""
-        from ..decode import greedy_ids
-        from ..draft import DSLDraft
+        """Text models: right-padded unmasked prefill + per-row decode (`inference.greedy`, or the CPU
+        engine: `inference.lean` / `inference.llamacpp`), same tokens as running each prompt alone,
+        1.5-3x faster than `generate` on CPU."""
+        from ..inference.drafts import DSLDraft
+        from ..inference.greedy import greedy_ids
 
         enc = self.tok(texts, add_special_tokens=False)["input_ids"]
         eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
@@ -274,7 +276,7 @@ class HFPolicy:
         return res
 
     def _dsl_processor(self, prompt_len: int):
-        from ..constrained import DSLLogitsProcessor
+        from ..inference.constrained import DSLLogitsProcessor
 
         if not hasattr(self, "_dsl"):
             self._dsl = DSLLogitsProcessor(self.tok, prompt_len)

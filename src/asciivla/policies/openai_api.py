@@ -16,9 +16,9 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Sequence
 from urllib.parse import urlparse
 
-from .. import prompts
-from ..errors import InputError
-from ..observation import Observation, prompt
+from ..acting import prompts
+from ..acting.observation import Observation, prompt
+from ..core.errors import InputError
 
 
 def base_url(url: str) -> str:

@@ -41,7 +41,7 @@ def shipped_only(rows: list[dict]) -> list[dict]:
 
 def shipped_rows(ledger: Path) -> list[dict]:
     """`shipped_only` of a ledger.jsonl's rows."""
-    from ..jsonl import read_jsonl
+    from ..core.jsonl import read_jsonl
 
     return shipped_only(read_jsonl(ledger))
 

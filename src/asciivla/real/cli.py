@@ -9,7 +9,7 @@ from typing import Annotated, Union
 
 import tyro
 
-from ..cli_common import parse_args
+from ..core.cli_args import parse_args
 
 
 @dataclass
@@ -88,8 +88,8 @@ class PerceiveArgs:
 
 
 def perceive_main(argv: list[str]) -> int:
-    from .. import ascii as ascii_mod
-    from ..cli_core import read_rgb
+    from ..apps.scene_commands import read_rgb
+    from ..core import ascii as ascii_mod
     from .pipeline import load_config, perceive, write_debug
     from .workspace import PerceptionError
 

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import dsl
-from ..cli_common import run_dir
-from ..observation import Step, history, observe
+from ..acting.observation import Step, history, observe
+from ..core import dsl
+from ..core.cli_args import run_dir
+from ..core.render import downsample
+from ..core.shield import Shield, what_runs
+from ..core.sim import HORIZON
 from ..policies import load_policy
-from ..render import downsample
-from ..shield import Shield, what_runs
-from ..sim import HORIZON
 from .camera import Camera, CameraConfig, CameraError, open_camera
 from .pipeline import load_config, perceive
 from .robot import Robot, RobotConfig, RobotError, RobotUnavailable, SimRobot
@@ -85,7 +85,7 @@ class DeployResult:
 
 def make_robot(cfg: DeployConfig) -> Robot:
     if cfg.robot == "sim":
-        from ..generate import generate_scene
+        from ..core.scenes import generate_scene
 
         return SimRobot(generate_scene(cfg.seed, cfg.regime), cfg.robot_cfg)
     if cfg.robot == "ros2":

@@ -3,7 +3,7 @@
     raw -> undistort (checkerboard calibration) -> AprilTag crop, warped to 1920x1080
         -> HSV masks (red/green/blue, white gripper, obstacles) -> denoise
         -> gripper: largest white component, centre remapped by the parallax model, disk redrawn
-        -> recomposed clean canvas -> asciivla.ascii.encode (the simulator's encoder)
+        -> recomposed clean canvas -> asciivla.core.ascii.encode (the simulator's encoder)
 
 `perceive` raises `PerceptionError` (e.g. `WorkspaceError`) on a frame it cannot trust.
 """
@@ -19,11 +19,19 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .. import ascii as ascii_mod
+from ..core import ascii as ascii_mod
 from . import masks as mk
 from .calibration import CameraCalibration, undistort
 from .transform import Transform2D
-from .workspace import PerceptionError, WorkspaceConfig, check_tags, locate_tags, tag_mask, warp_workspace, workspace_homography
+from .workspace import (
+    PerceptionError,
+    WorkspaceConfig,
+    check_tags,
+    locate_tags,
+    tag_mask,
+    warp_workspace,
+    workspace_homography,
+)
 
 PAD = 120  # canvas px around the workspace searched for the gripper (it may hang over the edge)
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .. import sim
-from ..scene import Scene
+from ..core import sim
+from ..core.scene import Scene
 from .transform import workspace_to_grid
 
 
@@ -114,7 +114,7 @@ class Robot:
 
 
 class SimRobot(Robot):
-    """Drives `asciivla.sim`: its base frame IS the workspace frame, its state feeds SyntheticCamera."""
+    """Drives `asciivla.core.sim`: its base frame IS the workspace frame, its state feeds SyntheticCamera."""
 
     def __init__(self, scene: Scene, cfg: RobotConfig | None = None):
         super().__init__(cfg)

@@ -16,8 +16,8 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from ..render import render
-from ..scene import WIDTH, Scene
+from ..core.render import render
+from ..core.scene import WIDTH, Scene
 from .transform import Transform2D
 
 MM_PER_PX = 0.75  # canvas pixel -> millimetres on the table (1920 px = 1440 mm)
@@ -206,7 +206,7 @@ def fit_parallax(rig: SyntheticRig, scene: Scene, cfg, n: int = 12, kind: str = 
     from .pipeline import perceive
 
     rng = rng or np.random.default_rng(1)
-    from ..sim import initial_state
+    from ..core.sim import initial_state
 
     s0 = initial_state(scene)
     seen, true = [], []

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scene import CELL_PX, GRID_H, GRID_W, HEIGHT, WIDTH, grid_to_px
+from ..core.scene import CELL_PX, GRID_H, GRID_W, HEIGHT, WIDTH, grid_to_px
 
 WORKSPACE_W_M, WORKSPACE_H_M = 1.44, 0.81
 M_PER_PX = WORKSPACE_W_M / WIDTH  # 0.00075

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..scene import HEIGHT, WIDTH
+from ..core.scene import HEIGHT, WIDTH
 
 CORNERS = ("top_left", "top_right", "bottom_right", "bottom_left")
 # pixel centres are integers, so the workspace corners are the outer edges of the corner pixels

@@ -1,0 +1,350 @@
+"""The one prompt format, shared by data generation, training, inference and serving.
+
+A chat of three messages: a system message that defines the action DSL and the raster legend, a user
+message with the instruction, the optional history and the ASCII raster, and the assistant's single
+action. Records keep the prompt and the action apart (conversational prompt-completion form); both
+training engines, the Hugging Face `Trainer` with `training.trainer.TextCollator` and `training.fast`, mask the
+prompt and compute the loss on the action only.
+
+History modes (a single frame cannot tell a visited target from an unvisited one, nor whether the
+gripper holds the object under it):
+- "none": the paper's single-step formulation;
+- "actions" (default): the episode's previous actions, oldest first;
+- "frames:K": the previous actions plus the last K earlier rasters.
+
+Prompt profiles (how the raster and the rules are shown; a fine-tuned adapter records its profile in
+meta.json, and eval, serve, play and deploy apply the same one):
+- "paper" (default): the system prompt with the DSL and legend, then the 96x54 raster as 54 lines;
+- "compact": the same raster without the constant system prompt (236 tokens fewer per step): a
+  fine-tuned model has learnt the rules and the legend from its data;
+- "sparse": no system prompt; the raster as its non-blank rows, each labelled with its action-grid y
+  and listing each run of one class character with the action-grid x of its first cell (edge
+  characters are left out: they follow from the classes). It holds exactly the raster's class map,
+  so it is lossless; it lets a small model copy coordinates instead of counting columns.
+- "blobs": no system prompt; the raster read as a list of its blobs, each in action-grid units:
+  the gripper's centre, every coloured blob with its centre and its kind (a small filled blob is an
+  object, a larger or longer one a target, as the legend says), and every obstacle blob as its
+  bounding box and cell count. It is computed from the raster alone (any camera frame has one), so
+  it is a view of the same ASCII image, not ground truth: a blob hidden in the raster is missing
+  here too. A MOVE to an entity then copies two numbers from the prompt.
+- "slots": the blobs view in a fixed form that a small model can check instead of search: objects and
+  targets each as one slot per colour, in the order red, green, blue, holding the colour's centres or
+  "none", so an instruction naming an absent entity points at a "none"; and each obstacle blob with
+  the raster borders it touches ("edge top+left") and "closed" when it encloses free floor that the
+  border cannot reach (a ring). Still read from the raster alone: no planner, no path.
+- "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
+  trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
+  is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
+  tokens (the outline characters split the space runs that the tokenizer otherwise merges).
+- "slots+raster": no system prompt; the "raster" view and then the "slots" lines: the picture, in
+  which obstacle shapes, gaps and walls can be read, beside the entity list a small model copies
+  coordinates from.
+- "ways": the "slots+raster" view whose obstacle slots also list their way-round points (`way_points`:
+  each corner of the obstacle's box moved `WAY_CELLS` cells out on both axes, kept where the gripper
+  fits on the raster's free floor) and whose object and target slots say "blocked" when the gripper's
+  straight way there, read off the raster, crosses obstacle cells. A detour is then a MOVE to a listed
+  point (the `ways` teacher picks its detours from the same list), so a small model copies it instead of
+  inventing coordinates. Still read from the raster alone: the cues are geometry of the picture, the
+  choice of way is the model's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..core.ascii import DEFAULT_COLS, DEFAULT_ROWS
+from ..core.scene import GRID_H, GRID_W
+from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_points_of
+
+PROMPT_VERSION = 1
+DEFAULT_HISTORY = "actions"
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "raster", "slots+raster", "ways")
+DEFAULT_PROFILE = "paper"
+# what a model reading each profile sees, in words (the demo, eval and the model card say it)
+READS = {
+    "paper": "the 96x54 ASCII raster (after the paper's system prompt)",
+    "compact": "the 96x54 ASCII raster",
+    "sparse": "the ASCII raster's non-blank rows, run-length coded with grid coordinates",
+    "blobs": "a list of entities parsed from the ASCII raster, with grid coordinates",
+    "slots": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), not the raster itself",
+    "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
+    "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
+    "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
+            "points beside each obstacle and which entities the straight way reaches",
+}
+
+_SEEN_ASCII = (
+    f"You control a robot gripper seen from above. Each turn you get an instruction and an ASCII image of the "
+    f"{DEFAULT_COLS}x{DEFAULT_ROWS} workspace: '@' is the white gripper, 'R' 'G' 'B' are red, green and blue entities "
+    "(small filled blobs are objects, larger X shapes are targets), '#' are obstacles, '-' '|' '/' '\\' outline "
+    "entities, spaces are free floor."
+)
+# The VLM variant sees the 96x54 frame instead (paper: "standardize the effective visual resolution").
+_SEEN_IMAGE = (
+    f"You control a robot gripper seen from above. Each turn you get an instruction and a {DEFAULT_COLS}x{DEFAULT_ROWS} "
+    "colour image of the workspace: the large white disk is the gripper, small red, green and blue disks are objects, "
+    "red, green and blue X shapes are targets, other colours are obstacles, grey is free floor."
+)
+
+
+def _rules(scale: str) -> str:
+    return (
+        "Answer with exactly one action:\n"
+        f"MOVE(x,y) moves the gripper in a straight line to grid cell x,y (0<=x<{GRID_W}, 0<=y<{GRID_H}; {scale});\n"
+        "GRIP(PICK) grasps the object under the gripper; GRIP(DROP) releases it;\n"
+        "UNREACHABLE(BLOCKED) if obstacles cut off a needed entity, UNREACHABLE(NARROW) if the only way is a gap "
+        "narrower than the gripper, UNREACHABLE(UNDEFINED) if the instruction names an entity that is not there.\n"
+        "Touching an obstacle ends the episode."
+    )
+
+
+SYSTEM_PROMPT = _SEEN_ASCII + "\n" + _rules("one ASCII column is 2 grid cells, one row is 2 grid cells")
+SYSTEM_PROMPT_VISION = _SEEN_IMAGE + "\n" + _rules("one image pixel is 2x2 grid cells")
+
+
+@dataclass(frozen=True)
+class HistorySpec:
+    mode: str = "actions"  # "none", "actions" or "frames"
+    frames: int = 0
+
+    @classmethod
+    def parse(cls, text: str) -> "HistorySpec":
+        if text in ("none", "actions"):
+            return cls(text, 0)
+        if text.startswith("frames:") and text[7:].isdigit() and int(text[7:]) > 0:
+            return cls("frames", int(text[7:]))
+        raise ValueError(f"history must be 'none', 'actions' or 'frames:K', got {text!r}")
+
+    def __str__(self) -> str:
+        return f"frames:{self.frames}" if self.mode == "frames" else self.mode
+
+
+def check_profile(profile: str) -> str:
+    if profile not in PROFILES:
+        raise ValueError(f"prompt profile must be one of {', '.join(PROFILES)}, got {profile!r}")
+    return profile
+
+
+_EDGE = set("-|/\\")
+
+
+def sparse_raster(raster: str) -> str:
+    """The "sparse" view of a raster: `y<Y>: <X>=<run> ...` for each row that holds an entity.
+
+    X and Y are action-grid coordinates of the run's first cell (raster column c -> x = 2c, row r ->
+    y = 2r), so a MOVE to an entity copies numbers read off the prompt. Blank rows are left out, and
+    so are edge characters (background cells that touch an entity)."""
+    out = []
+    for r, line in enumerate(raster.split("\n")):
+        runs, c, n = [], 0, len(line)
+        while c < n:
+            ch = line[c]
+            if ch == " " or ch in _EDGE:
+                c += 1
+                continue
+            e = c
+            while e < n and line[e] == ch:
+                e += 1
+            runs.append(f"{c * CELLS_X}={line[c:e]}")
+            c = e
+        if runs:
+            out.append(f"y{r * CELLS_Y}: " + " ".join(runs))
+    return "\n".join(out) if out else "(empty)"
+
+
+def class_raster(raster: str) -> str:
+    """The "raster" view: the raster without its edge characters, each row's trailing blanks trimmed.
+
+    Lossless: `full_raster(class_raster(r)) == r` for every raster `ascii.encode` makes."""
+    from ..core.ascii import cells_from_raster, raster_from_cells
+
+    plain = raster_from_cells(cells_from_raster(raster), edges=False)
+    return "\n".join(line.rstrip() for line in plain.split("\n"))
+
+
+def full_raster(view: str, cols: int = DEFAULT_COLS, rows: int = DEFAULT_ROWS) -> str:
+    """The raster a `class_raster` view came from: rows padded to `cols`, edge characters redrawn."""
+    from ..core.ascii import cells_from_raster, raster_from_cells
+
+    lines = view.split("\n")
+    if len(lines) != rows or any(len(line) > cols for line in lines):
+        raise ValueError(f"a class raster has {rows} rows of at most {cols} characters")
+    return raster_from_cells(cells_from_raster("\n".join(line.ljust(cols) for line in lines)))
+
+
+def slots_and_raster(raster: str) -> str:
+    """The "slots+raster" view: the class raster, then the slot lines."""
+    return class_raster(raster) + "\n" + slot_view(raster)
+
+
+def ways_view(raster: str) -> str:
+    """The "ways" view: the class raster, then the slot lines with way points and blocked marks."""
+    return class_raster(raster) + "\n" + slot_view(raster, ways=True)
+
+
+# A coloured blob is a target when it has at least this many cells or spans this many columns or
+# rows (objects are discs of 2-6 cells at 96x54; targets are X shapes of 9-18 cells, 5-8 across).
+_TARGET_CELLS, _TARGET_SPAN = 7, 4
+
+
+def _read_blobs(raster: str):
+    """The raster's entities in action-grid units: gripper centre (or None), objects and targets as
+    (y, x, colour word) sorted by position, obstacle blobs as (cells, cols, rows), and the cell map."""
+    import numpy as np
+
+    from ..core.ascii import BLUE, CLASS_NAMES, GREEN, GRIPPER, OBSTACLE, RED, cells_from_raster
+
+    cells = cells_from_raster(raster)
+    g = np.nonzero(cells == GRIPPER)
+    grip = None
+    if len(g[0]):  # the gripper disc's bounding-box centre: objects drawn over it leave holes, not shifts
+        grip = ((int(g[1].min()) + int(g[1].max()) + 1) * CELLS_X // 2,
+                (int(g[0].min()) + int(g[0].max()) + 1) * CELLS_Y // 2)
+    objects, targets = [], []
+    for cls in (RED, GREEN, BLUE):
+        word = CLASS_NAMES[cls]  # the colour words of the instructions
+        for n, cc, rr in blobs(cells == cls, join=True):
+            x = int(round(float(cc.mean()) * CELLS_X + CELLS_X / 2 - 0.5))
+            y = int(round(float(rr.mean()) * CELLS_Y + CELLS_Y / 2 - 0.5))
+            span = max(int(cc.max() - cc.min()), int(rr.max() - rr.min())) + 1
+            (targets if n >= _TARGET_CELLS or span >= _TARGET_SPAN else objects).append((y, x, word))
+    return grip, sorted(objects), sorted(targets), blobs(cells == OBSTACLE, join=False), cells
+
+
+def _box(n, cc, rr) -> str:
+    return (f"{int(cc.min()) * CELLS_X}-{int(cc.max()) * CELLS_X + CELLS_X - 1},"
+            f"{int(rr.min()) * CELLS_Y}-{int(rr.max()) * CELLS_Y + CELLS_Y - 1} n{n}")
+
+
+def blob_view(raster: str) -> str:
+    """The "blobs" view of a raster (see the module docstring): three or four short lines."""
+    grip, objects, targets, obstacles, _ = _read_blobs(raster)
+    lines = [f"Gripper: {grip[0]},{grip[1]}" if grip else "Gripper: not seen"]
+    lines.append("Objects: " + ("; ".join(f"{w} {x},{y}" for y, x, w in objects) or "none"))
+    lines.append("Targets: " + ("; ".join(f"{w} {x},{y}" for y, x, w in targets) or "none"))
+    lines.append("Obstacles: " + ("; ".join(_box(*b) for b in obstacles) or "none"))
+    return "\n".join(lines)
+
+
+def _enclosed(cells):
+    """Cells of free floor (anything but obstacle) that no 4-connected path of free floor joins to the
+    raster's border: the inside of a closed ring (a pocket a wall cuts off against the border is not:
+    it reaches the border)."""
+    import cv2
+    import numpy as np
+
+    from ..core.ascii import OBSTACLE
+
+    free = (cells != OBSTACLE).astype(np.uint8)
+    n, lab = cv2.connectedComponents(free, connectivity=4)
+    border = set(np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))) - {0}
+    inside = np.zeros(cells.shape, bool)
+    for i in range(1, n):
+        if i not in border:
+            inside |= lab == i
+    return inside
+
+
+def slot_view(raster: str, ways: bool = False) -> str:
+    """The "slots" view of a raster (see the module docstring): the blobs view with one slot per colour
+    for objects and for targets ("none" when the raster shows none), and each obstacle blob with the
+    raster borders it touches and whether it closes off free floor. With `ways` (the "ways" profile),
+    each obstacle also lists its way points and each entity the gripper's straight way cannot take
+    says "blocked"."""
+    import cv2
+    import numpy as np
+
+    from ..core.ascii import BLUE, CLASS_NAMES, GREEN, RED
+
+    grip, objects, targets, obstacles, cells = _read_blobs(raster)
+    words = [CLASS_NAMES[c] for c in (RED, GREEN, BLUE)]
+
+    def at(x, y):
+        if ways and grip is not None and straight_way_blocked(cells, grip, (x, y)):
+            return f"{x},{y} blocked"
+        return f"{x},{y}"
+
+    def slots(found):
+        return "; ".join(w + " " + (" ".join(at(x, y) for y, x, c in found if c == w) or "none") for w in words)
+
+    lines = [f"Gripper: {grip[0]},{grip[1]}" if grip else "Gripper: not seen",
+             "Objects: " + slots(objects), "Targets: " + slots(targets)]
+    inside = _enclosed(cells)
+    around = cv2.dilate(inside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    rows, cols = cells.shape
+    obs = []
+    for n, cc, rr in obstacles:
+        sides = [name for name, hit in (("top", rr.min() == 0), ("bottom", rr.max() == rows - 1),
+                                        ("left", cc.min() == 0), ("right", cc.max() == cols - 1)) if hit]
+        text = _box(n, cc, rr) + (" edge " + "+".join(sides) if sides else "")
+        if around[rr, cc].any():
+            text += " closed"
+        obs.append(text)
+    if ways:
+        obs = [t + " ways " + (" ".join(f"{x},{y}" for x, y in pts) or "none")
+               for t, pts in zip(obs, way_points_of(obstacles, cells))]
+    lines.append("Obstacles: " + ("; ".join(obs) or "none"))
+    return "\n".join(lines)
+
+
+def history_entry(raw: object) -> str:
+    """How one earlier model output appears in "Previous actions": its canonical DSL text when it
+    parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. `observation.history` applies
+    it on every path, so a state gets the same prompt on every path."""
+    from ..core import dsl
+
+    action, _ = dsl.try_parse(raw)
+    if action is not None:
+        return dsl.format_action(action)
+    return raw.strip() if isinstance(raw, str) else ""
+
+
+def user_message(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
+                 actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
+    """Text of the user turn."""
+    spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
+    view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "raster": class_raster,
+            "slots+raster": slots_and_raster, "ways": ways_view}.get(check_profile(profile))
+    frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
+    if view is not None:
+        raster, frames = view(raster), tuple(view(f) for f in frames)
+    parts = [f"Instruction: {instruction}"]
+    if spec.mode != "none":
+        parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))
+    if spec.mode == "frames":
+        for i, f in enumerate(frames):
+            parts.append(f"Earlier image {i + 1}:\n{f}")
+    parts.append(f"Image:\n{raster}")
+    return "\n".join(parts)
+
+
+def messages(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
+             actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> list[dict]:
+    """The messages of one decision step (the prompt): system + user, or user only for the
+    profiles without the system prompt. Every path reaches it through `observation.prompt`."""
+    user = {"role": "user", "content": user_message(instruction, raster, history, actions, frames, profile)}
+    if profile == "paper":
+        return [{"role": "system", "content": SYSTEM_PROMPT}, user]
+    return [user]
+
+
+def vision_messages(messages: list[dict]) -> list[dict]:
+    """The VLM form of a prompt: the user turn's final ASCII raster becomes one image part.
+
+    The frame itself travels separately (the processor's `images`), one per prompt.
+    """
+    out = []
+    for m in messages:
+        content = m["content"]
+        if m["role"] == "system" and content == SYSTEM_PROMPT:
+            content = SYSTEM_PROMPT_VISION
+        if m["role"] == "user" and isinstance(content, str) and "Image:\n" in content:
+            head = content[: content.rindex("Image:\n")]
+            content = [{"type": "text", "text": head + "Image:"}, {"type": "image"}]
+        out.append({"role": m["role"], "content": content})
+    return out
+
+
+def record(prompt: list[dict], action: str) -> dict:
+    """A conversational prompt-completion record: the dataset's `prompt` and `completion` columns."""
+    return {"prompt": prompt, "completion": [{"role": "assistant", "content": action}]}

@@ -1,0 +1,180 @@
+"""Closed-loop rollouts of many episodes in lockstep, so each policy call is one batch.
+
+`run_episodes` keeps up to `batch_size` episodes alive; whenever one ends the next spec takes its
+slot (continuous batching). Every step is logged with the observation the policy saw, its raw output,
+the parsed action or the parse error, the simulator's event, and optionally the teacher's action for
+the very same state (DAgger relabeling). Malformed outputs are recorded failures, never exceptions.
+
+With a `shield.Shield`, each output passes the shield before the simulator: the step logs the
+shield's decision, `action` is what ran (the detour's waypoint, none after a shield stop), and the
+next prompt's history shows that, so the policy sees the truth of its own episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..core import dsl, sim
+from ..core.scene import Scene
+from ..core.scenes import generate_scene
+from ..core.shield import Decision, Shield, what_runs
+from ..core.splits import split_of
+from .observation import Observation, observe, observe_scene
+from .policy import Policy, TeacherPolicy
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    regime: str
+    seed: int
+
+    @property
+    def split(self) -> str:
+        return split_of(self.seed)
+
+
+@dataclass
+class StepLog:
+    t: int  # index of this decision in the episode (0-based)
+    raster: str
+    actions_before: tuple[str, ...]
+    raw: str  # the policy's raw output
+    action: str | None  # canonical text of the action that ran (parsed `raw`, or the shield's waypoint); None if none
+    error: str | None
+    event: str
+    outcome: str  # episode outcome after this step ("running" while it goes on)
+    state: sim.State  # the state the policy saw (privileged; for relabeling and replays)
+    teacher: str | None = None  # the teacher's action for this state, when asked for
+    rgb96: np.ndarray | None = None  # the 54x96 frame the policy could see, when asked for
+    shield: Decision | None = None  # the shield's decision on `raw`, in shielded runs
+
+
+@dataclass
+class EpisodeLog:
+    spec: EpisodeSpec
+    scene: Scene
+    steps: list[StepLog] = field(default_factory=list)
+    final: sim.State | None = None
+
+    @property
+    def outcome(self) -> str:
+        return self.final.outcome.value
+
+    @property
+    def success(self) -> bool:
+        return sim.is_success(self.scene, self.final)
+
+    @property
+    def declared(self) -> str | None:
+        return self.final.declared
+
+    @property
+    def n_invalid(self) -> int:
+        return sum(1 for s in self.steps if s.action is None and s.event != sim.Event.STOPPED.value)
+
+    @property
+    def shielded(self) -> bool:
+        return any(s.shield is not None for s in self.steps)
+
+    @property
+    def n_detours(self) -> int:
+        return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour")
+
+    def observations(self) -> list[Observation]:
+        """The observation of every step, as the policy saw it, rebuilt from the log."""
+        return [observe(self.scene.instruction, s.raster, self.steps[:i], rgb=s.rgb96, scene=self.scene, state=s.state)
+                for i, s in enumerate(self.steps)]
+
+
+def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = None,
+                  executed: str | None = None) -> tuple[sim.State, sim.StepResult]:
+    """The simulator step of one policy output after a shield decision of `kind` (None: no shield): a
+    "stop" ends the episode in place, a "detour" runs the shield's `executed` waypoint, else `raw` runs.
+    Rollouts and replays (which re-simulate a logged decision) both step through here."""
+    run = what_runs(raw, kind, executed)
+    return sim.stop(scene, state) if run is None else sim.step(scene, state, run)
+
+
+def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str | None, shield: Shield | None) -> sim.State:
+    """Run one policy output in one episode (through the shield when there is one), log it, and
+    return the next state."""
+    dec = shield.decide(ob.ascii, raw) if shield is not None else None
+    new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
+    log.steps.append(StepLog(t=st.t, raster=ob.ascii, actions_before=ob.actions, raw=raw,
+                             action=dsl.format_action(res.action) if res.action is not None else None,
+                             error=res.error, event=res.event.value, outcome=new.outcome.value, state=st,
+                             teacher=label, rgb96=ob.rgb, shield=dec))
+    return new
+
+
+def run_episodes(
+    policy: Policy,
+    specs: Sequence[EpisodeSpec],
+    *,
+    batch_size: int = 32,
+    label_with_teacher: bool = False,
+    teacher: str = "astar",
+    want_rgb: bool = False,
+    on_episode: Callable[[int, EpisodeLog], None] | None = None,
+    progress: bool | str = False,
+    shield: Shield | None = None,
+) -> list[EpisodeLog]:
+    """Roll `policy` out on every spec; returns the episode logs in spec order.
+
+    Args:
+        policy: any batched policy (`act(list[Observation]) -> list[str]`).
+        specs: which (regime, seed) episodes to run.
+        batch_size: how many episodes step together (one policy call per lockstep step).
+        label_with_teacher: also record the teacher's action for every visited state (DAgger).
+        teacher: which teacher labels them: "astar" or "ways" (detours through listed way points).
+        want_rgb: also give policies (and logs) the 54x96 RGB frame.
+        on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
+        progress: show a tqdm bar (a string is its description).
+        shield: check every output against the raster first (detours and stops, see `shield.py`).
+    """
+    labeller = TeacherPolicy(ways=teacher == "ways") if label_with_teacher else None
+    results: list[EpisodeLog | None] = [None] * len(specs)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(specs), desc=progress if isinstance(progress, str) else "episodes", unit="ep")
+    pending = iter(range(len(specs)))
+    active: list[tuple[int, EpisodeLog, sim.State]] = []
+
+    def refill():
+        while len(active) < batch_size:
+            i = next(pending, None)
+            if i is None:
+                return
+            sp = specs[i]
+            scene = generate_scene(sp.seed, sp.regime)
+            active.append((i, EpisodeLog(sp, scene), sim.initial_state(scene)))
+
+    refill()
+    while active:
+        obs = [observe_scene(log.scene, st, log.steps, rgb=want_rgb) for _, log, st in active]
+        raws = policy.act(obs)
+        if len(raws) != len(obs):
+            raise RuntimeError(f"policy {getattr(policy, 'name', policy)} returned {len(raws)} actions for {len(obs)} observations")
+        labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
+        still = []
+        for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
+            new = _step(log, st, ob, raw if isinstance(raw, str) else "", lab, shield)
+            if new.done:
+                log.final = new
+                results[i] = log
+                if on_episode is not None:
+                    on_episode(i, log)
+                if bar is not None:
+                    bar.update(1)
+            else:
+                still.append((i, log, new))
+        active[:] = still
+        refill()
+    if bar is not None:
+        bar.close()
+    return results  # type: ignore[return-value]

@@ -1,0 +1,394 @@
+"""`asciivla dagger`: the paper's staged training, Stage 0 (teacher demonstrations) then DAgger.
+
+Stage 0: generate teacher data with the per-stage mixture, LoRA-train the model, evaluate.
+Stage k >= 1: roll the current policy out on fresh training seeds (same mixture); the teacher labels
+every state the learner visits until the episode ends; the stage's training set holds all DAgger
+rows of stages 1..k plus a deterministic sample of the teacher rows, sized so that DAgger rows are
+`dagger_fraction` of it (0.25 by default, the paper's choice; 0.5 for Gemma); the adapter keeps
+training from the previous stage's weights; then train and val seeds are evaluated (val: the
+split stages are compared and chosen on; test seeds are left for the row a shipped stage reports).
+
+Run layout (resumable at stage granularity, and inside a stage through data and training resume):
+
+    RUN/config.json
+    RUN/stage00/data/          teacher dataset (asciivla generate)
+    RUN/stage00/adapter/       LoRA run dir (meta.json, checkpoints, loss.png)
+    RUN/stage00/eval_train/    metrics.json, metrics.md, episodes.jsonl
+    RUN/stage00/eval_val/
+    RUN/stage00/done.json      written last: the stage's summary
+    RUN/stageKK/dagger_data/   learner rollouts relabelled by the teacher
+    RUN/stageKK/mix/           the stage's training mixture
+    RUN/stages.json, RUN/stages.md, RUN/stages.png
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from ..acting.rollout import EpisodeSpec, run_episodes
+from ..core.cli_args import given_flags, parse_args
+from ..core.errors import InputError
+from ..core.scene import REGIME_NAMES, REGIMES
+from ..core.splits import episode_seed, split_seed
+from ..data import dataset as data_mod
+from ..data.generate import DEFAULT_MIX, GenerateConfig, check_teacher, generate, parse_mix
+from ..evaluation.evaluate import compute_metrics, json_metrics, markdown_table, metrics_from_json, write_results
+
+PRESETS = {
+    # 20 stages of 16,000 episodes, as in the paper
+    "paper": dict(stages=20, mix=DEFAULT_MIX, eval_episodes=200, epochs=1.0, batch_size=16, lr=2e-4),
+    # stage 0 plus two DAgger stages of smollm2-135m in about 10 minutes on one H100
+    "gpu-small": dict(stages=2, mix="simple=800,complex=200,blocked=200,narrow=200,undefined=200",
+                      eval_episodes=50, epochs=1.0, batch_size=32, lr=3e-4),
+    # a tiny model, a few minutes on a laptop CPU: what the tests run
+    "cpu-smoke": dict(model="tiny-qwen3", stages=1, mix="simple=4,complex=2,blocked=2,narrow=2,undefined=2",
+                      eval_episodes=2, max_steps=3, batch_size=4, lr=1e-3, workers=1, rgb=False),
+}
+
+
+@dataclass
+class DaggerConfig:
+    """Stage 0 (teacher data + LoRA SFT) then K DAgger stages, each evaluated on train and val seeds."""
+
+    out: Path = Path("runs/dagger")
+    """run directory (re-running the same command resumes it)"""
+    model: str = "smollm2-135m"
+    """base model: hub ID, local path, or short name (smollm2-135m, tiny-qwen3, ...)"""
+    preset: str | None = None
+    """paper | gpu-small | cpu-smoke: sets the fields below (explicit flags still win)"""
+    stages: int = 2
+    """DAgger stages after stage 0"""
+    mix: str = DEFAULT_MIX
+    """episodes per regime and stage"""
+    dagger_fraction: float = 0.25
+    """share of DAgger-labelled rows in each stage's training mixture (paper: 0.25; 0.5 for Gemma)"""
+    eval_episodes: int = 50
+    """evaluation episodes per regime and split after every stage"""
+    epochs: float = 1.0
+    """passes over each stage's training mixture"""
+    max_steps: int = -1
+    """optimizer steps per stage (-1: use --epochs)"""
+    batch_size: int = 8
+    """training examples per micro-batch"""
+    lr: float = 2e-4
+    """learning rate"""
+    rollout_batch: int = 64
+    """episodes stepped together when the learner acts"""
+    workers: int = 0
+    """processes for teacher data (0: one per core)"""
+    ray: str | None = None
+    """Ray address for the teacher data jobs"""
+    history: str = "actions"
+    """prompt history: none | actions | frames:K"""
+    rgb: bool = True
+    """store the 96x54 frames (needed for --vision models)"""
+    vision: bool = False
+    """train a VLM on the frames instead of the raster"""
+    seed: int = 0
+    """seed for training and the mixture sampling"""
+    engine: str = "trainer"
+    """training engine of each stage: trainer (HF Trainer; GPUs, --vision) or fast (the lean CPU loop)"""
+    profile: str = "paper"
+    """prompt profile with --engine fast (`asciivla train --help` lists them; the learner's rollouts use the same)"""
+    init_adapter: Path | None = None
+    """continue this LoRA adapter in stage 0 instead of starting a fresh one (e.g. models/smollm2-135m-ascii)"""
+    teacher: str = "astar"
+    """which teacher makes stage 0's data and labels the rollouts: astar, or ways (detours through the way points of --profile ways)"""
+
+    def __post_init__(self):
+        self.out = Path(self.out)
+        if not 0 < self.dagger_fraction < 1:
+            raise ValueError("--dagger-fraction must lie strictly between 0 and 1")
+        parse_mix(self.mix)
+        check_teacher(self.teacher)
+
+
+def apply_preset(cfg: DaggerConfig, given: set[str]) -> DaggerConfig:
+    """Fill the preset's values into every field the user did not set explicitly."""
+    if cfg.preset is None:
+        return cfg
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"unknown preset {cfg.preset!r}: {', '.join(PRESETS)}")
+    vals = {k: v for k, v in PRESETS[cfg.preset].items() if k not in given}
+    return replace(cfg, **vals)
+
+
+def _stage_dir(cfg: DaggerConfig, k: int) -> Path:
+    return cfg.out / f"stage{k:02d}"
+
+
+def _train(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | None):
+    from ..training.trainer import TrainConfig, train
+
+    tc = TrainConfig(model=cfg.model, data=data_dir, out=out, vision=cfg.vision, max_steps=cfg.max_steps,
+                     epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, history=cfg.history,
+                     init_adapter=init_adapter if init_adapter is not None else cfg.init_adapter, save_steps=200,
+                     engine=cfg.engine, profile=cfg.profile)
+    return train(tc)
+
+
+def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
+    from ..policies import load_policy
+
+    policy = load_policy(f"hf:{adapter}")
+    result = {}
+    for split in ("train", "val"):
+        out = stage_dir / f"eval_{split}"
+        if (out / "metrics.json").exists():
+            result[split] = json.loads((out / "metrics.json").read_text())
+            continue
+        # train: scenes of the stage-0 training data; val: held-out seeds, the split choices are made on
+        # (test seeds stay for the row a shipped increment reports, measured once with `asciivla eval`)
+        seeds = [episode_seed("train", 0, i) if split == "train" else split_seed("val", i) for i in range(cfg.eval_episodes)]
+        specs = [EpisodeSpec(r, s) for r in REGIMES for s in seeds]
+        logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, want_rgb=cfg.vision, progress=f"eval {split}")
+        result[split] = write_results(out, logs, f"{cfg.model} {stage_dir.name} ({split})")
+    return result
+
+
+def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
+            batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar") -> dict:
+    """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
+    regime's count from `mix`), and the teacher labels every state it visits until the episode ends
+    (its collisions included: the state just before one is labelled with the teacher's move); `teacher`
+    "ways" labels detours with the way points of the "ways" prompt profile.
+
+    Resumable at shard granularity: finished shards are kept and only the missing ones are rolled out.
+    Each shard gets a freshly loaded policy, so its rows depend on the policy and its seeds only (a
+    seeded random learner too), and a run resumed after a kill holds the rows of an unbroken one.
+    Returns the dataset's manifest."""
+    from ..policies import load_policy
+
+    out = Path(out)
+    if data_mod.complete(out):
+        return data_mod.read_manifest(out)
+    specs = [EpisodeSpec(r, episode_seed("train", stage, i)) for r, n in parse_mix(mix).items() for i in range(n)]
+    parts = out / "parts"
+    dirs = []
+    for j in range(0, len(specs), shard_episodes):
+        part = parts / f"{j // shard_episodes:05d}"
+        dirs.append(part)
+        if data_mod.complete(part):
+            continue
+        if part.exists():
+            shutil.rmtree(part)  # an interrupted write
+        policy = load_policy(policy_ref)
+        chunk = specs[j:j + shard_episodes]
+        logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, teacher=teacher, want_rgb=rgb,
+                            progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}")
+        data_mod.write_dataset(part, logs, split="train", stage=stage, history=history, rgb=rgb,
+                               shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra={"dagger_stage": stage})
+    config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
+              "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {})}
+    man = data_mod.write_rows(out, (list(data_mod.read_records(d)) for d in dirs), config, f"policy:{policy_ref}")
+    shutil.rmtree(parts)
+    return man
+
+
+def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
+    out = _stage_dir(cfg, k) / "dagger_data"
+    collect(f"hf:{prev_adapter}", out, cfg.mix, k, history=cfg.history, rgb=cfg.rgb, batch_size=cfg.rollout_batch,
+            teacher=cfg.teacher)
+    return out
+
+
+def build_mixture(out: Path, teacher_dir: Path, dagger_dirs: list[Path], fraction: float, seed: int) -> dict:
+    """Write a dataset holding every DAgger row plus a seeded sample of teacher rows.
+
+    The teacher sample has n_dagger * (1 - fraction) / fraction rows (all of them if fewer exist),
+    so DAgger rows make up `fraction` of the mixture. Returns the mixture's manifest.
+    """
+    import numpy as np
+
+    if data_mod.complete(out):
+        return data_mod.read_manifest(out)
+    if out.exists():
+        shutil.rmtree(out)
+    dag = [r for d in dagger_dirs for r in data_mod.read_records(d)]
+    n_teacher = data_mod.read_manifest(teacher_dir)["totals"]["rows"]
+    want = int(round(len(dag) * (1 - fraction) / fraction))
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.permutation(n_teacher)[: min(want, n_teacher)])
+    keep = set(idx.tolist())  # streamed: only the sampled teacher rows are held in memory
+    rows = [r for i, r in enumerate(data_mod.read_records(teacher_dir)) if i in keep] + dag
+    config = {"split": "train", "stage": max(int(r["stage"]) for r in rows), "history": rows[0]["history"],
+              "mixture": {"teacher": str(teacher_dir), "dagger": [str(d) for d in dagger_dirs],
+                          "teacher_rows": int(len(idx)), "dagger_rows": len(dag),
+                          "dagger_fraction": len(dag) / max(len(rows), 1), "seed": seed}}
+    return data_mod.write_rows(out, [rows], config, "mixture")
+
+
+def plot_stages(stages: list[dict], path: Path) -> None:
+    """The paper's figure: a 2x5 grid (train/val x regimes) of success rate against stage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    fig, axes = plt.subplots(2, 5, figsize=(16, 6), sharex=True, sharey=True)
+    xs = [s["stage"] for s in stages]
+    for i, split in enumerate(("train", "val")):
+        for j, r in enumerate(REGIMES):
+            ax = axes[i, j]
+            ys = [s[split].get(f"per_regime.{r}.success", float("nan")) for s in stages]
+            ax.plot(xs, ys, marker="o")
+            ax.set_ylim(-2, 102)
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.set_title(REGIME_NAMES[r], fontsize=10)
+            if j == 0:
+                ax.set_ylabel(f"{split}\nsuccess (%)")
+            if i == 1:
+                ax.set_xlabel("stage")
+    fig.suptitle("Stage-wise success rates (rows: train / val seeds)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _pct(v) -> str:
+    """A rate for the stages table: n/a when undefined (no episode of that regime) or missing."""
+    return "n/a" if v is None or v != v else f"{v:.1f}"
+
+
+def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
+    # an undefined rate (NaN, e.g. detection with no unreachable episode) is null: stages.json stays valid JSON
+    safe = [{k: json_metrics(v) if k in ("train", "val") else v for k, v in s.items()} for s in stages]
+    (cfg.out / "stages.json").write_text(json.dumps(safe, indent=2, allow_nan=False))
+    lines = ["| Stage | Split | Macro success (%) | " + " | ".join(REGIME_NAMES[r] for r in REGIMES) + " |",
+             "|---|---|---|" + "---|" * len(REGIMES)]
+    for s in stages:
+        for split in ("train", "val"):
+            m = s[split]
+            lines.append(f"| {s['stage']} | {split} | {_pct(m.get('macro_success'))} | "
+                         + " | ".join(_pct(m.get(f"per_regime.{r}.success")) for r in REGIMES) + " |")
+    last = stages[-1]
+    table = markdown_table({f"{cfg.model} stage {last['stage']} (val)": last["val"]})
+    (cfg.out / "stages.md").write_text("\n".join(lines) + "\n\n" + table + "\n")
+    plot_stages(stages, cfg.out / "stages.png")
+
+
+def run(cfg: DaggerConfig) -> list[dict]:
+    """Run (or resume) every stage; returns the per-stage summaries written to stages.json."""
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    conf_path = cfg.out / "config.json"
+    conf = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    if conf_path.exists():
+        old = json.loads(conf_path.read_text())
+        # a run started before a setting existed ran with its default (teacher: astar)
+        changed = {k for k in conf if k not in ("stages",) and old.get(k, "astar" if k == "teacher" else None) != conf[k]}
+        if changed:
+            raise ValueError(f"{cfg.out} was started with other settings ({', '.join(sorted(changed))}); use a new --out")
+    conf_path.write_text(json.dumps(conf, indent=2))
+
+    stages: list[dict] = []
+    teacher_dir = _stage_dir(cfg, 0) / "data"
+    prev_adapter: Path | None = None
+    dagger_dirs: list[Path] = []
+    for k in range(cfg.stages + 1):
+        sd = _stage_dir(cfg, k)
+        adapter = sd / "adapter"
+        if (sd / "done.json").exists():
+            summary = json.loads((sd / "done.json").read_text())
+            # its undefined rates were stored as null (json_metrics): NaN again for the tables
+            summary.update({s: metrics_from_json(summary[s]) for s in ("train", "val") if s in summary})
+            stages.append(summary)
+            prev_adapter = adapter
+            if k > 0:
+                dagger_dirs.append(sd / "dagger_data")
+            print(f"stage {k}: done earlier (val macro success {_pct(summary['val'].get('macro_success'))}%)")
+            continue
+        t0 = time.time()
+        sd.mkdir(parents=True, exist_ok=True)
+        if k == 0:
+            generate(GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix, history=cfg.history,
+                                    rgb=cfg.rgb, teacher=cfg.teacher, workers=cfg.workers, ray=cfg.ray))
+            train_dir = teacher_dir
+            info = {"teacher_rows": data_mod.read_manifest(teacher_dir)["totals"]["rows"], "dagger_rows": 0, "dagger_fraction": 0.0}
+        else:
+            dagger_dirs.append(_dagger_data(cfg, k, prev_adapter))
+            train_dir = sd / "mix"
+            man = build_mixture(train_dir, teacher_dir, dagger_dirs, cfg.dagger_fraction, cfg.seed + k)
+            info = man["config"]["mixture"]
+        res = _train(cfg, train_dir, adapter, prev_adapter)
+        metrics = _evaluate(cfg, adapter, sd)
+        summary = {"stage": k, "train": metrics["train"], "val": metrics["val"], "data": info,
+                   "train_steps": res.steps, "final_loss": res.losses[-1] if res.losses else None,
+                   "seconds": round(time.time() - t0, 1)}
+        (sd / "done.json").write_text(json.dumps({**summary, "train": json_metrics(summary["train"]),
+                                                  "val": json_metrics(summary["val"])}, indent=2, allow_nan=False))
+        stages.append(summary)
+        _summaries(cfg, stages)
+        prev_adapter = adapter
+        print(f"stage {k}: val macro success {_pct(summary['val'].get('macro_success'))}%, "
+              f"train {_pct(summary['train'].get('macro_success'))}% ({summary['seconds']:.0f} s)")
+    _summaries(cfg, stages)
+    return stages
+
+
+@dataclass
+class CollectConfig:
+    """One DAgger stage's data: a policy's rollouts on fresh train seeds, every visited state labelled by the teacher."""
+
+    policy: str
+    """the learner: hf:RUN_DIR, default (the shipped adapter) or any `asciivla eval --policy` value"""
+    out: Path
+    """new dataset directory (re-running the same command resumes it, shard by shard)"""
+    stage: int = 1
+    """stage index: its train seeds are disjoint from every other stage's (use one no dataset of yours used)"""
+    mix: str = "simple=500,complex=500,blocked=250,narrow=250,undefined=250"
+    """episodes per regime"""
+    history: str = "actions"
+    """prompt history stored with the rows: none | actions | frames:K"""
+    rgb: bool = False
+    """also store the 96x54 frames (for --vision training)"""
+    batch_size: int = 64
+    """episodes stepped together"""
+    shard_episodes: int = 250
+    """episodes per shard (the unit of resume)"""
+    teacher: str = "astar"
+    """which teacher labels the states: astar, or ways (detours through the "ways" profile's way points)"""
+
+
+def collect_main(argv: list[str]) -> int:
+    from ..policies import check_spec
+
+    cfg = parse_args(CollectConfig, argv, "dagger-collect")
+    ref = cfg.policy
+    if ref == "default":
+        from ..policies.shipped import default_policy
+
+        ref, why = default_policy()
+        if why:
+            raise InputError(f"policy default: the shipped controller cannot run here ({why})")
+    check_spec(ref)
+    if cfg.stage < 1:
+        raise InputError("--stage must be >= 1 (stage 0 holds the teacher's own rollouts: asciivla generate)")
+    parse_mix(cfg.mix)
+    try:
+        check_teacher(cfg.teacher)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
+                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher)
+    t = man["totals"]
+    print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
+    return 0
+
+
+def cli_main(argv: list[str]) -> int:
+    cfg = parse_args(DaggerConfig, argv, "dagger")
+    cfg = apply_preset(cfg, given_flags(argv))
+    stages = run(cfg)
+    print((cfg.out / "stages.md").read_text())
+    print(f"{len(stages)} stages; figure {cfg.out / 'stages.png'}")
+    return 0
+
+
+__all__ = ["DaggerConfig", "run", "build_mixture", "plot_stages", "compute_metrics"]

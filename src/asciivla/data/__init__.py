@@ -1,0 +1,1 @@
+"""The dataset: its format (rows, Parquet shards, manifest) and `asciivla generate`."""

@@ -1,0 +1,255 @@
+"""The paper's metric suite from closed-loop episodes, and `asciivla eval`.
+
+Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted keys in metrics.json:
+- reachable.success: reachable episodes that complete the whole instruction (no collision, no UNREACHABLE);
+- reachable.collision: reachable episodes that end in a collision;
+- reachable.steps_all: mean number of steps over all reachable episodes;
+- reachable.fp_unreachable: reachable episodes in which the policy declared UNREACHABLE(*);
+- unreachable.detect: unreachable episodes with an UNREACHABLE(*) before any collision or timeout;
+- unreachable.subtype_acc: among the detected ones, the share with the exact subtype;
+- per_regime.<regime>.success for the five regimes (unreachable: UNREACHABLE with the right subtype);
+- macro_success: unweighted mean of the per-regime successes;
+- invalid_action_rate: share of all policy outputs that were not one valid DSL action;
+- counts.<regime> and counts.episodes.
+
+Shielded runs (`--shield`, named `<policy>+shield`, never mixed with raw rows) add:
+- reachable.shield_stop: reachable episodes the shield ended with a stop (a failure, not a collision);
+- shield.detours / shield.stops: MOVEs the shield replaced by a detour waypoint / by a stop, in all
+  episodes, and shield.<regime>.detours / shield.<regime>.stops per regime;
+- shield.moves: MOVEs the policy proposed (the detours' denominator).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..acting.rollout import EpisodeLog, EpisodeSpec, run_episodes
+from ..core.cli_args import parse_args, run_dir
+from ..core.errors import require
+from ..core.scene import REGIMES
+from ..core.shield import Shield
+from ..core.splits import SPLIT_SIZE, SPLITS, split_seed
+from ..policies import check_spec, resolve_policy
+from . import tables
+from .tables import PAPER_COLUMNS, PAPER_ROWS  # noqa: F401 - re-exported: the paper's columns and rows
+
+
+def _pct(xs) -> float:
+    xs = list(xs)
+    return float(100.0 * np.mean(xs)) if xs else float("nan")
+
+
+def compute_metrics(episodes: list[EpisodeLog]) -> dict:
+    reach = [e for e in episodes if e.scene.label == "REACHABLE"]
+    unreach = [e for e in episodes if e.scene.label != "REACHABLE"]
+    detected = [e for e in unreach if e.outcome == "unreachable"]
+    m = {
+        "reachable.success": _pct(e.outcome == "success" for e in reach),
+        "reachable.collision": _pct(e.outcome == "collision" for e in reach),
+        "reachable.steps_all": float(np.mean([e.final.t for e in reach])) if reach else float("nan"),
+        "reachable.fp_unreachable": _pct(e.outcome == "unreachable" for e in reach),
+        "unreachable.detect": _pct(e in detected for e in unreach),
+        "unreachable.subtype_acc": _pct(e.declared == e.scene.label for e in detected),
+    }
+    per = []
+    for r in REGIMES:
+        eps = [e for e in episodes if e.spec.regime == r]
+        m[f"counts.{r}"] = len(eps)
+        if eps:
+            m[f"per_regime.{r}.success"] = _pct(e.success for e in eps)
+            per.append(m[f"per_regime.{r}.success"])
+    m["macro_success"] = float(np.mean(per)) if per else float("nan")
+    if any(e.shielded for e in episodes):
+        m["reachable.shield_stop"] = _pct(e.outcome == "shield_stop" for e in reach)
+        m.update(shield_counts(episodes))
+    n_steps = sum(len(e.steps) for e in episodes)
+    m["invalid_action_rate"] = 100.0 * sum(e.n_invalid for e in episodes) / max(n_steps, 1)
+    m["counts.episodes"] = len(episodes)
+    m["counts.steps"] = n_steps
+    return m
+
+
+def shield_counts(episodes: list[EpisodeLog]) -> dict:
+    """How often the shield stepped in: all regimes and per regime."""
+    def count(eps, kind):
+        return sum(1 for e in eps for s in e.steps if s.shield is not None and s.shield.kind == kind)
+
+    m = {"shield.detours": count(episodes, "detour"), "shield.stops": count(episodes, "stop"),
+         "shield.moves": sum(1 for e in episodes for s in e.steps
+                             if s.shield is not None and s.shield.proposed.startswith("MOVE("))}
+    for r in REGIMES:
+        eps = [e for e in episodes if e.spec.regime == r]
+        if eps:
+            m[f"shield.{r}.detours"], m[f"shield.{r}.stops"] = count(eps, "detour"), count(eps, "stop")
+    return m
+
+
+def shield_table(m: dict) -> str:
+    """Per-regime shield interventions of a shielded run ("" for a raw run)."""
+    t = tables.shield(m)
+    if t is None:
+        return ""
+    return (tables.markdown(t)
+            + f"\n\nReachable episodes ended by a shield stop: {tables.fmt(m.get('reachable.shield_stop'))} %")
+
+
+def markdown_table(rows: dict[str, dict], with_paper: bool = True) -> str:
+    """Rows {name: metrics} in the paper's column order, optionally under the paper's own rows."""
+    return tables.markdown(tables.metrics(rows, with_paper))
+
+
+def regime_table(m: dict) -> str:
+    return tables.markdown(tables.regimes(m))
+
+
+def episode_record(e: EpisodeLog) -> dict:
+    return {
+        "regime": e.spec.regime,
+        "seed": e.spec.seed,
+        "label": e.scene.label,
+        "instruction": e.scene.instruction,
+        "outcome": e.outcome,
+        "success": e.success,
+        "declared": e.declared,
+        "n_steps": len(e.steps),
+        "steps": [
+            {"t": s.t, "raw": s.raw, "action": s.action, "error": s.error, "event": s.event, "teacher": s.teacher,
+             "gripper": [round(s.state.gripper[0], 1), round(s.state.gripper[1], 1)], "held": s.state.held,
+             **({"shield": s.shield.record()} if s.shield is not None else {})}
+            for s in e.steps
+        ],
+        **({"shield_detours": e.n_detours} if e.shielded else {}),
+    }
+
+
+def episode_specs(split: str, per_regime: int, regimes=REGIMES, start: int = 0) -> list[EpisodeSpec]:
+    return [EpisodeSpec(r, split_seed(split, start + i)) for r in regimes for i in range(per_regime)]
+
+
+def json_metrics(m: dict) -> dict:
+    """Metrics for JSON: an undefined rate (NaN, e.g. unreachable.detect of a reachable-only run) is null."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in m.items()}
+
+
+def metrics_from_json(m: dict) -> dict:
+    """The inverse of `json_metrics`: a stored null rate is NaN again, so tables print it as n/a."""
+    return {k: float("nan") if v is None else v for k, v in m.items()}
+
+
+def write_results(out: Path, episodes: list[EpisodeLog], name: str, extra: dict | None = None) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    m = compute_metrics(episodes)
+    (out / "metrics.json").write_text(json.dumps(json_metrics({**m, **(extra or {})}), indent=2, sort_keys=True,
+                                                 allow_nan=False))
+    shield = shield_table(m)
+    (out / "metrics.md").write_text(f"{markdown_table({name: m})}\n\n{regime_table(m)}\n"
+                                    + (f"\nShield interventions:\n\n{shield}\n" if shield else ""))
+    with open(out / "episodes.jsonl", "w") as f:
+        for e in episodes:
+            f.write(json.dumps(episode_record(e)) + "\n")
+    return m
+
+
+@dataclass
+class EvalArgs:
+    """Closed-loop evaluation with the paper's metric suite (metrics.json, metrics.md, episodes.jsonl)."""
+
+    policy: str = "default"
+    """teacher | random | hf:RUN_OR_PATH | openai:URL | default (the shipped adapter if present, else teacher)"""
+    episodes_per_regime: int = 100
+    """episodes for each regime"""
+    split: str = "test"
+    """seed split: train | val | test"""
+    regimes: tuple[str, ...] = REGIMES
+    """which regimes to run"""
+    out: Path | None = None
+    """output directory (default runs/eval__<policy>__<split>__<time>)"""
+    batch_size: int = 32
+    """episodes stepped together (one policy call per step)"""
+    start: int = 0
+    """index of the first seed in the split"""
+    watch: bool = False
+    """show the first episodes live in the terminal"""
+    model: str | None = None
+    """openai: model name to send (default: whatever the server reports first)"""
+    constrained: bool = False
+    """hf: grammar-constrained decoding (always a valid action; reported apart, the paper counts malformed outputs)"""
+    color: bool = True
+    """with --watch: ANSI colours on a terminal (--no-color: plain characters)"""
+    shield: bool = False
+    """check every MOVE against the raster first (detour or stop, docs/results.md); reported as <policy>+shield"""
+
+    def __post_init__(self):
+        check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
+        require(bool(self.regimes), "--regimes: give at least one regime")
+        bad = [r for r in self.regimes if r not in REGIMES]
+        require(not bad, f"--regimes {' '.join(bad)}: choose from {', '.join(REGIMES)}")
+        require(self.batch_size >= 1, f"--batch-size {self.batch_size}: must be at least 1")
+        require(not self.constrained or self.policy.startswith("hf:") or self.policy == "default",
+                f"--constrained with --policy {self.policy}: grammar-constrained decoding needs an hf: policy "
+                "(an openai: endpoint or the teacher would ignore it)")
+
+
+def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
+    """The checks `eval` and `demo` share: a known policy spec, split, seed range and episode count."""
+    require(split in SPLITS, f"--split {split!r}: choose one of {', '.join(SPLITS)}")
+    require(episodes >= 1, f"{episodes_flag} {episodes}: must be at least 1")
+    require(0 <= start and start + episodes <= SPLIT_SIZE,
+            f"--start {start}: seed indices run from 0 to {SPLIT_SIZE - 1} within a split")
+    if policy != "default":
+        check_spec(policy)
+
+
+def cli_main(argv: list[str]) -> int:
+    a = parse_args(EvalArgs, argv, "eval")
+    kw = {"model": a.model} if a.model and a.policy.startswith("openai:") else {}
+    if a.constrained:
+        kw["constrained"] = True
+    spec, policy = resolve_policy(a.policy, **kw)
+    if hasattr(policy, "check_endpoint"):
+        policy.check_endpoint()  # an openai:URL with no server fails now, in one short try
+    spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
+    shield = Shield() if a.shield else None
+    spec = spec + "+shield" if a.shield else spec  # shielded results are reported apart from raw ones
+    safe = spec.replace("/", "_").replace(":", "-")[-60:]
+    out = a.out or run_dir("eval", safe, a.split)
+    specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
+    t0 = time.time()
+    on_episode = None
+    if a.watch:
+        from .live import show_episode
+
+        def on_episode(i, log):  # noqa: F811 - the live view of finished episodes
+            if i < 5:
+                show_episode(log, color=None if a.color else False)
+
+    episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
+                            on_episode=on_episode, progress="eval", shield=shield)
+    wall = time.time() - t0
+    reads = None
+    if getattr(policy, "profile", None) is not None:
+        from ..acting.prompts import READS
+
+        reads = ("the 96x54 frame as an image" if getattr(policy, "vision", False) else READS[policy.profile])
+    cap = getattr(policy, "capability", None)
+    info = {"policy": spec, "split": a.split, "wall_s": round(wall, 1), "reads": reads, "shield": shield is not None,
+            **({"capability": cap.line()} if cap is not None else {})}
+    m = write_results(out, episodes, spec, info)
+    if reads:
+        print(f"the model reads {reads}; shield {'on' if shield is not None else 'off'}")
+    if cap is not None:
+        print(f"on this machine: {cap.line()}")
+    print(markdown_table({spec: m}, with_paper=False))
+    print()
+    print(regime_table(m))
+    if shield is not None:
+        print()
+        print(shield_table(m))
+    print(f"\n{len(episodes)} episodes in {wall:.1f} s; results in {out}")
+    return 0

@@ -1,0 +1,205 @@
+"""What this machine has, and the one rule that picks dtype and decoder from it: `capability()`.
+
+The CPU's model and vector/matrix extensions (AVX2, AVX-512, AVX512-BF16, AMX, VNNI; NEON/bf16 on
+ARM), torch's kernel level, threads, and from them the dtype (`torch_dtype`) and the text decoder
+(lean, llama.cpp or the Hugging Face modules). Training, inference, serving, the benchmarks and the
+demo all ask it; `keep_freed_memory` is the allocator setting the CPU training engine uses.
+torch is imported inside the functions.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..core.errors import InputError
+
+_ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16", "amx_int8",
+              "asimd", "bf16", "sve")  # x86 /proc/cpuinfo "flags"; ARM "Features" (asimd = NEON, bf16, sve)
+# ONEDNN_MAX_CPU_ISA values under which oneDNN keeps its bf16 kernels (anything else caps them off)
+_ONEDNN_BF16 = ("avx512_core_bf16", "avx512_core_amx", "avx10_1_512_amx", "avx512_core_amx_fp16",
+                "avx10_1_512_amx_fp16", "all", "default")
+
+
+def _cpuinfo() -> tuple[str, tuple[str, ...]]:
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown CPU", ()
+    name, flags = "unknown CPU", set()
+    for ln in text.splitlines():
+        key, _, val = ln.partition(":")
+        key = key.strip().lower()
+        if key in ("model name", "hardware") and name == "unknown CPU":
+            name = " ".join(val.split())
+        elif key in ("flags", "features") and not flags:
+            flags = set(val.split())
+    return name, tuple(f for f in _ISA_FLAGS if f in flags)
+
+
+def cpu_has_bf16() -> bool:
+    """True on a CPU with bf16 matrix units (AMX-BF16, AVX512-BF16, ARM bf16) that torch may use here:
+    bf16 matmuls run 3-9x fp32 there, and 3-5x SLOWER than fp32 where they are emulated."""
+    return capability().bf16_units
+
+
+@dataclass(frozen=True)
+class Capability:
+    """What this machine has, and what asciivla runs on it (`capability()`)."""
+
+    device: str  # "cpu" or "cuda"
+    cpu: str  # the CPU's model name
+    isa: tuple[str, ...]  # the vector / matrix extensions present (of `_ISA_FLAGS`)
+    aten: str  # the kernels torch dispatches to (`ATEN_CPU_CAPABILITY` caps it)
+    threads: int
+    bf16_units: bool  # bf16 matrix units that torch's kernels are allowed to use here
+    dtype: str  # "bf16" or "fp32": what training and inference load the base model in
+    decoder: str  # the inference path for a merged Llama-family text model
+    why: str
+    int8: bool = False  # the CPU decoder's layer matrices in int8 (smoothed, fbgemm): CPUs without bf16 units
+    engine: str = "lean"  # "hf" (CUDA), "lean" (asciivla.inference.lean) or "llama.cpp" (asciivla.inference.llamacpp)
+    gguf: str = "F32"  # the weights llama.cpp reads where engine is llama.cpp
+    why_engine: str = "auto"  # "auto" (picked from the CPU) or "ASCIIVLA_ENGINE" (asked for)
+
+    def line(self) -> str:
+        isa = "/".join(self.isa) or "no SIMD flags read"
+        return (f"{self.cpu} [{isa}; torch kernels {self.aten}; {self.threads} threads] -> {self.dtype}, "
+                f"{self.decoder} ({self.why})")
+
+    def as_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+def capability(device: str | None = None) -> Capability:
+    """Probe the CPU (and CUDA) and pick the dtype and decoder from what is there.
+
+    - CUDA: bf16 where the GPU supports it, the Hugging Face modules.
+    - CPU with bf16 units (AMX-BF16 / AVX512-BF16 / ARM bf16), not capped by `ATEN_CPU_CAPABILITY`
+      below AVX-512 or by `ONEDNN_MAX_CPU_ISA` below AVX512_CORE_BF16: bf16.
+    - any other CPU (AVX2 laptops and servers, AMD Zen 1-3, AVX-512 without BF16): fp32, since
+      emulated bf16 matmuls are several times slower than fp32 ones.
+    On the CPU the decoder is `asciivla.inference.lean` with its prefix cache and drafted tokens, except on x86
+    CPUs with AVX2 but neither bf16 units nor AVX-512 where llama-cpp-python is installed (the
+    `llamacpp` extra; scripts/setup_venv.sh builds it on such CPUs): there llama.cpp
+    decodes an fp32 GGUF export of the merged model (`asciivla.inference.llamacpp`): on the 2-core AMD EPYC
+    (Zen 1) 0.61 s per decision against 0.88 for the lean decoder, a 250-episode eval in 353 s
+    against 508, the same answers (docs/training.md, session 8); the
+    lean decoder stays where a model cannot be exported (not Llama-family, no GGUF to take the
+    tokenizer from). `ASCIIVLA_ENGINE=lean|llama.cpp` overrides that pick, `ASCIIVLA_GGUF=F32|F16|Q8_0`
+    the weights llama.cpp reads (Q8_0 was slower than F32 for a prompt's prefill on Zen 1).
+    `ASCIIVLA_DTYPE=fp32|bf16|int8` overrides the pick (fp32: e.g. to time the fp32 path on an AMX
+    machine; int8: fp32 weights with int8 layers in the lean decoder and the float decoder as referee
+    at near-ties, `lean.RefereedInt8`, where torch has fbgemm). int8 is not picked by itself: on the
+    2-core Skylake Xeon it kept too few fp32 answers alone (96.5 %) and was slower than fp32 with the
+    referee (docs/training.md, session 7).
+    """
+    import torch
+
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    name, isa = _cpuinfo()
+    aten = torch.backends.cpu.get_cpu_capability()
+    capped = aten.upper() not in ("AVX512", "SVE256", "SVE") and "asimd" not in isa
+    onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "").strip().lower()
+    if onednn and onednn not in _ONEDNN_BF16:
+        capped = True
+    units = bool({"amx_bf16", "avx512_bf16", "bf16"} & set(isa)) and not capped
+    forced = os.environ.get("ASCIIVLA_DTYPE", "auto").strip().lower() or "auto"
+    if forced not in ("auto", "fp32", "bf16", "int8"):
+        raise InputError(f"ASCIIVLA_DTYPE={forced!r}: use auto, fp32, bf16 or int8")
+    fbgemm = "fbgemm" in torch.backends.quantized.supported_engines and "avx2" in isa
+    int8 = False
+    if device.startswith("cuda"):
+        bf16 = torch.cuda.is_bf16_supported()
+        dtype, why = ("bf16" if bf16 else "fp32"), "CUDA"
+    else:
+        dtype = "bf16" if units else "fp32"
+        int8 = False  # measured, not picked: see ASCIIVLA_DTYPE=int8 below and docs/training.md
+        why = ("bf16 matrix units" if units else
+               "bf16 units present but capped by ATEN_CPU_CAPABILITY/ONEDNN_MAX_CPU_ISA" if {"amx_bf16", "avx512_bf16", "bf16"} & set(isa)
+               else "no bf16 units: bf16 would be emulated")
+    if forced != "auto":
+        if forced == "int8" and not (fbgemm and device == "cpu"):
+            raise InputError("ASCIIVLA_DTYPE=int8 needs the CPU decoder and torch's fbgemm (x86 with AVX2)")
+        dtype, int8, why = ("fp32" if forced == "int8" else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
+    engine, gguf = _engine(device, dtype, int8, isa)
+    if engine == "hf":
+        decoder = "hf modules"
+    elif engine == "llama.cpp":
+        decoder = f"llama.cpp ({gguf} GGUF of the merged model) + prefix cache + drafted tokens"
+    else:
+        decoder = "lean decoder" + (" (int8 layers, smoothed)" if int8 else "") + " + prefix cache + drafted tokens"
+    asked = "ASCIIVLA_ENGINE" if os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() not in ("", "auto") else "auto"
+    return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8, engine, gguf,
+                      asked)
+
+
+ENGINES = ("lean", "llama.cpp")
+GGUF_TYPES = ("F32", "F16", "Q8_0")
+
+
+def llama_cpp_preferred(isa: tuple[str, ...]) -> bool:
+    """Whether llama.cpp is the faster fp32 CPU engine here: x86 with AVX2 but without AVX-512, where
+    torch's BLAS (MKL) runs its narrow path (measured on the AMD EPYC Zen 1: 1.45x the lean decoder).
+    On AVX-512 CPUs the lean decoder's MKL-packed matrices were measured, llama.cpp was not."""
+    return "avx2" in isa and "avx512f" not in isa
+
+
+def _engine(device: str, dtype: str, int8: bool, isa: tuple[str, ...]) -> tuple[str, str]:
+    """The text decoder for a merged Llama-family model, and the GGUF type llama.cpp would read."""
+    gguf = os.environ.get("ASCIIVLA_GGUF", "F32").strip().upper() or "F32"
+    if gguf not in GGUF_TYPES:
+        raise InputError(f"ASCIIVLA_GGUF={gguf!r}: use one of {', '.join(GGUF_TYPES)}")
+    forced = os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() or "auto"
+    if forced not in ("auto", *ENGINES):
+        raise InputError(f"ASCIIVLA_ENGINE={forced!r}: use auto, {' or '.join(ENGINES)}")
+    if device.startswith("cuda"):
+        return "hf", gguf
+    have = importlib.util.find_spec("llama_cpp") is not None
+    if forced == "llama.cpp":
+        if not have:
+            raise InputError("ASCIIVLA_ENGINE=llama.cpp needs llama-cpp-python: pip install 'asciivla[llamacpp]'")
+        if dtype != "fp32" or int8:
+            raise InputError("ASCIIVLA_ENGINE=llama.cpp runs fp32 weights (or ASCIIVLA_GGUF=Q8_0): "
+                             "leave ASCIIVLA_DTYPE unset or fp32")
+        return "llama.cpp", gguf
+    if forced == "lean":
+        return "lean", gguf
+    # picked where bf16 units are absent (fp32 weights), llama.cpp is installed and measured faster
+    return ("llama.cpp" if have and dtype == "fp32" and not int8 and llama_cpp_preferred(isa) else "lean"), gguf
+
+
+def torch_dtype(name: str = "auto", device: str | None = None):
+    """The torch dtype for "auto" (the capability's pick), "bf16" or "fp32"."""
+    import torch
+
+    if name == "auto":
+        name = capability(device).dtype
+    if name not in ("bf16", "fp32"):
+        raise InputError(f"dtype {name!r}: use auto, bf16 or fp32")
+    return torch.bfloat16 if name == "bf16" else torch.float32
+
+
+def keep_freed_memory() -> bool:
+    """Make glibc's malloc keep freed memory for reuse instead of handing it back to the kernel.
+
+    By default every buffer over 32 MB (attention scores, logits, activations of a batch) is a fresh
+    mmap that is unmapped when freed, so the next step takes one page fault per 4 KB touched and
+    spends most of its time in the kernel (seen as ~90 % system time while training on a 2-core CPU).
+    With mmap off and no trimming, the heap keeps those pages. No-op where glibc is not the allocator.
+    Returns whether the settings took."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_top_pad, m_mmap_max = -1, -2, -4
+    return bool(mallopt(m_mmap_max, 0) and mallopt(m_trim_threshold, 2**30) and mallopt(m_top_pad, 64 * 2**20))

@@ -1,0 +1,487 @@
+"""A lean greedy decoder for Llama-family text models on the CPU (the shipped SmolLM2 controller).
+
+`greedy.greedy_ids` runs the Hugging Face modules: about 40 small ops per layer and a cache object
+per step, so one 135M decision spends most of its time in Python and op dispatch, not in matrix
+products. `LeanLlama` keeps the same (LoRA-merged) weights as a few fused matrices per layer (q|k|v
+and gate|up in one product each), a preallocated KV cache, and a forward written out in ~15 ops per
+layer. Same arithmetic as the HF Llama (RMSNorm in fp32, rotary tables in fp32 cast to the model
+dtype, SDPA attention), so it returns the same greedy tokens up to floating-point ties; the test
+suite and `benchmarks/bench_train.py` check that agreement.
+
+Batches follow `greedy.greedy_ids`: right-padded causal prefill (a row's tokens never see the pads
+after them), then decode passes with each row's pad slots masked.
+
+Two levers for CPUs, both chosen by `hardware.capability()`:
+- a prefix cache: the keys and values of recent prompts are kept (`prefix_cache_mb`), and a prompt
+  that starts with the tokens of one of them (the steps of an episode share the chat template, the
+  instruction and the earlier actions) prefills only the rest. The kept keys are those the full
+  prefill computes (causal attention: a token's key depends on the tokens before it only), so the
+  answer is the same up to floating-point rounding of the shorter matrix products;
+- `packed=True` (fp32 on an MKL build of torch): the layers' matrices prepacked for MKL's GEMM
+  (`torch.ops.mkl._mkl_linear`, what torch.compile's CPU backend uses). A drafted decode pass feeds
+  2-12 rows of tokens, where the plain fp32 GEMM is 1.5-3x slower than with packed weights; for a
+  prefill it is the same speed and the same numbers. Small-M products round differently from
+  `F.linear` (~1e-4), so answers agree with the Hugging Face modules up to near-ties. With drafts
+(`asciivla.inference.drafts`) a pass feeds each row's last token and its drafted ones and keeps the drafted tokens that equal its own
+greedy choice (a decode pass on a 2-core CPU reads every weight from memory, so it costs about the
+same for 1 token as for 30); without them it feeds one token per row.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+
+def supports(model) -> bool:
+    """Whether `LeanLlama` can run this model: a plain (merged) Llama-architecture causal LM."""
+    cfg = getattr(model, "config", None)
+    rope = getattr(cfg, "rope_parameters", None) or {}
+    return (getattr(cfg, "model_type", None) == "llama" and not getattr(cfg, "attention_bias", True)
+            and not getattr(cfg, "mlp_bias", True) and getattr(cfg, "hidden_act", None) == "silu"
+            and rope.get("rope_type", "default") == "default" and hasattr(model, "lm_head")
+            and not hasattr(model, "peft_config"))
+
+
+class _PrefixCache:
+    """Keys and values of recently prefilled prompts, least recently used evicted past `budget` bytes."""
+
+    def __init__(self, budget: int):
+        from collections import OrderedDict
+
+        self.budget, self.used = budget, 0
+        self.entries: "OrderedDict[bytes, object]" = OrderedDict()  # token bytes -> (L, 2, nkv, n, hd)
+
+    @staticmethod
+    def key(ids) -> bytes:
+        import array
+
+        return array.array("i", ids).tobytes()
+
+    def longest(self, ids: list[int]):
+        """(number of leading tokens of `ids` held, the entry holding them) for the best entry."""
+        import os
+
+        want, best, hit = self.key(ids), 0, None
+        for k in reversed(self.entries):  # newest first: an episode's previous step is usually the best
+            n = len(os.path.commonprefix([want, k])) // 4
+            if n > best:
+                best, hit = n, k
+        if hit is not None:
+            self.entries.move_to_end(hit)
+            return best, self.entries[hit]
+        return 0, None
+
+    def add(self, ids: list[int], kv) -> None:
+        k = self.key(ids)
+        size = kv.numel() * kv.element_size()
+        if size > self.budget:
+            return
+        if k in self.entries:
+            self.used -= self.entries.pop(k).numel() * kv.element_size()
+        self.entries[k] = kv
+        self.used += size
+        while self.used > self.budget:
+            old = self.entries.popitem(last=False)[1]
+            self.used -= old.numel() * old.element_size()
+
+
+class LeanLlama:
+    """The weights of a merged `LlamaForCausalLM`, and a greedy decoder over them.
+
+    Args:
+        model: a plain (merged) Llama-architecture causal LM (`supports`).
+        packed: MKL-prepacked fp32 matrices (default: when the model is fp32 and torch has MKL).
+        prefix_cache_mb: memory for the keys and values of recent prompts (0: no prefix reuse).
+    """
+
+    def __init__(self, model, *, packed: bool | None = None, prefix_cache_mb: float = 512):
+        import torch
+
+        if not supports(model):
+            raise ValueError("LeanLlama runs plain (merged) Llama models with default rotary embeddings")
+        cfg = model.config
+        body = model.model
+        self.dtype = body.embed_tokens.weight.dtype
+        self.n_heads, self.n_kv = cfg.num_attention_heads, cfg.num_key_value_heads
+        self.head_dim = getattr(cfg, "head_dim", None) or cfg.hidden_size // cfg.num_attention_heads
+        self.eps = float(cfg.rms_norm_eps)
+        theta = float(cfg.rope_parameters["rope_theta"])
+        self.inv_freq = 1.0 / (theta ** (torch.arange(0, self.head_dim, 2, dtype=torch.int64).float() / self.head_dim))
+        self.embed = body.embed_tokens.weight
+        self.norm = body.norm.weight
+        self.head = model.lm_head.weight
+        if packed is None:
+            packed = self.dtype == torch.float32 and torch.backends.mkl.is_available()
+        if packed and (self.dtype != torch.float32 or not torch.backends.mkl.is_available()):
+            raise ValueError("MKL-packed weights need an fp32 model and a torch built with MKL")
+        self.packed, self.int8 = packed, False
+        # (weight, MKL-packed copy or None): _mkl_linear takes both
+        pack = (lambda w: (w, torch.ops.mkl._mkl_reorder_linear_weight(w, 1))) if packed else (lambda w: (w, None))
+        self.layers = []
+        for layer in body.layers:
+            a, m = layer.self_attn, layer.mlp
+            self.layers.append((
+                layer.input_layernorm.weight,
+                pack(torch.cat([a.q_proj.weight, a.k_proj.weight, a.v_proj.weight]).contiguous()),
+                pack(a.o_proj.weight),
+                layer.post_attention_layernorm.weight,
+                pack(torch.cat([m.gate_proj.weight, m.up_proj.weight]).contiguous()),
+                pack(m.down_proj.weight),
+            ))
+        self.inter = cfg.intermediate_size
+        self.prefix = _PrefixCache(int(prefix_cache_mb * 2**20)) if prefix_cache_mb > 0 else None
+        self.prefilled = [0, 0]  # prompt tokens seen, prompt tokens run through the layers (prefix reuse)
+
+    @staticmethod
+    def _lin(x, w):
+        """x @ W.T for a layer matrix kept as (weight, None), (weight, MKL-packed) or (None, int8-packed)."""
+        import torch
+        import torch.nn.functional as F
+
+        weight, packed = w
+        if packed is None:
+            return F.linear(x, weight)
+        if weight is None:  # fbgemm int8, activations quantized per tensor on the fly (7-bit: no VNNI needed)
+            return torch.ops.quantized.linear_dynamic(x, packed, True)
+        return torch.ops.mkl._mkl_linear(x, packed, weight, None, x.shape[0] * x.shape[1])
+
+    # -- int8 ----------------------------------------------------------------------------------------
+
+    def activation_ranges(self, prompts_ids: Sequence[Sequence[int]]) -> list:
+        """Per layer, the largest |x| of each input channel of its four matrices (q|k|v, o, gate|up,
+        down) over the prefills of `prompts_ids`: the calibration `quantize_int8` reads. Needs the
+        float weights (call it before quantizing)."""
+        import torch
+
+        if self.int8:
+            raise ValueError("activation ranges are measured on the float weights, before quantize_int8")
+        ranges = [[None] * 4 for _ in self.layers]
+        calls = [0]
+        plain = self._lin
+
+        def record(x, w):  # _forward calls q|k|v, o, gate|up, down in this order, layer by layer
+            li, k = divmod(calls[0], 4)
+            calls[0] += 1
+            m = x.detach().abs().reshape(-1, x.shape[-1]).amax(0).float()
+            ranges[li][k] = m if ranges[li][k] is None else torch.maximum(ranges[li][k], m)
+            return plain(x, w)
+
+        held, self.prefix = self.prefix, None
+        self._lin = record
+        try:
+            with torch.inference_mode():
+                for ids in prompts_ids:
+                    calls[0] = 0
+                    ids_t = torch.tensor([list(ids)])
+                    self._forward(ids_t, torch.arange(len(ids))[None, :], self._empty_cache(1, len(ids)), 0, None)
+        finally:
+            del self._lin
+            self.prefix = held
+        return ranges
+
+    def smoothed(self, ranges, alpha: float = 0.5) -> list:
+        """The layers with SmoothQuant-style smoothing folded in, still float (exact up to rounding):
+        each input channel j of a matrix gets s_j = max|x_j|^alpha / max|W_:,j|^(1-alpha) (`ranges`
+        from `activation_ranges`); W's column j is multiplied by s_j and the input divided by it where
+        that is exact: in the RMSNorm weights before q|k|v and gate|up, in the v rows before o (one scale
+        per v channel, shared by the query heads of its group) and in the up rows before down (the MLP
+        is linear in up). Per-tensor activation quantization then keeps a few large channels from
+        taking its range."""
+        nh, nkv, hd, inter = self.n_heads, self.n_kv, self.head_dim, self.inter
+        group = nh // nkv
+
+        def scale(ax, w):
+            return (ax.clamp_min(1e-5) ** alpha / w.abs().amax(0).float().clamp_min(1e-5) ** (1 - alpha)).clamp_min(1e-5)
+
+        out = []
+        for (ln1, wqkv, wo, ln2, wgu, wd), (a_qkv, a_o, a_gu, a_d) in zip(self.layers, ranges):
+            qkv, o, gu, d = wqkv[0].float(), wo[0].float(), wgu[0].float(), wd[0].float()
+            s1 = scale(a_qkv, qkv)
+            so = scale(a_o, o).view(nkv, group, hd).amax(1)  # one scale per v channel
+            v = slice((nh + nkv) * hd, (nh + 2 * nkv) * hd)
+            qkv = qkv * s1
+            qkv[v] = qkv[v] / so.reshape(-1, 1)
+            o = o * so[:, None, :].expand(nkv, group, hd).reshape(-1)
+            s2 = scale(a_gu, gu)
+            gu = gu * s2
+            sd = scale(a_d, d)
+            gu[inter:] = gu[inter:] / sd[:, None]
+            out.append(((ln1.float() / s1).to(self.dtype), qkv, o, (ln2.float() / s2).to(self.dtype), gu, d * sd))
+        return out
+
+    def quantize_int8(self, ranges, alpha: float = 0.5) -> None:
+        """Smooth (`smoothed`), then quantize every layer matrix to int8 per output channel for
+        fbgemm's dynamic linear, in place. fbgemm quantizes a product's activations per tensor, so a
+        row's numbers depend a little on the rows batched with it (compare answers to fp32 up to
+        near-ties, never exactly across batch make-up). The embedding, final norm and LM head stay float."""
+        import warnings
+
+        import torch
+
+        if self.int8:
+            raise ValueError("already int8")
+
+        def pack(w):
+            w = w.float().contiguous()
+            sc = (w.abs().amax(1).clamp_min(1e-12) / 127).double()
+            with warnings.catch_warnings():  # torch 2.13 marks quantized tensors deprecated; fbgemm's ops still take them
+                warnings.filterwarnings("ignore", message=".*quantized tensor creation functions.*")
+                q = torch.quantize_per_channel(w, sc, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
+            return (None, torch.ops.quantized.linear_prepack(q, None))
+
+        self.layers = [(ln1, pack(q), pack(o), ln2, pack(gu), pack(d))
+                       for ln1, q, o, ln2, gu, d in self.smoothed(ranges, alpha)]
+        self.int8, self.packed = True, False
+        if self.prefix is not None:
+            self.prefix = _PrefixCache(self.prefix.budget)  # keys of the float weights are not this model's
+
+    def _empty_cache(self, b: int, slots: int):
+        import torch
+
+        shape = (b, self.n_kv, slots, self.head_dim)
+        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
+        return [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
+
+    # -- pieces ------------------------------------------------------------------------------------
+
+    def _rms(self, x, w):
+        import torch
+
+        h = x.float()
+        h = h * torch.rsqrt(h.pow(2).mean(-1, keepdim=True) + self.eps)
+        return w * h.to(x.dtype)
+
+    def _rope(self, pos):
+        """cos, sin of shape (B, 1, T, head_dim) for integer positions (B, T)."""
+        import torch
+
+        f = pos[..., None].float() * self.inv_freq
+        emb = torch.cat([f, f], dim=-1)
+        return emb.cos().to(self.dtype)[:, None], emb.sin().to(self.dtype)[:, None]
+
+    @staticmethod
+    def _rotate(x, cos, sin):
+        import torch
+
+        h = x.shape[-1] // 2
+        return x * cos + torch.cat([-x[..., h:], x[..., :h]], dim=-1) * sin
+
+    def _forward(self, ids, pos, cache, start: int, mask, slot=None):
+        """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, written to the
+        cache at slots [start, start+T) (or, with `slot` (B, T), row i at its own slots `slot[i]`, for
+        the drafted decode where rows advance by different amounts); `mask` (B, 1, T, S') is None for a
+        causal prefill from 0, else attention runs over the first S' slots under it."""
+        import torch
+        import torch.nn.functional as F
+
+        b, t = ids.shape
+        nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
+        x = F.embedding(ids, self.embed)
+        cos, sin = self._rope(pos)
+        end = start + t if slot is None else mask.shape[-1]
+        rows = None if slot is None else torch.arange(b)[:, None].expand(b, t)
+        for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
+            qkv = self._lin(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
+            q, k, v = qkv.split((nh, nkv, nkv), dim=1)
+            q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
+            kc, vc = cache[li]
+            if slot is None:
+                kc[:, :, start:end] = k
+                vc[:, :, start:end] = v
+            else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
+                kc[rows, :, slot] = k.transpose(1, 2)
+                vc[rows, :, slot] = v.transpose(1, 2)
+            if mask is None:
+                att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
+            else:
+                att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
+            x = x + self._lin(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
+            gu = self._lin(self._rms(x, ln2), wgu)
+            x = x + self._lin(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
+        return self._rms(x, self.norm)
+
+    # -- prefill -----------------------------------------------------------------------------------
+
+    def _prefill(self, prompts: list[list[int]], ids, lens, pad_id: int, extra: int):
+        """The KV cache (prompt i at slots [0, len_i), `extra` free slots after the padded length) and
+        each prompt's last hidden state. Leading tokens held by the prefix cache are copied, not
+        recomputed; the rest of each row is fed at its own slots (`_forward`'s `slot`)."""
+        import torch
+
+        b, n = ids.shape
+        held = [self.prefix.longest(p[:-1]) if self.prefix is not None else (0, None) for p in prompts]
+        start = torch.tensor([k for k, _ in held])
+        t = int((lens - start).max())
+        slots = max(n, int((start + t).max())) + extra
+        cache = self._empty_cache(b, slots)
+        self.prefilled[0] += int(lens.sum())
+        self.prefilled[1] += int((lens - start).sum())
+        if int(start.max()) == 0:  # nothing held: one causal prefill from slot 0
+            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
+            h_last = h[torch.arange(b), lens - 1]
+        else:
+            for i, (k, kv) in enumerate(held):
+                for li, (kc, vc) in enumerate(cache):
+                    if k:
+                        kc[i, :, :k] = kv[li, 0, :, :k]
+                        vc[i, :, :k] = kv[li, 1, :, :k]
+            feed = torch.full((b, t), pad_id, dtype=torch.long)
+            for i, p in enumerate(prompts):
+                feed[i, :len(p) - int(start[i])] = torch.tensor(p[int(start[i]):])
+            slot = start[:, None] + torch.arange(t)[None, :]
+            s_idx = torch.arange(int(slot.max()) + 1)
+            mask = (s_idx[None, None, :] <= slot[:, :, None])[:, None]  # a row's own prompt, causally
+            h = self._forward(feed, slot, cache, 0, mask, slot=slot)
+            h_last = h[torch.arange(b), lens - start - 1]
+        if self.prefix is not None:
+            for i, p in enumerate(prompts):
+                kv = torch.stack([torch.stack((kc[i, :, :len(p)], vc[i, :, :len(p)])) for kc, vc in cache])
+                self.prefix.add(p, kv)
+        return cache, h_last
+
+    # -- decoding ----------------------------------------------------------------------------------
+
+    def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
+                   pad_id: int, drafts: Sequence | None = None, margins: list | None = None) -> list[list[int]]:
+        """Greedy continuations (token ids, end-of-turn excluded), as `greedy.greedy_ids` returns them.
+
+        `drafts`: one `draft.DSLDraft`-like callable (or None) per prompt, guessing the next tokens from
+        those generated so far; each pass then verifies the guess and keeps the tokens the model itself
+        would choose (speculative greedy decoding, see `asciivla.inference.drafts`). Without drafts every pass
+        yields one token per row. `margins`: a list that gets, per prompt, the smallest top-2 logit
+        margin over the tokens it chose (end-of-turn included): how near the answer came to a tie."""
+        if not prompts_ids:
+            return []
+        drafts = [None] * len(prompts_ids) if drafts is None else list(drafts)
+        if len(drafts) != len(prompts_ids):
+            raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
+        return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id,
+                                    margins)
+
+    @staticmethod
+    def _choose(logits, margins: bool):
+        """argmax per position as lists; with `margins`, also the top-2 margins (same shape), else None."""
+        best = logits.argmax(-1).tolist()
+        if not margins:
+            return best, None
+        top = logits.topk(2, dim=-1).values
+        return best, (top[..., 0] - top[..., 1]).tolist()
+
+    def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts, pad_id: int,
+                        margins: list | None = None) -> list[list[int]]:
+        """Greedy, with drafted tokens verified in the pass that feeds each row's last token: row i's
+        pass sees [last] + guess at its positions, and the model's argmax at each of them says how
+        much of the guess is its own choice; a pass always yields at least one token per running row
+        (its choice after what it kept). Rows advance by different amounts, so each writes the keys of
+        its generated tokens from cache slot n (the padded prompt length) + its own count; slots past
+        what a row kept hold rejected guesses, are masked, and are overwritten by its next pass.
+        Finished rows ride along on pad tokens (a pass costs the same), so the cache is never gathered."""
+        import torch
+        import torch.nn.functional as F
+
+        from .greedy import right_padded
+
+        ids, lens = right_padded(prompts, pad_id)
+        b, n = ids.shape
+        out: list[list[int]] = [[] for _ in range(b)]
+        with torch.inference_mode():
+            cache, h_last = self._prefill(prompts, ids, lens, pad_id, 2 * max_new_tokens + 1)
+            # low: per row, the smallest top-2 margin over its chosen tokens (None: not asked for)
+            last, low = self._choose(F.linear(h_last, self.head).float(), margins is not None)
+            running = set()
+            for i in range(b):
+                if last[i] not in eos:
+                    out[i].append(last[i])
+                    if len(out[i]) < max_new_tokens:
+                        running.add(i)
+            while running:
+                guesses = [list(drafts[i](out[i]))[: max_new_tokens - len(out[i]) - 1]
+                           if i in running and drafts[i] is not None else [] for i in range(b)]
+                t = 1 + max(len(g) for g in guesses)
+                feed = torch.full((b, t), pad_id, dtype=torch.long)
+                for i in running:
+                    row = [out[i][-1]] + guesses[i]
+                    feed[i, :len(row)] = torch.tensor(row)
+                have = torch.tensor([max(len(o) - 1, 0) for o in out])  # generated tokens already in the cache
+                start = n + have  # each row's first slot of this feed
+                pos = lens[:, None] + have[:, None] + torch.arange(t)[None, :]  # (B, t)
+                slot = start[:, None] + torch.arange(t)[None, :]  # (B, t)
+                s_idx = torch.arange(int(slot.max()) + 1)
+                # a fed token sees its row's prompt and that row's generated slots up to its own
+                mask = ((s_idx[None, None, :] < lens[:, None, None])
+                        | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
+                h = self._forward(feed, pos, cache, 0, mask, slot=slot)
+                best, mg = self._choose(F.linear(h, self.head).float(), low is not None)  # (B, t)
+                for i in list(running):
+                    g, bi = guesses[i], best[i]
+                    k = 0
+                    while k < len(g) and g[k] == bi[k] and g[k] not in eos:
+                        k += 1
+                    if low is not None:
+                        low[i] = min([low[i], *mg[i][:k + 1]])
+                    out[i].extend(g[:k])
+                    if bi[k] in eos:
+                        running.discard(i)
+                        continue
+                    out[i].append(bi[k])
+                    if len(out[i]) >= max_new_tokens:
+                        running.discard(i)
+        if margins is not None:
+            margins.extend(low)
+        return out
+
+
+INT8_REFEREE_MARGIN = 1.0  # logits; see `RefereedInt8`
+
+
+class RefereedInt8:
+    """The int8 decoder with the float one as referee: `greedy_ids` decodes with int8 layers
+    (`LeanLlama.quantize_int8`), and each answer that came within `margin` of a tie at one of its
+    tokens (smallest top-2 logit gap) is decoded again with the float weights, whose answer is kept.
+
+    int8 rounding moves logits by a few tenths, so it can only flip a choice the model nearly tied
+    on; the referee re-makes exactly those. Measured on the shipped controller (400 val prompts):
+    where plain int8 left the fp32 answer, fp32's own margin was below 0.35 in 13 of 14 cases.
+
+    Args:
+        model: a merged Llama-architecture causal LM in fp32 (`supports`).
+        ranges: its activation ranges (`LeanLlama.activation_ranges`) on calibration prompts.
+        margin: answers with a smaller top-2 margin go to the referee.
+        referee: the float `LeanLlama` of `model` if one is built already.
+        prefix_cache_mb: each decoder's prefix cache.
+    """
+
+    def __init__(self, model, ranges, *, margin: float = INT8_REFEREE_MARGIN, alpha: float = 0.5,
+                 referee: LeanLlama | None = None, prefix_cache_mb: float = 512):
+        self.referee = referee if referee is not None else LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
+        self.fast = LeanLlama(model, packed=False, prefix_cache_mb=prefix_cache_mb)
+        self.fast.quantize_int8(ranges, alpha)
+        self.ranges, self.margin = ranges, margin  # the calibration it was built from (another instance can reuse it)
+        self.int8 = True
+        self.refereed = [0, 0]  # answers decoded, answers the referee decoded again
+
+    @property
+    def prefilled(self) -> list[int]:
+        """[prompt tokens seen, prompt tokens run through the layers] by both decoders."""
+        return [a + b for a, b in zip(self.fast.prefilled, self.referee.prefilled)]
+
+    def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
+                   pad_id: int, drafts: Sequence | None = None, margins: list | None = None) -> list[list[int]]:
+        """As `LeanLlama.greedy_ids`: int8 answers, the near-ties among them re-decoded in float."""
+        low: list[float] = []
+        out = self.fast.greedy_ids(prompts_ids, max_new_tokens=max_new_tokens, eos_ids=eos_ids, pad_id=pad_id,
+                                   drafts=drafts, margins=low)
+        near = [i for i, m in enumerate(low) if m < self.margin]
+        if near:
+            again_low: list[float] = []
+            again = self.referee.greedy_ids([prompts_ids[i] for i in near], max_new_tokens=max_new_tokens,
+                                            eos_ids=eos_ids, pad_id=pad_id,
+                                            drafts=None if drafts is None else [drafts[i] for i in near],
+                                            margins=again_low)
+            for i, g, m in zip(near, again, again_low):
+                out[i], low[i] = g, m
+        self.refereed[0] += len(out)
+        self.refereed[1] += len(near)
+        if margins is not None:
+            margins.extend(low)
+        return out

@@ -1,0 +1,545 @@
+"""`asciivla train --engine fast`: a lean LoRA training loop for CPUs (and a single GPU).
+
+What it does differently from the Hugging Face `Trainer` path (`--engine trainer`), each measured in
+`benchmarks/bench_train.py`:
+- the base model runs in bf16 where the CPU has bf16 units (AMX / AVX512-BF16) or on CUDA, with the
+  LoRA weights and the optimizer kept in fp32 (autocast);
+- the LM head runs only at the positions whose next token is a label (the action), not over the whole
+  prompt: over a 49k vocabulary that head is about a fifth of the forward FLOPs and most of the memory;
+- a prompt profile without the constant system prompt (`--profile compact|sparse|blobs|slots`), recorded in the
+  run's meta.json and applied the same way by eval, serve, play and deploy;
+- batches grouped by length (little padding), examples tokenized once up front;
+- learning probes: every `--probe-every` optimizer steps, greedy decoding on a fixed set of held-out
+  teacher states (val-split seeds), logged in train_log.jsonl and plotted beside the loss.
+
+The run directory has the same layout as the Trainer path (adapter, meta.json, train_log.jsonl,
+loss.png), plus `state.pt` (optimizer, step, data position) for exact resume and `probe.png`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import time
+import zlib
+from collections import Counter
+from contextlib import nullcontext
+from pathlib import Path
+
+from ..acting import prompts
+from ..acting.observation import Observation, Step, observe, prompt
+from ..data import dataset
+from ..inference import hardware, loading
+from ..inference.greedy import body_and_head
+from . import shared
+
+PROBE_START = 500_000_000  # probe states: val seeds far from those a val evaluation uses (which start at 0)
+
+
+# --- hardware ---------------------------------------------------------------------------------------
+
+# --- examples ---------------------------------------------------------------------------------------
+
+def prompt_text(tok, ob: Observation, history: str, profile: str) -> str:
+    """The exact text the model reads before its action (chat template with the generation prompt)."""
+    return loading.chat_prompt(tok, prompt(ob, history, profile))
+
+
+def completion_text(tok, action: str) -> str:
+    """What follows the prompt in training: the action and the end-of-turn token."""
+    return action + tok.eos_token
+
+
+def keep_row(episode_id: str, step: int, later_steps: float, seed: int = 0) -> bool:
+    """Whether `read_rows` keeps a row: every first step, and a fixed `later_steps` fraction of the
+    rest (by a hash of the row's identity, so the same rows on every run and every machine)."""
+    if step == 0 or later_steps >= 1.0:
+        return True
+    return zlib.crc32(f"{seed}/{episode_id}/{step}".encode()) / 2**32 < later_steps
+
+
+def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) -> list[dict]:
+    """Training rows of one or more datasets (their demonstrations): each step's observation rebuilt
+    from the dataset's columns (instruction, raster, and the episode's earlier steps: what they output
+    and the rasters they saw), so any prompt profile and history mode, frames:K included, can be built
+    from it; and the label. With `later_steps` < 1 only that fraction of the rows after each episode's
+    first step (`keep_row`). An episode with a step missing is refused: its history cannot be rebuilt."""
+    if not 0.0 <= later_steps <= 1.0:
+        raise ValueError(f"later_steps must be in [0, 1], got {later_steps}")
+    rows = []
+    for d in data_dirs:
+        episodes: dict[str, list[dict]] = {}  # in the order the dataset stores them
+        for r in dataset.read_records(d, ["episode_id", "step", "instruction", "ascii", "policy_action", "action"],
+                                   demonstrations=True):
+            episodes.setdefault(r["episode_id"], []).append(r)
+        for eid, steps in episodes.items():
+            steps.sort(key=lambda r: int(r["step"]))
+            found = [int(r["step"]) for r in steps]
+            if found != list(range(len(steps))):
+                raise ValueError(f"{d}: episode {eid} has steps {found}, not 0..n-1: "
+                                 "the history of its later steps cannot be rebuilt")
+            earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # no shield runs in data collection
+            for i, r in enumerate(steps):
+                if keep_row(eid, i, later_steps, seed):
+                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": r["action"]})
+    return rows
+
+
+def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096) -> list[tuple[list[int], int]]:
+    """(token ids, number of completion tokens) per row; the completion is the last n tokens."""
+    texts = [prompt_text(tok, r["obs"], history, profile) for r in rows]
+    comps = [completion_text(tok, r["action"]) for r in rows]
+    p_ids = tok(texts, add_special_tokens=False)["input_ids"]
+    c_ids = tok(comps, add_special_tokens=False)["input_ids"]
+    out = []
+    for p, c in zip(p_ids, c_ids):
+        ids = (p + c)[-max_length:]
+        out.append((ids, len(c)))
+    return out
+
+
+def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group: int = 32,
+                           max_tokens: int | None = None) -> list[list[int]]:
+    """Shuffled batches of similar-length examples: shuffle, sort within windows of group*batch, cut.
+
+    With `max_tokens`, a batch also stops growing once its padded size (examples x longest) would
+    pass it: activations take ~1.3 MB per token for smollm2-135m, so eight of the longest prompts
+    (1,200+ tokens) in one batch took 19 GB and got a run OOM-killed."""
+    rng = random.Random(seed)
+    order = list(range(len(lengths)))
+    rng.shuffle(order)
+    batches = []
+    w = batch_size * group
+    for i in range(0, len(order), w):
+        win = sorted(order[i:i + w], key=lambda k: lengths[k])
+        cur: list[int] = []
+        for k in win:
+            longest = max(lengths[k], max((lengths[j] for j in cur), default=0))
+            if cur and (len(cur) >= batch_size or (max_tokens and (len(cur) + 1) * longest > max_tokens)):
+                batches.append(cur)
+                cur = []
+            cur.append(k)
+        if cur:
+            batches.append(cur)
+    rng.shuffle(batches)
+    return batches
+
+
+def collate(examples: list[tuple[list[int], int]], pad_id: int, multiple: int = 32):
+    """Right-padded ids, attention mask, and (row, position, target) of every label token.
+
+    The padded length is rounded up to `multiple`: with a new shape at every step the CPU allocator
+    and oneDNN's kernel cache grew without bound (a run was OOM-killed at 24 GB); a few dozen shapes
+    keep memory flat, and the extra pads cost nothing in exactness (causal, right-padded)."""
+    import torch
+
+    n = max(len(ids) for ids, _ in examples)
+    n = -(-n // multiple) * multiple
+    ids = torch.full((len(examples), n), pad_id, dtype=torch.long)
+    mask = torch.zeros((len(examples), n), dtype=torch.long)
+    rows, pos, tgt = [], [], []
+    for k, (x, nc) in enumerate(examples):
+        ids[k, :len(x)] = torch.as_tensor(x, dtype=torch.long)
+        mask[k, :len(x)] = 1
+        for j in range(len(x) - nc, len(x)):
+            rows.append(k)
+            pos.append(j - 1)  # the hidden state at j-1 predicts token j
+            tgt.append(int(x[j]))
+    return ids, mask, torch.tensor(rows), torch.tensor(pos), torch.tensor(tgt)
+
+
+def rss_gb() -> float:
+    """Resident memory of this process in GiB (Linux), else 0."""
+    try:
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**30
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+def release_memory() -> None:
+    """Hand freed heap pages back to the OS (glibc keeps them after large, varied allocations)."""
+    import ctypes
+    import gc
+
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+# --- model ------------------------------------------------------------------------------------------
+
+def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
+    """Mean cross-entropy over label tokens, computing logits at those positions only.
+
+    The batch is right-padded, so under causal attention no real token ever sees a pad: the mask can
+    be left out, which keeps attention on the fused causal kernel (a padding mask forces a slower
+    masked path, ~1.5x on the forward pass here). `mask` only documents the real lengths."""
+    import torch
+    import torch.nn.functional as F
+
+    body, head = body_and_head(model)
+    ctx = torch.autocast(ids.device.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
+    with ctx:
+        h = body(input_ids=ids).last_hidden_state
+        logits = head(h[rows, pos])
+    return F.cross_entropy(logits.float(), tgt)
+
+
+# --- probes -----------------------------------------------------------------------------------------
+
+def probe_states(n: int = 300, start: int = PROBE_START, ways: bool = False) -> list[dict]:
+    """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),
+    regimes in turn (reachable episodes give several states each, unreachable ones one). `ways`: the
+    teacher that detours through the listed way points (the one the "ways" profile's data holds)."""
+    from ..acting.policy import TeacherPolicy
+    from ..acting.rollout import EpisodeSpec, run_episodes
+    from ..core.splits import split_seed
+
+    regimes = ("simple", "complex", "blocked", "narrow", "undefined")
+    states: list[dict] = []
+    i = 0
+    while len(states) < n:
+        specs = [EpisodeSpec(regimes[k % 5], split_seed("val", start + k)) for k in range(i, i + 20)]
+        i += 20
+        for log in run_episodes(TeacherPolicy(ways=ways), specs, batch_size=20):
+            states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
+    return states[:max(n, 0)] if len(states) > n else states
+
+
+def probe_metrics(preds: list[str], states: list[dict]) -> dict:
+    """Action-type accuracy, MOVE coordinate error (grid cells), grip and UNREACHABLE-subtype accuracy;
+    and two closed-loop proxies the per-state scores hide: the share of predicted MOVEs that the
+    simulator says would collide from the probe state (states that carry their scene), and false
+    UNREACHABLE on first steps of reachable episodes (where an episode's feasibility is judged)."""
+    import numpy as np
+
+    from ..core import dsl, sim
+
+    c = Counter()  # counts by name; move_err holds the MOVE coordinate errors
+    move_err = []
+    for p, s in zip(preds, states):
+        want = dsl.parse(s["action"])
+        got, _ = dsl.try_parse(p)
+        c["invalid"] += got is None
+        c["kind_ok"] += got is not None and type(got) is type(want)
+        said_unr = isinstance(got, dsl.Unreachable)
+        ob = s.get("obs")
+        if isinstance(want, dsl.Unreachable):
+            c["unr_n"] += 1
+            c["unr_ok"] += got == want
+            c["detected"] += said_unr
+        else:
+            c["false_unr"] += said_unr
+            if ob is not None and not ob.actions:  # a first step of a reachable episode
+                c["first_n"] += 1
+                c["first_unr"] += said_unr
+        if isinstance(got, dsl.Move) and ob is not None and ob.scene is not None and ob.state is not None:
+            c["moves_run"] += 1
+            c["moves_hit"] += sim.step(ob.scene, ob.state, got)[1].outcome == sim.Outcome.COLLISION
+        if isinstance(want, dsl.Move):
+            if isinstance(got, dsl.Move):
+                move_err.append(math.hypot(got.x - want.x, got.y - want.y))
+            else:
+                c["move_nonmove"] += 1
+        elif isinstance(want, dsl.Grip):
+            c["grip_n"] += 1
+            c["grip_ok"] += got == want
+    n = len(states)
+    e = np.array(move_err) if move_err else np.array([float("nan")])
+    nan_none = lambda v: None if v != v else round(float(v), 3)  # noqa: E731 (JSON has no NaN)
+    share = lambda k, of: round(c[k] / of, 4) if of else None  # noqa: E731
+    return {
+        "probe/n": n,
+        "probe/type_acc": share("kind_ok", n),
+        "probe/invalid": share("invalid", n),
+        "probe/move_err_median": nan_none(float(np.median(e))),
+        "probe/move_err_p90": nan_none(float(np.percentile(e, 90))),
+        "probe/move_within2": round(float((e <= 2).mean()), 4) if move_err else None,
+        "probe/move_nonmove": share("move_nonmove", len(move_err) + c["move_nonmove"]),
+        "probe/grip_acc": share("grip_ok", c["grip_n"]),
+        "probe/unreachable_acc": share("unr_ok", c["unr_n"]),
+        "probe/detect": share("detected", c["unr_n"]),
+        "probe/false_unreachable": share("false_unr", n - c["unr_n"]),
+        "probe/first_false_unreachable": share("first_unr", c["first_n"]),
+        "probe/move_collides": share("moves_hit", c["moves_run"]),
+    }
+
+
+def plot_run(out: Path) -> None:
+    """loss.png (loss per step) and probe.png (probe curves vs examples seen)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..core.jsonl import read_jsonl
+
+    rows = read_jsonl(out / "train_log.jsonl")
+    steps = [r for r in rows if "loss" in r]
+    probes = [r for r in rows if "probe/n" in r]
+    fig, axes = plt.subplots(1, 3 if probes else 1, figsize=(13 if probes else 6, 3.5), squeeze=False)
+    ax = axes[0][0]
+    if steps:
+        ax.plot([r["examples"] for r in steps], [r["loss"] for r in steps], lw=0.6, alpha=0.5)
+        k = 20
+        if len(steps) > k:
+            sm = [sum(r["loss"] for r in steps[i - k:i]) / k for i in range(k, len(steps) + 1)]
+            ax.plot([r["examples"] for r in steps[k - 1:]], sm, lw=1.5)
+    ax.set(xlabel="examples seen", ylabel="loss (action tokens)", yscale="log", title="training loss")
+    ax.grid(alpha=0.3)
+    if probes:
+        x = [r["examples"] for r in probes]
+        ax = axes[0][1]
+        for key, lab in (("probe/move_err_median", "median"), ("probe/move_err_p90", "p90")):
+            ax.plot(x, [r[key] if r[key] is not None else float("nan") for r in probes], marker="o", label=lab)
+        ax.axhline(2, color="k", lw=0.8, ls="--")
+        ax.set(xlabel="examples seen", ylabel="MOVE error (grid cells)", yscale="log", title="held-out MOVE error")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        ax = axes[0][2]
+        for key, lab in (("probe/type_acc", "action type"), ("probe/grip_acc", "grip"),
+                         ("probe/unreachable_acc", "UNREACHABLE subtype"), ("probe/move_within2", "MOVE within 2 cells"),
+                         ("probe/detect", "UNREACHABLE detected"), ("probe/false_unreachable", "false UNREACHABLE"),
+                         ("probe/first_false_unreachable", "false UNREACHABLE, first steps"),
+                         ("probe/move_collides", "predicted MOVE collides")):
+            ax.plot(x, [r[key] if r.get(key) is not None else float("nan") for r in probes], marker="o", label=lab)
+        ax.set(xlabel="examples seen", ylabel="accuracy", ylim=(0, 1.02), title="held-out accuracy")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
+    plt.close(fig)
+    if probes:
+        shared.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
+
+
+# --- the loop ---------------------------------------------------------------------------------------
+
+def _adapter_files(model, tok, out: Path, meta: dict) -> None:
+    tmp = out.with_name(out.name + ".saving")
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    model.save_pretrained(str(tmp))
+    tok.save_pretrained(str(tmp))
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    for f in tmp.iterdir():
+        os.replace(f, out / f.name)
+    tmp.rmdir()
+
+
+def lr_at(cfg, total: int, s: int) -> float:
+    """The learning rate of optimizer step `s` of `total`: linear warmup, then constant or cosine to 10 %."""
+    if s < cfg.warmup_steps:
+        return cfg.lr * (s + 1) / cfg.warmup_steps
+    if cfg.schedule == "constant":
+        return cfg.lr
+    frac = (s - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
+    return cfg.lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(1.0, frac))))
+
+
+def _lora_model(cfg, base_path: str, dtype, device: str):
+    """The tokenizer and the base model with its LoRA adapter (`--init-adapter`'s, else a fresh one over
+    `--target-modules`); the trainable LoRA weights are fp32 whatever the base dtype."""
+    import torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    tok = AutoTokenizer.from_pretrained(base_path)
+    if tok.pad_token_id is None:
+        tok.pad_token = tok.eos_token
+    model = AutoModelForCausalLM.from_pretrained(base_path, dtype=dtype).to(device)
+    torch.manual_seed(cfg.seed)  # here, not earlier: building a model preset on first use draws random numbers
+    model = shared.with_lora(model, cfg)
+    for p in model.parameters():
+        if p.requires_grad and p.dtype != torch.float32:
+            p.data = p.data.float()  # LoRA weights and their optimizer state stay fp32
+    return tok, model
+
+
+def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
+    """The tokenized examples (ids as int32 arrays, completion length) and the run's batches of example
+    indices: length-grouped, one shuffle per epoch, cut to a fractional `--epochs`."""
+    import numpy as np
+
+    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed)
+    examples = [(np.asarray(x, dtype=np.int32), n) for x, n in encode_rows(tok, rows, history, profile, cfg.max_length)]
+    del rows
+    release_memory()  # the tokenizer's Python lists were several GB for 64k examples
+    lengths = [len(x) for x, _ in examples]
+    epochs = max(1, math.ceil(cfg.epochs))
+    batches = []
+    for e in range(epochs):
+        batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e, max_tokens=cfg.max_batch_tokens or None)
+    if cfg.epochs < epochs:
+        batches = batches[:int(len(batches) / epochs * cfg.epochs)]
+    return examples, batches
+
+
+def _optimizer_step(model, opt, params, batch, pad_id: int, lr: float, device: str, autocast) -> tuple[float, int]:
+    """One optimizer step on one batch at learning rate `lr`: (its loss, its unpadded tokens)."""
+    import torch
+
+    ids, mask, rows, pos, tgt = collate(batch, pad_id)
+    for g in opt.param_groups:
+        g["lr"] = lr
+    loss_t = label_loss(model, ids.to(device), mask.to(device), rows, pos, tgt.to(device), autocast)
+    loss_t.backward()
+    loss_v = loss_t.item()
+    torch.nn.utils.clip_grad_norm_(params, 1.0)
+    opt.step()
+    opt.zero_grad(set_to_none=True)
+    return loss_v, int(mask.sum())
+
+
+class _Checkpointer:
+    """The run directory's adapter, meta.json and `state.pt` (optimizer, step, examples seen, seconds,
+    RNG): `resume` picks a run up where its last save left it, `save` writes all of it atomically."""
+
+    def __init__(self, out: Path, model, tok, opt, meta: dict, n_batches: int, profile: str, keep_state: bool):
+        self.out, self.model, self.tok, self.opt, self.meta = out, model, tok, opt, meta
+        self.n_batches, self.profile, self.keep_state = n_batches, profile, keep_state
+        self.state_path = out / "state.pt"
+        self.log_path = out / "train_log.jsonl"
+
+    def resume(self, fresh: bool) -> tuple[int, int, float]:
+        """(step, examples seen, seconds trained before) of the run in `out`: zeros for a new run (whose
+        old log is removed); an earlier run over other data or another profile is refused."""
+        import torch
+
+        if not self.state_path.exists() or fresh:
+            if self.log_path.exists():
+                self.log_path.unlink()
+            return 0, 0, 0.0
+        st = torch.load(self.state_path, weights_only=False)
+        if st["n_batches"] != self.n_batches or st["profile"] != self.profile:
+            raise ValueError(f"{self.out} holds a run over other data or another profile; use another --out or --fresh")
+        from peft import set_peft_model_state_dict
+        from safetensors.torch import load_file
+
+        set_peft_model_state_dict(self.model, load_file(str(self.out / "adapter_model.safetensors")))
+        self.opt.load_state_dict(st["optimizer"])
+        if "rng" in st:  # LoRA dropout continues the same random stream
+            torch.set_rng_state(st["rng"])
+        shared.trim_log(self.out, st["step"])
+        print(f"resuming at step {st['step']} ({st['seen']} examples)", flush=True)
+        return st["step"], st["seen"], st["seconds"]
+
+    def log(self, row: dict) -> None:
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def save(self, step: int, seen: int, seconds: float, final: bool = False) -> None:
+        """The adapter and meta (always), the resume state (unless a finished run keeps none), the plots."""
+        import torch
+
+        m = {**self.meta, "step": step, "examples_seen": seen, "train_seconds": round(seconds, 1)}
+        _adapter_files(self.model, self.tok, self.out, m)
+        if not final or self.keep_state:
+            tmp = self.state_path.with_suffix(".tmp")
+            torch.save({"step": step, "seen": seen, "optimizer": self.opt.state_dict(), "n_batches": self.n_batches,
+                        "profile": self.profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state()}, tmp)
+            os.replace(tmp, self.state_path)
+        elif self.state_path.exists():
+            self.state_path.unlink()  # a finished run without --keep-state leaves no resume state behind
+        plot_run(self.out)
+
+
+class _Prober:
+    """Greedy decoding on the fixed held-out probe states; each probe is logged and printed once."""
+
+    def __init__(self, model, tok, states: list[dict], texts: list[str], autocast, ckpt: _Checkpointer):
+        self.model, self.tok, self.states, self.texts, self.autocast, self.ckpt = model, tok, states, texts, autocast, ckpt
+
+    def __call__(self, step: int, seen: int) -> None:
+        from ..inference.greedy import greedy_texts
+
+        self.model.eval()
+        t = time.perf_counter()
+        m = probe_metrics(greedy_texts(self.model, self.tok, self.texts, autocast_dtype=self.autocast), self.states)
+        m["probe/seconds"] = round(time.perf_counter() - t, 1)
+        self.model.train()
+        self.ckpt.log({"step": step, "examples": seen, **m})
+        print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
+
+
+def train_fast(cfg) -> shared.TrainResult:
+    """Run the fast loop for a `train.TrainConfig` (engine fast); returns a `shared.TrainResult`.
+
+    Reads top to bottom: the model and its adapter, the examples and batches, the probe states, the
+    checkpointer (resume or start), then the loop: one optimizer step per batch, a log row per step, a
+    probe every `--probe-every` steps, a save every `--save-minutes`, a stop at `--max-minutes`."""
+    import torch
+
+    if cfg.vision:
+        raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
+    history = shared.history(cfg.history, dataset.read_manifest(data_dirs[0]))
+    profile = prompts.check_profile(cfg.profile)
+    hardware.keep_freed_memory()  # no page faults for every large buffer of every step (see its doc)
+    dtype = hardware.torch_dtype(cfg.dtype)  # the one dtype rule (bf16 only with bf16 units)
+    base_path = loading.resolve_model(cfg.model)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    tok, model = _lora_model(cfg, base_path, dtype, device)
+    autocast = dtype if dtype != torch.float32 else None
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0, betas=(0.9, 0.99))
+
+    t_load = time.perf_counter()
+    examples, batches = _batches(cfg, tok, data_dirs, history, profile)
+    total = len(batches) if cfg.max_steps < 0 else min(cfg.max_steps, len(batches))
+    print(f"{len(examples)} examples ({sum(len(x) for x, _ in examples) / max(1, len(examples)):.0f} tokens mean), "
+          f"{total} steps of {cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
+          f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
+
+    meta = shared.run_meta(cfg, "fast", base_path, data_dirs, history, vision=False, profile=profile,
+                           dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
+    ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), profile, cfg.keep_state)
+    states = probe_states(cfg.probe_states, ways=profile == "ways") if cfg.probe_every > 0 and cfg.probe_states > 0 else []
+    probe = _Prober(model, tok, states, [prompt_text(tok, s["obs"], history, profile) for s in states], autocast, ckpt)
+    step, seen, prior_seconds = ckpt.resume(cfg.fresh)
+
+    t0 = last_save = time.perf_counter()
+    deadline = t0 + cfg.max_minutes * 60 if cfg.max_minutes else None
+    bar = None
+    if cfg.progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, initial=step, desc="train", unit="step", dynamic_ncols=True)
+    model.train()
+    if states and step == 0 and cfg.probe_at_start:
+        probe(0, 0)
+    while step < total:
+        batch = [examples[i] for i in batches[step]]
+        ts = time.perf_counter()
+        loss_v, tokens = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step), device, autocast)
+        step, seen, dt = step + 1, seen + len(batch), time.perf_counter() - ts
+        if step % 10 == 0:
+            release_memory()
+        ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1),
+                  "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2)})
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")
+        if states and step % cfg.probe_every == 0:
+            probe(step, seen)
+        if time.perf_counter() - last_save > cfg.save_minutes * 60:
+            ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0)
+            last_save = time.perf_counter()
+        if deadline is not None and time.perf_counter() > deadline:
+            print(f"time budget of {cfg.max_minutes} min reached at step {step}", flush=True)
+            break
+    if bar is not None:
+        bar.close()
+    if states and step % cfg.probe_every != 0:
+        probe(step, seen)
+    ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0, final=step >= total)
+    return shared.TrainResult(out=out, steps=step, losses=shared.losses(out), seconds=time.perf_counter() - t0)

@@ -1,0 +1,106 @@
+"""A training run's directory, written alike by both engines (`trainer.py`'s Trainer, `fast.py`).
+
+    RUN/meta.json          model, base path, prompt history, data manifest sha256, config, versions
+    RUN/train_log.jsonl    one line per optimizer step: step, loss, lr (the fast engine adds probe lines)
+    RUN/loss.png           the loss per optimizer step
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..acting import prompts
+from ..core.jsonl import read_jsonl
+from ..data.dataset import manifest_sha256
+
+META_VERSION = 1
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    steps: int
+    losses: list[float]
+    seconds: float
+    trainer: object = field(default=None, repr=False)
+
+
+def history(requested: str | None, manifest: dict) -> str:
+    """The prompt history a run trains with and records: the one asked for, else the dataset's."""
+    h = requested or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY
+    prompts.HistorySpec.parse(h)
+    return h
+
+
+def with_lora(model, cfg):
+    """`model` with the run's LoRA adapter, for both engines: `--init-adapter`'s (its own rank and
+    targets win, so a later stage continues the same weights), else a fresh one of `--lora-r`,
+    `--lora-alpha`, `--lora-dropout` over `--target-modules` (comma-separated, or all-linear)."""
+    from peft import LoraConfig, PeftModel, get_peft_model
+
+    if cfg.init_adapter is not None:
+        return PeftModel.from_pretrained(model, str(cfg.init_adapter), is_trainable=True)
+    targets = cfg.target_modules if cfg.target_modules == "all-linear" else cfg.target_modules.split(",")
+    return get_peft_model(model, LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
+                                            target_modules=targets, task_type="CAUSAL_LM"))
+
+
+def versions() -> dict:
+    import peft
+    import torch
+    import transformers
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "transformers": transformers.__version__, "peft": peft.__version__}
+
+
+def run_meta(cfg, engine: str, base_path: str, data_dirs: list[Path], history: str, **extra) -> dict:
+    """What a run's meta.json records, either engine: eval, serve, play and deploy read the model,
+    the base path, the prompt history and (fast engine) the profile from it; `extra` adds an engine's own."""
+    return {"format_version": META_VERSION, "engine": engine, "model": cfg.model, "base_path": base_path,
+            "history": history, "prompt_version": prompts.PROMPT_VERSION, "data": [str(d) for d in data_dirs],
+            "data_manifest_sha256": manifest_sha256(data_dirs[0]),
+            "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
+            "versions": versions(), **extra}
+
+
+def write_meta(path: Path, meta: dict, step: int) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "meta.json").write_text(json.dumps({**meta, "step": step}, indent=2, default=str) + "\n")
+
+
+def log_rows(out: Path) -> list[dict]:
+    """The lines of `train_log.jsonl` (none when there is no log yet)."""
+    return read_jsonl(Path(out) / "train_log.jsonl")
+
+
+def losses(out: Path) -> list[float]:
+    """The logged loss of every optimizer step (the fast engine's probe lines have none)."""
+    return [r["loss"] for r in log_rows(out) if "loss" in r]
+
+
+def trim_log(out: Path, step: int) -> None:
+    """On resume, drop log lines past the checkpoint (they are about to be trained again)."""
+    log = Path(out) / "train_log.jsonl"
+    if log.exists():
+        keep = [r for r in read_jsonl(log) if r["step"] <= step]
+        log.write_text("".join(json.dumps(r) + "\n" for r in keep))
+
+
+def plot_losses(out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in log_rows(out) if "loss" in r]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], lw=1)
+    ax.set(xlabel="optimizer step", ylabel="train/loss (action tokens)", yscale="log")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(Path(out) / "loss.png", dpi=100)
+    plt.close(fig)

@@ -1,0 +1,333 @@
+"""`asciivla train`: LoRA supervised fine-tuning of an LLM (ASCII prompts) or a VLM (`--vision`, 96x54 image).
+
+The data are the conversational prompt-completion records of `asciivla generate` (Parquet shards, one
+row per decision step). The loss covers the assistant action only: each row is tokenized as the chat
+template's generation prompt followed by the completion, with the prompt's labels masked, so the
+tokens trained on are exactly those the policy generates after the same prompt at inference.
+
+Run directory:
+    RUN/adapter_model.safetensors, adapter_config.json, tokenizer files    the final LoRA adapter
+    RUN/meta.json                  model, data manifest sha256, config, versions (also in each checkpoint)
+    RUN/checkpoint-N/              periodic checkpoints (optimizer, scheduler, RNG: exact resume)
+    RUN/train_log.jsonl, loss.png  one line per optimizer step: step, loss, lr
+
+Multi-GPU needs no code change: `accelerate launch -m asciivla.cli train ...` or `torchrun` (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..acting import prompts
+from ..core.cli_args import given_flags, parse_args
+from ..core.errors import InputError
+from ..data import dataset as data_mod
+from ..inference import hardware, loading
+from . import shared
+from .shared import TrainResult, plot_losses, trim_log, with_lora, write_meta
+
+
+@dataclass
+class TrainConfig:
+    """LoRA fine-tuning of an LLM (or a VLM with --vision) on an asciivla dataset."""
+
+    model: str = loading.SMOLLM2
+    """hub ID, local path, or short name: smollm2-135m (embedded), tiny-qwen3, tiny-llama, tiny-qwen2-vl"""
+    data: Path = Path("data")
+    """dataset directory (from `asciivla generate`, `asciivla dagger` or `asciivla play`)"""
+    out: Path = Path("runs/train")
+    """run directory (adapter, checkpoints, meta.json, train_log.jsonl, loss.png)"""
+    vision: bool = False
+    """VLM mode: the 96x54 RGB frame replaces the ASCII raster in the prompt"""
+    max_steps: int = -1
+    """optimizer steps (-1: train for --epochs)"""
+    epochs: float = 1.0
+    """passes over the data when --max-steps is -1"""
+    batch_size: int = 4
+    """examples per device per micro-batch"""
+    grad_accum: int = 1
+    """micro-batches per optimizer step"""
+    lr: float = 2e-4
+    """peak learning rate (cosine decay after warmup)"""
+    warmup_steps: int = 0
+    """linear warmup steps"""
+    lora_r: int = 16
+    """LoRA rank"""
+    lora_alpha: int = 32
+    """LoRA scaling numerator"""
+    lora_dropout: float = 0.05
+    """dropout on the LoRA branch"""
+    target_modules: str = "all-linear"
+    """modules to adapt: all-linear, or a comma-separated list of names (q_proj,v_proj)"""
+    max_length: int = 4096
+    """longest tokenized example (longer ones keep their last tokens and a warning is printed)"""
+    gradient_checkpointing: bool = False
+    """recompute activations in the backward pass (less memory, ~30% slower)"""
+    save_steps: int = 500
+    """save a checkpoint every N optimizer steps"""
+    save_total_limit: int | None = 3
+    """keep at most this many checkpoints (None: all)"""
+    resume: bool = False
+    """continue from the last checkpoint in --out (also automatic when --out already has checkpoints)"""
+    history: str | None = None
+    """prompt history mode to record for inference (default: the dataset manifest's, else 'actions')"""
+    init_adapter: Path | None = None
+    """start from this LoRA adapter (a run dir or adapter dir) instead of a fresh one: how DAgger continues"""
+    seed: int = 0
+    """seed of LoRA init, data order and dropout"""
+    progress: bool = True
+    """show a progress bar"""
+    engine: str = "trainer"
+    """trainer: the Hugging Face Trainer (GPUs, accelerate/torchrun, --vision); fast: the lean CPU loop
+    (bf16 base where supported, LM head at label positions only, length-grouped batches, probes)"""
+    profile: str = prompts.DEFAULT_PROFILE
+    """prompt profile (fast engine): paper (system prompt + raster), compact (raster, no system prompt),
+    sparse (labelled rows of class runs, no system prompt), blobs (the raster read as a list of gripper, objects,
+    targets and obstacle boxes with their grid coordinates, no system prompt), slots (blobs with one slot
+    per colour for objects and targets, and obstacles with the borders they touch and whether they close
+    off floor); recorded in meta.json for eval/serve/deploy"""
+    extra_data: tuple[Path, ...] = ()
+    """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
+    later_steps: float = 1.0
+    """fast engine: keep this fraction of the rows after an episode's first step (every first step is
+    kept: it is where a scene's feasibility is judged, and unreachable episodes have no other); the
+    choice is fixed by --seed, so a resumed run trains on the same rows"""
+    dtype: str = "auto"
+    """the base model's dtype, both engines: auto (bf16 where the CPU/GPU has bf16 units, else fp32), bf16, fp32"""
+    threads: int = 0
+    """fast engine: torch CPU threads (0: torch's default, one per core)"""
+    probe_every: int = 0
+    """fast engine: score the held-out probe states every N optimizer steps (0: never)"""
+    max_batch_tokens: int = 6144
+    """fast engine: most padded tokens per batch (long prompts get smaller batches; 0: no limit)"""
+    probe_at_start: bool = True
+    """fast engine: also probe before the first step (the baseline point of the curve)"""
+    probe_states: int = 300
+    """fast engine: number of held-out teacher states (val-split seeds) in the probe"""
+    max_minutes: float | None = None
+    """fast engine: stop (and save) after this much training time; rerunning resumes"""
+    save_minutes: float = 5.0
+    """fast engine: save the adapter and resume state this often"""
+    schedule: str = "cosine"
+    """fast engine: cosine (to 10% of --lr over the run) or constant after warmup"""
+    fresh: bool = False
+    """fast engine: ignore a resumable state.pt in --out and start over"""
+    keep_state: bool = False
+    """fast engine: keep state.pt (optimizer) after the run finishes"""
+
+
+# --- examples -------------------------------------------------------------------------------------
+
+def split_prompt_completion(tok, prompt: list[dict], completion: list[dict]) -> tuple[str, str]:
+    """(generation-prompt text, completion text) such that prompt + completion is the full chat."""
+    p = loading.chat_prompt(tok, prompt)
+    full = tok.apply_chat_template(prompt + completion, tokenize=False, **loading.CHAT_KWARGS)
+    if not full.startswith(p):
+        raise ValueError("the chat template renders the prompt differently with and without the answer")
+    return p, full[len(p):]
+
+
+class TextCollator:
+    """Tokenize prompt and completion separately and mask the prompt's labels."""
+
+    def __init__(self, tok, max_length: int):
+        self.tok, self.max_length = tok, max_length
+        self.truncated = 0
+
+    def encode(self, prompt: list[dict], completion: list[dict]) -> tuple[list[int], list[int]]:
+        p, c = split_prompt_completion(self.tok, prompt, completion)
+        pi = self.tok(p, add_special_tokens=False)["input_ids"]
+        ci = self.tok(c, add_special_tokens=False)["input_ids"]
+        ids, labels = pi + ci, [-100] * len(pi) + ci
+        if len(ids) > self.max_length:
+            self.truncated += 1
+            ids, labels = ids[-self.max_length:], labels[-self.max_length:]
+        return ids, labels
+
+    def __call__(self, rows: list[dict]) -> dict:
+        import torch
+
+        enc = [self.encode(r["prompt"], r["completion"]) for r in rows]
+        n = max(len(i) for i, _ in enc)
+        pad = self.tok.pad_token_id
+        ids = torch.full((len(enc), n), pad, dtype=torch.long)
+        labels = torch.full((len(enc), n), -100, dtype=torch.long)
+        mask = torch.zeros((len(enc), n), dtype=torch.long)
+        for k, (i, l) in enumerate(enc):
+            ids[k, :len(i)], labels[k, :len(l)], mask[k, :len(i)] = torch.tensor(i), torch.tensor(l), 1
+        return {"input_ids": ids, "attention_mask": mask, "labels": labels}
+
+
+def png_to_image(data: bytes):
+    from PIL import Image
+
+    return Image.open(io.BytesIO(data)).convert("RGB")
+
+
+class VisionCollator:
+    """Chat with an image part in place of the raster; the processor expands the image tokens."""
+
+    def __init__(self, processor, max_length: int):
+        self.proc, self.max_length = processor, max_length
+        self.proc.tokenizer.padding_side = "right"
+
+    def __call__(self, rows: list[dict]) -> dict:
+        images = [png_to_image(r["rgb96_png"]) for r in rows]
+        texts, prompt_lens = [], []
+        for r, img in zip(rows, images):
+            prompt = prompts.vision_messages(r["prompt"])
+            p, c = split_prompt_completion(self.proc, prompt, r["completion"])
+            texts.append(p + c)
+            prompt_lens.append(int(self.proc(text=[p], images=[img], return_tensors="pt")["input_ids"].shape[1]))
+        enc = self.proc(text=texts, images=images, padding=True, return_tensors="pt")
+        labels = enc["input_ids"].clone()
+        labels[enc["attention_mask"] == 0] = -100
+        for k, n in enumerate(prompt_lens):
+            labels[k, :n] = -100
+        enc["labels"] = labels
+        if enc["input_ids"].shape[1] > self.max_length:
+            raise ValueError(f"a vision example has {enc['input_ids'].shape[1]} tokens > --max-length {self.max_length}")
+        return dict(enc)
+
+
+# --- run directory (the files both engines write are in shared.py) ---------------------------
+
+def last_checkpoint(out: Path) -> Path | None:
+    ckpts = sorted(Path(out).glob("checkpoint-*"), key=lambda p: int(p.name.split("-")[1]) if p.name.split("-")[1].isdigit() else -1)
+    return ckpts[-1] if ckpts else None
+
+
+def _callback(out: Path, meta: dict):
+    from transformers import TrainerCallback
+
+    class RunFiles(TrainerCallback):
+        """train_log.jsonl on each log, meta.json + loss.png beside each checkpoint."""
+
+        def on_log(self, args, state, control, logs=None, **kw):
+            if state.is_world_process_zero and logs and "loss" in logs:
+                row = {"step": state.global_step, "loss": float(logs["loss"]), "lr": float(logs.get("learning_rate", 0.0))}
+                with open(out / "train_log.jsonl", "a") as f:
+                    f.write(json.dumps(row) + "\n")
+
+        def on_save(self, args, state, control, **kw):
+            if state.is_world_process_zero:
+                write_meta(out / f"checkpoint-{state.global_step}", meta, state.global_step)
+                plot_losses(out)
+
+    return RunFiles()
+
+
+# --- training -------------------------------------------------------------------------------------
+
+def _checkpointing_args(on: bool) -> dict:
+    """Activation checkpointing, under whichever name this transformers version uses."""
+    import inspect
+
+    from transformers import TrainingArguments
+
+    if not on:
+        return {}
+    name = "activation_checkpointing" if "activation_checkpointing" in inspect.signature(TrainingArguments).parameters \
+        else "gradient_checkpointing"
+    return {name: True, f"{name}_kwargs": {"use_reentrant": False}}
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Fine-tune a LoRA adapter; returns the run directory, steps and the logged losses."""
+    if cfg.engine == "fast":
+        from .fast import train_fast
+
+        return train_fast(cfg)
+    if cfg.engine != "trainer":
+        raise ValueError(f"--engine must be trainer or fast, got {cfg.engine!r}")
+    if cfg.profile != "paper":
+        raise ValueError("--engine trainer reads the prompts stored in the dataset (profile paper); use --engine fast for other profiles")
+    import torch
+    from transformers import Trainer, TrainingArguments, set_seed
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = data_mod.read_manifest(cfg.data)
+    history = shared.history(cfg.history, manifest)
+    base_path = loading.resolve_model(cfg.model)
+    vision = cfg.vision
+    if vision != loading.is_vision_model(base_path):
+        raise ValueError(f"{cfg.model} is {'a VLM: add' if not vision else 'not a VLM: drop'} --vision")
+    dtype = hardware.torch_dtype(cfg.dtype)  # the one dtype rule: "auto" is bf16 only with bf16 units
+    meta = shared.run_meta(cfg, "trainer", base_path, [Path(cfg.data)], history, vision=vision,
+                           dtype=str(dtype).replace("torch.", ""), data_shards=[Path(s["file"]).name for s in manifest["shards"]])
+
+    set_seed(cfg.seed)
+    model, proc = loading.load_base(base_path, vision, dtype)
+    model = with_lora(model, cfg)
+    records = data_mod.load_records(cfg.data, ["prompt", "completion"] + (["rgb96_png"] if vision else []),
+                                    demonstrations=True)
+    collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
+
+    cuda = torch.cuda.is_available()
+    args = TrainingArguments(
+        output_dir=str(out), max_steps=cfg.max_steps, num_train_epochs=cfg.epochs,
+        per_device_train_batch_size=cfg.batch_size, gradient_accumulation_steps=cfg.grad_accum,
+        learning_rate=cfg.lr, lr_scheduler_type="cosine", warmup_steps=cfg.warmup_steps,
+        logging_steps=1, save_strategy="steps", save_steps=cfg.save_steps, save_total_limit=cfg.save_total_limit,
+        bf16=cuda and torch.cuda.is_bf16_supported(), use_cpu=not cuda,
+        **_checkpointing_args(cfg.gradient_checkpointing),
+        remove_unused_columns=False, report_to="none", seed=cfg.seed, data_seed=cfg.seed,
+        disable_tqdm=not cfg.progress, dataloader_num_workers=0,
+    )
+    trainer = Trainer(model=model, args=args, train_dataset=records, data_collator=collator,
+                      processing_class=proc, callbacks=[_callback(out, meta)])
+    resume = last_checkpoint(out)
+    if cfg.resume and resume is None:
+        raise FileNotFoundError(f"--resume: no checkpoint-* in {out}")
+    if resume is not None:
+        trim_log(out, int(resume.name.split("-")[1]))
+        print(f"resuming from {resume}")
+    elif (out / "train_log.jsonl").exists():
+        (out / "train_log.jsonl").unlink()
+    t0 = time.perf_counter()
+    trainer.train(resume_from_checkpoint=str(resume) if resume else None)
+    seconds = time.perf_counter() - t0
+    if getattr(collator, "truncated", 0):
+        print(f"warning: {collator.truncated} examples were longer than --max-length {cfg.max_length} and were cut")
+    step = trainer.state.global_step
+    if trainer.is_world_process_zero():
+        trainer.save_model(str(out))
+        proc.save_pretrained(str(out))
+        write_meta(out, {**meta, "train_seconds": seconds}, step)
+        plot_losses(out)
+    return TrainResult(out=out, steps=step, losses=shared.losses(out), seconds=seconds, trainer=trainer)
+
+
+# The flags each engine reads alone: the other engine refuses them (one line, exit 2) rather than ignore them.
+# (--resume is not refused by fast: it resumes from its state.pt on its own; --profile other than paper and
+# --vision with fast are refused by the engines themselves.)
+FAST_ONLY = ("extra_data", "later_steps", "threads", "probe_every", "max_batch_tokens", "probe_at_start",
+             "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state")
+TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_total_limit")
+
+
+def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
+    """Refuse a flag the chosen engine would not use (`given`: the field names set on the command line)."""
+    unused = {"fast": TRAINER_ONLY, "trainer": FAST_ONLY}.get(cfg.engine)
+    if unused is None:
+        raise InputError(f"--engine must be trainer or fast, got {cfg.engine!r}")
+    other = "trainer" if cfg.engine == "fast" else "fast"
+    bad = [f"--{k.replace('_', '-')}" for k in unused if k in given]
+    if bad:
+        raise InputError(f"--engine {cfg.engine} does not use {', '.join(bad)} (only --engine {other} does): "
+                         f"drop {'it' if len(bad) == 1 else 'them'} or use --engine {other}")
+
+
+def cli_main(argv: list[str]) -> int:
+    cfg = parse_args(TrainConfig, argv, "train")
+    check_engine_flags(cfg, given_flags(argv))
+    for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
+        data_mod.verify(d)
+    res = train(cfg)
+    print(f"{res.steps} steps in {res.seconds:.1f} s, final loss {res.losses[-1] if res.losses else float('nan'):.4f}: {res.out}")
+    return 0
