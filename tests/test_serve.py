@@ -144,6 +144,12 @@ def test_unreachable_endpoint_raises_after_retries():
         pol.act(observations(1))
 
 
+def test_openai_policy_refuses_a_misspelt_option():
+    """A keyword the endpoint policy does not know is an error, not silently dropped."""
+    with pytest.raises(TypeError, match="max_token"):
+        load_policy("openai:http://127.0.0.1:9", max_token=2)
+
+
 def test_serve_cli_help(capsys):
     from asciivla.apps.serve import cli_main
 

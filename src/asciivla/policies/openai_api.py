@@ -50,7 +50,7 @@ class OpenAIPolicy:
 
     def __init__(self, url: str, *, model: str | None = None, api_key: str | None = None, timeout: float = 60.0,
                  max_retries: int = 3, max_tokens: int = 12, history: str = prompts.DEFAULT_HISTORY,
-                 vision: bool = False, concurrency: int = 16, profile: str = prompts.DEFAULT_PROFILE, **_ignored):
+                 vision: bool = False, concurrency: int = 16, profile: str = prompts.DEFAULT_PROFILE):
         import openai
 
         self.name = f"openai:{url}"
