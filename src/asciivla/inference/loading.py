@@ -133,12 +133,7 @@ def _qwen3_tokenizer(out: Path):
 
     backend = TikTokenConverter(vocab_file=str(root / "resources" / "qwen.tiktoken"), pattern=PAT_STR,
                                 extra_special_tokens=list(QWEN3_SPECIALS)).converted()
-    tok = PreTrainedTokenizerFast(tokenizer_object=backend, eos_token="<|im_end|>", pad_token="<|endoftext|>")
-    tok.chat_template = CHATML_TEMPLATE
-    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tok.save_pretrained(tmp)
-    return _publish(tmp, out)
+    return _save_chatml_tokenizer(PreTrainedTokenizerFast(tokenizer_object=backend), out)
 
 
 def _tiny_tokenizer(out: Path, vocab_size: int = 2048):
@@ -159,7 +154,12 @@ def _tiny_tokenizer(out: Path, vocab_size: int = 2048):
     trainer = trainers.BpeTrainer(vocab_size=vocab_size, special_tokens=list(TINY_SPECIALS),
                                   initial_alphabet=pre_tokenizers.ByteLevel.alphabet(), show_progress=False)
     tk.train_from_iterator(tokenizer_corpus(), trainer=trainer)
-    tok = PreTrainedTokenizerFast(tokenizer_object=tk, eos_token="<|im_end|>", pad_token="<|endoftext|>")
+    return _save_chatml_tokenizer(PreTrainedTokenizerFast(tokenizer_object=tk), out)
+
+
+def _save_chatml_tokenizer(tok, out: Path) -> Path:
+    """Give a built tokenizer the ChatML template and its end/pad tokens, and publish it at `out` atomically."""
+    tok.eos_token, tok.pad_token = "<|im_end|>", "<|endoftext|>"
     tok.chat_template = CHATML_TEMPLATE
     tmp = out.with_name(out.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)

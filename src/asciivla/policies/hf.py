@@ -2,13 +2,13 @@
 
 Each `act` call decodes the whole batch greedily, so a lockstep rollout of N episodes costs one
 forward pass per decode step for all N. The dtype comes from `hardware.capability()` (bf16 only where
-the CPU or GPU has bf16 units). Text models decode with the right-padded decoder (`asciivla.inference.greedy`),
-on the CPU with the engine `hardware.capability()` picks: llama.cpp on an fp32 GGUF export of the
-merged model on x86 CPUs with AVX2 but no AVX-512 or bf16 units, where llama-cpp-python is
-installed (`asciivla.inference.llamacpp`),
-else the lean decoder (`asciivla.inference.lean`); both keep a prefix cache across an episode's steps and
-verify drafted tokens (`ASCIIVLA_DTYPE=int8`: int8 lean layers with the float decoder re-deciding
-near-ties, `lean.RefereedInt8`); vision models and `constrained=True` use `generate` (left-padded).
+the CPU or GPU has bf16 units). Text models decode with the engine it picks: on the CPU llama.cpp on
+an fp32 GGUF export of the merged model (x86 with AVX2 but no AVX-512 or bf16 units, where
+llama-cpp-python is installed; `inference.llamacpp`), else the lean decoder (`inference.lean`), both
+with a prefix cache across an episode's steps and drafted tokens (`ASCIIVLA_DTYPE=int8`: int8 lean
+layers with the float decoder re-deciding near-ties, `lean.RefereedInt8`); on CUDA the right-padded
+decoder over the Hugging Face modules (`inference.greedy`). Vision models and `constrained=True`
+use `generate` (left-padded).
 The prompt is built in the run's profile (any of `prompts.PROFILES`). The outputs are returned raw:
 the simulator records malformed ones as invalid actions. With `constrained=True` a DSL logits processor
 makes every output a canonical action (report those results separately: the paper counts malformed
