@@ -42,6 +42,9 @@ identical answers, with the fp32 logit margin where they part.
 
 Every configuration trains on the same 8 x (steps + 1) examples (examples/s over all but the first,
 warm-up batch); every figure is printed with its ratio to the baseline measured in the same run.
+Each row also gives "steal": the share of CPU time the hypervisor gave to other guests while it ran
+(/proc/stat; a virtual machine only). Above 5 % the bench says so: such figures are slower and noisier
+than the CPU itself, so compare rows of one run only.
 """
 
 from __future__ import annotations
@@ -382,20 +385,37 @@ def agreement(n: int, adapter: str) -> dict:
 
 def _subprocess(kind: str, name: str, steps: int, adapter: str | None = None, env: dict | None = None,
                 n: int = 0) -> dict:
+    from asciivla.inference import hardware
+
     extra = ["--adapter", adapter] if adapter else ["--no-adapter"]
+    t0 = hardware.cpu_clock()
     out = subprocess.run([sys.executable, __file__, "--one", kind, name, "--steps", str(steps), "--agreement", str(n)]
                          + extra, capture_output=True, text=True, check=True, env={**os.environ, **(env or {})})
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res["steal"] = hardware.steal_share(t0, hardware.cpu_clock())  # the hypervisor's share, over the whole process
+    return res
+
+
+def _steal(r: dict) -> str:
+    return "n/a" if r.get("steal") is None else f"{100 * r['steal']:.0f} %"
+
+
+def _steal_note(rows: list[dict]) -> None:
+    worst = max((r["steal"] for r in rows if r.get("steal") is not None), default=None)
+    if worst is not None and worst > 0.05:
+        print(f"\nnote: this virtual machine lost up to {100 * worst:.0f} % of its CPU time to other guests "
+              "(steal, /proc/stat) during these rows: its figures are slower and noisier than the CPU; "
+              "compare rows of one run, and rerun when steal is low")
 
 
 def _infer_table(inf: list[dict], b0: dict) -> None:
     print("| inference | dtype | one decision (s) | x baseline | batched decisions/s | batched / single | "
-          "prefill tok/s (cold) | prompt tokens reused | answer tokens |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "prefill tok/s (cold) | prompt tokens reused | answer tokens | steal |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in inf:
         print(f"| {r['name']} | {r['dtype']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
               f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x | "
-              f"{r['prefill_tok_s']:.0f} | {100 * r['prefix_reuse']:.0f} % | {r['answer_tokens']:.0f} |")
+              f"{r['prefill_tok_s']:.0f} | {100 * r['prefix_reuse']:.0f} % | {r['answer_tokens']:.0f} | {_steal(r)} |")
 
 
 def main() -> None:
@@ -432,12 +452,13 @@ def main() -> None:
     train = [_subprocess("train", n, a.steps) for n in names]
     if train:
         base = train[0]["examples_per_s"]
-        print("\n| training config | dtype | examples/s | x baseline | s/step | system time | batch | tokens/example | peak RSS GB |")
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("\n| training config | dtype | examples/s | x baseline | s/step | system time | batch | tokens/example | "
+              "peak RSS GB | steal |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r in train:
             print(f"| {r['name']} | {r['dtype']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | "
                   f"{r['step_s']:.2f} | {100 * r['system_share']:.0f} % | {r['batch']} | {r['tokens_per_example']:.0f} | "
-                  f"{r['peak_rss_gb']:.1f} |")
+                  f"{r['peak_rss_gb']:.1f} | {_steal(r)} |")
         if not a.no_emulate and cap.aten.upper() == "AVX512":
             emu = [_subprocess("train", n, a.steps, env=AVX2_ENV) for n in ("recipe/fp32", "new")]
             print(f"\ntraining with the AVX2 path emulated ({' '.join(f'{k}={v}' for k, v in AVX2_ENV.items())})")
@@ -449,6 +470,7 @@ def main() -> None:
                       f"{100 * r['system_share']:.0f} % |")
             train += [{**r, "name": r["name"] + " [avx2]"} for r in emu]
     if a.train_only:
+        _steal_note(train)
         if a.json:
             with open(a.json, "w") as f:
                 json.dump({"capability": cap.as_dict(), "train": train}, f, indent=2)
@@ -480,6 +502,7 @@ def main() -> None:
               f"part: {agree['margins']}; prompt tokens reused {100 * agree['prefix_reuse']:.0f} %"
               + (f"; answers the float referee re-decided: {agree['refereed'][1]}/{agree['refereed'][0]}"
                  if agree.get("refereed") else ""))
+    _steal_note(train + inf + emulated + ([agree] if agree else []))
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"capability": cap.as_dict(), "train": train, "inference": inf, "emulated_avx2": emulated,

@@ -141,3 +141,20 @@ def test_keep_freed_memory_takes_on_glibc():
     a = torch.empty(64 * 2**20 // 4)  # 64 MB, over glibc's largest mmap threshold: now from the heap
     a.fill_(1.0)
     assert float(a.sum()) == a.numel()
+
+
+def test_steal_share_reads_the_hypervisors_share_off_proc_stat(tmp_path):
+    stat = tmp_path / "stat"
+    #                 user nice system idle iowait irq softirq steal guest guest_nice
+    stat.write_text("cpu  600 10 40 300 5 0 5 40 0 0\ncpu0 300 5 20 150 2 0 2 20 0 0\n")
+    a = hardware.cpu_clock(stat)
+    assert a == (40, 1000)
+    stat.write_text("cpu  750 10 50 330 5 0 5 90 0 0\n")
+    b = hardware.cpu_clock(stat)
+    assert b == (90, 1240)
+    assert hardware.steal_share(a, b) == pytest.approx(50 / 240)
+    assert hardware.steal_share(b, a) is None  # time does not run backwards
+    assert hardware.cpu_clock(tmp_path / "missing") is None
+    stat.write_text("intr 1 2 3\n")
+    assert hardware.cpu_clock(stat) is None
+    assert hardware.steal_share(None, b) is None

@@ -143,7 +143,9 @@ GGUF_TYPES = ("F32", "F16", "Q8_0")
 def llama_cpp_preferred(isa: tuple[str, ...]) -> bool:
     """Whether llama.cpp is the faster fp32 CPU engine here: x86 with AVX2 but without AVX-512, where
     torch's BLAS (MKL) runs its narrow path (measured on the AMD EPYC Zen 1: 1.45x the lean decoder).
-    On AVX-512 CPUs the lean decoder's MKL-packed matrices were measured, llama.cpp was not."""
+    On an AVX-512 Xeon without bf16 units (Skylake-SP) both were measured in one run: the lean decoder
+    0.634 s per decision and 2.03 batched decisions/s, llama.cpp compiled for that CPU 0.683 s and 1.17/s
+    (docs/training.md, session 12), so the lean decoder stays there."""
     return "avx2" in isa and "avx512f" not in isa
 
 
@@ -203,3 +205,25 @@ def keep_freed_memory() -> bool:
         return False
     m_trim_threshold, m_top_pad, m_mmap_max = -1, -2, -4
     return bool(mallopt(m_mmap_max, 0) and mallopt(m_trim_threshold, 2**30) and mallopt(m_top_pad, 64 * 2**20))
+
+
+def cpu_clock(stat: str | Path = "/proc/stat") -> tuple[int, int] | None:
+    """(stolen, total) CPU time in clock ticks since boot, summed over CPUs, from the "cpu" line of
+    /proc/stat; None where there is no such file. On a virtual machine "steal" is the time the
+    hypervisor gave this guest's CPUs to other guests: while it is high, timings are slower and
+    noisier than the machine can run (seen here: 27 % of a 2-core KVM guest's time during a bench)."""
+    try:
+        first = Path(stat).read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    if not first or first[0] != "cpu" or len(first) < 9:
+        return None
+    ticks = [int(v) for v in first[1:]]
+    return ticks[7], sum(ticks[:8])  # user nice system idle iowait irq softirq steal (guest is within user)
+
+
+def steal_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of CPU time stolen by the hypervisor between two `cpu_clock()` readings (None if unknown)."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
