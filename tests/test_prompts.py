@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import re
 
 import pytest
@@ -79,7 +80,14 @@ def test_every_profile_builds_from_the_same_fields():
     for profile in prompts.PROFILES:
         msgs = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile=profile)
         user = msgs[-1]["content"]
-        assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
+        if profile == "slots-tail":  # the same lines as "slots", what changes each step last
+            plain = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots")
+            grip, objects, targets, obstacles = prompts.slot_view(raster).split("\n")
+            assert user.split("\n") == [f"Instruction: {scene.instruction}", obstacles, targets,
+                                         "Previous actions: MOVE(1,2)", objects, grip]
+            assert sorted(user.split("\n")) == sorted(set(plain[-1]["content"].split("\n")) - {"Image:"})
+        else:
+            assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
         assert (msgs[0]["role"] == "system") == (profile == "paper")
     with pytest.raises(ValueError, match="prompt profile"):
         prompts.messages("x", raster, profile="bogus")
@@ -228,3 +236,24 @@ def test_blocked_marks_the_entities_behind_an_obstacle_only():
     assert not ways.straight_way_blocked(cells, (40, 10), (130, 10))  # above it, 20 grid cells clear
     assert ways.straight_way_blocked(cells, (40, 36), (130, 36))  # 45 px above its top cells' centres
     assert not ways.straight_way_blocked(cells, (40, 34), (130, 34))  # 65 px above them: clear
+
+
+def test_slots_tail_keeps_an_episodes_fixed_part_as_a_shared_prefix():
+    """What the profile is for: two consecutive steps of a teacher episode differ only after the
+    targets line (a prefix cache then skips the obstacles and targets), where "slots" differs from
+    the previous actions on."""
+    from asciivla.core.teacher import Teacher
+
+    scene = generate_scene(split_seed("test", 4301), "complex")
+    st = initial_state(scene)
+    action = Teacher(scene).act(st)
+    nxt, _ = step(scene, st, action)
+    before, after = encode_scene(scene, st), encode_scene(scene, nxt)
+
+    def user(raster, actions, profile):
+        return prompts.messages(scene.instruction, raster, "actions", actions, profile=profile)[-1]["content"]
+
+    for profile, fixed in (("slots-tail", 3), ("slots", 1)):
+        a, b = user(before, (), profile), user(after, (action,), profile)
+        shared = len(os.path.commonprefix([a, b]))
+        assert a[:shared].count("\n") == fixed, profile  # the lines both steps share, whole

@@ -32,6 +32,11 @@ meta.json, and eval, serve, play and deploy apply the same one):
   "none", so an instruction naming an absent entity points at a "none"; and each obstacle blob with
   the raster borders it touches ("edge top+left") and "closed" when it encloses free floor that the
   border cannot reach (a ring). Still read from the raster alone: no planner, no path.
+- "slots-tail": the "slots" lines in another order: what stays put in an episode first (the
+  instruction, the obstacles, the targets), then what changes from step to step (the previous
+  actions, the objects, which move while held, and the gripper). The same facts as "slots"; a
+  decoder that keeps the keys and values of the episode's previous prompt (`inference.lean`,
+  llama.cpp) then prefills only the changed tail at each step instead of most of the prompt.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
   is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
@@ -58,7 +63,7 @@ from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_point
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "raster", "slots+raster", "ways")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
@@ -67,6 +72,8 @@ READS = {
     "sparse": "the ASCII raster's non-blank rows, run-length coded with grid coordinates",
     "blobs": "a list of entities parsed from the ASCII raster, with grid coordinates",
     "slots": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), not the raster itself",
+    "slots-tail": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
+                  "not the raster itself, with what changes each step last",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
     "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
@@ -303,6 +310,8 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
+    if check_profile(profile) == "slots-tail":
+        return _tail_message(instruction, raster, spec, actions, frames)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "raster": class_raster,
             "slots+raster": slots_and_raster, "ways": ways_view}.get(check_profile(profile))
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
@@ -316,6 +325,20 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
             parts.append(f"Earlier image {i + 1}:\n{f}")
     parts.append(f"Image:\n{raster}")
     return "\n".join(parts)
+
+
+def _tail_message(instruction: str, raster: str, spec: HistorySpec, actions: tuple[str, ...],
+                  frames: tuple[str, ...]) -> str:
+    """The "slots-tail" user turn: the slot lines of `raster` with the lines that stay put in an
+    episode first and those that change last (module docstring)."""
+    grip, objects, targets, obstacles = slot_view(raster).split("\n")
+    parts = [f"Instruction: {instruction}", obstacles, targets]
+    if spec.mode != "none":
+        parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))
+    if spec.mode == "frames":  # earlier images change every step too: after the episode's fixed part
+        for i, f in enumerate(frames[-spec.frames:]):
+            parts.append(f"Earlier image {i + 1}:\n{slot_view(f)}")
+    return "\n".join(parts + [objects, grip])
 
 
 def messages(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
