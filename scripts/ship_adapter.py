@@ -139,6 +139,9 @@ def main() -> None:
                     help="where it was trained (default: the run's recorded capability: CPU, extensions, dtype)")
     ap.add_argument("--stage", default="0", help="stage of this increment's data (0: teacher rollouts; k: DAgger)")
     ap.add_argument("--notes", default="")
+    ap.add_argument("--increment", type=int, default=None,
+                    help="this row's increment number (default: the ledger's next), for an adapter that branches "
+                         "off another's ledger whose later increments went elsewhere")
     ap.add_argument("--examples-before", type=int, default=0,
                     help="examples the run's --init-adapter had seen that no ledger row counts yet")
     a = ap.parse_args()
@@ -163,7 +166,7 @@ def main() -> None:
     ledger = read_jsonl(ledger_path)
     examples = int(meta.get("examples_seen") or meta["step"] * meta["config"]["batch_size"]) + a.examples_before
     ledger.append({
-        "increment": len(ledger) + 1, "date": time.strftime("%Y-%m-%d"), "stage": a.stage,
+        "increment": a.increment or len(ledger) + 1, "date": time.strftime("%Y-%m-%d"), "stage": a.stage,
         "init_adapter": meta["config"].get("init_adapter"), "examples": examples,
         # a run without --init-adapter is a new adapter: its count starts again (earlier rows stay as history)
         # a row measured but not shipped (its adapter was not kept) counts for no later total
@@ -177,7 +180,7 @@ def main() -> None:
     })
     ledger_path.write_text("".join(json.dumps(r) + "\n" for r in ledger))
     (dest / "README.md").write_text(card(a.name, meta, ledger, m, a.command, a.notes))
-    print(f"wrote {dest} (increment {len(ledger)})")
+    print(f"wrote {dest} (increment {ledger[-1]['increment']})")
 
 
 if __name__ == "__main__":
