@@ -89,7 +89,9 @@ class TrainConfig:
     sparse (labelled rows of class runs, no system prompt), blobs (the raster read as a list of gripper, objects,
     targets and obstacle boxes with their grid coordinates, no system prompt), slots (blobs with one slot
     per colour for objects and targets, and obstacles with the borders they touch and whether they close
-    off floor); recorded in meta.json for eval/serve/deploy"""
+    off floor), slots-tail (the slots lines with what changes each step last, for the prefix cache),
+    raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
+    points and blocked marks); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
     later_steps: float = 1.0
