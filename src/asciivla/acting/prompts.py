@@ -310,35 +310,18 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
-    if check_profile(profile) == "slots-tail":
-        return _tail_message(instruction, raster, spec, actions, frames)
-    view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "raster": class_raster,
-            "slots+raster": slots_and_raster, "ways": ways_view}.get(check_profile(profile))
+    profile = check_profile(profile)
+    view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "slots-tail": slot_view,
+            "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
-    parts = [f"Instruction: {instruction}"]
-    if spec.mode != "none":
-        parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))
-    if spec.mode == "frames":
-        for i, f in enumerate(frames):
-            parts.append(f"Earlier image {i + 1}:\n{f}")
-    parts.append(f"Image:\n{raster}")
-    return "\n".join(parts)
-
-
-def _tail_message(instruction: str, raster: str, spec: HistorySpec, actions: tuple[str, ...],
-                  frames: tuple[str, ...]) -> str:
-    """The "slots-tail" user turn: the slot lines of `raster` with the lines that stay put in an
-    episode first and those that change last (module docstring)."""
-    grip, objects, targets, obstacles = slot_view(raster).split("\n")
-    parts = [f"Instruction: {instruction}", obstacles, targets]
-    if spec.mode != "none":
-        parts.append("Previous actions: " + (" ".join(actions) if actions else "none"))
-    if spec.mode == "frames":  # earlier images change every step too: after the episode's fixed part
-        for i, f in enumerate(frames[-spec.frames:]):
-            parts.append(f"Earlier image {i + 1}:\n{slot_view(f)}")
-    return "\n".join(parts + [objects, grip])
+    history_lines = ["Previous actions: " + (" ".join(actions) if actions else "none")] if spec.mode != "none" else []
+    history_lines += [f"Earlier image {i + 1}:\n{f}" for i, f in enumerate(frames)]
+    if profile == "slots-tail":  # the episode's fixed lines first, what changes each step last
+        grip, objects, targets, obstacles = raster.split("\n")
+        return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, objects, grip])
+    return "\n".join([f"Instruction: {instruction}", *history_lines, f"Image:\n{raster}"])
 
 
 def messages(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
