@@ -95,11 +95,39 @@ def test_mixture_fraction(tmp_path):
     data_mod.write_dataset(tmp_path / "d1", logs, stage=1, rgb=False)
     man = build_mixture(tmp_path / "mix", teacher, [tmp_path / "d1"], 0.25, seed=0)
     mx = man["config"]["mixture"]
-    n_t = data_mod.read_manifest(teacher)["totals"]["rows"]
-    assert mx["teacher_rows"] == min(round(mx["dagger_rows"] * 3), n_t)
+    t_rows = _rows(teacher)
+    n_t = len(t_rows)
+    want = round(mx["dagger_rows"] * 3)
+    longest = max(sum(r["episode_id"] == e for r in t_rows) for e in {r["episode_id"] for r in t_rows})
+    # whole episodes are drawn until the sample reaches the wanted rows: at most one episode past it
+    assert min(want, n_t) <= mx["teacher_rows"] < min(want, n_t) + longest
     assert len(_rows(tmp_path / "mix")) == mx["teacher_rows"] + mx["dagger_rows"]
     again = build_mixture(tmp_path / "mix2", teacher, [tmp_path / "d1"], 0.25, seed=0)
     assert again["shards"][0]["sha256"] == man["shards"][0]["sha256"]  # deterministic
+
+
+def test_mixture_keeps_whole_teacher_episodes_for_the_fast_engine(tmp_path):
+    """The fast engine rebuilds each row's history from its episode's earlier steps, so the teacher
+    sample of a mixture holds every step of each episode it draws (a row sample broke stage 1 of
+    `asciivla dagger --engine fast`)."""
+    from asciivla.training.fast import read_rows
+
+    teacher = tmp_path / "t"
+    generate.generate(generate.GenerateConfig(out=teacher, mix="simple=8,complex=4", rgb=False, workers=1, progress=False))
+    logs = run_episodes(RandomPolicy(2), [EpisodeSpec("simple", episode_seed("train", 1, i)) for i in range(3)],
+                        label_with_teacher=True)
+    data_mod.write_dataset(tmp_path / "d1", logs, stage=1, rgb=False)
+    build_mixture(tmp_path / "mix", teacher, [tmp_path / "d1"], 0.5, seed=3)
+    full: dict = {}
+    for r in _rows(teacher):
+        full.setdefault(r["episode_id"], set()).add(int(r["step"]))
+    got: dict = {}
+    for r in _rows(tmp_path / "mix"):
+        if r["label_source"] != "teacher_relabel":
+            got.setdefault(r["episode_id"], set()).add(int(r["step"]))
+    assert got and len(got) < len(full)  # a sample, not the whole teacher set
+    assert all(got[e] == full[e] for e in got)
+    assert len(read_rows([tmp_path / "mix"])) == len(_rows(tmp_path / "mix"))
 
 
 def test_presets_fill_only_unset_fields():

@@ -197,10 +197,13 @@ def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
 
 
 def build_mixture(out: Path, teacher_dir: Path, dagger_dirs: list[Path], fraction: float, seed: int) -> dict:
-    """Write a dataset holding every DAgger row plus a seeded sample of teacher rows.
+    """Write a dataset holding every DAgger row plus a seeded sample of teacher episodes.
 
-    The teacher sample has n_dagger * (1 - fraction) / fraction rows (all of them if fewer exist),
-    so DAgger rows make up `fraction` of the mixture. Returns the mixture's manifest.
+    The teacher sample is drawn by whole episodes (every step of a drawn episode, so the history of
+    each kept row can be rebuilt: the fast engine refuses an episode with a step missing) until it
+    holds n_dagger * (1 - fraction) / fraction rows (the last episode drawn may pass that by its
+    length; all of them if fewer exist), so DAgger rows make up about `fraction` of the mixture.
+    Returns the mixture's manifest.
     """
     import numpy as np
 
@@ -209,15 +212,23 @@ def build_mixture(out: Path, teacher_dir: Path, dagger_dirs: list[Path], fractio
     if out.exists():
         shutil.rmtree(out)
     dag = [r for d in dagger_dirs for r in data_mod.read_records(d)]
-    n_teacher = data_mod.read_manifest(teacher_dir)["totals"]["rows"]
     want = int(round(len(dag) * (1 - fraction) / fraction))
+    lengths: dict[str, int] = {}  # episode id -> rows, in the order the dataset stores them
+    for r in data_mod.read_records(teacher_dir, ["episode_id"]):
+        lengths[r["episode_id"]] = lengths.get(r["episode_id"], 0) + 1
+    ids = list(lengths)
     rng = np.random.default_rng(seed)
-    idx = np.sort(rng.permutation(n_teacher)[: min(want, n_teacher)])
-    keep = set(idx.tolist())  # streamed: only the sampled teacher rows are held in memory
-    rows = [r for i, r in enumerate(data_mod.read_records(teacher_dir)) if i in keep] + dag
+    keep, n_rows = set(), 0
+    for i in rng.permutation(len(ids)).tolist():
+        if n_rows >= want:
+            break
+        keep.add(ids[i])
+        n_rows += lengths[ids[i]]
+    # streamed: only the sampled teacher rows are held in memory
+    rows = [r for r in data_mod.read_records(teacher_dir) if r["episode_id"] in keep] + dag
     config = {"split": "train", "stage": max(int(r["stage"]) for r in rows), "history": rows[0]["history"],
               "mixture": {"teacher": str(teacher_dir), "dagger": [str(d) for d in dagger_dirs],
-                          "teacher_rows": int(len(idx)), "dagger_rows": len(dag),
+                          "teacher_rows": n_rows, "teacher_episodes": len(keep), "dagger_rows": len(dag),
                           "dagger_fraction": len(dag) / max(len(rows), 1), "seed": seed}}
     return data_mod.write_rows(out, [rows], config, "mixture")
 
