@@ -36,7 +36,10 @@ On an AVX-512 or AMX machine the baseline and new rows are run again with the AV
 the best path for an AVX2-only CPU. One decision is the median over 8 consecutive steps of episodes
 (as `asciivla demo` runs them, so the prefix cache sees an episode's earlier prompts); prefill
 tokens/s is measured cold (no prefix cache) on the same prompts. Batched decisions/s: 16 val
-episodes stepped in lockstep (batch k = step k of each, as `asciivla eval` batches them), 2 steps. `--agreement N` also decodes N
+episodes stepped in lockstep (batch k = step k of each, as `asciivla eval` batches them), 2 steps.
+"Prefill share": the part of the lean decoder's decoding time spent in prefills, one prompt at a time /
+batched; batching shares the decode passes between rows but not prefill work, so the bench also prints
+the most batched / single can reach at the batched prefill cost per decision. `--agreement N` also decodes N
 held-out prompts with the product path and with fp32 greedy (HF modules) and reports the share of
 identical answers, with the fp32 logit margin where they part.
 
@@ -309,11 +312,16 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     prefill_tok_s = sum(len(tok(t, add_special_tokens=False)["input_ids"]) for t in texts[:8]) / (time.perf_counter() - s)
     run(texts[-1:])  # warm-up (a prompt of another episode: the prefix cache holds no step before the timed ones)
     single, answers, tokens = [], [], []
+    t_single = list(getattr(dec, "seconds", [0.0, 0.0]))
     for t in texts[:8]:
         s = time.perf_counter()
         answers += run([t])
         single.append(time.perf_counter() - s)
         tokens.append(len(tok(answers[-1].strip(), add_special_tokens=False)["input_ids"]) + 1)  # + end-of-turn
+    # the share of a decision spent prefilling (the lean decoder times it): batching shares decode
+    # passes between rows, not prefill work, so batched/single cannot pass 1 / (prefill share)
+    share = (lambda a, b: (b[0] - a[0]) / (b[1] - a[1]) if b[1] > a[1] else None)
+    prefill_share = share(t_single, getattr(dec, "seconds", [0.0, 0.0]))
     bs = 16
     lock, _ = _texts(tok, 0, adapter, new, rows=lockstep_rows(bs, n // bs))
     if dec is not None:
@@ -324,6 +332,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     for k in range(0, len(lock), bs):  # step k of 16 episodes per batch, as `asciivla eval` runs them
         batched_answers += run(lock[k:k + bs])
     batched = len(lock) / (time.perf_counter() - s)
+    batched_prefill_share = share([0.0, 0.0], dec.seconds) if hasattr(dec, "seconds") else None
     reuse = (1 - dec.prefilled[1] / dec.prefilled[0]) if dec is not None else 0.0
     if name == "new" and cap.int8:
         dtype = "int8+referee"
@@ -332,7 +341,8 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     return {"name": name, "dtype": dtype, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
             "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers],
             "batched_answers": [a.strip() for a in batched_answers], "prefill_tok_s": prefill_tok_s,
-            "prefix_reuse": reuse, "answer_tokens": statistics.median(tokens), "adapter": adapter, "profile": profile,
+            "prefix_reuse": reuse, "prefill_share": prefill_share, "batched_prefill_share": batched_prefill_share,
+            "answer_tokens": statistics.median(tokens), "adapter": adapter, "profile": profile,
             "capability": cap.line()}
 
 
@@ -408,14 +418,27 @@ def _steal_note(rows: list[dict]) -> None:
               "compare rows of one run, and rerun when steal is low")
 
 
+def _shares(r: dict) -> str:
+    """The prefill share of a decision, alone / batched (timed by the lean decoder; n/a elsewhere)."""
+    a, b = r.get("prefill_share"), r.get("batched_prefill_share")
+    return "n/a" if a is None or b is None else f"{100 * a:.0f} % / {100 * b:.0f} %"
+
+
 def _infer_table(inf: list[dict], b0: dict) -> None:
     print("| inference | dtype | one decision (s) | x baseline | batched decisions/s | batched / single | "
-          "prefill tok/s (cold) | prompt tokens reused | answer tokens | steal |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "prefill tok/s (cold) | prompt tokens reused | prefill share single / batched | answer tokens | steal |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in inf:
         print(f"| {r['name']} | {r['dtype']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
               f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x | "
-              f"{r['prefill_tok_s']:.0f} | {100 * r['prefix_reuse']:.0f} % | {r['answer_tokens']:.0f} | {_steal(r)} |")
+              f"{r['prefill_tok_s']:.0f} | {100 * r['prefix_reuse']:.0f} % | {_shares(r)} | {r['answer_tokens']:.0f} | "
+              f"{_steal(r)} |")
+    for r in inf:
+        if r.get("batched_prefill_share"):
+            per = r["batched_prefill_share"] / r["batched_per_s"]  # prefill seconds per decision, batched
+            print(f"{r['name']}: batched, prefilling alone takes {per:.3f} s per decision; batching shares decode "
+                  f"passes, not prefill work, so batched / single stays under {r['decision_s'] / per:.2f}x "
+                  f"unless a decision prefills fewer tokens")
 
 
 def main() -> None:

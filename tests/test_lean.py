@@ -91,6 +91,7 @@ def test_prefix_cache_reuses_earlier_prompts_and_keeps_the_answers(cache):
     assert dec.prefilled == [20, 20]
     assert dec.greedy_ids([shared], **KW) == [want[0]]
     assert dec.prefilled == [20 + 24, 20 + 4]  # only the 4 new tokens ran through the layers
+    assert 0 < dec.seconds[0] < dec.seconds[1]  # prefill time is timed, and is part of the decoding time
     dec2 = lean.LeanLlama(model, prefix_cache_mb=64)
     dec2.greedy_ids([base[0]], **KW)
     assert dec2.greedy_ids([shared, other, base[0]], **KW) == want  # a hit, a miss, a repeat (>= 1 token runs)

@@ -29,6 +29,7 @@ same for 1 token as for 30); without them it feeds one token per row.
 
 from __future__ import annotations
 
+import time
 from typing import Sequence
 
 
@@ -131,6 +132,7 @@ class LeanLlama:
         self.inter = cfg.intermediate_size
         self.prefix = _PrefixCache(int(prefix_cache_mb * 2**20)) if prefix_cache_mb > 0 else None
         self.prefilled = [0, 0]  # prompt tokens seen, prompt tokens run through the layers (prefix reuse)
+        self.seconds = [0.0, 0.0]  # wall time in prefills, wall time in greedy_ids (how prefill-bound decoding is)
 
     @staticmethod
     def _lin(x, w):
@@ -381,11 +383,13 @@ class LeanLlama:
 
         from .greedy import right_padded
 
+        t0 = time.perf_counter()
         ids, lens = right_padded(prompts, pad_id)
         b, n = ids.shape
         out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
             cache, h_last = self._prefill(prompts, ids, lens, pad_id, 2 * max_new_tokens + 1)
+            self.seconds[0] += time.perf_counter() - t0
             # low: per row, the smallest top-2 margin over its chosen tokens (None: not asked for)
             last, low = self._choose(F.linear(h_last, self.head).float(), margins is not None)
             running = set()
@@ -428,6 +432,7 @@ class LeanLlama:
                         running.discard(i)
         if margins is not None:
             margins.extend(low)
+        self.seconds[1] += time.perf_counter() - t0
         return out
 
 
@@ -464,6 +469,11 @@ class RefereedInt8:
     def prefilled(self) -> list[int]:
         """[prompt tokens seen, prompt tokens run through the layers] by both decoders."""
         return [a + b for a, b in zip(self.fast.prefilled, self.referee.prefilled)]
+
+    @property
+    def seconds(self) -> list[float]:
+        """[seconds in prefills, seconds in greedy_ids] of both decoders."""
+        return [a + b for a, b in zip(self.fast.seconds, self.referee.seconds)]
 
     def greedy_ids(self, prompts_ids: Sequence[Sequence[int]], *, max_new_tokens: int, eos_ids: Sequence[int],
                    pad_id: int, drafts: Sequence | None = None, margins: list | None = None) -> list[list[int]]:
