@@ -204,3 +204,19 @@ def test_hf_policy_keeps_the_lean_decoder_for_a_model_without_a_gguf(monkeypatch
         monkeypatch.setenv("ASCIIVLA_ENGINE", "llama.cpp")
         with pytest.raises(InputError, match="cannot be exported"):
             HFPolicy(str(path), device="cpu", dtype="fp32")
+
+
+def test_the_gguf_cache_keeps_the_most_recently_used_exports(tmp_path):
+    """Every increment exports a new GGUF (150-550 MB): the cache keeps the newest few, never the one
+    in use, and ignores what is not a finished GGUF (an export's .tmp file)."""
+    files = []
+    for i in range(5):
+        f = tmp_path / f"{i}.f32.gguf"
+        f.write_bytes(b"x")
+        os.utime(f, (1000 + i, 1000 + i))
+        files.append(f)
+    (tmp_path / "5.f32.gguf.123.tmp").write_bytes(b"x")
+    os.utime(files[0], (2000, 2000))  # the oldest export, used again just now
+    gone = llamacpp.prune_gguf_cache(tmp_path, 2, keep=files[1])
+    assert sorted(p.name for p in gone) == ["2.f32.gguf", "3.f32.gguf"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["0.f32.gguf", "1.f32.gguf", "4.f32.gguf", "5.f32.gguf.123.tmp"]

@@ -177,16 +177,33 @@ def dequantized(gguf_path: str | Path) -> dict[str, np.ndarray]:
     return res
 
 
+GGUF_KEEP = 6  # exports kept in the cache directory (each ~150-550 MB); the least recently used go first
+
+
 def cached_gguf(model, base_gguf: str | Path, tag: str, qtype: str = DEFAULT_QTYPE) -> Path:
     """The GGUF of a merged model, exported once per (base, adapter tag, qtype) under the cache
-    directory (`loading.cache_dir()/gguf`, ~150 MB for SmolLM2-135M in Q8_0)."""
+    directory (`loading.cache_dir()/gguf`, ~150 MB for SmolLM2-135M in Q8_0, ~540 MB in F32). Every
+    training increment is a new adapter tag, so only the GGUF_KEEP most recently used exports stay."""
     from .loading import cache_dir
 
     h = hashlib.sha256(f"{Path(base_gguf).resolve()}|{tag}|{qtype}".encode()).hexdigest()[:32]
     path = cache_dir() / "gguf" / f"{h}.{qtype.lower()}.gguf"
-    if not path.exists():
+    if path.exists():
+        os.utime(path)  # used now: the pruning below goes by modification time
+    else:
         export_gguf(model.state_dict(), base_gguf, path, qtype)
+    prune_gguf_cache(path.parent, GGUF_KEEP, keep=path)
     return path
+
+
+def prune_gguf_cache(folder: Path, n: int, keep: Path | None = None) -> list[Path]:
+    """Delete all but the `n` most recently used `*.gguf` files of `folder` (never `keep`); returns
+    what was deleted."""
+    files = sorted(Path(folder).glob("*.gguf"), key=lambda p: p.stat().st_mtime, reverse=True)
+    gone = [p for p in files[n:] if keep is None or p.resolve() != Path(keep).resolve()]
+    for p in gone:
+        p.unlink(missing_ok=True)
+    return gone
 
 
 # -- decoding ---------------------------------------------------------------------------------------
