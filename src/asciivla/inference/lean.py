@@ -8,8 +8,9 @@ layer. Same arithmetic as the HF Llama (RMSNorm in fp32, rotary tables in fp32 c
 dtype, SDPA attention), so it returns the same greedy tokens up to floating-point ties; the test
 suite and `benchmarks/bench_train.py` check that agreement.
 
-Batches follow `greedy.greedy_ids`: right-padded causal prefill (a row's tokens never see the pads
-after them), then decode passes with each row's pad slots masked.
+Batches: one packed prefill (every row's prompt tokens one after another, no padding: the matrix
+products run once over all of them, attention per row), then decode passes over the right-padded
+rows with each row's pad slots masked, as `greedy.greedy_ids` does.
 
 Two levers for CPUs, both chosen by `hardware.capability()`:
 - a prefix cache: the keys and values of recent prompts are kept (`prefix_cache_mb`), and a prompt
@@ -268,11 +269,16 @@ class LeanLlama:
         h = x.shape[-1] // 2
         return x * cos + torch.cat([-x[..., h:], x[..., :h]], dim=-1) * sin
 
-    def _forward(self, ids, pos, cache, start: int, mask, slot=None):
+    def _forward(self, ids, pos, cache, start: int, mask, slot=None, packed=None):
         """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, written to the
         cache at slots [start, start+T) (or, with `slot` (B, T), row i at its own slots `slot[i]`, for
         the drafted decode where rows advance by different amounts); `mask` (B, 1, T, S') is None for a
-        causal prefill from 0, else attention runs over the first S' slots under it."""
+        causal prefill from 0, else attention runs over the first S' slots under it.
+
+        `packed` (rows (T,), slots (T,), segments): `ids` (1, T) holds several cache rows' tokens one
+        after another, no padding (a batched prefill); token j goes to cache row rows[j] at slot
+        slots[j], and each segment (row, offset in T, length, first slot) attends to its own row's
+        slots causally. Every matrix product runs once over all T tokens; attention runs per segment."""
         import torch
         import torch.nn.functional as F
 
@@ -287,54 +293,80 @@ class LeanLlama:
             q, k, v = qkv.split((nh, nkv, nkv), dim=1)
             q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
             kc, vc = cache[li]
-            if slot is None:
-                kc[:, :, start:end] = k
-                vc[:, :, start:end] = v
-            else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
-                kc[rows, :, slot] = k.transpose(1, 2)
-                vc[rows, :, slot] = v.transpose(1, 2)
-            if mask is None:
-                att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
+            if packed is not None:
+                att = self._packed_attention(q, k, v, kc, vc, packed)
             else:
-                att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
+                if slot is None:
+                    kc[:, :, start:end] = k
+                    vc[:, :, start:end] = v
+                else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
+                    kc[rows, :, slot] = k.transpose(1, 2)
+                    vc[rows, :, slot] = v.transpose(1, 2)
+                if mask is None:
+                    att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
+                else:
+                    att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask,
+                                                         enable_gqa=True)
             x = x + self._lin(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
             gu = self._lin(self._rms(x, ln2), wgu)
             x = x + self._lin(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
         return self._rms(x, self.norm)
+
+    @staticmethod
+    def _packed_attention(q, k, v, kc, vc, packed):
+        """`_forward`'s attention for a packed feed: q, k, v (1, heads, T, hd); the keys and values go
+        to their rows' slots, then each segment attends causally to its row's slots up to its own."""
+        import torch
+        import torch.nn.functional as F
+
+        rows, slots, segments = packed
+        kc[rows, :, slots] = k[0].transpose(0, 1)  # (T, nkv, hd) at (row, slot) pairs
+        vc[rows, :, slots] = v[0].transpose(0, 1)
+        parts = []
+        for row, off, n, first in segments:
+            qs = q[:, :, off:off + n]
+            if first == 0:  # nothing held before it: its own keys, causally
+                parts.append(F.scaled_dot_product_attention(qs, k[:, :, off:off + n], v[:, :, off:off + n],
+                                                            is_causal=True, enable_gqa=True))
+            else:  # the held prefix, then its own tokens causally
+                see = torch.ones(n, first + n, dtype=torch.bool).tril(first)
+                parts.append(F.scaled_dot_product_attention(qs, kc[row:row + 1, :, :first + n], vc[row:row + 1, :, :first + n],
+                                                            attn_mask=see, enable_gqa=True))
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
 
     # -- prefill -----------------------------------------------------------------------------------
 
     def _prefill(self, prompts: list[list[int]], ids, lens, pad_id: int, extra: int):
         """The KV cache (prompt i at slots [0, len_i), `extra` free slots after the padded length) and
         each prompt's last hidden state. Leading tokens held by the prefix cache are copied, not
-        recomputed; the rest of each row is fed at its own slots (`_forward`'s `slot`)."""
+        recomputed; the rest of every row is fed in one packed sequence, without padding (rows differ
+        in length and in what the cache held: a padded batch wasted 25-35 % of an eval batch's prefill)."""
         import torch
 
         b, n = ids.shape
         held = [self.prefix.longest(p[:-1]) if self.prefix is not None else (0, None) for p in prompts]
-        start = torch.tensor([k for k, _ in held])
-        t = int((lens - start).max())
-        slots = max(n, int((start + t).max())) + extra
+        start = [k for k, _ in held]
+        slots = max(n, max(len(p) for p in prompts)) + extra
         cache = self._empty_cache(b, slots)
         self.prefilled[0] += int(lens.sum())
-        self.prefilled[1] += int((lens - start).sum())
-        if int(start.max()) == 0:  # nothing held: one causal prefill from slot 0
-            h = self._forward(ids, torch.arange(n)[None, :].expand(b, n), cache, 0, None)
-            h_last = h[torch.arange(b), lens - 1]
-        else:
-            for i, (k, kv) in enumerate(held):
+        self.prefilled[1] += sum(len(p) - k for p, k in zip(prompts, start))
+        for i, (k, kv) in enumerate(held):
+            if k:
                 for li, (kc, vc) in enumerate(cache):
-                    if k:
-                        kc[i, :, :k] = kv[li, 0, :, :k]
-                        vc[i, :, :k] = kv[li, 1, :, :k]
-            feed = torch.full((b, t), pad_id, dtype=torch.long)
-            for i, p in enumerate(prompts):
-                feed[i, :len(p) - int(start[i])] = torch.tensor(p[int(start[i]):])
-            slot = start[:, None] + torch.arange(t)[None, :]
-            s_idx = torch.arange(int(slot.max()) + 1)
-            mask = (s_idx[None, None, :] <= slot[:, :, None])[:, None]  # a row's own prompt, causally
-            h = self._forward(feed, slot, cache, 0, mask, slot=slot)
-            h_last = h[torch.arange(b), lens - start - 1]
+                    kc[i, :, :k] = kv[li, 0, :, :k]
+                    vc[i, :, :k] = kv[li, 1, :, :k]
+        feed, rows, where, segments, off = [], [], [], [], 0
+        for i, (p, k) in enumerate(zip(prompts, start)):
+            m = len(p) - k
+            feed += p[k:]
+            rows += [i] * m
+            where += range(k, len(p))
+            segments.append((i, off, m, k))
+            off += m
+        where_t = torch.tensor(where)
+        h = self._forward(torch.tensor([feed]), where_t[None, :], cache, 0, None,
+                          packed=(torch.tensor(rows), where_t, segments))
+        h_last = h[0, torch.tensor([o + m - 1 for _, o, m, _ in segments])]
         if self.prefix is not None:
             for i, p in enumerate(prompts):
                 kv = torch.stack([torch.stack((kc[i, :, :len(p)], vc[i, :, :len(p)])) for kc, vc in cache])
