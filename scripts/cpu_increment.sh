@@ -8,22 +8,25 @@
 # BLOCK: seed block of the fresh teacher data (generate --stage BLOCK: blocks never share seeds; the
 #        first increment trained on block 0).
 # Once the model reaches states worth relabelling, the next increments are DAgger stages:
-#   asciivla dagger --engine fast --profile slots --init-adapter models/$NAME --model smollm2-135m ...
+#   asciivla dagger --engine fast --profile slots-tail --init-adapter models/$NAME --model smollm2-135m ...
+# (increment 10 was one: asciivla dagger-collect, then train on the mixture; models/$NAME/README.md)
 # Everything lands under runs/increment_$BLOCK; nothing outside the repository is needed afterwards.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 NAME=${NAME:-smollm2-135m-ascii}
-BLOCK=${BLOCK:-6}  # blocks 0-5 are used (increments 1-5 and the detection mix of block 2: the model card's ledger)
+BLOCK=${BLOCK:-14}  # blocks 0-13 are used (the model cards' ledgers and docs/results.md: increments 1-10)
 MINUTES=${MINUTES:-90}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
 LR=${LR:-5e-4}
 STEPS=${STEPS:-$((MINUTES * 20))}  # cosine decay over the steps the budget allows (~3 s per batch of 8 here)
 MIX=${MIX:-simple=2500,complex=3500,blocked=2500,narrow=2500,undefined=4000}  # increment 5's decision mix
 LATER=${LATER:-0.35}               # share of the rows after an episode's first step (--later-steps)
-PROFILE=${PROFILE:-slots}          # the prompt profile of the shipped adapter (its meta.json)
 OUT=${OUT:-runs/increment_$BLOCK}
 HW=${HW:-"$(nproc)-core $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), no GPU"}
 [ -x .venv/bin/asciivla ] || bash scripts/setup_venv.sh
+# the prompt profile of the shipped adapter (its meta.json): a continued adapter keeps reading what it learnt
+PROFILE=${PROFILE:-$(.venv/bin/python -c "import json, sys; print(json.load(open(sys.argv[1])).get('profile', 'paper'))" \
+  "models/$NAME/meta.json" 2>/dev/null || echo slots-tail)}
 mkdir -p "$OUT"
 INIT=()
 [ -f "models/$NAME/adapter_model.safetensors" ] && INIT=(--init-adapter "models/$NAME")
