@@ -1,4 +1,4 @@
-"""`asciivla compare RUN [RUN_B]`: the rates of evaluation runs with 95 % intervals, and whether two
+"""`asciivla compare --runs RUN [RUN_B]`: the rates of evaluation runs with 95 % intervals, and whether two
 policies differ beyond noise on the same episodes.
 
 Each rate comes with its episode count and a Wilson score interval. Two runs over the same seeds

@@ -336,11 +336,11 @@ class LeanLlama:
 
     # -- prefill -----------------------------------------------------------------------------------
 
-    def _prefill(self, prompts: list[list[int]], ids, lens, pad_id: int, extra: int):
+    def _prefill(self, prompts: list[list[int]], ids, lens, extra: int):
         """The KV cache (prompt i at slots [0, len_i), `extra` free slots after the padded length) and
         each prompt's last hidden state. Leading tokens held by the prefix cache are copied, not
         recomputed; the rest of every row is fed in one packed sequence, without padding (rows differ
-        in length and in what the cache held: a padded batch wasted 25-35 % of an eval batch's prefill)."""
+        in length and in what the cache held: a padded batch wasted 23-36 % of an eval batch's prefill)."""
         import torch
 
         b, n = ids.shape
@@ -420,7 +420,7 @@ class LeanLlama:
         b, n = ids.shape
         out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
-            cache, h_last = self._prefill(prompts, ids, lens, pad_id, 2 * max_new_tokens + 1)
+            cache, h_last = self._prefill(prompts, ids, lens, 2 * max_new_tokens + 1)
             self.seconds[0] += time.perf_counter() - t0
             # low: per row, the smallest top-2 margin over its chosen tokens (None: not asked for)
             last, low = self._choose(F.linear(h_last, self.head).float(), margins is not None)
