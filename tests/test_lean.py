@@ -122,7 +122,7 @@ def _last_logits(dec, prompts_ids):
     out = []
     with torch.inference_mode():
         for p in prompts_ids:
-            h = dec._forward(torch.tensor([p]), torch.arange(len(p))[None], dec._empty_cache(1, len(p)), 0, None)
+            h = dec._hidden(list(p))
             out.append(F.linear(h[0, -1], dec.head))
     return torch.stack(out)
 

@@ -175,8 +175,7 @@ class LeanLlama:
             with torch.inference_mode():
                 for ids in prompts_ids:
                     calls[0] = 0
-                    ids_t = torch.tensor([list(ids)])
-                    self._forward(ids_t, torch.arange(len(ids))[None, :], self._empty_cache(1, len(ids)), 0, None)
+                    self._hidden(list(ids))
         finally:
             del self._lin
             self.prefix = held
@@ -269,16 +268,15 @@ class LeanLlama:
         h = x.shape[-1] // 2
         return x * cos + torch.cat([-x[..., h:], x[..., :h]], dim=-1) * sin
 
-    def _forward(self, ids, pos, cache, start: int, mask, slot=None, packed=None):
-        """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, written to the
-        cache at slots [start, start+T) (or, with `slot` (B, T), row i at its own slots `slot[i]`, for
-        the drafted decode where rows advance by different amounts); `mask` (B, 1, T, S') is None for a
-        causal prefill from 0, else attention runs over the first S' slots under it.
+    def _forward(self, ids, pos, cache, mask=None, slot=None, packed=None):
+        """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, one of:
 
-        `packed` (rows (T,), slots (T,), segments): `ids` (1, T) holds several cache rows' tokens one
-        after another, no padding (a batched prefill); token j goes to cache row rows[j] at slot
-        slots[j], and each segment (row, offset in T, length, first slot) attends to its own row's
-        slots causally. Every matrix product runs once over all T tokens; attention runs per segment."""
+        - a decode pass: `slot` (B, T) gives row i's cache slots `slot[i]` (rows advance by different
+          amounts) and attention runs over the first S' slots under `mask` (B, 1, T, S');
+        - a prefill, `packed` (rows (T,), slots (T,), segments): `ids` (1, T) holds several cache rows'
+          tokens one after another, no padding; token j goes to cache row rows[j] at slot slots[j], and
+          each segment (row, offset in T, length, first slot) attends to its own row's slots causally.
+          Every matrix product runs once over all T tokens; attention runs per segment."""
         import torch
         import torch.nn.functional as F
 
@@ -286,8 +284,7 @@ class LeanLlama:
         nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
         x = F.embedding(ids, self.embed)
         cos, sin = self._rope(pos)
-        end = start + t if slot is None else mask.shape[-1]
-        rows = None if slot is None else torch.arange(b)[:, None].expand(b, t)
+        rows = None if packed is not None else torch.arange(b)[:, None].expand(b, t)
         for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
             qkv = self._lin(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
             q, k, v = qkv.split((nh, nkv, nkv), dim=1)
@@ -295,22 +292,23 @@ class LeanLlama:
             kc, vc = cache[li]
             if packed is not None:
                 att = self._packed_attention(q, k, v, kc, vc, packed)
-            else:
-                if slot is None:
-                    kc[:, :, start:end] = k
-                    vc[:, :, start:end] = v
-                else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
-                    kc[rows, :, slot] = k.transpose(1, 2)
-                    vc[rows, :, slot] = v.transpose(1, 2)
-                if mask is None:
-                    att = F.scaled_dot_product_attention(q, k, v, is_causal=True, enable_gqa=True)
-                else:
-                    att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask,
-                                                         enable_gqa=True)
+            else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
+                kc[rows, :, slot] = k.transpose(1, 2)
+                vc[rows, :, slot] = v.transpose(1, 2)
+                end = mask.shape[-1]
+                att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
             x = x + self._lin(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
             gu = self._lin(self._rms(x, ln2), wgu)
             x = x + self._lin(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
         return self._rms(x, self.norm)
+
+    def _hidden(self, ids: list[int]):
+        """Hidden states (1, T, d) of one prompt from slot 0 in a cache of its own (no prefix cache)."""
+        import torch
+
+        n = len(ids)
+        return self._forward(torch.tensor([ids]), torch.arange(n)[None, :], self._empty_cache(1, n),
+                             packed=(torch.zeros(n, dtype=torch.long), torch.arange(n), [(0, 0, n, 0)]))
 
     @staticmethod
     def _packed_attention(q, k, v, kc, vc, packed):
@@ -364,8 +362,7 @@ class LeanLlama:
             segments.append((i, off, m, k))
             off += m
         where_t = torch.tensor(where)
-        h = self._forward(torch.tensor([feed]), where_t[None, :], cache, 0, None,
-                          packed=(torch.tensor(rows), where_t, segments))
+        h = self._forward(torch.tensor([feed]), where_t[None, :], cache, packed=(torch.tensor(rows), where_t, segments))
         h_last = h[0, torch.tensor([o + m - 1 for _, o, m, _ in segments])]
         if self.prefix is not None:
             for i, p in enumerate(prompts):
@@ -446,7 +443,7 @@ class LeanLlama:
                 # a fed token sees its row's prompt and that row's generated slots up to its own
                 mask = ((s_idx[None, None, :] < lens[:, None, None])
                         | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
-                h = self._forward(feed, pos, cache, 0, mask, slot=slot)
+                h = self._forward(feed, pos, cache, mask, slot=slot)
                 best, mg = self._choose(F.linear(h, self.head).float(), low is not None)  # (B, t)
                 for i in list(running):
                     g, bi = guesses[i], best[i]
