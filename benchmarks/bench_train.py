@@ -29,8 +29,9 @@ its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode ste
              of the merged model (`asciivla.inference.llamacpp`: KV sequences kept as a prefix cache, drafted
              tokens) on x86 CPUs with AVX2 but no AVX-512 where llama-cpp-python is installed, else
              the lean decoder (`asciivla.inference.lean`: fused weights, preallocated KV cache, the prefix
-             cache, drafted tokens) in the capability's dtype
-  lean       (only where llama.cpp is the product) the lean decoder in fp32 beside it
+             cache, drafted tokens) in the capability's dtype; fp32 runs on fp16 copies of the weights
+             where fbgemm does (`capability().fp16_rows`; "fp32, fp16 weights" in the table)
+  lean       (only where llama.cpp is the product) the lean decoder beside it, as HFPolicy would run it
 On an AVX-512 or AMX machine the baseline and new rows are run again with the AVX2 path emulated
 (`ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2`, so bf16 is off):
 the best path for an AVX2-only CPU. One decision is the median over 8 consecutive steps of episodes
@@ -246,7 +247,7 @@ def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str 
         path = llamacpp.cached_gguf(model, loading.source_gguf(loading.resolve_model("smollm2-135m")), tag, cap.gguf)
         return llamacpp.LlamaCppDecoder(path, reuse=prefix_cache_mb > 0)
     if not cap.int8:
-        return LeanLlama(model, prefix_cache_mb=prefix_cache_mb)
+        return LeanLlama(model, prefix_cache_mb=prefix_cache_mb, fp16_rows=cap.fp16_rows)
     if ranges is None:
         ranges = LeanLlama(model, prefix_cache_mb=0).activation_ranges(calibration_ids(tok, "actions", profile))
     return RefereedInt8(model, ranges, prefix_cache_mb=prefix_cache_mb)
@@ -338,6 +339,8 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
         dtype = "int8+referee"
     elif name == "new" and cap.engine == "llama.cpp":
         dtype = f"{cap.gguf.lower()} (llama.cpp)"
+    elif name in ("new", "lean") and cap.fp16_rows:
+        dtype = f"{dtype}, fp16 weights"
     return {"name": name, "dtype": dtype, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
             "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers],
             "batched_answers": [a.strip() for a in batched_answers], "prefill_tok_s": prefill_tok_s,
@@ -387,7 +390,8 @@ def agreement(n: int, adapter: str) -> dict:
         with torch.inference_mode():
             logits = ref_model(input_ids=torch.tensor([p + a[:j]])).logits[0, -1].float()
         margins.append(round(float(logits[x] - logits[y]), 3))
-    dtype = "int8+referee" if cap.int8 else f"{cap.gguf.lower()} (llama.cpp)" if cap.engine == "llama.cpp" else cap.dtype
+    dtype = ("int8+referee" if cap.int8 else f"{cap.gguf.lower()} (llama.cpp)" if cap.engine == "llama.cpp"
+             else f"{cap.dtype}, fp16 weights" if cap.fp16_rows else cap.dtype)
     return {"n": n, "same": n - len(margins), "margins": margins, "dtype": dtype,
             "ref_s": t1 - t0, "product_s": t2 - t1, "prefix_reuse": 1 - dec.prefilled[1] / dec.prefilled[0],
             "refereed": getattr(dec, "refereed", None)}

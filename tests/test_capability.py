@@ -44,6 +44,9 @@ def test_dtype_follows_the_bf16_units(cpu, flags, aten, dtype):
     cap = hardware.capability("cpu")
     assert cap.dtype == dtype and cap.bf16_units == (dtype == "bf16")
     assert not cap.int8 and "int8" not in cap.decoder  # int8 only when asked for (ASCIIVLA_DTYPE=int8)
+    # fp16 weight copies for the fp32 lean decoder wherever fbgemm runs (x86 with AVX2), never on the bf16 path
+    half = dtype == "fp32" and FBGEMM and "avx2" in flags
+    assert (cap.fp16_rows > 0) == half and ("fp16 weights" in cap.decoder) == half
     assert hardware.cpu_has_bf16() == (dtype == "bf16")
     assert hardware.torch_dtype("auto", "cpu") == (torch.bfloat16 if dtype == "bf16" else torch.float32)
     assert "a test CPU" in cap.line() and cap.dtype in cap.line() and aten in cap.line()
@@ -56,9 +59,18 @@ def test_onednn_cap_and_the_override(cpu, monkeypatch):
     assert hardware.capability("cpu").dtype == "fp32"
     monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX512_CORE_AMX")
     assert hardware.capability("cpu").dtype == "bf16"
-    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # time the fp32 path on an AMX machine
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # time the exact fp32 path on an AMX machine
     cap = hardware.capability("cpu")
-    assert cap.dtype == "fp32" and cap.bf16_units and "ASCIIVLA_DTYPE" in cap.why
+    assert cap.dtype == "fp32" and cap.bf16_units and "ASCIIVLA_DTYPE" in cap.why and cap.fp16_rows == 0
+    if FBGEMM:
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp16")  # the no-bf16 CPUs' path on an AMX machine
+        cap = hardware.capability("cpu")
+        assert cap.dtype == "fp32" and cap.fp16_rows > 0 and not cap.int8 and "fp16 weights" in cap.line()
+        assert hardware.torch_dtype("auto") == torch.float32  # the model (and training) stays fp32
+        cpu(ZEN, "AVX2")
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")
+        assert hardware.capability("cpu").fp16_rows == 0  # exact fp32 where fp16 copies are the pick
+        cpu(AMX)
     cpu(ZEN, "AVX2")
     monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")
     assert hardware.capability("cpu").dtype == "bf16"
@@ -69,11 +81,12 @@ def test_onednn_cap_and_the_override(cpu, monkeypatch):
         assert cap.dtype == "fp32" and cap.int8 and "int8" in cap.line()
         assert hardware.torch_dtype("auto") == torch.float32  # training stays float
     cpu((), "DEFAULT")
-    monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
-    with pytest.raises(InputError, match="fbgemm"):
-        hardware.capability("cpu")
+    for forced in ("int8", "fp16"):
+        monkeypatch.setenv("ASCIIVLA_DTYPE", forced)
+        with pytest.raises(InputError, match="fbgemm"):
+            hardware.capability("cpu")
     cpu(ZEN, "AVX2")
-    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp16")
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp8")
     with pytest.raises(InputError, match="ASCIIVLA_DTYPE"):
         hardware.capability("cpu")
     monkeypatch.delenv("ASCIIVLA_DTYPE")
@@ -127,6 +140,7 @@ def test_this_machine_is_read():
     assert cap.aten == torch.backends.cpu.get_cpu_capability() and cap.threads == torch.get_num_threads()
     if os.environ.get("ATEN_CPU_CAPABILITY", "").lower() == "avx2":  # CI's second pass: the AVX2 path
         assert cap.aten == "AVX2" and cap.dtype == "fp32" and not cap.bf16_units
+        assert (cap.fp16_rows > 0) == (FBGEMM and os.environ.get("ASCIIVLA_DTYPE", "auto") in ("auto", "fp16"))
     if sys.platform.startswith("linux") and os.uname().machine == "x86_64" and os.path.exists("/proc/cpuinfo"):
         assert "avx2" in cap.isa and cap.cpu != "unknown CPU"  # every x86-64 CPU this project meets has AVX2
 

@@ -117,20 +117,72 @@ def _outlier_llama():
 
 def _last_logits(dec, prompts_ids):
     """The LM-head logits after each prompt, from one prefill each (no prefix cache)."""
-    import torch.nn.functional as F
-
     out = []
     with torch.inference_mode():
         for p in prompts_ids:
             h = dec._hidden(list(p))
-            out.append(F.linear(h[0, -1], dec.head))
+            out.append(dec._logits(h[:, -1:])[0, 0])
     return torch.stack(out)
+
+
+FBGEMM = "fbgemm" in torch.backends.quantized.supported_engines
+
+
+def test_fp16_weights_are_the_fp32_model_with_weights_rounded_to_fp16(cache):
+    """`fp16_rows`: the layer matrices and the LM head are multiplied as fp16 copies with fp32
+    activations and sums, i.e. exactly the fp32 decoder of a model whose matrices were rounded to fp16
+    (up to the order of the sums), and not the fp32 model itself; above `fp16_rows` tokens a product
+    takes the float weights again."""
+    if not FBGEMM:
+        pytest.skip("no fbgemm in this torch build")
+    model = _tiny_llama(torch.float32)
+    prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12))
+    exact = _last_logits(lean.LeanLlama(model, prefix_cache_mb=0), prompts_ids)
+    half = lean.LeanLlama(model, prefix_cache_mb=0, fp16_rows=lean.FP16_ALL)
+    assert all(w[2] is not None for layer in half.layers for w in layer[1:3] + layer[4:])
+    rounded = lean.LeanLlama(model, prefix_cache_mb=0, packed=False)
+    r16 = (lambda w: (w[0].half().float(), None, None))
+    rounded.layers = [(a, r16(q), r16(o), b, r16(g), r16(d)) for a, q, o, b, g, d in rounded.layers]
+    rounded.head = rounded.head.half().float()
+    want = _last_logits(rounded, prompts_ids)
+    got = _last_logits(half, prompts_ids)
+    scale = float(exact.abs().max())
+    off_rounded = float((got - want).abs().max()) / scale
+    off_exact = float((got - exact).abs().max()) / scale
+    assert off_rounded < 1e-5 and off_exact > 20 * off_rounded, (off_rounded, off_exact)
+    # above fp16_rows the float weights: a 30-token prefill is then the fp32 one
+    above = lean.LeanLlama(model, prefix_cache_mb=0, fp16_rows=29)
+    with torch.inference_mode():
+        h_above, h_exact = above._hidden(prompts_ids[3]), lean.LeanLlama(model, prefix_cache_mb=0)._hidden(prompts_ids[3])
+    assert torch.allclose(h_above, h_exact, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_fp16_weights_part_from_fp32_only_at_near_ties(cache, dtype):
+    """Greedy answers with the fp16 weight copies (every product of an fp32 model, the decode passes of
+    a bf16 one), batched and alone, leave the fp32 answer only where fp32 is within the bound."""
+    from ties import FP16_MARGIN
+
+    if not FBGEMM:
+        pytest.skip("no fbgemm in this torch build")
+    ref_model = _tiny_llama(torch.float32)
+    dec = lean.LeanLlama(_tiny_llama(dtype), prefix_cache_mb=0,
+                         fp16_rows=lean.FP16_ALL if dtype == torch.float32 else 16)
+    prompts_ids = _prompts(ref_model, (5, 17, 9, 30, 1, 12, 23, 3))
+    ref = greedy_ids(ref_model, prompts_ids, **KW)
+    bound = FP16_MARGIN if dtype == torch.float32 else BF16_MARGIN
+    for got in (dec.greedy_ids(prompts_ids, **KW), [dec.greedy_ids([p], **KW)[0] for p in prompts_ids]):
+        parted = [i for i, (a, b) in enumerate(zip(ref, got)) if a != b]
+        assert len(parted) <= len(ref) // 4, (ref, got)
+        for i in parted:
+            margin = first_parting_margin(ref_model, prompts_ids[i], ref[i], got[i])
+            assert 0 <= margin < bound, (i, ref[i], got[i], margin)
 
 
 def test_smoothing_is_exact_in_float_and_makes_int8_closer(cache):
     """The folded smoothing changes no number beyond float rounding; int8 after it is much nearer
     the fp32 logits than int8 without it (alpha 0) on a model with outlier channels."""
-    if "fbgemm" not in torch.backends.quantized.supported_engines:
+    if not FBGEMM:
         pytest.skip("no fbgemm in this torch build")
     model = _outlier_llama()
     prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12, 23, 3))
@@ -139,7 +191,8 @@ def test_smoothing_is_exact_in_float_and_makes_int8_closer(cache):
     ranges = probe.activation_ranges(_prompts(model, (25, 14, 31, 8)))
     assert len(ranges) == len(probe.layers) and all(r.dim() == 1 and (r > 0).all() for rr in ranges for r in rr)
     folded = lean.LeanLlama(model, prefix_cache_mb=0, packed=False)
-    folded.layers = [(a, (q, None), (o, None), b, (g, None), (d, None)) for a, q, o, b, g, d in probe.smoothed(ranges)]
+    folded.layers = [(a, (q, None, None), (o, None, None), b, (g, None, None), (d, None, None))
+                     for a, q, o, b, g, d in probe.smoothed(ranges)]
     assert float((_last_logits(folded, prompts_ids) - ref).abs().max()) < 1e-3 * float(ref.abs().max())
     err = {}
     for alpha in (0.0, 0.5):
@@ -158,7 +211,7 @@ def test_int8_decoder_keeps_most_greedy_answers_and_its_prefix_cache(cache):
     """int8 greedy decoding mostly starts with the fp32 answer's token (a random model's 10-token
     answers compound any change, so only their first tokens are compared), and its prefix cache holds
     keys of the int8 layers (an episode's next step reuses them, with the answer it gets alone)."""
-    if "fbgemm" not in torch.backends.quantized.supported_engines:
+    if not FBGEMM:
         pytest.skip("no fbgemm in this torch build")
     model = _outlier_llama()
     prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12, 23, 3))
@@ -181,7 +234,7 @@ def test_refereed_int8_hands_near_ties_to_the_float_decoder(cache):
     """Answers whose smallest top-2 margin is under the bound are the float decoder's (a bound above
     every margin gives fp32's answers exactly, a bound of 0 int8's own), and the margins reported are
     those of the decoder whose answer was kept."""
-    if "fbgemm" not in torch.backends.quantized.supported_engines:
+    if not FBGEMM:
         pytest.skip("no fbgemm in this torch build")
     model = _outlier_llama()
     prompts_ids = _prompts(model, (5, 17, 9, 30, 1, 12, 23, 3))
@@ -279,7 +332,7 @@ def test_shipped_controller_on_the_int8_path_when_asked(monkeypatch, tmp_path):
     from asciivla.core.splits import split_seed
     from asciivla.policies.hf import HFPolicy
 
-    if "fbgemm" not in torch.backends.quantized.supported_engines:
+    if not FBGEMM:
         pytest.skip("no fbgemm in this torch build")
     shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
     if not (shipped / "adapter_model.safetensors").exists():

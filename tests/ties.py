@@ -7,6 +7,9 @@ in bf16 an answer may differ only where `tie_gap`, measured with an fp32 copy of
 below MARGIN (then the top-2 logit margin at that token is below MARGIN too). The answers are
 re-tokenized from their text: fine for DSL-shaped text, not for torn UTF-8 (compare such output in fp32).
 
+A policy whose lean decoder multiplies by fp16 copies of fp32 weights (the pick on CPUs without bf16
+units, `pol.lean.fp16_rows`) may part from fp32 where fp32's margin is below FP16_MARGIN.
+
 A policy on the llama.cpp engine (`pol.engine == "llama.cpp"`) runs fp32 weights in llama.cpp's own
 kernels: an answer may part from torch's only where fp32's margin is below LLAMA_CPP_MARGIN.
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 import copy
 
 MARGIN = 0.5  # logits of ~20 carry ~0.1 of bf16 rounding; 30 layers of it stay well under this
+FP16_MARGIN = 0.2  # fp16 weight copies (`lean.LeanLlama(fp16_rows=...)`): each weight off by <= 2^-11 of itself
 INT8_MARGIN = 4.0
 LLAMA_CPP_MARGIN = 0.05  # llama.cpp's fp32 kernels sum in their own order: ~1e-3 of a logit apart from torch's
 
@@ -48,11 +52,19 @@ def exact(pol) -> bool:
     import torch
 
     return (dtype(pol) == torch.float32 and not getattr(pol, "int8", False)
-            and getattr(pol, "engine", "lean") != "llama.cpp")
+            and getattr(pol, "engine", "lean") != "llama.cpp" and not fp16(pol))
+
+
+def fp16(pol) -> bool:
+    """Whether `pol`'s lean decoder multiplies by fp16 copies of the weights (`hardware.capability().fp16_rows`)."""
+    return bool(getattr(getattr(pol, "lean", None), "fp16_rows", 0))
 
 
 def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float | None = None) -> None:
-    """`got == want` for an fp32 HFPolicy `pol`; in bf16 or int8 each differing answer parts at a near-tie."""
+    """`got == want` for an fp32 HFPolicy `pol`; in bf16, int8 or on fp16 weight copies each differing
+    answer parts at a near-tie."""
+    import torch
+
     from asciivla.inference import loading
 
     assert len(got) == len(want), (got, want)
@@ -61,7 +73,8 @@ def assert_same_answers(pol, obs, got: list[str], want: list[str], bound: float 
         return
     if bound is None:
         bound = (INT8_MARGIN if getattr(pol, "int8", False) else
-                 LLAMA_CPP_MARGIN if getattr(pol, "engine", "") == "llama.cpp" else MARGIN)
+                 LLAMA_CPP_MARGIN if getattr(pol, "engine", "") == "llama.cpp" else
+                 FP16_MARGIN if fp16(pol) and dtype(pol) == torch.float32 else MARGIN)
     differ = [i for i, (g, w) in enumerate(zip(got, want)) if g != w]
     ref = copy.deepcopy(pol.model).float() if differ else None
     for i in differ:

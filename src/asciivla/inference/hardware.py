@@ -62,6 +62,8 @@ class Capability:
     engine: str = "lean"  # "hf" (CUDA), "lean" (asciivla.inference.lean) or "llama.cpp" (asciivla.inference.llamacpp)
     gguf: str = "F32"  # the weights llama.cpp reads where engine is llama.cpp
     why_engine: str = "auto"  # "auto" (picked from the CPU) or "ASCIIVLA_ENGINE" (asked for)
+    fp16_rows: int = 0  # the lean decoder's products over at most this many tokens on fp16 weight copies (0: none)
+    # (the lean decoder's setting whatever the engine: HFPolicy falls back to it where llama.cpp cannot run a model)
 
     def line(self) -> str:
         isa = "/".join(self.isa) or "no SIMD flags read"
@@ -89,8 +91,14 @@ def capability(device: str | None = None) -> Capability:
     lean decoder stays where a model cannot be exported (not Llama-family, no GGUF to take the
     tokenizer from). `ASCIIVLA_ENGINE=lean|llama.cpp` overrides that pick, `ASCIIVLA_GGUF=F32|F16|Q8_0`
     the weights llama.cpp reads (Q8_0 was slower than F32 for a prompt's prefill on Zen 1).
-    `ASCIIVLA_DTYPE=fp32|bf16|int8` overrides the pick (fp32: e.g. to time the fp32 path on an AMX
-    machine; int8: fp32 weights with int8 layers in the lean decoder and the float decoder as referee
+    Where the dtype is fp32 (no bf16 units) on x86 with torch's fbgemm, the lean decoder multiplies by
+    fp16 copies of the weights (`fp16_rows`: fbgemm's fp16 GEMM, fp32 activations and accumulation, half
+    the bytes of fp32): with the AVX2 path emulated on a Zen 4 EPYC, a decision 0.59 -> 0.36 s, the same
+    answers as fp32 up to near-ties (docs/training.md, session 15); on the bf16 path it made no difference
+    there, so bf16 models keep their bf16 products.
+    `ASCIIVLA_DTYPE=fp32|fp16|bf16|int8` overrides the pick (fp32: exact fp32 weights throughout, e.g. to
+    time the fp32 path on an AMX machine; fp16: fp32 with the fp16 weight copies where it would not be
+    picked; int8: fp32 weights with int8 layers in the lean decoder and the float decoder as referee
     at near-ties, `lean.RefereedInt8`, where torch has fbgemm). int8 is not picked by itself: on the
     2-core Skylake Xeon it kept too few fp32 answers alone (96.5 %) and was slower than fp32 with the
     referee (docs/training.md, session 7).
@@ -107,8 +115,8 @@ def capability(device: str | None = None) -> Capability:
         capped = True
     units = bool({"amx_bf16", "avx512_bf16", "bf16"} & set(isa)) and not capped
     forced = os.environ.get("ASCIIVLA_DTYPE", "auto").strip().lower() or "auto"
-    if forced not in ("auto", "fp32", "bf16", "int8"):
-        raise InputError(f"ASCIIVLA_DTYPE={forced!r}: use auto, fp32, bf16 or int8")
+    if forced not in ("auto", "fp32", "fp16", "bf16", "int8"):
+        raise InputError(f"ASCIIVLA_DTYPE={forced!r}: use auto, fp32, fp16, bf16 or int8")
     fbgemm = "fbgemm" in torch.backends.quantized.supported_engines and "avx2" in isa
     int8 = False
     if device.startswith("cuda"):
@@ -120,23 +128,29 @@ def capability(device: str | None = None) -> Capability:
         why = ("bf16 matrix units" if units else
                "bf16 units present but capped by ATEN_CPU_CAPABILITY/ONEDNN_MAX_CPU_ISA" if {"amx_bf16", "avx512_bf16", "bf16"} & set(isa)
                else "no bf16 units: bf16 would be emulated")
+    # fp16 weight copies for the fp32 lean decoder: picked wherever fp32 is and fbgemm runs
+    half = device == "cpu" and dtype == "fp32" and fbgemm
     if forced != "auto":
-        if forced == "int8" and not (fbgemm and device == "cpu"):
-            raise InputError("ASCIIVLA_DTYPE=int8 needs the CPU decoder and torch's fbgemm (x86 with AVX2)")
-        dtype, int8, why = ("fp32" if forced == "int8" else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
+        if forced in ("int8", "fp16") and not (fbgemm and device == "cpu"):
+            raise InputError(f"ASCIIVLA_DTYPE={forced} needs the CPU decoder and torch's fbgemm (x86 with AVX2)")
+        half = forced == "fp16"
+        dtype, int8, why = ("fp32" if forced in ("int8", "fp16") else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
+    fp16_rows = FP16_ALL if half else 0
     engine, gguf = _engine(device, dtype, int8, isa)
     if engine == "hf":
         decoder = "hf modules"
     elif engine == "llama.cpp":
         decoder = f"llama.cpp ({gguf} GGUF of the merged model) + prefix cache + drafted tokens"
     else:
-        decoder = "lean decoder" + (" (int8 layers, smoothed)" if int8 else "") + " + prefix cache + drafted tokens"
+        decoder = ("lean decoder" + (" (int8 layers, smoothed)" if int8 else " (fp16 weights)" if fp16_rows else "")
+                   + " + prefix cache + drafted tokens")
     asked = "ASCIIVLA_ENGINE" if os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() not in ("", "auto") else "auto"
     return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8, engine, gguf,
-                      asked)
+                      asked, fp16_rows)
 
 
 ENGINES = ("lean", "llama.cpp")
+FP16_ALL = 1 << 62  # `Capability.fp16_rows` (= `lean.FP16_ALL`): every product of the lean decoder
 GGUF_TYPES = ("F32", "F16", "Q8_0")
 
 

@@ -33,6 +33,8 @@ from __future__ import annotations
 import time
 from typing import Sequence
 
+from .hardware import FP16_ALL  # noqa: F401  (`LeanLlama(fp16_rows=FP16_ALL)`: every product on the fp16 copies)
+
 
 def supports(model) -> bool:
     """Whether `LeanLlama` can run this model: a plain (merged) Llama-architecture causal LM."""
@@ -94,9 +96,14 @@ class LeanLlama:
         model: a plain (merged) Llama-architecture causal LM (`supports`).
         packed: MKL-prepacked fp32 matrices (default: when the model is fp32 and torch has MKL).
         prefix_cache_mb: memory for the keys and values of recent prompts (0: no prefix reuse).
+        fp16_rows: products over at most this many tokens multiply by fp16 copies of the layer matrices
+            and the LM head (fbgemm's fp16 GEMM: activations and accumulation stay fp32, half the bytes
+            read; `FP16_ALL`: every product, 0: none; needs torch's fbgemm, x86). A bf16 model's weights
+            are exact in fp16, so only the accumulation changes; an fp32 model's weights are rounded to
+            11 significant bits, so answers follow fp32 up to near-ties (`hardware.capability` picks it).
     """
 
-    def __init__(self, model, *, packed: bool | None = None, prefix_cache_mb: float = 512):
+    def __init__(self, model, *, packed: bool | None = None, prefix_cache_mb: float = 512, fp16_rows: int = 0):
         import torch
 
         if not supports(model):
@@ -112,13 +119,19 @@ class LeanLlama:
         self.embed = body.embed_tokens.weight
         self.norm = body.norm.weight
         self.head = model.lm_head.weight
-        if packed is None:
-            packed = self.dtype == torch.float32 and torch.backends.mkl.is_available()
+        if packed is None:  # not beside fp16 copies that take every product: they would never be read
+            packed = self.dtype == torch.float32 and torch.backends.mkl.is_available() and fp16_rows < FP16_ALL
         if packed and (self.dtype != torch.float32 or not torch.backends.mkl.is_available()):
             raise ValueError("MKL-packed weights need an fp32 model and a torch built with MKL")
         self.packed, self.int8 = packed, False
-        # (weight, MKL-packed copy or None): _mkl_linear takes both
-        pack = (lambda w: (w, torch.ops.mkl._mkl_reorder_linear_weight(w, 1))) if packed else (lambda w: (w, None))
+        if fp16_rows and "fbgemm" not in torch.backends.quantized.supported_engines:
+            raise ValueError("fp16 weights need torch's fbgemm (an x86 build of torch)")
+        self.fp16_rows = fp16_rows
+        half = (lambda w: torch.ops.quantized.linear_prepack_fp16(w.float(), None)) if fp16_rows else (lambda w: None)
+
+        # (weight, MKL-packed copy or None, fbgemm fp16 copy or None): _lin takes all three
+        def pack(w):
+            return w, (torch.ops.mkl._mkl_reorder_linear_weight(w, 1) if packed else None), half(w)
         self.layers = []
         for layer in body.layers:
             a, m = layer.self_attn, layer.mlp
@@ -130,23 +143,36 @@ class LeanLlama:
                 pack(torch.cat([m.gate_proj.weight, m.up_proj.weight]).contiguous()),
                 pack(m.down_proj.weight),
             ))
+        self.head_fp16 = half(self.head)
         self.inter = cfg.intermediate_size
         self.prefix = _PrefixCache(int(prefix_cache_mb * 2**20)) if prefix_cache_mb > 0 else None
         self.prefilled = [0, 0]  # prompt tokens seen, prompt tokens run through the layers (prefix reuse)
         self.seconds = [0.0, 0.0]  # wall time in prefills, wall time in greedy_ids (how prefill-bound decoding is)
 
-    @staticmethod
-    def _lin(x, w):
-        """x @ W.T for a layer matrix kept as (weight, None), (weight, MKL-packed) or (None, int8-packed)."""
+    def _lin(self, x, w):
+        """x @ W.T for a layer matrix kept as (weight, MKL-packed copy or None, fp16 copy or None), or
+        (None, int8-packed, None)."""
         import torch
         import torch.nn.functional as F
 
-        weight, packed = w
+        weight, packed, half = w
+        if half is not None and x.shape[0] * x.shape[1] <= self.fp16_rows:
+            y = torch.ops.quantized.linear_dynamic_fp16(x.float(), half)
+            return y if x.dtype == torch.float32 else y.to(x.dtype)
         if packed is None:
             return F.linear(x, weight)
         if weight is None:  # fbgemm int8, activations quantized per tensor on the fly (7-bit: no VNNI needed)
             return torch.ops.quantized.linear_dynamic(x, packed, True)
         return torch.ops.mkl._mkl_linear(x, packed, weight, None, x.shape[0] * x.shape[1])
+
+    def _logits(self, h):
+        """fp32 logits of hidden states h (B, T, d): the LM head (its fp16 copy for few tokens)."""
+        import torch
+        import torch.nn.functional as F
+
+        if self.head_fp16 is not None and h.shape[0] * h.shape[1] <= self.fp16_rows:
+            return torch.ops.quantized.linear_dynamic_fp16(h.float(), self.head_fp16)
+        return F.linear(h, self.head).float()
 
     # -- int8 ----------------------------------------------------------------------------------------
 
@@ -229,7 +255,7 @@ class LeanLlama:
             with warnings.catch_warnings():  # torch 2.13 marks quantized tensors deprecated; fbgemm's ops still take them
                 warnings.filterwarnings("ignore", message=".*quantized tensor creation functions.*")
                 q = torch.quantize_per_channel(w, sc, torch.zeros(w.shape[0], dtype=torch.long), 0, torch.qint8)
-            return (None, torch.ops.quantized.linear_prepack(q, None))
+            return (None, torch.ops.quantized.linear_prepack(q, None), None)
 
         self.layers = [(ln1, pack(q), pack(o), ln2, pack(gu), pack(d))
                        for ln1, q, o, ln2, gu, d in self.smoothed(ranges, alpha)]
@@ -420,7 +446,7 @@ class LeanLlama:
             cache, h_last = self._prefill(prompts, ids, lens, 2 * max_new_tokens + 1)
             self.seconds[0] += time.perf_counter() - t0
             # low: per row, the smallest top-2 margin over its chosen tokens (None: not asked for)
-            last, low = self._choose(F.linear(h_last, self.head).float(), margins is not None)
+            last, low = self._choose(self._logits(h_last[None]).squeeze(0), margins is not None)
             running = set()
             for i in range(b):
                 if last[i] not in eos:
@@ -444,7 +470,7 @@ class LeanLlama:
                 mask = ((s_idx[None, None, :] < lens[:, None, None])
                         | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
                 h = self._forward(feed, pos, cache, mask, slot=slot)
-                best, mg = self._choose(F.linear(h, self.head).float(), low is not None)  # (B, t)
+                best, mg = self._choose(self._logits(h), low is not None)  # (B, t)
                 for i in list(running):
                     g, bi = guesses[i], best[i]
                     k = 0

@@ -72,8 +72,9 @@ class HFPolicy:
             per decision, drafted tokens verified several per pass, `asciivla.inference.drafts`); False keeps
             the Hugging Face modules.
         profile: prompt profile (`prompts.PROFILES`); default: the run's meta.json, else paper.
-        dtype: "auto" (`hardware.capability()`: bf16 only with bf16 units; int8 lean layers where it picks
-            them), "bf16" or "fp32" (float weights throughout).
+        dtype: "auto" (`hardware.capability()`: bf16 only with bf16 units, else fp32 with the lean decoder on
+            fp16 weight copies where fbgemm runs; int8 lean layers where it picks them), "bf16" or "fp32"
+            (exact float weights throughout).
     """
 
     def __init__(self, path: str, *, max_new_tokens: int = 12, constrained: bool = False, history: str | None = None,
@@ -136,12 +137,16 @@ class HFPolicy:
                 raise InputError(f"ASCIIVLA_ENGINE=llama.cpp: {base} cannot be exported to GGUF (a Llama model "
                                  "converted from a GGUF file is needed, e.g. smollm2-135m); unset it for the lean decoder")
         if cpu_decoder and self.lean is None:
-            self.lean, self.engine = lean_mod.LeanLlama(self.model), "lean"
-        if self.engine != self.capability.engine:  # what this policy runs, where it is not the machine's pick
-            import dataclasses
+            # fp16 weight copies where the capability picks them and no dtype was asked for
+            fp16_rows = self.capability.fp16_rows if requested == "auto" else 0
+            self.lean, self.engine = lean_mod.LeanLlama(self.model, fp16_rows=fp16_rows), "lean"
+        fp16_rows = self.lean.fp16_rows if self.engine == "lean" else self.capability.fp16_rows
+        if (self.engine, fp16_rows) != (self.capability.engine, self.capability.fp16_rows):
+            import dataclasses  # what this policy runs, where it is not the machine's pick
 
-            what = "hf modules" if self.engine == "hf" else "lean decoder + prefix cache + drafted tokens"
-            self.capability = dataclasses.replace(self.capability, engine=self.engine, decoder=what)
+            what = ("hf modules" if self.engine == "hf" else "lean decoder" + (" (fp16 weights)" if fp16_rows else "")
+                    + " + prefix cache + drafted tokens")
+            self.capability = dataclasses.replace(self.capability, engine=self.engine, decoder=what, fp16_rows=fp16_rows)
         self.tok = proc.tokenizer if self.vision else proc
         self.tok.padding_side = "left"
         if self.tok.pad_token_id is None:
