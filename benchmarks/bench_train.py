@@ -37,10 +37,13 @@ On an AVX-512 or AMX machine the baseline and new rows are run again with the AV
 the best path for an AVX2-only CPU. One decision is the median over 8 consecutive steps of episodes
 (as `asciivla demo` runs them, so the prefix cache sees an episode's earlier prompts); prefill
 tokens/s is measured cold (no prefix cache) on the same prompts. Batched decisions/s: 16 val
-episodes stepped in lockstep (batch k = step k of each, as `asciivla eval` batches them), 2 steps.
+episodes stepped in lockstep (batch k = step k of each, as `asciivla eval` batches them), 2 steps;
+"the same alone": those 32 decisions again, one prompt at a time in the same order (so with the same
+prefix reuse), and "batched / alone" the throughput batching adds on that workload (the 8-step
+"one decision" figure reuses more of each prompt: most of a lockstep batch is episodes' first steps).
 "Prefill share": the part of the lean decoder's decoding time spent in prefills, one prompt at a time /
 batched; batching shares the decode passes between rows but not prefill work, so the bench also prints
-the most batched / single can reach at the batched prefill cost per decision. `--agreement N` also decodes N
+the most batched / alone can reach at the batched prefill cost per decision. `--agreement N` also decodes N
 held-out prompts with the product path and with fp32 greedy (HF modules) and reports the share of
 identical answers, with the fp32 logit margin where they part.
 
@@ -334,6 +337,15 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
         batched_answers += run(lock[k:k + bs])
     batched = len(lock) / (time.perf_counter() - s)
     batched_prefill_share = share([0.0, 0.0], dec.seconds) if hasattr(dec, "seconds") else None
+    batched_dec = dec
+    # the same decisions one at a time, in the same order (the same prefix reuse): what batching gains
+    if dec is not None:
+        dec = product_decoder(model, tok, cap, profile=profile, ranges=getattr(dec, "ranges", None), engine=engine)
+    s = time.perf_counter()
+    for t in lock:
+        run([t], d=dec)
+    alone = len(lock) / (time.perf_counter() - s)
+    dec = batched_dec
     reuse = (1 - dec.prefilled[1] / dec.prefilled[0]) if dec is not None else 0.0
     if name == "new" and cap.int8:
         dtype = "int8+referee"
@@ -342,7 +354,7 @@ def infer_one(name: str, n: int, adapter: str | None = None) -> dict:
     elif name in ("new", "lean") and cap.fp16_rows:
         dtype = f"{dtype}, fp16 weights"
     return {"name": name, "dtype": dtype, "decision_s": statistics.median(single), "single_per_s": 1 / statistics.median(single),
-            "batched_per_s": batched, "batch": bs, "answers": [a.strip() for a in answers],
+            "batched_per_s": batched, "alone_per_s": alone, "batch": bs, "answers": [a.strip() for a in answers],
             "batched_answers": [a.strip() for a in batched_answers], "prefill_tok_s": prefill_tok_s,
             "prefix_reuse": reuse, "prefill_share": prefill_share, "batched_prefill_share": batched_prefill_share,
             "answer_tokens": statistics.median(tokens), "adapter": adapter, "profile": profile,
@@ -429,19 +441,20 @@ def _shares(r: dict) -> str:
 
 
 def _infer_table(inf: list[dict], b0: dict) -> None:
-    print("| inference | dtype | one decision (s) | x baseline | batched decisions/s | batched / single | "
+    print("| inference | dtype | one decision (s) | x baseline | batched decisions/s | the same alone /s | batched / alone | "
           "prefill tok/s (cold) | prompt tokens reused | prefill share single / batched | answer tokens | steal |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in inf:
         print(f"| {r['name']} | {r['dtype']} | {r['decision_s']:.3f} | {b0['decision_s'] / r['decision_s']:.2f}x faster | "
-              f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['batched_per_s'] / r['single_per_s']:.2f}x | "
+              f"{r['batched_per_s']:.2f} (batch {r['batch']}) | {r['alone_per_s']:.2f} | "
+              f"{r['batched_per_s'] / r['alone_per_s']:.2f}x | "
               f"{r['prefill_tok_s']:.0f} | {100 * r['prefix_reuse']:.0f} % | {_shares(r)} | {r['answer_tokens']:.0f} | "
               f"{_steal(r)} |")
     for r in inf:
         if r.get("batched_prefill_share"):
             per = r["batched_prefill_share"] / r["batched_per_s"]  # prefill seconds per decision, batched
             print(f"{r['name']}: batched, prefilling alone takes {per:.3f} s per decision; batching shares decode "
-                  f"passes, not prefill work, so batched / single stays under {r['decision_s'] / per:.2f}x "
+                  f"passes, not prefill work, so batched / alone stays under {1 / (r['alone_per_s'] * per):.2f}x "
                   f"unless a decision prefills fewer tokens")
 
 
