@@ -96,27 +96,29 @@ def test_onednn_cap_and_the_override(cpu, monkeypatch):
 
 
 @pytest.mark.parametrize("installed", [True, False])
-def test_engine_is_llama_cpp_only_where_measured_faster_and_installed(cpu, monkeypatch, installed):
+def test_engine_is_lean_everywhere_and_llama_cpp_only_when_asked_for(cpu, monkeypatch, installed):
     import importlib.util
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: (object() if installed else None) if name == "llama_cpp" else real(name, *a))
-    for flags, aten, engine in [(ZEN, "AVX2", "llama.cpp" if installed else "lean"),  # AVX2 only: Zen 1-3
-                                (SKYLAKE, "AVX512", "lean"),  # AVX-512 without bf16: MKL's wide path
-                                (AMX, "AVX512", "lean"),  # bf16 units: the lean decoder in bf16
-                                ((), "DEFAULT", "lean")]:
-        cpu(flags, aten)
+    for flags, aten in [(ZEN, "AVX2"), (SKYLAKE, "AVX512"), (AMX, "AVX512"), ((), "DEFAULT")]:
+        cpu(flags, aten)  # installed or not: the lean decoder (fp16 copies where fp32) was the faster engine
         cap = hardware.capability("cpu")
-        assert cap.engine == engine, (flags, cap)
-        assert ("llama.cpp" in cap.decoder) == (engine == "llama.cpp") and cap.gguf == "F32"
+        assert cap.engine == "lean" and "llama.cpp" not in cap.decoder and cap.gguf == "F32", (flags, cap)
     cpu(ZEN, "AVX2")
     monkeypatch.setenv("ASCIIVLA_ENGINE", "lean")
     assert hardware.capability("cpu").engine == "lean"
     monkeypatch.setenv("ASCIIVLA_ENGINE", "llama.cpp")
     if installed:
+        cap = hardware.capability("cpu")
+        assert cap.engine == "llama.cpp" and "llama.cpp (F32 GGUF" in cap.decoder and cap.why_engine == "ASCIIVLA_ENGINE"
         cpu(SKYLAKE)
         assert hardware.capability("cpu").engine == "llama.cpp"
+        cpu(AMX)  # a bf16 pick gives way to the fp32 weights llama.cpp's export needs; an asked-for bf16 does not
+        cap = hardware.capability("cpu")
+        assert cap.engine == "llama.cpp" and cap.dtype == "fp32" and "llama.cpp" in cap.why
+        cpu(SKYLAKE)
         monkeypatch.setenv("ASCIIVLA_GGUF", "q8_0")
         assert hardware.capability("cpu").gguf == "Q8_0" and "Q8_0 GGUF" in hardware.capability("cpu").decoder
         monkeypatch.setenv("ASCIIVLA_DTYPE", "bf16")

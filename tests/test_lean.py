@@ -20,7 +20,7 @@ from test_train import cache  # noqa: E402,F401 - the shared fixture
 from ties import MARGIN as BF16_MARGIN  # noqa: E402
 from ties import first_parting_margin
 
-from asciivla.inference import hardware, lean, loading  # noqa: E402
+from asciivla.inference import lean, loading  # noqa: E402
 from asciivla.inference.greedy import greedy_ids  # noqa: E402
 
 
@@ -294,8 +294,8 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean(monkeypatch, 
         pytest.skip("llama-cpp-python is not installed (pip install 'asciivla[llamacpp]')")
     monkeypatch.setenv("ASCIIVLA_ENGINE", engine)
     monkeypatch.delenv("ASCIIVLA_DTYPE", raising=False)
-    if engine == "llama.cpp" and hardware.capability("cpu").dtype != "fp32":
-        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # llama.cpp runs fp32 weights
+    if engine == "llama.cpp":
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # llama.cpp runs fp32 weights (a bf16 pick refuses it)
     pol = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the CPU decoder is the CPU path, GPU or not
     assert pol.lean is not None and pol.engine == engine
     obs = []

@@ -82,15 +82,14 @@ def capability(device: str | None = None) -> Capability:
       below AVX-512 or by `ONEDNN_MAX_CPU_ISA` below AVX512_CORE_BF16: bf16.
     - any other CPU (AVX2 laptops and servers, AMD Zen 1-3, AVX-512 without BF16): fp32, since
       emulated bf16 matmuls are several times slower than fp32 ones.
-    On the CPU the decoder is `asciivla.inference.lean` with its prefix cache and drafted tokens, except on x86
-    CPUs with AVX2 but neither bf16 units nor AVX-512 where llama-cpp-python is installed (the
-    `llamacpp` extra; scripts/setup_venv.sh builds it on such CPUs): there llama.cpp
-    decodes an fp32 GGUF export of the merged model (`asciivla.inference.llamacpp`): on the 2-core AMD EPYC
-    (Zen 1) 0.61 s per decision against 0.88 for the lean decoder, a 250-episode eval in 353 s
-    against 508, the same answers (docs/training.md, session 8); the
-    lean decoder stays where a model cannot be exported (not Llama-family, no GGUF to take the
-    tokenizer from). `ASCIIVLA_ENGINE=lean|llama.cpp` overrides that pick, `ASCIIVLA_GGUF=F32|F16|Q8_0`
-    the weights llama.cpp reads (Q8_0 was slower than F32 for a prompt's prefill on Zen 1).
+    On the CPU the decoder is `asciivla.inference.lean` with its prefix cache and drafted tokens.
+    `ASCIIVLA_ENGINE=llama.cpp` runs llama.cpp on a GGUF export of the merged model instead
+    (`asciivla.inference.llamacpp`, the `llamacpp` extra; `ASCIIVLA_GGUF=F32|F16|Q8_0` the weights it
+    reads). It used to be the pick on x86 CPUs with AVX2 but no AVX-512 (on the 2-core Zen 1 EPYC 0.61 s
+    per decision against 0.88 for the fp32 lean decoder, session 8); with fp16 weight copies the lean
+    decoder is faster there: with the AVX2 path emulated on a Zen 4 EPYC and llama.cpp built for AVX2
+    only, three interleaved pairs, 0.329-0.368 s per decision against 0.405-0.564 (F32 GGUF) and
+    0.344-0.392 (F16), batched 2.59-3.21 decisions/s against 2.23-2.39 (docs/training.md, session 15).
     Where the dtype is fp32 (no bf16 units) on x86 with torch's fbgemm, the lean decoder multiplies by
     fp16 copies of the weights (`fp16_rows`: fbgemm's fp16 GEMM, fp32 activations and accumulation, half
     the bytes of fp32): with the AVX2 path emulated on a Zen 4 EPYC, a decision 0.59 -> 0.36 s, the same
@@ -136,7 +135,10 @@ def capability(device: str | None = None) -> Capability:
         half = forced == "fp16"
         dtype, int8, why = ("fp32" if forced in ("int8", "fp16") else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
     fp16_rows = FP16_ALL if half else 0
-    engine, gguf = _engine(device, dtype, int8, isa)
+    asked_llama = os.environ.get("ASCIIVLA_ENGINE", "").strip().lower() == "llama.cpp"
+    if asked_llama and forced == "auto" and dtype == "bf16" and device == "cpu":
+        dtype, why = "fp32", "llama.cpp (ASCIIVLA_ENGINE) reads an fp32 export"  # the export needs fp32 weights
+    engine, gguf = _engine(device, dtype, int8)
     if engine == "hf":
         decoder = "hf modules"
     elif engine == "llama.cpp":
@@ -154,16 +156,7 @@ FP16_ALL = 1 << 62  # `Capability.fp16_rows` (= `lean.FP16_ALL`): every product 
 GGUF_TYPES = ("F32", "F16", "Q8_0")
 
 
-def llama_cpp_preferred(isa: tuple[str, ...]) -> bool:
-    """Whether llama.cpp is the faster fp32 CPU engine here: x86 with AVX2 but without AVX-512, where
-    torch's BLAS (MKL) runs its narrow path (measured on the AMD EPYC Zen 1: 1.45x the lean decoder).
-    On an AVX-512 Xeon without bf16 units (Skylake-SP) both were measured in one run: the lean decoder
-    0.634 s per decision and 2.03 batched decisions/s, llama.cpp compiled for that CPU 0.683 s and 1.17/s
-    (docs/training.md, session 12), so the lean decoder stays there."""
-    return "avx2" in isa and "avx512f" not in isa
-
-
-def _engine(device: str, dtype: str, int8: bool, isa: tuple[str, ...]) -> tuple[str, str]:
+def _engine(device: str, dtype: str, int8: bool) -> tuple[str, str]:
     """The text decoder for a merged Llama-family model, and the GGUF type llama.cpp would read."""
     gguf = os.environ.get("ASCIIVLA_GGUF", "F32").strip().upper() or "F32"
     if gguf not in GGUF_TYPES:
@@ -181,10 +174,7 @@ def _engine(device: str, dtype: str, int8: bool, isa: tuple[str, ...]) -> tuple[
             raise InputError("ASCIIVLA_ENGINE=llama.cpp runs fp32 weights (or ASCIIVLA_GGUF=Q8_0): "
                              "leave ASCIIVLA_DTYPE unset or fp32")
         return "llama.cpp", gguf
-    if forced == "lean":
-        return "lean", gguf
-    # picked where bf16 units are absent (fp32 weights), llama.cpp is installed and measured faster
-    return ("llama.cpp" if have and dtype == "fp32" and not int8 and llama_cpp_preferred(isa) else "lean"), gguf
+    return "lean", gguf
 
 
 def torch_dtype(name: str = "auto", device: str | None = None):

@@ -2,9 +2,9 @@
 
 Each `act` call decodes the whole batch greedily, so a lockstep rollout of N episodes costs one
 forward pass per decode step for all N. The dtype comes from `hardware.capability()` (bf16 only where
-the CPU or GPU has bf16 units). Text models decode with the engine it picks: on the CPU llama.cpp on
-an fp32 GGUF export of the merged model (x86 with AVX2 but no AVX-512 or bf16 units, where
-llama-cpp-python is installed; `inference.llamacpp`), else the lean decoder (`inference.lean`), both
+the CPU or GPU has bf16 units). Text models decode with the engine it picks: on the CPU the lean
+decoder (`inference.lean`; in fp32 on fp16 weight copies where fbgemm runs), or llama.cpp on a GGUF
+export of the merged model where `ASCIIVLA_ENGINE=llama.cpp` asks for it (`inference.llamacpp`), both
 with a prefix cache across an episode's steps and drafted tokens (`ASCIIVLA_DTYPE=int8`: int8 lean
 layers with the float decoder re-deciding near-ties, `lean.RefereedInt8`); on CUDA the right-padded
 decoder over the Hugging Face modules (`inference.greedy`). Vision models and `constrained=True`
@@ -121,7 +121,7 @@ class HFPolicy:
         from ..inference import lean as lean_mod
 
         cpu_decoder = lean and self.device == "cpu" and not self.vision and lean_mod.supports(self.model)
-        # the CPU decoder (`self.lean`, whatever its engine): llama.cpp where the capability picks it and
+        # the CPU decoder (`self.lean`, whatever its engine): llama.cpp where ASCIIVLA_ENGINE asks for it and
         # the model can be exported to GGUF, else the lean decoder; None: the Hugging Face modules
         self.engine = "hf"
         self.lean = None
