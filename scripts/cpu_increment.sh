@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # One training increment of the shipped CPU controller (issue "cpu-controller"): fresh teacher data,
-# continue the committed adapter for a time budget with the fast engine (probes every N steps), a
-# held-out closed-loop eval, then ship the adapter with its ledger row in models/$NAME/README.md.
+# continue the committed adapter for a time budget with the fast engine (probes every N steps), then the
+# choice on val: the new run and the shipped default in closed loop on the same val seeds, paired
+# (asciivla compare). It stops there. Shipping is a decision taken on those val figures:
 #
-#   BLOCK=6 MINUTES=90 bash scripts/cpu_increment.sh
+#   BLOCK=14 MINUTES=90 bash scripts/cpu_increment.sh          # data, training, the val comparison
+#   SHIP=1 BLOCK=14 bash scripts/cpu_increment.sh               # then: the test row, measured once, and ship
 #
+# A rerun skips what is done (the data, a finished run, the val evals) and resumes an interrupted run.
 # BLOCK: seed block of the fresh teacher data (generate --stage BLOCK: blocks never share seeds; the
 #        first increment trained on block 0).
 # Once the model reaches states worth relabelling, the next increments are DAgger stages:
@@ -30,11 +33,31 @@ PROFILE=${PROFILE:-$(.venv/bin/python -c "import json, sys; print(json.load(open
 mkdir -p "$OUT"
 INIT=()
 [ -f "models/$NAME/adapter_model.safetensors" ] && INIT=(--init-adapter "models/$NAME")
-.venv/bin/asciivla generate --out "$OUT/data" --split train --stage "$BLOCK" --no-rgb --workers 2 ${MIX:+--mix "$MIX"}
-.venv/bin/asciivla train --engine fast --model smollm2-135m --data "$OUT/data" --out "$OUT/run" "${INIT[@]}" \
-  --profile "$PROFILE" --batch-size 8 --lr "$LR" --lora-r 16 --lora-alpha 32 --lora-dropout 0 --schedule cosine \
-  --max-steps "$STEPS" --warmup-steps 10 --probe-every 250 --max-minutes "$MINUTES" --later-steps "$LATER" --no-progress
-.venv/bin/asciivla eval --policy "hf:$OUT/run" --episodes-per-regime "$EVAL_EPISODES" --split test \
-  --batch-size 50 --out "$OUT/eval"
+[ -f "$OUT/data/.done" ] || {
+  .venv/bin/asciivla generate --out "$OUT/data" --split train --stage "$BLOCK" --no-rgb --workers 2 ${MIX:+--mix "$MIX"}
+  touch "$OUT/data/.done"
+}
+# a finished run keeps its adapter and no resume state (state.pt); an interrupted one resumes
+if [ ! -f "$OUT/run/adapter_model.safetensors" ] || [ -f "$OUT/run/state.pt" ]; then
+  .venv/bin/asciivla train --engine fast --model smollm2-135m --data "$OUT/data" --out "$OUT/run" "${INIT[@]}" \
+    --profile "$PROFILE" --batch-size 8 --lr "$LR" --lora-r 16 --lora-alpha 32 --lora-dropout 0 --schedule cosine \
+    --max-steps "$STEPS" --warmup-steps 10 --probe-every 250 --max-minutes "$MINUTES" --later-steps "$LATER" --no-progress
+fi
+# the choice, on val: the new run beside the shipped default, same code and machine, paired
+[ -f "$OUT/val_new/metrics.json" ] || .venv/bin/asciivla eval --policy "hf:$OUT/run" \
+  --episodes-per-regime "$EVAL_EPISODES" --split val --batch-size 50 --out "$OUT/val_new"
+if [ -f "models/$NAME/adapter_model.safetensors" ]; then
+  [ -f "$OUT/val_default/metrics.json" ] || .venv/bin/asciivla eval --policy "hf:models/$NAME" \
+    --episodes-per-regime "$EVAL_EPISODES" --split val --batch-size 50 --out "$OUT/val_default"
+  .venv/bin/asciivla compare --runs "$OUT/val_default" "$OUT/val_new" --names default new
+fi
+if [ "${SHIP:-0}" != 1 ]; then
+  echo "cpu_increment: val comparison above (and in $OUT/val_*); to measure the test row once and ship $OUT/run" \
+       "as models/$NAME: SHIP=1 BLOCK=$BLOCK bash scripts/cpu_increment.sh"
+  exit 0
+fi
+# the reported row: test seeds, once per shipped increment
+[ -f "$OUT/eval/metrics.json" ] || .venv/bin/asciivla eval --policy "hf:$OUT/run" \
+  --episodes-per-regime "$EVAL_EPISODES" --split test --batch-size 50 --out "$OUT/eval"
 .venv/bin/python scripts/ship_adapter.py "$OUT/run" "$OUT/eval" "$NAME" --stage "0 (seed block $BLOCK)" \
   --hardware "$HW" --command "BLOCK=$BLOCK MINUTES=$MINUTES LR=$LR STEPS=$STEPS MIX=$MIX LATER=$LATER PROFILE=$PROFILE bash scripts/cpu_increment.sh"
