@@ -12,7 +12,7 @@ Batches: one packed prefill (every row's prompt tokens one after another, no pad
 products run once over all of them, attention per row), then decode passes over the right-padded
 rows with each row's pad slots masked, as `greedy.greedy_ids` does.
 
-Two levers for CPUs, both chosen by `hardware.capability()`:
+Three levers for CPUs, all chosen by `hardware.capability()`:
 - a prefix cache: the keys and values of recent prompts are kept (`prefix_cache_mb`), and a prompt
   that starts with the tokens of one of them (the steps of an episode share the chat template, the
   instruction and the earlier actions) prefills only the rest. The kept keys are those the full
@@ -25,7 +25,13 @@ Two levers for CPUs, both chosen by `hardware.capability()`:
   `F.linear` (~1e-4), so answers agree with the Hugging Face modules up to near-ties. With drafts
 (`asciivla.inference.drafts`) a pass feeds each row's last token and its drafted ones and keeps the drafted tokens that equal its own
 greedy choice (a decode pass on a 2-core CPU reads every weight from memory, so it costs about the
-same for 1 token as for 30); without them it feeds one token per row.
+same for 1 token as for 30); without them it feeds one token per row;
+- `fp16_rows` (fp32 models on x86, where there are no bf16 units): fp16 copies of the matrices and the
+  LM head multiplied by fbgemm's fp16 GEMM, fp32 activations and sums. A decode pass reads half the
+  bytes, and MKL's fp32 GEMM for a few rows was slow besides: with the AVX2 path emulated on a Zen 4
+  EPYC one pass's products took 16 ms against 72 (packed fp32), the LM head 2.5 against 19, a decision
+  0.36 s against 0.59. The weights are rounded to 11 significant bits, so answers follow fp32 up to
+  near-ties (300 of 300 val answers equal, docs/training.md, session 15).
 """
 
 from __future__ import annotations
