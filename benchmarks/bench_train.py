@@ -25,13 +25,13 @@ Inference (greedy, one decision = one action of the shipped controller, models/s
 its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode steps per answer):
   baseline   HFPolicy as before: fp32, `generate`
   +decoder   the capability's dtype + merged LoRA + the unmasked right-padded decoder (`asciivla.inference.greedy`)
-  new        what `HFPolicy` runs on this CPU (`capability().engine`): llama.cpp on an fp32 GGUF export
-             of the merged model (`asciivla.inference.llamacpp`: KV sequences kept as a prefix cache, drafted
-             tokens) on x86 CPUs with AVX2 but no AVX-512 where llama-cpp-python is installed, else
-             the lean decoder (`asciivla.inference.lean`: fused weights, preallocated KV cache, the prefix
-             cache, drafted tokens) in the capability's dtype; fp32 runs on fp16 copies of the weights
-             where fbgemm does (`capability().fp16_rows`; "fp32, fp16 weights" in the table)
-  lean       (only where llama.cpp is the product) the lean decoder beside it, as HFPolicy would run it
+  new        what `HFPolicy` runs on this CPU (`capability().engine`): the lean decoder
+             (`asciivla.inference.lean`: fused weights, preallocated KV cache, the prefix cache, drafted
+             tokens) in the capability's dtype, fp32 on fp16 copies of the weights where fbgemm runs
+             (`capability().fp16_rows`; "fp32, fp16 weights" in the table); with ASCIIVLA_ENGINE=llama.cpp,
+             llama.cpp on a GGUF export of the merged model (`asciivla.inference.llamacpp`: KV sequences
+             kept as a prefix cache, drafted tokens)
+  lean       (only with ASCIIVLA_ENGINE=llama.cpp) the lean decoder beside it, as HFPolicy would run it
 On an AVX-512 or AMX machine the baseline and new rows are run again with the AVX2 path emulated
 (`ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2`, so bf16 is off):
 the best path for an AVX2-only CPU. One decision is the median over 8 consecutive steps of episodes
