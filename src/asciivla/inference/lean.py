@@ -9,8 +9,8 @@ dtype, SDPA attention), so it returns the same greedy tokens up to floating-poin
 suite and `benchmarks/bench_train.py` check that agreement.
 
 Batches: one packed prefill (every row's prompt tokens one after another, no padding: the matrix
-products run once over all of them, attention per row), then decode passes over the right-padded
-rows with each row's pad slots masked, as `greedy.greedy_ids` does.
+products run once over all of them, attention per row), then decode passes packed the same way: each
+pass feeds only the rows still running, each with its last token and its drafted guess, no pads.
 
 Three levers for CPUs, all chosen by `hardware.capability()`:
 - a prefix cache: the keys and values of recent prompts are kept (`prefix_cache_mb`), and a prompt
@@ -273,8 +273,8 @@ class LeanLlama:
         import torch
 
         shape = (b, self.n_kv, slots, self.head_dim)
-        # zeros, not empty: a row reads slots another row has not written yet (masked, but 0 * NaN is NaN)
-        return [(torch.zeros(shape, dtype=self.dtype), torch.zeros(shape, dtype=self.dtype)) for _ in self.layers]
+        # empty: a segment attends to its own row's slots [0, first + n) only, all of them written before
+        return [(torch.empty(shape, dtype=self.dtype), torch.empty(shape, dtype=self.dtype)) for _ in self.layers]
 
     # -- pieces ------------------------------------------------------------------------------------
 
@@ -300,39 +300,40 @@ class LeanLlama:
         h = x.shape[-1] // 2
         return x * cos + torch.cat([-x[..., h:], x[..., :h]], dim=-1) * sin
 
-    def _forward(self, ids, pos, cache, mask=None, slot=None, packed=None):
-        """Hidden states after the final norm for tokens `ids` (B, T) at positions `pos`, one of:
-
-        - a decode pass: `slot` (B, T) gives row i's cache slots `slot[i]` (rows advance by different
-          amounts) and attention runs over the first S' slots under `mask` (B, 1, T, S');
-        - a prefill, `packed` (rows (T,), slots (T,), segments): `ids` (1, T) holds several cache rows'
-          tokens one after another, no padding; token j goes to cache row rows[j] at slot slots[j], and
-          each segment (row, offset in T, length, first slot) attends to its own row's slots causally.
-          Every matrix product runs once over all T tokens; attention runs per segment."""
-        import torch
+    def _forward(self, ids, pos, cache, packed):
+        """Hidden states after the final norm for tokens `ids` (1, T) at positions `pos` (1, T), fed
+        packed: `packed` (rows (T,), slots (T,), segments) says that token j goes to cache row rows[j]
+        at slot slots[j], and each segment (row, offset in T, length, first slot) attends to its own
+        row's slots before `first` and causally to its own tokens. Several rows' tokens run one after
+        another without padding (a prefill's new prompt tokens, or a decode pass's last token and
+        drafted guesses of each running row): every matrix product runs once over all T tokens,
+        attention runs per segment."""
         import torch.nn.functional as F
 
         b, t = ids.shape
         nh, nkv, hd = self.n_heads, self.n_kv, self.head_dim
         x = F.embedding(ids, self.embed)
         cos, sin = self._rope(pos)
-        rows = None if packed is not None else torch.arange(b)[:, None].expand(b, t)
+        masks = self._segment_masks(packed[2])
         for li, (ln1, wqkv, wo, ln2, wgu, wd) in enumerate(self.layers):
             qkv = self._lin(self._rms(x, ln1), wqkv).view(b, t, nh + 2 * nkv, hd).transpose(1, 2)
             q, k, v = qkv.split((nh, nkv, nkv), dim=1)
             q, k = self._rotate(q, cos, sin), self._rotate(k, cos, sin)
             kc, vc = cache[li]
-            if packed is not None:
-                att = self._packed_attention(q, k, v, kc, vc, packed)
-            else:  # (B, T, nkv, hd) into (B, nkv, S, hd) at each row's own slots
-                kc[rows, :, slot] = k.transpose(1, 2)
-                vc[rows, :, slot] = v.transpose(1, 2)
-                end = mask.shape[-1]
-                att = F.scaled_dot_product_attention(q, kc[:, :, :end], vc[:, :, :end], attn_mask=mask, enable_gqa=True)
+            att = self._packed_attention(q, k, v, kc, vc, packed, masks)
             x = x + self._lin(att.transpose(1, 2).reshape(b, t, nh * hd), wo)
             gu = self._lin(self._rms(x, ln2), wgu)
             x = x + self._lin(F.silu(gu[..., :self.inter]) * gu[..., self.inter:], wd)
         return self._rms(x, self.norm)
+
+    @staticmethod
+    def _segment_masks(segments) -> list:
+        """Per segment, None (nothing held before it: causal over its own keys) or the boolean mask of
+        its tokens over its row's slots [0, first + n): all of the first, then causally its own."""
+        import torch
+
+        return [None if first == 0 else torch.ones(n, first + n, dtype=torch.bool).tril(first)
+                for _, _, n, first in segments]
 
     def _hidden(self, ids: list[int]):
         """Hidden states (1, T, d) of one prompt from slot 0 in a cache of its own (no prefix cache)."""
@@ -343,9 +344,10 @@ class LeanLlama:
                              packed=(torch.zeros(n, dtype=torch.long), torch.arange(n), [(0, 0, n, 0)]))
 
     @staticmethod
-    def _packed_attention(q, k, v, kc, vc, packed):
+    def _packed_attention(q, k, v, kc, vc, packed, masks):
         """`_forward`'s attention for a packed feed: q, k, v (1, heads, T, hd); the keys and values go
-        to their rows' slots, then each segment attends causally to its row's slots up to its own."""
+        to their rows' slots, then each segment attends causally to its row's slots up to its own
+        (`masks`: `_segment_masks` of the segments, the same for every layer)."""
         import torch
         import torch.nn.functional as F
 
@@ -353,13 +355,12 @@ class LeanLlama:
         kc[rows, :, slots] = k[0].transpose(0, 1)  # (T, nkv, hd) at (row, slot) pairs
         vc[rows, :, slots] = v[0].transpose(0, 1)
         parts = []
-        for row, off, n, first in segments:
+        for (row, off, n, first), see in zip(segments, masks):
             qs = q[:, :, off:off + n]
-            if first == 0:  # nothing held before it: its own keys, causally
+            if see is None:  # nothing held before it: its own keys, causally
                 parts.append(F.scaled_dot_product_attention(qs, k[:, :, off:off + n], v[:, :, off:off + n],
                                                             is_causal=True, enable_gqa=True))
-            else:  # the held prefix, then its own tokens causally
-                see = torch.ones(n, first + n, dtype=torch.bool).tril(first)
+            else:  # the held slots, then its own tokens causally
                 parts.append(F.scaled_dot_product_attention(qs, kc[row:row + 1, :, :first + n], vc[row:row + 1, :, :first + n],
                                                             attn_mask=see, enable_gqa=True))
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
@@ -435,12 +436,12 @@ class LeanLlama:
         """Greedy, with drafted tokens verified in the pass that feeds each row's last token: row i's
         pass sees [last] + guess at its positions, and the model's argmax at each of them says how
         much of the guess is its own choice; a pass always yields at least one token per running row
-        (its choice after what it kept). Rows advance by different amounts, so each writes the keys of
-        its generated tokens from cache slot n (the padded prompt length) + its own count; slots past
-        what a row kept hold rejected guesses, are masked, and are overwritten by its next pass.
-        Finished rows ride along on pad tokens (a pass costs the same), so the cache is never gathered."""
+        (its choice after what it kept). Each pass is one packed feed of the running rows only (no pads,
+        finished rows left out: in a lockstep batch of 16 val episodes 48 % of a right-padded pass's
+        tokens were pads); row i's tokens go to the slots right after its prompt and the tokens it kept,
+        and attend to those; slots past what a row kept hold rejected guesses, which no segment reads
+        and its next pass overwrites. The cache is never gathered."""
         import torch
-        import torch.nn.functional as F
 
         from .greedy import right_padded
 
@@ -460,23 +461,26 @@ class LeanLlama:
                     if len(out[i]) < max_new_tokens:
                         running.add(i)
             while running:
-                guesses = [list(drafts[i](out[i]))[: max_new_tokens - len(out[i]) - 1]
-                           if i in running and drafts[i] is not None else [] for i in range(b)]
-                t = 1 + max(len(g) for g in guesses)
-                feed = torch.full((b, t), pad_id, dtype=torch.long)
-                for i in running:
-                    row = [out[i][-1]] + guesses[i]
-                    feed[i, :len(row)] = torch.tensor(row)
-                have = torch.tensor([max(len(o) - 1, 0) for o in out])  # generated tokens already in the cache
-                start = n + have  # each row's first slot of this feed
-                pos = lens[:, None] + have[:, None] + torch.arange(t)[None, :]  # (B, t)
-                slot = start[:, None] + torch.arange(t)[None, :]  # (B, t)
-                s_idx = torch.arange(int(slot.max()) + 1)
-                # a fed token sees its row's prompt and that row's generated slots up to its own
-                mask = ((s_idx[None, None, :] < lens[:, None, None])
-                        | ((s_idx[None, None, :] >= n) & (s_idx[None, None, :] <= slot[:, :, None])))[:, None]
-                h = self._forward(feed, pos, cache, mask, slot=slot)
-                best, mg = self._choose(self._logits(h), low is not None)  # (B, t)
+                # only the running rows' real tokens, packed: row i's last token and its guess go to the
+                # slots right after what its cache holds (its prompt, then the tokens it kept)
+                order = sorted(running)
+                guesses = {i: list(drafts[i](out[i]))[: max_new_tokens - len(out[i]) - 1] if drafts[i] is not None
+                           else [] for i in order}
+                feed, rows, where, segments, off = [], [], [], [], 0
+                for i in order:
+                    toks = [out[i][-1]] + guesses[i]
+                    first = int(lens[i]) + len(out[i]) - 1
+                    feed += toks
+                    rows += [i] * len(toks)
+                    where += range(first, first + len(toks))
+                    segments.append((i, off, len(toks), first))
+                    off += len(toks)
+                where_t = torch.tensor(where)
+                h = self._forward(torch.tensor([feed]), where_t[None, :], cache,
+                                  packed=(torch.tensor(rows), where_t, segments))
+                best_all, mg_all = self._choose(self._logits(h)[0], low is not None)  # (T,)
+                best = {i: best_all[o:o + m] for i, o, m, _ in segments}
+                mg = {i: mg_all[o:o + m] for i, o, m, _ in segments} if low is not None else None
                 for i in list(running):
                     g, bi = guesses[i], best[i]
                     k = 0
