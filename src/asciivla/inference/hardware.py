@@ -135,10 +135,10 @@ def capability(device: str | None = None) -> Capability:
         half = forced == "fp16"
         dtype, int8, why = ("fp32" if forced in ("int8", "fp16") else forced), forced == "int8", f"ASCIIVLA_DTYPE={forced}"
     fp16_rows = FP16_ALL if half else 0
-    asked_llama = os.environ.get("ASCIIVLA_ENGINE", "").strip().lower() == "llama.cpp"
-    if asked_llama and forced == "auto" and dtype == "bf16" and device == "cpu":
+    asked = os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() or "auto"
+    if asked == "llama.cpp" and forced == "auto" and dtype == "bf16" and device == "cpu":
         dtype, why = "fp32", "llama.cpp (ASCIIVLA_ENGINE) reads an fp32 export"  # the export needs fp32 weights
-    engine, gguf = _engine(device, dtype, int8)
+    engine, gguf = _engine(device, dtype, int8, asked)
     if engine == "hf":
         decoder = "hf modules"
     elif engine == "llama.cpp":
@@ -146,9 +146,8 @@ def capability(device: str | None = None) -> Capability:
     else:
         decoder = ("lean decoder" + (" (int8 layers, smoothed)" if int8 else " (fp16 weights)" if fp16_rows else "")
                    + " + prefix cache + drafted tokens")
-    asked = "ASCIIVLA_ENGINE" if os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() not in ("", "auto") else "auto"
     return Capability(device, name, isa, aten, torch.get_num_threads(), units, dtype, decoder, why, int8, engine, gguf,
-                      asked, fp16_rows)
+                      "auto" if asked == "auto" else "ASCIIVLA_ENGINE", fp16_rows)
 
 
 ENGINES = ("lean", "llama.cpp")
@@ -156,12 +155,12 @@ FP16_ALL = 1 << 62  # `Capability.fp16_rows` (= `lean.FP16_ALL`): every product 
 GGUF_TYPES = ("F32", "F16", "Q8_0")
 
 
-def _engine(device: str, dtype: str, int8: bool) -> tuple[str, str]:
-    """The text decoder for a merged Llama-family model, and the GGUF type llama.cpp would read."""
+def _engine(device: str, dtype: str, int8: bool, forced: str) -> tuple[str, str]:
+    """The text decoder for a merged Llama-family model (`forced`: ASCIIVLA_ENGINE, lower-cased), and
+    the GGUF type llama.cpp would read."""
     gguf = os.environ.get("ASCIIVLA_GGUF", "F32").strip().upper() or "F32"
     if gguf not in GGUF_TYPES:
         raise InputError(f"ASCIIVLA_GGUF={gguf!r}: use one of {', '.join(GGUF_TYPES)}")
-    forced = os.environ.get("ASCIIVLA_ENGINE", "auto").strip().lower() or "auto"
     if forced not in ("auto", *ENGINES):
         raise InputError(f"ASCIIVLA_ENGINE={forced!r}: use auto, {' or '.join(ENGINES)}")
     if device.startswith("cuda"):

@@ -367,35 +367,41 @@ class LeanLlama:
 
     # -- prefill -----------------------------------------------------------------------------------
 
-    def _prefill(self, prompts: list[list[int]], ids, lens, extra: int):
-        """The KV cache (prompt i at slots [0, len_i), `extra` free slots after the padded length) and
-        each prompt's last hidden state. Leading tokens held by the prefix cache are copied, not
+    def _feed(self, cache, pieces):
+        """One packed `_forward` pass: `pieces` (row, first slot, tokens) each put its tokens at its row's
+        slots first, first + 1, ... (also their positions) and attend to that row's slots before them.
+        Returns the hidden states (1, T, d) and the segments (row, offset in T, length, first)."""
+        import torch
+
+        feed, rows, where, segments, off = [], [], [], [], 0
+        for row, first, toks in pieces:
+            feed += toks
+            rows += [row] * len(toks)
+            where += range(first, first + len(toks))
+            segments.append((row, off, len(toks), first))
+            off += len(toks)
+        where_t = torch.tensor(where)
+        h = self._forward(torch.tensor([feed]), where_t[None, :], cache, packed=(torch.tensor(rows), where_t, segments))
+        return h, segments
+
+    def _prefill(self, prompts: list[list[int]], extra: int):
+        """The KV cache (prompt i at slots [0, len_i), `extra` free slots after the longest) and each
+        prompt's last hidden state. Leading tokens held by the prefix cache are copied, not
         recomputed; the rest of every row is fed in one packed sequence, without padding (rows differ
         in length and in what the cache held: a padded batch wasted 23-36 % of an eval batch's prefill)."""
         import torch
 
-        b, n = ids.shape
         held = [self.prefix.longest(p[:-1]) if self.prefix is not None else (0, None) for p in prompts]
         start = [k for k, _ in held]
-        slots = max(n, max(len(p) for p in prompts)) + extra
-        cache = self._empty_cache(b, slots)
-        self.prefilled[0] += int(lens.sum())
+        cache = self._empty_cache(len(prompts), max(len(p) for p in prompts) + extra)
+        self.prefilled[0] += sum(len(p) for p in prompts)
         self.prefilled[1] += sum(len(p) - k for p, k in zip(prompts, start))
         for i, (k, kv) in enumerate(held):
             if k:
                 for li, (kc, vc) in enumerate(cache):
                     kc[i, :, :k] = kv[li, 0, :, :k]
                     vc[i, :, :k] = kv[li, 1, :, :k]
-        feed, rows, where, segments, off = [], [], [], [], 0
-        for i, (p, k) in enumerate(zip(prompts, start)):
-            m = len(p) - k
-            feed += p[k:]
-            rows += [i] * m
-            where += range(k, len(p))
-            segments.append((i, off, m, k))
-            off += m
-        where_t = torch.tensor(where)
-        h = self._forward(torch.tensor([feed]), where_t[None, :], cache, packed=(torch.tensor(rows), where_t, segments))
+        h, segments = self._feed(cache, [(i, k, p[k:]) for i, (p, k) in enumerate(zip(prompts, start))])
         h_last = h[0, torch.tensor([o + m - 1 for _, o, m, _ in segments])]
         if self.prefix is not None:
             for i, p in enumerate(prompts):
@@ -413,13 +419,14 @@ class LeanLlama:
         those generated so far; each pass then verifies the guess and keeps the tokens the model itself
         would choose (speculative greedy decoding, see `asciivla.inference.drafts`). Without drafts every pass
         yields one token per row. `margins`: a list that gets, per prompt, the smallest top-2 logit
-        margin over the tokens it chose (end-of-turn included): how near the answer came to a tie."""
+        margin over the tokens it chose (end-of-turn included): how near the answer came to a tie.
+        `pad_id` is taken for the same signature only: the packed feeds have no padding."""
         if not prompts_ids:
             return []
         drafts = [None] * len(prompts_ids) if drafts is None else list(drafts)
         if len(drafts) != len(prompts_ids):
             raise ValueError(f"{len(drafts)} drafts for {len(prompts_ids)} prompts")
-        return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts, pad_id,
+        return self._greedy_drafted([list(p) for p in prompts_ids], max_new_tokens, set(eos_ids), drafts,
                                     margins)
 
     @staticmethod
@@ -431,7 +438,7 @@ class LeanLlama:
         top = logits.topk(2, dim=-1).values
         return best, (top[..., 0] - top[..., 1]).tolist()
 
-    def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts, pad_id: int,
+    def _greedy_drafted(self, prompts: list[list[int]], max_new_tokens: int, eos: set, drafts,
                         margins: list | None = None) -> list[list[int]]:
         """Greedy, with drafted tokens verified in the pass that feeds each row's last token: row i's
         pass sees [last] + guess at its positions, and the model's argmax at each of them says how
@@ -443,14 +450,11 @@ class LeanLlama:
         and its next pass overwrites. The cache is never gathered."""
         import torch
 
-        from .greedy import right_padded
-
         t0 = time.perf_counter()
-        ids, lens = right_padded(prompts, pad_id)
-        b, n = ids.shape
+        b = len(prompts)
         out: list[list[int]] = [[] for _ in range(b)]
         with torch.inference_mode():
-            cache, h_last = self._prefill(prompts, ids, lens, 2 * max_new_tokens + 1)
+            cache, h_last = self._prefill(prompts, 2 * max_new_tokens + 1)
             self.seconds[0] += time.perf_counter() - t0
             # low: per row, the smallest top-2 margin over its chosen tokens (None: not asked for)
             last, low = self._choose(self._logits(h_last[None]).squeeze(0), margins is not None)
@@ -466,18 +470,8 @@ class LeanLlama:
                 order = sorted(running)
                 guesses = {i: list(drafts[i](out[i]))[: max_new_tokens - len(out[i]) - 1] if drafts[i] is not None
                            else [] for i in order}
-                feed, rows, where, segments, off = [], [], [], [], 0
-                for i in order:
-                    toks = [out[i][-1]] + guesses[i]
-                    first = int(lens[i]) + len(out[i]) - 1
-                    feed += toks
-                    rows += [i] * len(toks)
-                    where += range(first, first + len(toks))
-                    segments.append((i, off, len(toks), first))
-                    off += len(toks)
-                where_t = torch.tensor(where)
-                h = self._forward(torch.tensor([feed]), where_t[None, :], cache,
-                                  packed=(torch.tensor(rows), where_t, segments))
+                h, segments = self._feed(cache, [(i, len(prompts[i]) + len(out[i]) - 1, [out[i][-1]] + guesses[i])
+                                                 for i in order])
                 best_all, mg_all = self._choose(self._logits(h)[0], low is not None)  # (T,)
                 best = {i: best_all[o:o + m] for i, o, m, _ in segments}
                 mg = {i: mg_all[o:o + m] for i, o, m, _ in segments} if low is not None else None
