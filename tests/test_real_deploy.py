@@ -184,14 +184,26 @@ def test_shielded_teacher_still_completes_on_the_perceived_raster(tmp_path):
     assert all("shield" in s for s in steps if "raw" in s)
 
 
-def test_shield_stops_a_move_into_an_obstacle_before_any_motion(tmp_path):
+@pytest.mark.parametrize("shield", [None, True, False])  # None: DeployConfig's default (the shield on)
+def test_shield_stops_a_move_into_an_obstacle_before_any_motion(tmp_path, shield):
     from asciivla.core.scene import px_to_grid
 
-    cfg = _cfg(tmp_path, seed=6, regime="complex", shield=True)
+    cfg = _cfg(tmp_path, seed=6, regime="complex", **({} if shield is None else {"shield": shield}))
     robot, cam = _robot_and_camera(cfg)
     solid = next(o for o in robot.scene.obstacles if o.kind in ("rect", "circle", "ellipse") and min(o.w, o.h) >= 40)
     gx, gy = px_to_grid(solid.x, solid.y)
     res = run_deploy(cfg, camera=cam, robot=robot, policy=_Scripted([f"MOVE({gx},{gy})"]), log=lambda *_: None)
-    assert res.stop == "shield_stop" and robot.results == []
     last = json.loads((res.log_dir / "steps.jsonl").read_text().splitlines()[-1])
+    if shield is False:  # --no-shield: the move runs, into the obstacle
+        assert len(robot.results) == 1 and res.stop != "shield_stop" and "shield" not in last
+        return
+    assert res.stop == "shield_stop" and robot.results == []
     assert last["event"] == "shield_stop" and last["shield"]["kind"] == "stop"
+
+
+def test_deploy_cli_has_the_shield_on_unless_told_otherwise():
+    from asciivla.core.cli_args import parse_args
+    from asciivla.real.deploy import DeployConfig
+
+    assert parse_args(DeployConfig, [], "deploy").shield is True
+    assert parse_args(DeployConfig, ["--no-shield"], "deploy").shield is False

@@ -3,11 +3,12 @@
 One step: read a frame, turn it into the 96x54 raster (any perception failure stops the run before
 any motion), ask the policy for one action, check it (DSL grammar, workspace bounds), optionally ask
 the operator, then execute it: MOVE -> grid cell -> workspace metres -> robot base frame ->
-`robot.move_to`; GRIP(PICK/DROP) -> `grip`/`release`; UNREACHABLE ends the run. With `--shield` a
-MOVE is first checked against the perceived raster (`shield.py`): a touching move runs as the
-detour's first waypoint, or the run ends in a shield stop with no motion. The run also ends at
-the horizon (30 steps), on Ctrl-C, on a camera or robot error, or when a simulated episode is over;
-Ctrl-C, a perception refusal and a camera or robot error also send the robot a stop.
+`robot.move_to`; GRIP(PICK/DROP) -> `grip`/`release`; UNREACHABLE ends the run. Unless `--no-shield`,
+a MOVE is first checked against the perceived raster (`shield.py`): a touching move runs as the
+detour's first waypoint, or the run ends in a shield stop with no motion (on by default for a robot:
+the default controller's raw MOVEs collided in 53-55 % of reachable val scenes, in none with the
+shield; docs/results.md). The run also ends at the horizon (30 steps), on Ctrl-C, on a camera or
+robot error, or when a simulated episode is over; Ctrl-C, a perception refusal and a camera or robot error also send the robot a stop.
 Every frame, raster, raw model output and executed action is logged under the run folder.
 """
 
@@ -60,8 +61,9 @@ class DeployConfig:
     """most actions per run"""
     margin_cells: int = 0
     """refuse a MOVE closer than this many grid cells to the workspace border"""
-    shield: bool = False
-    """check every MOVE against the perceived raster first: a touching move becomes a detour, or a stop"""
+    shield: bool = True
+    """check every MOVE against the perceived raster first: a touching move becomes a detour, or a stop
+    (--no-shield: the policy's MOVEs run unchecked)"""
     log_dir: Path | None = None
     """run folder (default runs/deploy__{seed}__{time})"""
     save_frames: bool = True
