@@ -61,6 +61,43 @@ def test_a_wall_between_gripper_and_target_gives_a_detour_not_a_collision():
     assert decisions[-1].kind in ("pass", "detour") and len(decisions) >= 2
 
 
+def test_a_grip_right_after_a_short_detour_waits_until_the_move_arrives():
+    scene, st = scene_with(WALL)
+    first = Shield().decide(raster(scene, st), GOAL)
+    assert first.kind == "detour" and first.heading == GOAL  # the waypoint is short of the target
+    st, _ = sim.step(scene, st, first.executed)
+    ras = raster(scene, st)
+    # without the detour before it (or after a pass) a GRIP passes as it came
+    assert Shield().decide(ras, "GRIP(PICK)").kind == "pass"
+    assert Shield().decide(ras, "GRIP(PICK)", Shield().decide(ras, "MOVE(30,80)")).kind == "pass"
+    prev, deferred = first, 0
+    for _ in range(10):  # the policy grips again and again: the shield moves on to GOAL first
+        d = Shield().decide(raster(scene, st), "GRIP(PICK)", prev)
+        if d.kind == "pass":
+            break
+        assert d.kind == "detour" and d.proposed == "GRIP(PICK)" and d.executed.startswith("MOVE(")
+        assert "deferred" in d.reason and d.record()["proposed"] == "GRIP(PICK)"
+        st, res = sim.step(scene, st, d.executed)
+        assert res.event is sim.Event.MOVED
+        prev, deferred = d, deferred + 1
+    assert deferred >= 1 and d.kind == "pass" and d.executed == "GRIP(PICK)"
+    assert st.gripper == grid_to_px(140, 54) and prev.heading is None  # arrived, and only then the grip
+
+
+def test_a_rollout_defers_the_grip_and_its_history_shows_what_ran():
+    from asciivla.acting.observation import observe_scene
+    from asciivla.acting.rollout import EpisodeLog, EpisodeSpec, _step
+
+    scene, st = scene_with(WALL)
+    log, shield = EpisodeLog(EpisodeSpec("simple", 0), scene), Shield()
+    for raw in (GOAL, "GRIP(PICK)"):
+        st = _step(log, st, observe_scene(scene, st, log.steps), raw, None, shield)
+    first, second = log.steps
+    assert first.shield.kind == "detour" and second.shield.kind == "detour" and "deferred" in second.shield.reason
+    assert second.raw == "GRIP(PICK)" and second.event == "moved" and second.action == second.shield.executed
+    assert tuple(observe_scene(scene, st, log.steps).actions) == (first.action, second.action)
+
+
 def test_a_clear_move_passes_unchanged_and_non_moves_pass_through():
     scene, st = scene_with(WALL)
     ras = raster(scene, st)
@@ -148,6 +185,33 @@ def test_history_shows_what_ran_and_metrics_replays_count_the_shield():
         rec = json.loads(json.dumps(episode_record(e)))
         rep = resimulate(rec, with_teacher=False)
         assert rep.outcome == e.outcome and rep.states[-1].gripper == e.final.gripper
+
+
+class _MoveThenGrip:
+    """Proposes one long MOVE across the workspace, then GRIP(PICK) at every later step."""
+
+    def act(self, batch):
+        return ["MOVE(180,100)" if not ob.actions else "GRIP(PICK)" for ob in batch]
+
+
+def test_deferred_grips_are_counted_apart_and_replay():
+    from asciivla.evaluation.replay import draw_frame
+
+    logs = run_episodes(_MoveThenGrip(), episode_specs("test", 8, ("complex",)), shield=Shield())
+    deferred = [(e, i) for e in logs for i, s in enumerate(e.steps)
+                if s.shield.kind == "detour" and s.raw == "GRIP(PICK)"]
+    assert deferred, "no GRIP deferred in these episodes: pick other seeds"
+    for e, i in deferred:  # each runs a MOVE, right after a detour that stopped short of MOVE(180,100)
+        assert e.steps[i].action.startswith("MOVE(") and e.steps[i - 1].shield.heading == "MOVE(180,100)"
+    m = compute_metrics(logs)
+    assert m["shield.deferred"] == len(deferred)
+    assert m["shield.detours"] == sum(e.n_detours for e in logs) == sum(
+        1 for e in logs for s in e.steps if s.shield.kind == "detour" and s.raw.startswith("MOVE("))
+    for e in {id(e): e for e, _ in deferred}.values():
+        rep = resimulate(json.loads(json.dumps(episode_record(e))), with_teacher=False)
+        assert rep.outcome == e.outcome
+        for i in range(len(e.steps)):
+            assert draw_frame(rep, i).ndim == 3  # a deferred GRIP has no proposed destination to draw
 
 
 def test_shielded_random_policy_does_not_collide():

@@ -81,7 +81,9 @@ class EpisodeLog:
 
     @property
     def n_detours(self) -> int:
-        return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour")
+        """MOVEs the shield replaced by a detour waypoint (not the GRIPs it deferred)."""
+        return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour"
+                   and s.shield.proposed.startswith("MOVE("))
 
     def observations(self) -> list[Observation]:
         """The observation of every step, as the policy saw it, rebuilt from the log."""
@@ -101,7 +103,8 @@ def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = N
 def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str | None, shield: Shield | None) -> sim.State:
     """Run one policy output in one episode (through the shield when there is one), log it, and
     return the next state."""
-    dec = shield.decide(ob.ascii, raw) if shield is not None else None
+    previous = log.steps[-1].shield if log.steps else None  # a GRIP after a detour may be deferred
+    dec = shield.decide(ob.ascii, raw, previous) if shield is not None else None
     new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
     log.steps.append(StepLog(t=st.t, raster=ob.ascii, actions_before=ob.actions, raw=raw,
                              action=dsl.format_action(res.action) if res.action is not None else None,

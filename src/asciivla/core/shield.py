@@ -15,7 +15,14 @@ works the same in simulation and on the robot. For a MOVE(x,y) it
 4. if there is no such cell, or no path, the move becomes a shield stop: no motion, the episode
    ends (`sim.stop`).
 
-GRIP, UNREACHABLE and text that does not parse pass unchanged (the simulator judges them).
+GRIP, UNREACHABLE and text that does not parse pass unchanged (the simulator judges them), with one
+exception: a GRIP right after a detour that has not reached its MOVE's target is deferred. A detour
+runs only the path's first waypoint, and a policy that grips next believes its MOVE arrived (the
+default controller did so in 6 of the 25 reachable test episodes it lost to the step limit under the
+shield, picking or dropping at the waypoint and looping). The shield then runs the next step towards
+that target instead (the straight move when it is clear, else the next waypoint; `Decision.heading`
+carries the target from step to step), and the policy, seeing in its history what ran, grips again
+once there. Where no move towards it can run, the GRIP passes as it came.
 
 The quantisation margin. A raster cell shows `#` only when obstacles cover at least
 `ascii.MIN_SHARE` (25 %) of its 20x20 px, so a straight obstacle edge lies anywhere from 15 px
@@ -66,6 +73,8 @@ class Decision:
     executed: canonical text of what runs ("pass": the proposal, "detour": the waypoint, "stop": None).
     reason: one line for logs and replays; empty for "pass".
     gripper: the gripper centre the shield read from the raster (px), None if it did not look.
+    heading: for a detour that stops short of its MOVE's target, that MOVE (canonical text): what a
+        GRIP at the next step is deferred for (see the module doc); None otherwise.
     """
 
     kind: str
@@ -73,6 +82,7 @@ class Decision:
     executed: str | None
     reason: str = ""
     gripper: tuple[float, float] | None = None
+    heading: str | None = None
 
     @property
     def intervened(self) -> bool:
@@ -82,7 +92,7 @@ class Decision:
         """The JSON form logged in episodes.jsonl."""
         g = None if self.gripper is None else [round(self.gripper[0], 1), round(self.gripper[1], 1)]
         return {"kind": self.kind, "proposed": self.proposed, "executed": self.executed, "reason": self.reason,
-                "gripper": g}
+                "gripper": g, **({"heading": self.heading} if self.heading is not None else {})}
 
 
 def what_runs(raw: str, kind: str | None, executed: str | None) -> str | None:
@@ -219,12 +229,25 @@ class Shield:
     def __init__(self, radius: float = GRIPPER_RADIUS, margin: float = QUANT_MARGIN, pass_margin: float = PASS_MARGIN):
         self.radius, self.margin, self.pass_margin = radius, margin, pass_margin
 
-    def decide(self, raster: str, raw: object) -> Decision:
-        """The shield's decision for one policy output `raw` at the state shown by `raster`."""
+    def decide(self, raster: str, raw: object, previous: Decision | None = None) -> Decision:
+        """The shield's decision for one policy output `raw` at the state shown by `raster`; `previous`:
+        its decision at the episode's step before (None at the first step or unknown), which a GRIP
+        after a detour is deferred by (see the module doc)."""
         action, _ = dsl.try_parse(raw)
         if not isinstance(action, dsl.Move):
             proposed = dsl.format_action(action) if action is not None else (raw if isinstance(raw, str) else "")
+            heading = previous.heading if previous is not None and previous.kind == "detour" else None
+            if isinstance(action, dsl.Grip) and heading is not None:
+                on = self._move(raster, dsl.parse(heading))
+                if on.kind != "stop":
+                    return Decision("detour", proposed, on.executed, f"{proposed} deferred: the detour to {heading} "
+                                    f"has not arrived; {'on to it' if on.kind == 'pass' else on.reason}",
+                                    on.gripper, on.heading)
             return Decision("pass", proposed, proposed)
+        return self._move(raster, action)
+
+    def _move(self, raster: str, action: dsl.Move) -> Decision:
+        """The decision for a MOVE (steps 1-4 of the module doc)."""
         proposed = dsl.format_action(action)
         rm = RasterMap.of(raster)
         start = rm.gripper
@@ -254,7 +277,9 @@ class Shield:
         ok = ok[ok > 0]  # staying on the start cell is no progress
         if not len(ok):
             return Decision("stop", proposed, None, "no clear first step on the raster path", start)
-        row, col = path[int(ok.max())]
+        last = int(ok.max())
+        row, col = path[last]
         waypoint = dsl.format_action(dsl.Move(int(col), int(row)))
         return Decision("detour", proposed, waypoint, f"straight sweep touches the raster's obstacles; "
-                        f"first waypoint of a {len(path)}-cell path", start)
+                        f"first waypoint of a {len(path)}-cell path", start,
+                        heading=proposed if last < len(path) - 1 else None)

@@ -16,7 +16,9 @@ Shielded runs (`--shield`, named `<policy>+shield`, never mixed with raw rows) a
 - reachable.shield_stop: reachable episodes the shield ended with a stop (a failure, not a collision);
 - shield.detours / shield.stops: MOVEs the shield replaced by a detour waypoint / by a stop, in all
   episodes, and shield.<regime>.detours / shield.<regime>.stops per regime;
-- shield.moves: MOVEs the policy proposed (the detours' denominator).
+- shield.moves: MOVEs the policy proposed (the detours' denominator);
+- shield.deferred: GRIPs the shield deferred, right after a detour short of its MOVE's target, by
+  running the next move towards it instead (`shield.py`).
 """
 
 from __future__ import annotations
@@ -77,10 +79,12 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
 
 def shield_counts(episodes: list[EpisodeLog]) -> dict:
     """How often the shield stepped in: all regimes and per regime."""
-    def count(eps, kind):
-        return sum(1 for e in eps for s in e.steps if s.shield is not None and s.shield.kind == kind)
+    def count(eps, kind, moves=True):  # moves: decisions on a proposed MOVE, else on a GRIP it deferred
+        return sum(1 for e in eps for s in e.steps if s.shield is not None and s.shield.kind == kind
+                   and s.shield.proposed.startswith("MOVE(") == moves)
 
     m = {"shield.detours": count(episodes, "detour"), "shield.stops": count(episodes, "stop"),
+         "shield.deferred": count(episodes, "detour", moves=False),
          "shield.moves": sum(1 for e in episodes for s in e.steps
                              if s.shield is not None and s.shield.proposed.startswith("MOVE("))}
     for r in REGIMES:
@@ -96,7 +100,8 @@ def shield_table(m: dict) -> str:
     if t is None:
         return ""
     return (tables.markdown(t)
-            + f"\n\nReachable episodes ended by a shield stop: {tables.fmt(m.get('reachable.shield_stop'))} %")
+            + f"\n\nReachable episodes ended by a shield stop: {tables.fmt(m.get('reachable.shield_stop'))} %"
+            + (f"; GRIPs deferred until a detoured MOVE arrived: {int(m['shield.deferred'])}" if "shield.deferred" in m else ""))
 
 
 def markdown_table(rows: dict[str, dict], with_paper: bool = True) -> str:

@@ -242,9 +242,9 @@ def draw_frame(rep: Replay, i: int, scale: float = 0.5) -> np.ndarray:
         # Thin dashes over the thick policy line: where both agree, both stay visible.
         _polyline(frame, rep.teacher_path, scale, TEACHER_RGB, th, dashed=True)
     sh = rep.record["steps"][i].get("shield") if i < n else None
-    if sh is not None and sh["kind"] != "pass":
+    prop = dsl.parse(sh["proposed"]) if sh is not None and sh["kind"] != "pass" else None
+    if isinstance(prop, dsl.Move):  # (a deferred GRIP has no destination to draw)
         # The move the policy proposed and the shield refused: thin magenta.
-        prop = dsl.parse(sh["proposed"])
         a = tuple(int(round(v * scale)) for v in st.gripper)
         b = tuple(int(round(v * scale)) for v in grid_to_px(prop.x, prop.y))
         cv2.arrowedLine(frame, a, b, SHIELD_RGB, max(1, th - 1), cv2.LINE_AA, tipLength=0.04)

@@ -115,6 +115,7 @@ class _Run:
         self.cfg, self.pcfg, self.to_base, self.camera, self.robot = cfg, pcfg, to_base, camera, robot
         self.policy, self.input_fn, self.log = policy, input_fn, log
         self.shield = Shield() if cfg.shield else None
+        self.last_decision = None  # the shield's decision at the step before (a GRIP after a detour may wait)
         self.sim_robot = isinstance(robot, SimRobot)
         self.use_robot = not cfg.dry_run or self.sim_robot  # a dry run never moves: real robots are not even connected
         self.moves = self.use_robot and not cfg.dry_run
@@ -181,7 +182,8 @@ class _Run:
                      error=f"{type(e).__name__}: {e}", **base)
             return None, base
         if self.shield is not None:
-            dec = self.shield.decide(per.raster, raw)
+            dec = self.shield.decide(per.raster, raw, self.last_decision)
+            self.last_decision = dec
             base["shield"] = dec.record()
             run = what_runs(raw, dec.kind, dec.executed)
             if run is None:
