@@ -214,6 +214,29 @@ def test_deferred_grips_are_counted_apart_and_replay():
             assert draw_frame(rep, i).ndim == 3  # a deferred GRIP has no proposed destination to draw
 
 
+def test_a_shielded_dagger_rollout_trains_with_the_history_it_saw(tmp_path):
+    pytest.importorskip("pyarrow")
+    from asciivla.data import dataset
+
+    logs = run_episodes(_MoveThenGrip(), episode_specs("train", 8, ("complex",)), shield=Shield(), label_with_teacher=True)
+    assert any(s.shield.kind == "detour" and s.raw == "GRIP(PICK)" for e in logs for s in e.steps)
+    dataset.write_dataset(tmp_path, logs, rgb=False)
+    from asciivla.acting import prompts
+
+    stored = list(dataset.read_records(tmp_path, ["step", "policy_action", "prompt"]))
+    seen = [ob for e in logs for ob in e.observations()]
+    steps = [s for e in logs for s in e.steps]
+    assert [r["prompt"] for r in stored] == [prompts.messages(ob.instruction, ob.ascii, "actions", ob.actions) for ob in seen]
+    # where the shield replaced the output, the row keeps what ran: a deferred GRIP's row holds its MOVE
+    assert [r["policy_action"] for r in stored] == [s.shield.executed if s.shield.kind == "detour" else s.raw for s in steps]
+    assert any(s.raw == "GRIP(PICK)" and r["policy_action"].startswith("MOVE(") for r, s in zip(stored, steps))
+    pytest.importorskip("torch")
+    from asciivla.training import fast
+
+    rebuilt = fast.read_rows([tmp_path])  # the training engine's own history, from policy_action
+    assert [r["obs"].actions for r in rebuilt] == [ob.actions for ob in seen]
+
+
 def test_shielded_random_policy_does_not_collide():
     logs = shielded_random(10)
     assert not [e.spec for e in logs if e.outcome == "collision"]

@@ -33,6 +33,7 @@ from ..acting.rollout import EpisodeSpec, run_episodes
 from ..core.cli_args import given_flags, parse_args
 from ..core.errors import InputError
 from ..core.scene import REGIME_NAMES, REGIMES
+from ..core.shield import Shield
 from ..core.splits import episode_seed, split_seed
 from ..data import dataset as data_mod
 from ..data.generate import DEFAULT_MIX, GenerateConfig, check_teacher, generate, parse_mix
@@ -151,11 +152,14 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
 
 
 def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
-            batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar") -> dict:
+            batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar",
+            shield: bool = False) -> dict:
     """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
     regime's count from `mix`), and the teacher labels every state it visits until the episode ends
     (its collisions included: the state just before one is labelled with the teacher's move); `teacher`
-    "ways" labels detours with the way points of the "ways" prompt profile.
+    "ways" labels detours with the way points of the "ways" prompt profile. With `shield` the learner acts
+    through the safety shield (`core/shield.py`), as `asciivla deploy` runs it: the states are those after
+    its detours, and each row's history shows what ran.
 
     Resumable at shard granularity: finished shards are kept and only the missing ones are rolled out.
     Each shard gets a freshly loaded policy, so its rows depend on the policy and its seeds only (a
@@ -179,11 +183,13 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
         policy = load_policy(policy_ref)
         chunk = specs[j:j + shard_episodes]
         logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, teacher=teacher, want_rgb=rgb,
-                            progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}")
+                            progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}",
+                            shield=Shield() if shield else None)
         data_mod.write_dataset(part, logs, split="train", stage=stage, history=history, rgb=rgb,
                                shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra={"dagger_stage": stage})
     config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
-              "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {})}
+              "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {}),
+              **({"shield": True} if shield else {})}
     man = data_mod.write_rows(out, (list(data_mod.read_records(d)) for d in dirs), config, f"policy:{policy_ref}")
     shutil.rmtree(parts)
     return man
@@ -365,6 +371,8 @@ class CollectConfig:
     """episodes per shard (the unit of resume)"""
     teacher: str = "astar"
     """which teacher labels the states: astar, or ways (detours through the "ways" profile's way points)"""
+    shield: bool = False
+    """roll the learner out through the safety shield, as `asciivla deploy` runs it (its states after detours)"""
 
 
 def collect_main(argv: list[str]) -> int:
@@ -387,7 +395,7 @@ def collect_main(argv: list[str]) -> int:
     except ValueError as e:
         raise InputError(str(e)) from None
     man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
-                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher)
+                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher, shield=cfg.shield)
     t = man["totals"]
     print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
     return 0

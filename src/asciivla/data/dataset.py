@@ -123,8 +123,9 @@ def episode_rows(log, stage: int, history: str = prompts.DEFAULT_HISTORY, rgb: b
         rec = prompts.record(prompt(ob, spec), action)
         if rgb and st.rgb96 is None:
             raise ValueError(f"{eid}: rgb=True needs a rollout with want_rgb=True")
-        if st.shield is not None:  # training rebuilds the history from policy_action, which a shield overrides
-            raise ValueError(f"{eid} step {st.t}: a shielded rollout cannot be written as training data")
+        # policy_action: the policy's turn as the next prompt shows it (the training engine rebuilds the
+        # history from it): its raw output, or under a shield's detour (a deferred GRIP too) what ran
+        turn = st.shield.executed if st.shield is not None and st.shield.kind == "detour" else st.raw
         rows.append(
             {
                 "episode_id": eid,
@@ -140,7 +141,7 @@ def episode_rows(log, stage: int, history: str = prompts.DEFAULT_HISTORY, rgb: b
                 "ascii": st.raster,
                 "history": str(spec),
                 "action": action,
-                "policy_action": st.raw,
+                "policy_action": turn,
                 "prompt": rec["prompt"],
                 "completion": rec["completion"],
                 "rgb96_png": png_bytes(st.rgb96) if rgb else None,

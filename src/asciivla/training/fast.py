@@ -80,7 +80,7 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) ->
             if found != list(range(len(steps))):
                 raise ValueError(f"{d}: episode {eid} has steps {found}, not 0..n-1: "
                                  "the history of its later steps cannot be rebuilt")
-            earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # no shield runs in data collection
+            earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # what ran, under a shield too
             for i, r in enumerate(steps):
                 if keep_row(eid, i, later_steps, seed):
                     rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": r["action"]})
