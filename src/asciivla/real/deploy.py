@@ -8,7 +8,8 @@ a MOVE is first checked against the perceived raster (`shield.py`): a touching m
 detour's first waypoint, or the run ends in a shield stop with no motion (on by default for a robot:
 the default controller's raw MOVEs collided in 53-55 % of reachable val scenes, in none with the
 shield; docs/results.md). The run also ends at the horizon (30 steps), on Ctrl-C, on a camera or
-robot error, or when a simulated episode is over; Ctrl-C, a perception refusal and a camera or robot error also send the robot a stop.
+robot error, or when a simulated episode is over; Ctrl-C, a perception refusal and a camera or robot
+error also send the robot a stop.
 Every frame, raster, raw model output and executed action is logged under the run folder.
 """
 
