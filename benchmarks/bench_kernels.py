@@ -27,8 +27,8 @@ import subprocess
 import sys
 import time
 
-AVX2_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
-            "FBGEMM_ENABLE_INSTRUCTIONS": "AVX2"}
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_train import AVX2_ENV  # noqa: E402 - the one list of kernel caps the benches emulate AVX2 with
 LAYER = [(960, 576), (576, 576), (3072, 576), (576, 1536)]  # (out, in) of q|k|v, o, gate|up, down
 
 

@@ -295,7 +295,7 @@ def test_shipped_controller_decodes_the_same_with_and_without_lean(monkeypatch, 
     monkeypatch.setenv("ASCIIVLA_ENGINE", engine)
     monkeypatch.delenv("ASCIIVLA_DTYPE", raising=False)
     if engine == "llama.cpp":
-        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # llama.cpp runs fp32 weights (a bf16 pick refuses it)
+        monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")  # llama.cpp runs fp32 weights (what the capability falls back to for it)
     pol = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the CPU decoder is the CPU path, GPU or not
     assert pol.lean is not None and pol.engine == engine
     obs = []

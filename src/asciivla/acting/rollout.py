@@ -82,8 +82,7 @@ class EpisodeLog:
     @property
     def n_detours(self) -> int:
         """MOVEs the shield replaced by a detour waypoint (not the GRIPs it deferred)."""
-        return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour"
-                   and s.shield.proposed.startswith("MOVE("))
+        return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour" and not s.shield.deferred)
 
     def observations(self) -> list[Observation]:
         """The observation of every step, as the policy saw it, rebuilt from the log."""

@@ -88,6 +88,11 @@ class Decision:
     def intervened(self) -> bool:
         return self.kind != "pass"
 
+    @property
+    def deferred(self) -> bool:
+        """A GRIP the shield deferred (a detour on a proposal that is not a MOVE, see the module doc)."""
+        return self.kind == "detour" and not self.proposed.startswith("MOVE(")
+
     def record(self) -> dict:
         """The JSON form logged in episodes.jsonl."""
         g = None if self.gripper is None else [round(self.gripper[0], 1), round(self.gripper[1], 1)]
@@ -236,7 +241,7 @@ class Shield:
         action, _ = dsl.try_parse(raw)
         if not isinstance(action, dsl.Move):
             proposed = dsl.format_action(action) if action is not None else (raw if isinstance(raw, str) else "")
-            heading = previous.heading if previous is not None and previous.kind == "detour" else None
+            heading = previous.heading if previous is not None else None  # set on detours only
             if isinstance(action, dsl.Grip) and heading is not None:
                 on = self._move(raster, dsl.parse(heading))
                 if on.kind != "stop":

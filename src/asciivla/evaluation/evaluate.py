@@ -79,12 +79,11 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
 
 def shield_counts(episodes: list[EpisodeLog]) -> dict:
     """How often the shield stepped in: all regimes and per regime."""
-    def count(eps, kind, moves=True):  # moves: decisions on a proposed MOVE, else on a GRIP it deferred
-        return sum(1 for e in eps for s in e.steps if s.shield is not None and s.shield.kind == kind
-                   and s.shield.proposed.startswith("MOVE(") == moves)
+    def count(eps, kind):  # a GRIP the shield deferred is no detour of a MOVE: counted apart
+        return sum(1 for e in eps for s in e.steps if s.shield is not None and s.shield.kind == kind and not s.shield.deferred)
 
     m = {"shield.detours": count(episodes, "detour"), "shield.stops": count(episodes, "stop"),
-         "shield.deferred": count(episodes, "detour", moves=False),
+         "shield.deferred": sum(1 for e in episodes for s in e.steps if s.shield is not None and s.shield.deferred),
          "shield.moves": sum(1 for e in episodes for s in e.steps
                              if s.shield is not None and s.shield.proposed.startswith("MOVE("))}
     for r in REGIMES:

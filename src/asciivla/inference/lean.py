@@ -337,11 +337,7 @@ class LeanLlama:
 
     def _hidden(self, ids: list[int]):
         """Hidden states (1, T, d) of one prompt from slot 0 in a cache of its own (no prefix cache)."""
-        import torch
-
-        n = len(ids)
-        return self._forward(torch.tensor([ids]), torch.arange(n)[None, :], self._empty_cache(1, n),
-                             packed=(torch.zeros(n, dtype=torch.long), torch.arange(n), [(0, 0, n, 0)]))
+        return self._feed(self._empty_cache(1, len(ids)), [(0, 0, list(ids))])[0]
 
     @staticmethod
     def _packed_attention(q, k, v, kc, vc, packed, masks):
