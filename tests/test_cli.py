@@ -15,9 +15,11 @@ def run(*args):
 
 def test_help_lists_every_command(capsys):
     assert main(["--help"]) == 0
-    out = capsys.readouterr().out
-    assert all(name in out for name in COMMANDS)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:3] == ["usage: asciivla <command> [options]   (asciivla <command> --help for its options)", "", "commands:"]
+    assert [ln.split(None, 1) for ln in lines[3:]] == [[name, text] for name, (_, text) in COMMANDS.items()]
     assert main(["nope"]) == 2
+    assert capsys.readouterr().err.startswith("asciivla: unknown command 'nope'\n\nusage: asciivla <command>")
 
 
 def test_scene_json_and_ascii():
@@ -52,11 +54,16 @@ def test_eval_and_demo(tmp_path):
     assert m["macro_success"] == 100.0 and m["counts.episodes"] == 10
     r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo"), "--no-color")
     assert r.returncode == 0, r.stderr
-    assert "5/5 episodes succeeded" in r.stdout
+    # the shield is on by default, as in `deploy`, and the header says so
+    assert r.stdout.splitlines()[0] == (f"asciivla demo: policy teacher+shield, shield on, as deploy runs it, "
+                                        f"5 episodes (1 per regime), run dir {tmp_path / 'demo'}")
+    assert "\nshield: 0 detours, 0 stops\n" in r.stdout and "5/5 episodes succeeded with policy teacher+shield." in r.stdout
     assert len(list((tmp_path / "demo").glob("*/step00.png"))) == 5
     # piped: one line per step, no rasters; --full-frames prints every frame
     steps = [ln for ln in r.stdout.splitlines() if ln.startswith("step ")]
     assert len(steps) == sum(len(json.loads(p.read_text())["actions"]) for p in (tmp_path / "demo").glob("*/episode.json"))
     assert len(r.stdout.splitlines()) < 2 * len(steps) + 20
-    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo2"), "--no-frames", "--full-frames")
+    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo2"), "--no-frames", "--full-frames", "--no-shield")
     assert r.returncode == 0 and r.stdout.count(" frame ") > len(steps) and "@" in r.stdout
+    assert r.stdout.startswith("asciivla demo: policy teacher, shield off (--no-shield), 5 episodes")
+    assert "shield:" not in r.stdout and "5/5 episodes succeeded with policy teacher." in r.stdout

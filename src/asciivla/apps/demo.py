@@ -1,6 +1,8 @@
 """`asciivla demo`: a few closed-loop episodes across the five regimes, shown in the terminal.
 
 The policy is the shipped LLM controller when the checkout has one (models/), else the A* teacher.
+It runs what `asciivla deploy` runs: every MOVE past the safety shield (`--no-shield`: the raw
+controller), and the header line says which.
 Every step's frame (PNG) and raster (text) is saved under the run directory. On a terminal each
 episode animates in place; piped or logged, each step is one line (`--full-frames` prints whole frames).
 """
@@ -44,8 +46,9 @@ class DemoArgs:
     """save every step's RGB frame as PNG"""
     full_frames: bool = False
     """when stdout is not a terminal, print every step's whole frame (default there: one line per step)"""
-    shield: bool = False
-    """check every MOVE against the raster first (detour or stop); the policy is shown as <policy>+shield"""
+    shield: bool = True
+    """check every MOVE against the raster first (detour or stop), as `deploy` does; the policy is shown as
+    <policy>+shield (--no-shield: the policy's MOVEs run unchecked)"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
@@ -90,7 +93,8 @@ def cli_main(argv: list[str]) -> int:
     out = a.out or run_dir("demo")
     out.mkdir(parents=True, exist_ok=True)
     specs = episode_specs(a.split, a.episodes, REGIMES, a.start)
-    print(f"asciivla demo: policy {name}, {len(specs)} episodes ({a.episodes} per regime), run dir {out}")
+    print(f"asciivla demo: policy {name}, shield {'on, as deploy runs it' if a.shield else 'off (--no-shield)'}, "
+          f"{len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
         from ..acting.prompts import READS
 
