@@ -8,6 +8,10 @@ the very same state (DAgger relabeling). Malformed outputs are recorded failures
 With a `shield.Shield`, each output passes the shield before the simulator: the step logs the
 shield's decision, `action` is what ran (the detour's waypoint, none after a shield stop), and the
 next prompt's history shows that, so the policy sees the truth of its own episode.
+
+With `guard`, the progress guard (`guard.py`) sees each output first: a MOVE the controller already
+proposed from the same place is replaced by its best other candidate (`raw` is then that candidate
+and the step's `guard` records what was replaced), before the shield.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from ..core.scene import Scene
 from ..core.scenes import generate_scene
 from ..core.shield import Decision, Shield, what_runs
 from ..core.splits import split_of
+from .guard import EpisodeGuard, GuardEvent, guard_batch
 from .observation import Observation, observe, observe_scene
 from .policy import Policy, TeacherPolicy
 
@@ -50,6 +55,8 @@ class StepLog:
     teacher: str | None = None  # the teacher's action for this state, when asked for
     rgb96: np.ndarray | None = None  # the 54x96 frame the policy could see, when asked for
     shield: Decision | None = None  # the shield's decision on `raw`, in shielded runs
+    guard: GuardEvent | None = None  # the progress guard's replacement of the controller's first proposal
+    consequence: dict | None = None  # what the simulator says of this output and others (`consequences.judge_log`)
 
 
 @dataclass
@@ -80,6 +87,11 @@ class EpisodeLog:
         return any(s.shield is not None for s in self.steps)
 
     @property
+    def n_guarded(self) -> int:
+        """Steps where the progress guard replaced a repeated MOVE."""
+        return sum(1 for s in self.steps if s.guard is not None)
+
+    @property
     def n_detours(self) -> int:
         """MOVEs the shield replaced by a detour waypoint (not the GRIPs it deferred)."""
         return sum(1 for s in self.steps if s.shield is not None and s.shield.kind == "detour" and not s.shield.deferred)
@@ -99,7 +111,8 @@ def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = N
     return sim.stop(scene, state) if run is None else sim.step(scene, state, run)
 
 
-def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str | None, shield: Shield | None) -> sim.State:
+def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str | None, shield: Shield | None,
+          guard: GuardEvent | None = None) -> sim.State:
     """Run one policy output in one episode (through the shield when there is one), log it, and
     return the next state."""
     previous = log.steps[-1].shield if log.steps else None  # a GRIP after a detour may be deferred
@@ -108,7 +121,7 @@ def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str 
     log.steps.append(StepLog(t=st.t, raster=ob.ascii, actions_before=ob.actions, raw=raw,
                              action=dsl.format_action(res.action) if res.action is not None else None,
                              error=res.error, event=res.event.value, outcome=new.outcome.value, state=st,
-                             teacher=label, rgb96=ob.rgb, shield=dec))
+                             teacher=label, rgb96=ob.rgb, shield=dec, guard=guard))
     return new
 
 
@@ -123,6 +136,7 @@ def run_episodes(
     on_episode: Callable[[int, EpisodeLog], None] | None = None,
     progress: bool | str = False,
     shield: Shield | None = None,
+    guard: bool = False,
 ) -> list[EpisodeLog]:
     """Roll `policy` out on every spec; returns the episode logs in spec order.
 
@@ -136,6 +150,7 @@ def run_episodes(
         on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
         progress: show a tqdm bar (a string is its description).
         shield: check every output against the raster first (detours and stops, see `shield.py`).
+        guard: the progress guard (`guard.py`) before the shield: no MOVE twice from the same place.
     """
     labeller = TeacherPolicy(ways=teacher == "ways") if label_with_teacher else None
     results: list[EpisodeLog | None] = [None] * len(specs)
@@ -146,6 +161,7 @@ def run_episodes(
         bar = tqdm(total=len(specs), desc=progress if isinstance(progress, str) else "episodes", unit="ep")
     pending = iter(range(len(specs)))
     active: list[tuple[int, EpisodeLog, sim.State]] = []
+    guards: dict[int, EpisodeGuard] = {}
 
     def refill():
         while len(active) < batch_size:
@@ -163,10 +179,14 @@ def run_episodes(
         if len(raws) != len(obs):
             raise RuntimeError(f"policy {getattr(policy, 'name', policy)} returned {len(raws)} actions for {len(obs)} observations")
         labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
+        raws = [raw if isinstance(raw, str) else "" for raw in raws]
+        events = guard_batch(policy, [guards.setdefault(i, EpisodeGuard()) for i, _, _ in active], obs, raws) \
+            if guard else [None] * len(obs)
         still = []
-        for (i, log, st), ob, raw, lab in zip(active, obs, raws, labels):
-            new = _step(log, st, ob, raw if isinstance(raw, str) else "", lab, shield)
+        for (i, log, st), ob, raw, lab, ev in zip(active, obs, raws, labels, events):
+            new = _step(log, st, ob, raw, lab, shield, ev)
             if new.done:
+                guards.pop(i, None)
                 log.final = new
                 results[i] = log
                 if on_episode is not None:

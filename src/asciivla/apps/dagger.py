@@ -31,6 +31,7 @@ from pathlib import Path
 
 from ..acting.rollout import EpisodeSpec, run_episodes
 from ..core.cli_args import given_flags, parse_args
+from ..core.consequences import judge_log
 from ..core.errors import InputError
 from ..core.scene import REGIME_NAMES, REGIMES
 from ..core.shield import Shield
@@ -153,13 +154,19 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
 
 def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
             batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar",
-            shield: bool = False) -> dict:
+            shield: bool = False, judge: bool = True, alternatives: bool = True) -> dict:
     """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
     regime's count from `mix`), and the teacher labels every state it visits until the episode ends
     (its collisions included: the state just before one is labelled with the teacher's move); `teacher`
     "ways" labels detours with the way points of the "ways" prompt profile. With `shield` the learner acts
     through the safety shield (`core/shield.py`), as `asciivla deploy` runs it: the states are those after
     its detours, and each row's history shows what ran.
+
+    With `judge` (the default) every visited state is also judged by the simulator
+    (`core/consequences.py`): the verdict on the policy's own output, on the proposed alternatives
+    (`alternatives`), and a rejected action beside the teacher's label, in the dataset's consequence
+    columns; the manifest's config records the counts and the judging's cost per state. A shield's
+    intervention is a free negative: the raw output it replaced is judged where it would have run.
 
     Resumable at shard granularity: finished shards are kept and only the missing ones are rolled out.
     Each shard gets a freshly loaded policy, so its rows depend on the policy and its seeds only (a
@@ -185,14 +192,37 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
         logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, teacher=teacher, want_rgb=rgb,
                             progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}",
                             shield=Shield() if shield else None)
+        extra = {"dagger_stage": stage}
+        if judge:
+            t0 = time.perf_counter()
+            for log in logs:
+                judge_log(log, alternatives)
+            extra["judge_seconds"] = round(time.perf_counter() - t0, 2)
         data_mod.write_dataset(part, logs, split="train", stage=stage, history=history, rgb=rgb,
-                               shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra={"dagger_stage": stage})
+                               shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra=extra)
     config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
               "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {}),
               **({"shield": True} if shield else {})}
+    if judge:
+        seconds = sum(data_mod.read_manifest(d)["config"].get("judge_seconds", 0.0) for d in dirs)
+        counts = [data_mod.consequence_counts(d) for d in dirs]
+        states = sum(c["judged"] for c in counts)
+        config["consequences"] = {
+            "alternatives": alternatives, "states": states, "with_rejected": sum(c["with_rejected"] for c in counts),
+            "policy": _sum_counts(c["policy"] for c in counts), "rejected": _sum_counts(c["rejected"] for c in counts),
+            "judge_ms_per_state": round(1000 * seconds / max(states, 1), 2)}
     man = data_mod.write_rows(out, (list(data_mod.read_records(d)) for d in dirs), config, f"policy:{policy_ref}")
     shutil.rmtree(parts)
     return man
+
+
+def _sum_counts(counts) -> dict:
+    from collections import Counter
+
+    total = Counter()
+    for c in counts:
+        total.update(c)
+    return dict(total.most_common())
 
 
 def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
@@ -373,6 +403,12 @@ class CollectConfig:
     """which teacher labels the states: astar, or ways (detours through the "ways" profile's way points)"""
     shield: bool = False
     """roll the learner out through the safety shield, as `asciivla deploy` runs it (its states after detours)"""
+    judge: bool = True
+    """judge every visited state with the simulator: the policy's output, the alternatives, a rejected action
+    beside the teacher's label (the dataset's consequence columns, for --objective unlikelihood|dpo)"""
+    alternatives: bool = True
+    """with --judge, also judge the proposed alternatives (the straight MOVE at the clause's entity, the last
+    MOVE again, an early grip, a re-pick, a false UNREACHABLE, the teacher's waypoint a few cells off)"""
 
 
 def collect_main(argv: list[str]) -> int:
@@ -395,9 +431,15 @@ def collect_main(argv: list[str]) -> int:
     except ValueError as e:
         raise InputError(str(e)) from None
     man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
-                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher, shield=cfg.shield)
+                  batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher, shield=cfg.shield,
+                  judge=cfg.judge, alternatives=cfg.alternatives)
     t = man["totals"]
     print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
+    c = man["config"].get("consequences")
+    if c:
+        print(f"  judged {c['states']} states ({c['judge_ms_per_state']} ms each), {c['with_rejected']} with a rejected "
+              f"action; the policy's own output: {data_mod.counts_text(c['policy'])}; "
+              f"rejected: {data_mod.counts_text(c['rejected'])}")
     return 0
 
 

@@ -31,7 +31,10 @@ from ..acting.observation import prompt
 from ..core.errors import InputError
 from ..core.splits import SPLIT_SIZE, SPLITS, STAGE_OFFSET, split_of
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# Version 2 added the consequence columns (CONSEQUENCE_COLUMNS); a version-1 dataset reads with them null.
+READABLE_VERSIONS = (1, 2)
+CONSEQUENCE_COLUMNS = ("rejected", "rejected_reason", "rejected_score", "policy_reason", "policy_score", "candidates")
 SHARD_EPISODES = 250
 PARQUET_COMPRESSION = "zstd"
 PARQUET_LEVEL = 3
@@ -83,6 +86,15 @@ def _schema():
             ("rgb96_png", pa.binary()),
             ("outcome", pa.string()),
             ("success", pa.bool_()),
+            # what the simulator says of other actions from this state (`core/consequences.py`): the rejected
+            # action with its reason and score, the verdict on the policy's own output, and every judged
+            # candidate as JSON; null in teacher rollouts and where nothing was judged
+            ("rejected", pa.string()),
+            ("rejected_reason", pa.string()),
+            ("rejected_score", pa.float64()),
+            ("policy_reason", pa.string()),
+            ("policy_score", pa.float64()),
+            ("candidates", pa.string()),
         ]
     )
 
@@ -147,9 +159,24 @@ def episode_rows(log, stage: int, history: str = prompts.DEFAULT_HISTORY, rgb: b
                 "rgb96_png": png_bytes(st.rgb96) if rgb else None,
                 "outcome": log.outcome,
                 "success": bool(log.success),
+                **consequence_columns(st.consequence),
             }
         )
     return rows
+
+
+def consequence_columns(judged: dict | None) -> dict:
+    """The version-2 columns of one step from its `StepLog.consequence` (None: all null).
+
+    `judged` holds "policy" (the verdict record on the policy's own output, or None), "rejected"
+    (the chosen rejected verdict record, or None) and "candidates" (every judged verdict record)."""
+    if judged is None:
+        return dict.fromkeys(CONSEQUENCE_COLUMNS)
+    pol, rej = judged.get("policy"), judged.get("rejected")
+    return {"rejected": rej["action"] if rej else None, "rejected_reason": rej["reason"] if rej else None,
+            "rejected_score": float(rej["score"]) if rej else None,
+            "policy_reason": pol["reason"] if pol else None, "policy_score": float(pol["score"]) if pol else None,
+            "candidates": json.dumps(judged.get("candidates", []), sort_keys=True)}
 
 
 def shard_bytes(rows: list[dict]) -> bytes:
@@ -386,8 +413,9 @@ def read_manifest(data_dir: Path) -> dict:
     except ValueError as e:
         raise DataFormatError(f"{path}: not valid JSON ({e})") from e
     version = manifest.get("format_version") if isinstance(manifest, dict) else None
-    if version != FORMAT_VERSION:
-        raise DataFormatError(f"{path}: dataset format_version {version!r}, this asciivla reads {FORMAT_VERSION}; regenerate it")
+    if version not in READABLE_VERSIONS:
+        raise DataFormatError(f"{path}: dataset format_version {version!r}, this asciivla reads "
+                              f"{', '.join(map(str, READABLE_VERSIONS))}; regenerate it")
     shards = manifest.get("shards")
     if not isinstance(shards, list) or not all(isinstance(s, dict) and {"file", "sha256"} <= s.keys() for s in shards):
         raise DataFormatError(f"{path}: no list of shards with file and sha256 (not written by asciivla)")
@@ -442,10 +470,15 @@ def read_records(data_dir: Path, columns: Sequence[str] | None = None, *, demons
     import pyarrow.parquet as pq
 
     cols = _wanted(columns, demonstrations)
-    for s in verify(data_dir)["shards"]:
+    manifest = verify(data_dir)
+    missing: tuple[str, ...] = ()
+    if manifest["format_version"] < 2:  # written before the consequence columns: they read as null
+        missing = CONSEQUENCE_COLUMNS if cols is None else tuple(c for c in cols if c in CONSEQUENCE_COLUMNS)
+        cols = None if cols is None else [c for c in cols if c not in CONSEQUENCE_COLUMNS]
+    for s in manifest["shards"]:
         for r in pq.read_table(Path(data_dir) / s["file"], columns=cols).to_pylist():
             if not demonstrations or _demonstration(r["label_source"], r["success"]):
-                yield r
+                yield {**r, **dict.fromkeys(missing)} if missing else r
 
 
 def load_records(data_dir: Path, columns: Sequence[str] | None = None, cache_dir: str | None = None, *,
@@ -531,4 +564,29 @@ def data_main(argv: list[str]) -> int:
         size = sum(s.get("bytes", 0) for s in m["shards"])
         print(f"{d}: ok (format_version {m['format_version']}, {len(m['shards'])} shards, "
               f"{m.get('totals', {}).get('rows', '?')} records, {size / 1e6:.1f} MB, sha256 verified)")
+        judged = consequence_counts(d)
+        if judged["judged"]:
+            print(f"  consequences: {judged['judged']} states judged, {judged['with_rejected']} with a rejected action; "
+                  f"policy's own output: {counts_text(judged['policy'])}; rejected: {counts_text(judged['rejected'])}")
     return 0
+
+
+def consequence_counts(data_dir: Path) -> dict:
+    """How many rows were judged, how many carry a rejected action, and the reasons of each (counts)."""
+    from collections import Counter
+
+    pol, rej, judged = Counter(), Counter(), 0
+    for r in read_records(data_dir, ["candidates", "policy_reason", "rejected_reason"]):
+        if r["candidates"] is None:
+            continue
+        judged += 1
+        if r["policy_reason"] is not None:
+            pol[r["policy_reason"]] += 1
+        if r["rejected_reason"] is not None:
+            rej[r["rejected_reason"]] += 1
+    return {"judged": judged, "with_rejected": sum(rej.values()), "policy": dict(pol.most_common()),
+            "rejected": dict(rej.most_common())}
+
+
+def counts_text(counts: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"
