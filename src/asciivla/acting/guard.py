@@ -1,0 +1,89 @@
+"""Progress guard: the deployed controller never takes the same MOVE from the same place twice.
+
+Under the shield the default controller lost most of its reachable episodes to the step limit by
+repeating one MOVE while nothing changed (a MOVE to where the gripper already is, or one the shield
+detours to the same waypoint every time). The guard reads only what the controller sees: the gripper's
+place in the raster (`shield.find_gripper`, to the raster cell) and how many GRIPs the action history
+holds. When a proposed MOVE was already proposed from that place with as many grips behind it, the
+decision is taken again among the model's other candidates (`alternatives` of a policy that has them,
+e.g. `policies.hf.HFPolicy`: the best-scoring completion that differs from every MOVE already tried
+from here). A policy without alternatives runs unguarded. The shield, after it, stays the safety layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..core.ascii import cells_from_raster
+from ..core.scene import CELL_PX
+from ..core.shield import find_gripper
+
+PLACE_PX = 2 * CELL_PX  # one raster cell of the 96x54 raster: the resolution at which "the same place" is read
+
+
+@dataclass(frozen=True)
+class GuardEvent:
+    """The guard replaced `proposed` (a MOVE tried from this place before) by `chosen`."""
+
+    proposed: str
+    chosen: str
+    tried: tuple[str, ...]  # every MOVE already proposed from this place
+
+    def record(self) -> dict:
+        return {"proposed": self.proposed, "chosen": self.chosen, "tried": list(self.tried)}
+
+
+@dataclass
+class EpisodeGuard:
+    """The places and MOVEs of one episode so far."""
+
+    tried: dict[tuple, list[str]] = field(default_factory=dict)
+
+    @staticmethod
+    def place(raster: str, actions: tuple[str, ...]) -> tuple | None:
+        """Where the controller is, as it can see it: the gripper's raster cell and the grips done."""
+        g = find_gripper(cells_from_raster(raster))
+        if g is None:
+            return None
+        grips = sum(a.startswith("GRIP(") for a in actions)
+        return int(g[0] // PLACE_PX), int(g[1] // PLACE_PX), grips
+
+    def repeated(self, raster: str, actions: tuple[str, ...], proposed: str) -> tuple[tuple, list[str]] | None:
+        """(place, MOVEs tried there) when `proposed` is a MOVE already tried from this place, else None
+        (and the proposal is remembered)."""
+        if not proposed.startswith("MOVE("):
+            return None
+        key = self.place(raster, actions)
+        if key is None:
+            return None
+        seen = self.tried.setdefault(key, [])
+        if proposed in seen:
+            return key, list(seen)
+        seen.append(proposed)
+        return None
+
+    def chose(self, key: tuple, action: str) -> None:
+        if action.startswith("MOVE(") and action not in self.tried[key]:
+            self.tried[key].append(action)
+
+
+def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) -> list[GuardEvent | None]:
+    """Check every proposal of one lockstep batch; where one repeats, ask the policy for its best other
+    candidate (one batched `alternatives` call) and put it in `raws` in place. Returns each row's event."""
+    events: list[GuardEvent | None] = [None] * len(raws)
+    alternatives = getattr(policy, "alternatives", None)
+    hits = []
+    for i, (g, ob, raw) in enumerate(zip(guards, obs, raws)):
+        found = g.repeated(ob.ascii, ob.actions, raw.strip() if isinstance(raw, str) else "")
+        if found is not None:
+            hits.append((i, *found))
+    if not hits or alternatives is None:
+        return events
+    others = alternatives([obs[i] for i, _, _ in hits], [tried for _, _, tried in hits])
+    for (i, key, tried), other in zip(hits, others):
+        if other is None:
+            continue
+        guards[i].chose(key, other)
+        events[i] = GuardEvent(raws[i].strip(), other, tuple(tried))
+        raws[i] = other
+    return events

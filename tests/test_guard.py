@@ -1,0 +1,72 @@
+"""The progress guard (acting/guard.py): no MOVE twice from the same place, read from the raster."""
+
+from __future__ import annotations
+
+from asciivla.acting.guard import EpisodeGuard
+from asciivla.acting.rollout import EpisodeSpec, run_episodes
+from asciivla.core.scene import px_to_grid
+from asciivla.core.splits import split_seed
+
+
+class Stuck:
+    """Always MOVEs to where the gripper already is: nothing ever changes (a loop to the step limit)."""
+
+    name = "stuck"
+
+    def __init__(self, with_alternatives: bool):
+        self.calls = []
+        if not with_alternatives:
+            self.alternatives = None
+
+    def act(self, batch):
+        return ["MOVE({},{})".format(*px_to_grid(*ob.state.gripper)) for ob in batch]
+
+    def alternatives(self, batch, avoid):  # noqa: F811 - replaced by None above where not offered
+        self.calls.append([list(a) for a in avoid])
+        # a step one cell to the right of the first avoided move
+        out = []
+        for a in avoid:
+            x, y = map(int, a[0][5:-1].split(","))
+            out.append(f"MOVE({x + 1},{y})")
+        return out
+
+
+def _spec():
+    return EpisodeSpec("simple", split_seed("val", 3))
+
+
+def test_a_repeated_move_from_the_same_place_is_replaced():
+    policy = Stuck(with_alternatives=True)
+    log = run_episodes(policy, [_spec()], guard=True)[0]
+    first, second = log.steps[0], log.steps[1]
+    assert first.guard is None  # the first proposal from a place is never replaced
+    assert second.guard is not None
+    assert second.guard.proposed == first.raw and second.raw == second.guard.chosen != first.raw
+    assert second.action == second.guard.chosen  # what ran, and what the next prompt's history shows
+    assert policy.calls[0] == [[first.raw]]
+    assert log.n_guarded >= 1
+
+
+def test_without_the_guard_or_alternatives_the_loop_runs_to_the_limit():
+    for policy, guard in ((Stuck(with_alternatives=True), False), (Stuck(with_alternatives=False), True)):
+        log = run_episodes(policy, [_spec()], guard=guard)[0]
+        assert log.outcome == "timeout" and log.n_guarded == 0
+        assert len({s.raw for s in log.steps}) == 1
+
+
+def test_the_place_is_the_gripper_cell_and_the_grips_done():
+    from asciivla.acting.observation import observe_scene
+    from asciivla.core import sim
+    from asciivla.core.scenes import generate_scene
+
+    scene = generate_scene(split_seed("val", 3), "simple")
+    st = sim.initial_state(scene)
+    ob = observe_scene(scene, st, [])
+    g = EpisodeGuard()
+    x, y, grips = g.place(ob.ascii, ())
+    assert (x, y) == (int(st.gripper[0] // 20), int(st.gripper[1] // 20)) and grips == 0
+    assert g.place(ob.ascii, ("GRIP(PICK)", "MOVE(3,4)"))[2] == 1
+    assert g.repeated(ob.ascii, (), "MOVE(5,5)") is None
+    assert g.repeated(ob.ascii, (), "GRIP(PICK)") is None  # grips are never guarded
+    assert g.repeated(ob.ascii, (), "MOVE(5,5)") == ((x, y, 0), ["MOVE(5,5)"])
+    assert g.repeated(ob.ascii, ("GRIP(PICK)",), "MOVE(5,5)") is None  # after a grip it is another place
