@@ -4,7 +4,8 @@ Any OpenAI-compatible client (the `openai` package, `asciivla eval --policy open
 script) sends the chat of `prompts.messages` and gets one action back. Requests that arrive together
 are decoded together: a collector thread gathers up to `--max-batch` of them within `--batch-wait-ms`
 and runs one batched greedy `generate`. Decoding is always greedy (temperature and top_p are ignored)
-so the served controller gives the same actions as `hf:RUN` in process.
+so the served controller gives the same actions as `hf:RUN` in process. `/v1/models` lists the model
+with the prompt `profile` and `history` it was trained with, which `openai:URL` clients then use.
 
 Malformed, unsupported or oversized requests get a 4xx with an OpenAI-style JSON error body; no request
 can take the server down. For GPU serving at scale use vLLM instead (docs/serving.md).
@@ -175,7 +176,9 @@ def make_app(policy, model_name: str, max_batch: int = 16, batch_wait_ms: float 
 
     @app.get("/v1/models")
     async def list_models():
-        return {"object": "list", "data": [{"id": model_name, "object": "model", "created": 0, "owned_by": "asciivla"}]}
+        # the prompt the model was trained on, beside OpenAI's fields: `openai:URL` clients build it from these
+        return {"object": "list", "data": [{"id": model_name, "object": "model", "created": 0, "owned_by": "asciivla",
+                                            "profile": policy.profile, "history": policy.history}]}
 
     @app.post("/v1/chat/completions")
     async def chat_completions(request: Request):

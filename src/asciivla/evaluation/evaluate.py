@@ -38,6 +38,7 @@ from ..core.scene import REGIMES
 from ..core.shield import Shield
 from ..core.splits import SPLIT_SIZE, SPLITS, split_seed
 from ..policies import check_spec, resolve_policy
+from ..policies.openai_api import check_options
 from . import tables
 from .tables import PAPER_COLUMNS, PAPER_ROWS  # noqa: F401 - re-exported: the paper's columns and rows
 
@@ -181,7 +182,16 @@ class EvalArgs:
     watch: bool = False
     """show the first episodes live in the terminal"""
     model: str | None = None
-    """openai: model name to send (default: whatever the server reports first)"""
+    """openai: model name to send (default: the one model the server lists; several need --model)"""
+    profile: str | None = None
+    """openai: prompt profile the served model was trained with (default: the server's /v1/models card, else paper)"""
+    history: str | None = None
+    """openai: prompt history mode, none | actions | frames:K (default: the server's card, else actions)"""
+    concurrency: int = 16
+    """openai: requests in flight at once"""
+    thinking_off: bool = True
+    """openai: send chat_template_kwargs {"enable_thinking": false}, as training rendered the chat template
+    (--no-thinking-off: send none, for servers that refuse the field)"""
     constrained: bool = False
     """hf: grammar-constrained decoding (always a valid action; reported apart, the paper counts malformed outputs)"""
     color: bool = True
@@ -198,6 +208,7 @@ class EvalArgs:
         require(not self.constrained or self.policy.startswith("hf:") or self.policy == "default",
                 f"--constrained with --policy {self.policy}: grammar-constrained decoding needs an hf: policy "
                 "(an openai: endpoint or the teacher would ignore it)")
+        check_options(self.policy, self.model, self.profile, self.history, self.concurrency)
 
 
 def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
@@ -212,7 +223,8 @@ def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_
 
 def cli_main(argv: list[str]) -> int:
     a = parse_args(EvalArgs, argv, "eval")
-    kw = {"model": a.model} if a.model and a.policy.startswith("openai:") else {}
+    kw = (dict(model=a.model, profile=a.profile, history=a.history, concurrency=a.concurrency,
+               thinking_off=a.thinking_off) if a.policy.startswith("openai:") else {})
     if a.constrained:
         kw["constrained"] = True
     spec, policy = resolve_policy(a.policy, **kw)
