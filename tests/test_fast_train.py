@@ -21,7 +21,7 @@ from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtu
 
 from asciivla.acting import prompts
 from asciivla.core import render, sim  # noqa: E402
-from asciivla.core.ascii import CLASS_CHARS  # noqa: E402
+from asciivla.core.ascii import CLASS_CHARS, EDGE_CHARS  # noqa: E402
 from asciivla.core.scenes import generate_scene  # noqa: E402
 
 
@@ -47,9 +47,9 @@ def test_sparse_profile_is_lossless_on_classes(regime, seed):
     raster = render.encode_scene(scene, sim.initial_state(scene))
     classes = ["".join(ch if ch in CLASS_CHARS else " " for ch in line) for line in raster.split("\n")]
     sparse = prompts.sparse_raster(raster)
+    assert set(raster) & set(EDGE_CHARS)  # the raster has edge characters, and the sparse view drops them:
+    assert set(sparse) - set("y:= \n0123456789") == set(raster) - set(EDGE_CHARS) - {" ", "\n"}
     assert _from_sparse(sparse) == classes
-    assert "-" not in sparse.replace("y", "") or all(set(run.partition("=")[2]) <= set(CLASS_CHARS) for line in sparse.split("\n")
-                                                        for run in line.partition(": ")[2].split(" "))
 
 
 def test_profiles_share_one_builder():

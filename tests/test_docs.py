@@ -1,0 +1,121 @@
+"""The documents say what the code does: every asciivla import they show resolves, and the figures
+they quote for the shipped controller are those of its metrics files."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from asciivla.evaluation.compare import wilson
+from asciivla.evaluation.tables import PAPER_COLUMNS, PAPER_ROWS, fmt
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+CARD = ROOT / "models" / "smollm2-135m-ascii"
+
+# `from asciivla.x import a, b` and `import asciivla.x`: at a line's start, in backticks or in `python -c "..."`
+FROM = re.compile(r"(?:^|[;\"'`])\s*from\s+(asciivla(?:\.\w+)*)\s+import\s+\(?\s*([\w\s,]+?)\s*\)?\s*(?:#|;|\"|'|`|$)")
+IMPORT = re.compile(r"(?:^|[;\"'`])\s*import\s+(asciivla(?:\.\w+)*)\s*(?:#|;|\"|'|`|$)")
+
+
+def _doc_imports() -> list[tuple[str, int, str, str, tuple[str, ...]]]:
+    """(file, line number, line, module, imported names) for every asciivla import in the documents."""
+    found = []
+    for path in DOCS:
+        for no, line in enumerate(path.read_text().splitlines(), 1):
+            for m in FROM.finditer(line):
+                names = tuple(n.split(" as ")[0].strip() for n in m.group(2).split(",") if n.strip())
+                found.append((str(path.relative_to(ROOT)), no, line.strip(), m.group(1), names))
+            for m in IMPORT.finditer(line):
+                found.append((str(path.relative_to(ROOT)), no, line.strip(), m.group(1), ()))
+    return found
+
+
+def _params():
+    for f, no, _, module, names in _doc_imports():
+        yield pytest.param(module, names, id=f"{f}:{no}")
+
+
+def test_the_documents_show_imports():
+    """The extraction finds the snippets it is meant to check (a regex that matches nothing checks nothing)."""
+    found = {(f, module) for f, _, _, module, _ in _doc_imports()}
+    assert {("README.md", "asciivla.env"), ("docs/data.md", "asciivla.acting.rollout"),
+            ("docs/real_world.md", "asciivla.real.pipeline"), ("docs/serving.md", "asciivla.acting"),
+            ("docs/serving.md", "asciivla.inference.loading")} <= found
+
+
+@pytest.mark.parametrize("module,names", list(_params()))
+def test_every_documented_import_resolves(module, names):
+    mod = importlib.import_module(module)
+    for name in names:
+        if not hasattr(mod, name):  # a submodule: `from asciivla.data import dataset`
+            try:
+                importlib.import_module(f"{module}.{name}")
+            except ModuleNotFoundError:
+                pytest.fail(f"from {module} import {name}: {module} has no {name}")
+
+
+# ---- figures -----------------------------------------------------------------------------------
+
+def _first_table(text: str) -> list[list[str]]:
+    """The cells of the first Markdown table in `text`, header and rows (the separator line dropped)."""
+    lines = text.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("|"))
+    rows = []
+    for ln in lines[start:]:
+        if not ln.startswith("|"):
+            break
+        if not set(ln) <= set("|-: "):
+            rows.append([c.strip() for c in ln.strip().strip("|").split("|")])
+    return rows
+
+
+def _row(rows: list[list[str]], starts: str) -> list[str]:
+    (row,) = [r for r in rows if r[0].startswith(starts)]
+    return row
+
+
+def _card_test_rows() -> dict[str, list[str]]:
+    """The model card's test table (after its "## Test metrics" heading): {model: cells}."""
+    text = (CARD / "README.md").read_text()
+    rows = _first_table(text[text.index("## Test metrics"):])
+    assert rows[0][1] == "Reachable Success (%) ↑"
+    return {r[0]: r for r in rows[1:]}
+
+
+def test_results_open_with_the_shipped_rows_from_the_metrics_files():
+    m = json.loads((CARD / "eval_metrics.json").read_text())
+    assert m["split"] == "test" and m["shield"] is False
+    rows = _first_table((ROOT / "docs" / "results.md").read_text())
+    assert rows[0][1] == "Reachable Success (%) [95 % CI] ↑" and rows[0][-2] == "test episodes"
+    n = int(m["counts.simple"] + m["counts.complex"])  # the reachable episodes
+    k = round(m["reachable.success"] * n / 100)
+    lo, hi = wilson(k, n)
+    raw = _row(rows, "**shipped default, raw**")
+    assert raw[1] == f"{m['reachable.success']:.1f} [{lo:.1f}, {hi:.1f}]"
+    assert raw[2:7] == [fmt(m[key], key) for key, _ in PAPER_COLUMNS[1:]]
+    assert raw[7].startswith(f"{m['counts.episodes']} (")
+    # the model card's raw row is the same file's
+    card = _card_test_rows()
+    assert card["smollm2-135m-ascii"][1:] == [fmt(m[key], key) for key, _ in PAPER_COLUMNS]
+    # the deployed system: the card's shielded test row, on the same episodes
+    shielded = next(r for name, r in card.items() if "+shield" in name)
+    deployed = _row(rows, "**deployed system**")
+    ks = round(float(shielded[1]) * n / 100)
+    lo, hi = wilson(ks, n)
+    assert deployed[1] == f"{shielded[1]} [{lo:.1f}, {hi:.1f}]"
+    assert [deployed[2].split(" [")[0], *deployed[3:7]] == shielded[2:] and deployed[7] == raw[7]
+    for name in ("Qwen3-0.6B", "Qwen3-VL-4B-Instruct"):
+        assert _row(rows, f"paper: {name}")[1:7] == [fmt(v, key) for (key, _), v in zip(PAPER_COLUMNS, PAPER_ROWS[name])]
+    assert {r[0].split(" (")[0] for r in rows[1:]} >= {"A* teacher", "random policy"}
+
+
+def test_the_readme_quotes_the_same_success_figures():
+    m = json.loads((CARD / "eval_metrics.json").read_text())
+    shielded = next(r for name, r in _card_test_rows().items() if "+shield" in name)
+    readme = (ROOT / "README.md").read_text()
+    assert f"{shielded[1]} % of the reachable ones with the shield ({m['reachable.success']:.1f} % raw" in readme
