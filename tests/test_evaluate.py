@@ -55,7 +55,13 @@ def test_metric_definitions_on_scripted_outcomes():
 def test_random_policy_is_bad_and_never_crashes():
     eps = run_episodes(RandomPolicy(0), ev.episode_specs("test", 10), batch_size=16)
     m = ev.compute_metrics(eps)
-    assert m["reachable.success"] < 20 and m["counts.episodes"] == 50
+    # seeded: these 50 test scenes give the same figures every run (0 of 20 reachable succeed)
+    assert {k: m[k] for k in ("reachable.success", "reachable.collision", "reachable.fp_unreachable", "unreachable.detect",
+                              "unreachable.subtype_acc", "per_regime.undefined.success", "macro_success",
+                              "invalid_action_rate", "counts.episodes", "counts.steps")} == pytest.approx(
+        {"reachable.success": 0.0, "reachable.collision": 40.0, "reachable.fp_unreachable": 60.0, "unreachable.detect": 100 / 3,
+         "unreachable.subtype_acc": 40.0, "per_regime.undefined.success": 40.0, "macro_success": 8.0,
+         "invalid_action_rate": 0.0, "counts.episodes": 50, "counts.steps": 160})
 
 
 def test_write_results(tmp_path):
