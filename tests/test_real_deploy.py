@@ -50,8 +50,8 @@ def test_unreachable_scene_is_declared(tmp_path):
     cfg = _cfg(tmp_path, seed=7, regime="blocked")
     robot, cam = _robot_and_camera(cfg)
     res = run_deploy(cfg, camera=cam, robot=robot, log=lambda *_: None)
-    assert res.stop in ("unreachable", "episode_over") and res.outcome == "success"
-    assert res.actions == ["UNREACHABLE(BLOCKED)"]
+    assert (res.stop, res.outcome, res.steps, res.actions) == ("unreachable", "success", 1, ["UNREACHABLE(BLOCKED)"])
+    assert robot.state.gripper == initial_state(robot.scene).gripper  # declared at the first step, no motion
 
 
 class _BlankCamera:
