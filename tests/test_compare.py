@@ -54,6 +54,9 @@ def test_two_runs_are_paired_on_their_episodes(tmp_path, capsys):
     assert (d.k, d.n, d.b, d.c, d.p) == ([3, 2], [3, 3], 1, 0, 1.0)
     assert main(["compare", "--runs", str(a), str(b)]) == 0
     out = capsys.readouterr().out
+    assert out.splitlines()[1:3] == [  # after "N common episodes": tables.markdown's header and separator
+        "| rate | a (% [95 % CI] (k/n)) | b (% [95 % CI] (k/n)) | only first / only second | McNemar p | verdict |",
+        "|---|---|---|---|---|---|"]
     line = next(x for x in out.splitlines() if x.startswith("| reachable success |"))
     assert "16.7 [" in line and "(2/12)" in line and "beyond noise" in line
     assert "within noise" in next(x for x in out.splitlines() if x.startswith("| unreachable detect |"))

@@ -17,6 +17,7 @@ from pathlib import Path
 from ..core.errors import InputError
 from ..core.jsonl import read_jsonl
 from ..core.scene import REGIME_NAMES, REGIMES
+from .tables import Table, markdown
 
 Z95 = 1.959963984540054
 
@@ -106,17 +107,16 @@ def _rate(k: int, n: int) -> str:
 
 
 def table(rows: list[Row], names: list[str]) -> str:
-    """Markdown: each rate with its 95 % Wilson interval, and for two runs the paired test."""
-    head = "| rate | " + " | ".join(f"{n} (% [95 % CI] (k/n))" for n in names) + " |"
-    if len(names) == 2:
-        head += " only first / only second | McNemar p | |"
-    lines = [head, "|---" * (head.count("|") - 1) + "|"]
+    """Markdown (`tables.markdown`): each rate with its 95 % Wilson interval, and for two runs the paired test."""
+    paired = len(names) == 2
+    t = Table(["rate", *(f"{n} (% [95 % CI] (k/n))" for n in names),
+               *(["only first / only second", "McNemar p", "verdict"] if paired else [])])
     for r in rows:
         cells = [_rate(k, n) for k, n in zip(r.k, r.n)]
-        if len(names) == 2:
+        if paired:
             cells += [f"{r.b} / {r.c}", f"{r.p:.3g}", "beyond noise" if r.p < 0.05 else "within noise"]
-        lines.append(f"| {r.rate} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        t.add([r.rate, *cells])
+    return markdown(t)
 
 
 @dataclass
