@@ -127,11 +127,6 @@ def resimulate(record: dict, with_teacher: bool = True) -> Replay:
     return rep
 
 
-def first_divergence(record: dict) -> int | None:
-    """First step where the recorded action differs from the teacher's action for the same state."""
-    return resimulate(record).divergence
-
-
 # ---- drawing ---------------------------------------------------------------------------------------
 
 @lru_cache(maxsize=8)
