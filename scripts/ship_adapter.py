@@ -96,7 +96,7 @@ until then those commands use the A* teacher and print why, and `--policy hf:mod
 | LoRA | r={lora_r}, alpha={lora_alpha}, targets `{targets}` (weights stored in bf16) |
 | prompt | profile `{meta.get('profile', 'paper')}`: the model reads {READS.get(meta.get('profile', 'paper'), '?')}; history `{meta['history']}` (recorded in meta.json; eval, serve and deploy apply it) |
 | training engine | `{meta.get('engine', 'trainer')}`, batch {cfg['batch_size']}, lr {cfg['lr']} ({cfg.get('schedule', 'cosine')}) |
-| examples seen | {shipped_only(ledger)[-1]['examples_total']:,} (this adapter; the ledger also keeps the rows of earlier adapters) |
+| examples seen | {shipped_only(ledger)[-1]['examples_total']:,} in all: the total over the chain of initial adapters (`--init-adapter`) this one continues, {shipped_only(ledger)[-1]['examples']:,} in its own increment (the ledger's "total" and "examples" columns) |
 
 ## Ledger (one row per training increment)
 
