@@ -1,7 +1,7 @@
 """Training examples/s and policy decisions/s for smollm2-135m on real prompts: today's configuration
 and the product's path on THIS CPU side by side in one run, each lever added one at a time.
 
-    python benchmarks/bench_train.py [--steps 3] [--quick] [--inference-only] [--agreement 200] [--json out.json]
+    python benchmarks/bench_train.py [--steps 3] [--quick] [--objectives] [--inference-only] [--agreement 200] [--json out.json]
 
 The first line is `asciivla.inference.hardware.capability()`: the CPU, its vector/matrix extensions, and the dtype
 and decoder the product picks from them (bf16 only where there are bf16 units: AMX-BF16, AVX512-BF16).
@@ -21,6 +21,10 @@ configuration in its own process so its peak RSS and system time are its own):
              default malloc: what a CPU without bf16 units ran before
   new        the shipped recipe as `asciivla train --engine fast` runs it here (capability dtype,
              kept memory)
+  unlikelihood / dpo  the same recipe with `--objective unlikelihood` / `--objective dpo` (`fast.objective_loss`)
+             on the same rows, each with a rejected action (the first bad one of `consequences.Judge.proposals`):
+             preference examples/s and peak RSS beside the SFT row "new" (DPO's reference log-probs are
+             computed before the timed steps, as the engine does once per run)
 Inference (greedy, one decision = one action of the shipped controller, models/smollm2-135m-ascii, on
 its own prompt profile; `--no-adapter` times a fresh LoRA instead, 12 decode steps per answer):
   baseline   HFPolicy as before: fp32, `generate`
@@ -80,8 +84,11 @@ TRAIN_CONFIGS = {
     "recipe/fp32": dict(dtype="fp32", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True,
                         keepmem=False),
     "new": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True),
+    "unlikelihood": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True,
+                         objective="unlikelihood"),
+    "dpo": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True, objective="dpo"),
 }
-QUICK = ("baseline", "+keepmem", "+labels", "recipe/fp32", "new")
+QUICK = ("baseline", "+keepmem", "+labels", "recipe/fp32", "new", "unlikelihood", "dpo")
 # the AVX2 path on an AVX-512/AMX machine: torch's kernels, oneDNN and MKL all capped at AVX2 (bf16 off)
 AVX2_ENV = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
             "FBGEMM_ENABLE_INSTRUCTIONS": "AVX2"}
@@ -159,9 +166,12 @@ def train_one(name: str, steps: int) -> dict:
     model.train()
     # every configuration trains on the same 8 * (steps + 1) examples, so tokens per example match
     rows = real_rows(8 * (steps + 1))
-    ex = ft.encode_rows(tok, rows, "actions", c["profile"])
+    objective = c.get("objective")
+    if objective:
+        rows = [dict(r, rejected=_rejected(r)) for r in rows]
+    ex = ft.encode_rows(tok, rows, "actions", c["profile"], pairs=bool(objective))
     if c.get("grouped"):
-        batches = ft.length_grouped_batches([len(i) for i, _ in ex], c["batch"], seed=0, group=steps + 1)
+        batches = ft.length_grouped_batches([len(e[0]) for e in ex], c["batch"], seed=0, group=steps + 1)
     else:
         batches = [list(range(k, k + c["batch"])) for k in range(0, len(ex), c["batch"])]
     params = [p for p in model.parameters() if p.requires_grad]
@@ -169,11 +179,22 @@ def train_one(name: str, steps: int) -> dict:
     dt = _dtype(c["dtype"])
     autocast = dt if dt != torch.float32 else None
     times, toks, n_timed, user, system = [], [], 0, 0.0, 0.0
+    ref = None
+    if objective == "dpo":
+        from types import SimpleNamespace
+
+        model.eval()
+        ref = ft.reference_logps(model, ex, tok.pad_token_id, autocast, "cpu")
+        model.train()
+    ocfg = SimpleNamespace(objective=objective, ul_weight=1.0, dpo_beta=0.1, sft_weight=1.0) if objective else None
     for k, b in enumerate(batches):
         ids, mask, rws, pos, tgt = ft.collate([ex[i] for i in b], tok.pad_token_id)
         t = time.perf_counter()
         r0 = resource.getrusage(resource.RUSAGE_SELF)
-        if c["labels_only"]:
+        if objective:
+            loss, _ = ft.objective_loss(model, [ex[i] for i in b], tok.pad_token_id, autocast, "cpu", ocfg,
+                                        [ref.get(i) for i in b] if ref is not None else None)
+        elif c["labels_only"]:
             if c["mask"]:
                 body, head = body_and_head(model)
                 with torch.autocast("cpu", dtype=autocast) if autocast else nullcontext():
@@ -200,6 +221,17 @@ def train_one(name: str, steps: int) -> dict:
     return {"name": name, "examples_per_s": n_timed / sum(times), "step_s": per_step, "batch": c["batch"],
             "dtype": str(dt).replace("torch.", ""), "system_share": system / max(user + system, 1e-9),
             "tokens_per_example": statistics.mean(toks), "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def _rejected(row: dict) -> str | None:
+    """The first bad proposal from the row's state (what `dagger-collect` rejects where the policy is right)."""
+    from asciivla.core.consequences import Judge
+
+    ob = row["obs"]
+    judge = Judge(ob.scene)
+    previous = ob.actions[-1] if ob.actions else None
+    return next((v.action for v in (judge.judge(ob.state, a, previous) for a in judge.proposals(ob.state, previous))
+                 if v.bad), None)
 
 
 def _adapter_model(dtype: str, adapter: str):
@@ -462,6 +494,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3, help="timed training steps per configuration (after one warm-up)")
     ap.add_argument("--quick", action="store_true", help=f"training configurations {', '.join(QUICK)} only")
+    ap.add_argument("--objectives", action="store_true",
+                    help="training rows new (SFT), unlikelihood and dpo only (their ratios are to new), no inference rows")
     ap.add_argument("--inference-only", action="store_true", help="skip the training configurations")
     ap.add_argument("--train-only", action="store_true", help="skip the inference rows")
     ap.add_argument("--no-emulate", action="store_true", help="skip the AVX2-emulated rows")
@@ -488,7 +522,10 @@ def main() -> None:
     cap = hardware.capability()
     print(f"capability: {cap.line()}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, smollm2-135m, real stage-0 prompts")
-    names = () if a.inference_only else QUICK if a.quick else tuple(TRAIN_CONFIGS)
+    names = (() if a.inference_only else ("new", "unlikelihood", "dpo") if a.objectives else QUICK if a.quick
+             else tuple(TRAIN_CONFIGS))
+    if a.objectives:
+        a.train_only, a.no_emulate = True, True
     train = [_subprocess("train", n, a.steps) for n in names]
     if train:
         base = train[0]["examples_per_s"]
@@ -499,6 +536,11 @@ def main() -> None:
             print(f"| {r['name']} | {r['dtype']} | {r['examples_per_s']:.3f} | {r['examples_per_s'] / base:.2f}x | "
                   f"{r['step_s']:.2f} | {100 * r['system_share']:.0f} % | {r['batch']} | {r['tokens_per_example']:.0f} | "
                   f"{r['peak_rss_gb']:.1f} | {_steal(r)} |")
+        sft = next((r for r in train if r["name"] == "new"), None)
+        for r in train:
+            if sft is not None and r["name"] in ("unlikelihood", "dpo"):
+                print(f"{r['name']}: {r['examples_per_s'] / sft['examples_per_s']:.2f}x the SFT row's examples/s, "
+                      f"peak RSS {r['peak_rss_gb']:.1f} GB against {sft['peak_rss_gb']:.1f} GB")
         if not a.no_emulate and cap.aten.upper() == "AVX512":
             emu = [_subprocess("train", n, a.steps, env=AVX2_ENV) for n in ("recipe/fp32", "new")]
             print(f"\ntraining with the AVX2 path emulated ({' '.join(f'{k}={v}' for k, v in AVX2_ENV.items())})")

@@ -190,11 +190,28 @@ from test_train import cache  # noqa: E402,F401 - the shared tiny-model cache fi
 
 
 @pytest.fixture(scope="module")
-def pairs_data(tmp_path_factory):
-    from asciivla.apps.dagger import collect
+def pairs_data(cache, tmp_path_factory):
+    """Judged random-policy rows whose rejected action is what the bare tiny model itself says there (its
+    greedy completion): the case the objectives are for, a policy that prefers its own mistake."""
+    from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    out = tmp_path_factory.mktemp("pairs") / "d"
-    collect("random:1", out, "simple=4,complex=2", 46, batch_size=6)
+    from asciivla.apps.dagger import collect
+    from asciivla.inference import loading
+    from asciivla.inference.greedy import greedy_texts
+    from asciivla.training import fast
+
+    judged = tmp_path_factory.mktemp("pairs") / "judged"
+    collect("random:1", judged, "simple=4,complex=2", 46, batch_size=6)
+    base = loading.resolve_model("tiny-qwen3")
+    tok = AutoTokenizer.from_pretrained(base)
+    model = AutoModelForCausalLM.from_pretrained(base, dtype=torch.float32).eval()
+    texts = [fast.prompt_text(tok, r["obs"], "actions", "sparse") for r in fast.read_rows([judged])]
+    own = greedy_texts(model, tok, texts, max_new_tokens=6)
+    records = list(dataset.read_records(judged))
+    assert len(records) == len(own)
+    rows = [dict(r, rejected=o if o and o != r["action"] else None) for r, o in zip(records, own)]
+    out = judged.parent / "own"
+    dataset.write_rows(out, [rows], dataset.read_manifest(judged)["config"], "test: the tiny model's own outputs")
     return out
 
 
@@ -208,11 +225,13 @@ def _cfg(data, out, **kw):
 
 
 def _pair_logps(run_dir, data):
-    """(log p(label), log p(rejected)) summed over each pair's completion, under the adapter in `run_dir`."""
+    """Per pair, under the adapter in `run_dir` (None: the bare base): log p of the label's and of the
+    rejected action's token where they first differ, and of each whole completion."""
     from peft import PeftModel
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     from asciivla.inference import loading
+    from asciivla.inference.greedy import body_and_head
     from asciivla.training import fast
 
     base = loading.resolve_model("tiny-qwen3")
@@ -221,14 +240,20 @@ def _pair_logps(run_dir, data):
     if run_dir is not None:
         model = PeftModel.from_pretrained(model, str(run_dir))
     model.eval()
-    rows = fast.read_rows([data])
-    ex = fast.encode_rows(tok, rows, "actions", "sparse", pairs=True)
-    ex = [e for e in ex if e[2] is not None]
+    ex = fast.encode_rows(tok, fast.read_rows([data]), "actions", "sparse", pairs=True)
+    ex = [e for e in ex if e[2] is not None and fast.first_divergence(e[0][len(e[0]) - e[1]:], e[2]) is not None]
+    rows, pos, good, bad = fast.divergence_index(ex)
     idx, rej = fast.rejected_examples(ex)
+    body, head = body_and_head(model)
     with torch.no_grad():
-        good = fast.sequence_logps(model, [ex[k] for k in idx], tok.pad_token_id, None, "cpu")
-        bad = fast.sequence_logps(model, rej, tok.pad_token_id, None, "cpu")
-    return good, bad
+        token = []
+        for k, j, g, b in zip(rows, pos, good, bad):
+            lp = torch.log_softmax(head(body(input_ids=torch.tensor([list(ex[k][0])])).last_hidden_state[0, j]), -1)
+            token.append((float(lp[g]), float(lp[b])))
+        whole_good = fast.sequence_logps(model, [ex[k] for k in idx], tok.pad_token_id, None, "cpu")
+        whole_bad = fast.sequence_logps(model, rej, tok.pad_token_id, None, "cpu")
+    t = torch.tensor(token)
+    return t[:, 0], t[:, 1], whole_good, whole_bad
 
 
 @pytest.mark.parametrize("objective", ["unlikelihood", "dpo"])
@@ -239,19 +264,24 @@ def test_objectives_raise_the_label_over_the_rejected(objective, cache, pairs_da
     kw = {"dpo_beta": 0.5} if objective == "dpo" else {}
     train(_cfg(pairs_data, tmp_path / "sft", objective="sft"))
     train(_cfg(pairs_data, tmp_path / objective, objective=objective, **kw))
-    g0, b0 = _pair_logps(None, pairs_data)
-    g_sft, b_sft = _pair_logps(tmp_path / "sft", pairs_data)
-    g1, b1 = _pair_logps(tmp_path / objective, pairs_data)
-    # against the same steps of plain SFT: the rejected actions lose probability, the labels keep theirs
-    assert (b1 - b0).mean() < (b_sft - b0).mean() - 1.0
-    assert ((g1 - b1) > (g_sft - b_sft)).float().mean() > 0.8
-    assert (g1 - g0).mean() > 0
+    tg_sft, tb_sft, g_sft, b_sft = _pair_logps(tmp_path / "sft", pairs_data)
+    tg, tb, g, b = _pair_logps(tmp_path / objective, pairs_data)
+    # against the same steps of plain SFT on the same rows: the rejected action loses probability where it
+    # parts from the label (unlikelihood's target), or over the whole action (DPO's), and the label keeps its own
+    if objective == "unlikelihood":
+        assert (tb - tb_sft).mean() < -0.5
+        assert ((tg - tb) > (tg_sft - tb_sft)).float().mean() > 0.8
+        assert (tg - tg_sft).mean() > -0.5
+    else:
+        assert ((g - b) > (g_sft - b_sft)).float().mean() > 0.8
+        assert (b - b_sft).mean() < -1.0
+        assert (g - g_sft).mean() > -1.0
     log = [r for r in read_jsonl(tmp_path / objective / "train_log.jsonl") if "loss" in r]
-    assert all("margin" in r and r["pairs"] > 0 for r in log if r["pairs"])
+    assert all(r["pairs"] > 0 and "margin" in r for r in log)
     assert log[-1]["margin"] > log[0]["margin"]
     if objective == "dpo":
         assert (tmp_path / "dpo" / "reference_logps.json").exists()
-        assert log[-1]["reward_margin"] > 0
+        assert log[-1]["reward_margin"] > log[0]["reward_margin"]
 
 
 def test_objectives_need_rejected_actions_and_the_fast_engine(cache, tmp_path):

@@ -10,7 +10,14 @@ What it does differently from the Hugging Face `Trainer` path (`--engine trainer
   run's meta.json and applied the same way by eval, serve, play and deploy;
 - batches grouped by length (little padding), examples tokenized once up front;
 - learning probes: every `--probe-every` optimizer steps, greedy decoding on a fixed set of held-out
-  teacher states (val-split seeds), logged in train_log.jsonl and plotted beside the loss.
+  teacher states (val-split seeds), logged in train_log.jsonl and plotted beside the loss;
+- learning from consequences (`--objective`): rows that carry a rejected action (the consequence
+  columns of `asciivla dagger-collect`) add a second term to the teacher's cross-entropy:
+  `unlikelihood` pushes down the rejected action's first token that differs from the teacher's
+  (-log(1 - p), at a position the label loss already computes: no extra forward pass), `dpo` is
+  DPO on the whole actions with reference log-probabilities computed once before the first step
+  (one forward pass per pair; none for the reference at step time) plus `--sft-weight` x the
+  cross-entropy. Both log the preference margin at the first differing token; DPO also its reward margin.
 
 The run directory has the same layout as the Trainer path (adapter, meta.json, train_log.jsonl,
 loss.png), plus `state.pt` (optimizer, step, data position) for exact resume and `probe.png`.
@@ -71,8 +78,8 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) ->
     rows = []
     for d in data_dirs:
         episodes: dict[str, list[dict]] = {}  # in the order the dataset stores them
-        for r in dataset.read_records(d, ["episode_id", "step", "instruction", "ascii", "policy_action", "action"],
-                                   demonstrations=True):
+        for r in dataset.read_records(d, ["episode_id", "step", "instruction", "ascii", "policy_action", "action",
+                                          "rejected"], demonstrations=True):
             episodes.setdefault(r["episode_id"], []).append(r)
         for eid, steps in episodes.items():
             steps.sort(key=lambda r: int(r["step"]))
@@ -83,21 +90,36 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) ->
             earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # what ran, under a shield too
             for i, r in enumerate(steps):
                 if keep_row(eid, i, later_steps, seed):
-                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": r["action"]})
+                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": r["action"],
+                                 "rejected": r["rejected"]})
     return rows
 
 
-def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096) -> list[tuple[list[int], int]]:
-    """(token ids, number of completion tokens) per row; the completion is the last n tokens."""
+def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096,
+                pairs: bool = False) -> list[tuple]:
+    """(token ids, number of completion tokens) per row; the completion is the last n tokens. With
+    `pairs`, a third item: the rejected action's completion tokens (None for a row without one)."""
     texts = [prompt_text(tok, r["obs"], history, profile) for r in rows]
     comps = [completion_text(tok, r["action"]) for r in rows]
     p_ids = tok(texts, add_special_tokens=False)["input_ids"]
     c_ids = tok(comps, add_special_tokens=False)["input_ids"]
+    rejected = [r.get("rejected") if pairs else None for r in rows]
+    with_rej = [i for i, a in enumerate(rejected) if a is not None and a != rows[i]["action"]]
+    r_ids = dict(zip(with_rej, tok([completion_text(tok, rejected[i]) for i in with_rej],
+                                   add_special_tokens=False)["input_ids"])) if with_rej else {}
     out = []
-    for p, c in zip(p_ids, c_ids):
+    for i, (p, c) in enumerate(zip(p_ids, c_ids)):
         ids = (p + c)[-max_length:]
-        out.append((ids, len(c)))
+        out.append((ids, len(c), r_ids.get(i)) if pairs else (ids, len(c)))
     return out
+
+
+def first_divergence(chosen, rejected) -> int | None:
+    """Index of the first token where two completions differ (None when one is a prefix of the other)."""
+    for k, (a, b) in enumerate(zip(chosen, rejected)):
+        if int(a) != int(b):
+            return k
+    return None
 
 
 def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group: int = 32,
@@ -127,7 +149,7 @@ def length_grouped_batches(lengths: list[int], batch_size: int, seed: int, group
     return batches
 
 
-def collate(examples: list[tuple[list[int], int]], pad_id: int, multiple: int = 32):
+def collate(examples: list[tuple], pad_id: int, multiple: int = 32):
     """Right-padded ids, attention mask, and (row, position, target) of every label token.
 
     The padded length is rounded up to `multiple`: with a new shape at every step the CPU allocator
@@ -135,12 +157,12 @@ def collate(examples: list[tuple[list[int], int]], pad_id: int, multiple: int = 
     keep memory flat, and the extra pads cost nothing in exactness (causal, right-padded)."""
     import torch
 
-    n = max(len(ids) for ids, _ in examples)
+    n = max(len(e[0]) for e in examples)
     n = -(-n // multiple) * multiple
     ids = torch.full((len(examples), n), pad_id, dtype=torch.long)
     mask = torch.zeros((len(examples), n), dtype=torch.long)
     rows, pos, tgt = [], [], []
-    for k, (x, nc) in enumerate(examples):
+    for k, (x, nc, *_) in enumerate(examples):
         ids[k, :len(x)] = torch.as_tensor(x, dtype=torch.long)
         mask[k, :len(x)] = 1
         for j in range(len(x) - nc, len(x)):
@@ -187,6 +209,125 @@ def label_loss(model, ids, mask, rows, pos, tgt, autocast_dtype):
         h = body(input_ids=ids).last_hidden_state
         logits = head(h[rows, pos])
     return F.cross_entropy(logits.float(), tgt)
+
+
+OBJECTIVES = ("sft", "unlikelihood", "dpo")
+
+
+def divergence_index(examples: list[tuple]) -> tuple[list[int], list[int], list[int], list[int]]:
+    """For the examples with a rejected completion that differs from the label: (example, position of
+    the hidden state that predicts the first differing token, the label's token there, the rejected
+    one's). The position is one the label loss already reads (the prompt and the shared prefix agree)."""
+    rows, pos, good, bad = [], [], [], []
+    for k, (x, nc, *rest) in enumerate(examples):
+        rej = rest[0] if rest else None
+        if rej is None:
+            continue
+        chosen = x[len(x) - nc:]
+        d = first_divergence(chosen, rej)
+        if d is None:
+            continue
+        rows.append(k)
+        pos.append(len(x) - nc + d - 1)
+        good.append(int(chosen[d]))
+        bad.append(int(rej[d]))
+    return rows, pos, good, bad
+
+
+def rejected_examples(examples: list[tuple]) -> tuple[list[int], list[tuple]]:
+    """(indices into `examples`, examples whose completion is the rejected action) for every pair."""
+    idx, out = [], []
+    for k, (x, nc, *rest) in enumerate(examples):
+        rej = rest[0] if rest else None
+        if rej is None or first_divergence(x[len(x) - nc:], rej) is None:
+            continue
+        idx.append(k)
+        out.append((list(x[:len(x) - nc]) + list(rej), len(rej)))
+    return idx, out
+
+
+def sequence_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str):
+    """Sum of log-probabilities of each example's completion tokens (one forward pass over the batch)."""
+    import torch
+
+    ids, mask, rows, pos, tgt = collate(examples, pad_id)
+    body, head = body_and_head(model)
+    ctx = torch.autocast(ids.device.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
+    with ctx:
+        h = body(input_ids=ids.to(device)).last_hidden_state
+        logits = head(h[rows, pos])
+    lp = torch.log_softmax(logits.float(), dim=-1).gather(1, tgt.to(device)[:, None])[:, 0]
+    return torch.zeros(len(examples), device=lp.device).index_add(0, rows.to(lp.device), lp)
+
+
+def reference_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str,
+                    batch_size: int = 8) -> dict[int, tuple[float, float]]:
+    """DPO's reference: (log p(label), log p(rejected)) of every pair under the model as it starts, by
+    example index, computed once (no gradients) so that no step runs the reference model."""
+    import torch
+
+    idx, rej = rejected_examples(examples)
+    out: dict[int, tuple[float, float]] = {}
+    with torch.no_grad():
+        for i in range(0, len(idx), batch_size):
+            chunk = idx[i:i + batch_size]
+            good = sequence_logps(model, [examples[k] for k in chunk], pad_id, autocast_dtype, device)
+            bad = sequence_logps(model, rej[i:i + batch_size], pad_id, autocast_dtype, device)
+            for k, g, b in zip(chunk, good.tolist(), bad.tolist()):
+                out[k] = (g, b)
+    return out
+
+
+def objective_loss(model, batch: list[tuple], pad_id: int, autocast_dtype, device: str, cfg,
+                   ref: list[tuple[float, float] | None] | None = None):
+    """The loss of one batch under `cfg.objective`, and what it logs (each term, the margins).
+
+    sft: cross-entropy on the label tokens. unlikelihood: that plus `cfg.ul_weight` x the mean of
+    -log(1 - p(rejected token)) at each pair's first differing token. dpo: `cfg.sft_weight` x that
+    cross-entropy plus the mean DPO loss -log sigmoid(beta (log-ratio of the label - log-ratio of the
+    rejected)) over the pairs, `ref` holding each example's reference log-probs (None: no pair)."""
+    import torch
+    import torch.nn.functional as F
+
+    ids, mask, rows, pos, tgt = collate(batch, pad_id)
+    d_rows, d_pos, d_good, d_bad = divergence_index(batch)
+    body, head = body_and_head(model)
+    ctx = torch.autocast(ids.device.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
+    n_lab = len(rows)
+    with ctx:
+        h = body(input_ids=ids.to(device)).last_hidden_state
+        logits = head(h[torch.cat([rows, torch.tensor(d_rows, dtype=torch.long)]),
+                        torch.cat([pos, torch.tensor(d_pos, dtype=torch.long)])]).float()
+    ce = F.cross_entropy(logits[:n_lab], tgt.to(device))
+    logs = {"loss_sft": ce.item(), "pairs": len(d_rows)}
+    total = ce
+    if d_rows:
+        lp = torch.log_softmax(logits[n_lab:], dim=-1)
+        good, bad = torch.tensor(d_good, device=lp.device), torch.tensor(d_bad, device=lp.device)
+        lp_good = lp.gather(1, good[:, None])[:, 0]
+        lp_bad = lp.gather(1, bad[:, None])[:, 0]
+        logs["margin"] = (lp_good - lp_bad).mean().item()  # the token where label and rejected part
+        logs["p_rejected"] = lp_bad.exp().mean().item()
+    if cfg.objective == "unlikelihood" and d_rows:
+        ul = -torch.log1p(-lp_bad.exp().clamp(max=1 - 1e-6)).mean()
+        logs["loss_ul"] = ul.item()
+        total = ce + cfg.ul_weight * ul
+    elif cfg.objective == "dpo":
+        idx, rej = rejected_examples(batch)
+        if idx:
+            lp_rej = sequence_logps(model, rej, pad_id, autocast_dtype, device)
+            lp_lab = torch.zeros(len(batch), device=logits.device).index_add(
+                0, rows.to(logits.device), torch.log_softmax(logits[:n_lab], dim=-1).gather(1, tgt.to(device)[:, None])[:, 0])
+            refs = torch.tensor([ref[k] for k in idx], device=logits.device)
+            z = cfg.dpo_beta * ((lp_lab[idx] - refs[:, 0]) - (lp_rej - refs[:, 1]))
+            dpo = -F.logsigmoid(z).mean()
+            logs["loss_dpo"] = dpo.item()
+            logs["reward_margin"] = (z / cfg.dpo_beta).mean().item()
+            logs["pref_acc"] = (z > 0).float().mean().item()
+            total = cfg.sft_weight * ce + dpo
+        else:
+            total = cfg.sft_weight * ce
+    return total, logs
 
 
 # --- probes -----------------------------------------------------------------------------------------
@@ -315,6 +456,43 @@ def plot_run(out: Path) -> None:
     plt.close(fig)
     if probes:
         shared.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
+    pref = [r for r in steps if "margin" in r]
+    if pref:
+        plot_preference(pref, out / "preference.png")
+
+
+def plot_preference(rows: list[dict], path: Path, k: int = 10) -> None:
+    """preference.png of a run with `--objective unlikelihood|dpo`: each loss term, and the margins
+    (label over rejected at their first differing token; DPO's reward margin), smoothed over `k` steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def smooth(key):
+        xs = [r["examples"] for r in rows if key in r]
+        ys = [r[key] for r in rows if key in r]
+        if len(ys) > k:
+            return xs[k - 1:], [sum(ys[i - k:i]) / k for i in range(k, len(ys) + 1)]
+        return xs, ys
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.5))
+    for key in ("loss", "loss_sft", "loss_ul", "loss_dpo"):
+        if any(key in r for r in rows):
+            axes[0].plot(*smooth(key), label=key)
+    axes[0].set(xlabel="examples seen", ylabel="loss", yscale="log", title=f"losses ({k}-step mean)")
+    for key, lab in (("margin", "log p(label) - log p(rejected), first differing token"),
+                     ("reward_margin", "DPO reward margin (log-ratios, label - rejected)")):
+        if any(key in r for r in rows):
+            axes[1].plot(*smooth(key), label=lab)
+    axes[1].axhline(0, color="k", lw=0.8)
+    axes[1].set(xlabel="examples seen", ylabel="nats", title="preference margins")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 # --- the loop ---------------------------------------------------------------------------------------
@@ -367,10 +545,14 @@ def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
     import numpy as np
 
     rows = read_rows(data_dirs, cfg.later_steps, cfg.seed)
-    examples = [(np.asarray(x, dtype=np.int32), n) for x, n in encode_rows(tok, rows, history, profile, cfg.max_length)]
+    pairs = cfg.objective != "sft"
+    if pairs and not any(r["rejected"] for r in rows):
+        raise ValueError(f"--objective {cfg.objective} needs rows with a rejected action (the consequence columns of "
+                         "`asciivla dagger-collect`); none of the data has one")
+    examples = [(np.asarray(e[0], dtype=np.int32), *e[1:]) for e in encode_rows(tok, rows, history, profile, cfg.max_length, pairs)]
     del rows
     release_memory()  # the tokenizer's Python lists were several GB for 64k examples
-    lengths = [len(x) for x, _ in examples]
+    lengths = [len(e[0]) for e in examples]
     epochs = max(1, math.ceil(cfg.epochs))
     batches = []
     for e in range(epochs):
@@ -380,20 +562,27 @@ def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
     return examples, batches
 
 
-def _optimizer_step(model, opt, params, batch, pad_id: int, lr: float, device: str, autocast) -> tuple[float, int]:
-    """One optimizer step on one batch at learning rate `lr`: (its loss, its unpadded tokens)."""
+def _optimizer_step(model, opt, params, batch, pad_id: int, lr: float, device: str, autocast, cfg=None,
+                    ref=None) -> tuple[float, int, dict]:
+    """One optimizer step on one batch at learning rate `lr`: (its loss, its unpadded tokens, the
+    objective's log terms; none for sft, whose loss is the label loss alone)."""
     import torch
 
-    ids, mask, rows, pos, tgt = collate(batch, pad_id)
     for g in opt.param_groups:
         g["lr"] = lr
-    loss_t = label_loss(model, ids.to(device), mask.to(device), rows, pos, tgt.to(device), autocast)
+    if cfg is None or cfg.objective == "sft":
+        ids, mask, rows, pos, tgt = collate(batch, pad_id)
+        loss_t, logs = label_loss(model, ids.to(device), mask.to(device), rows, pos, tgt.to(device), autocast), {}
+        tokens = int(mask.sum())
+    else:
+        loss_t, logs = objective_loss(model, batch, pad_id, autocast, device, cfg, ref)
+        tokens = sum(len(e[0]) for e in batch)
     loss_t.backward()
     loss_v = loss_t.item()
     torch.nn.utils.clip_grad_norm_(params, 1.0)
     opt.step()
     opt.zero_grad(set_to_none=True)
-    return loss_v, int(mask.sum())
+    return loss_v, tokens, logs
 
 
 class _Checkpointer:
@@ -416,8 +605,10 @@ class _Checkpointer:
                 self.log_path.unlink()
             return 0, 0, 0.0
         st = torch.load(self.state_path, weights_only=False)
-        if st["n_batches"] != self.n_batches or st["profile"] != self.profile:
-            raise ValueError(f"{self.out} holds a run over other data or another profile; use another --out or --fresh")
+        if st["n_batches"] != self.n_batches or st["profile"] != self.profile \
+                or st.get("objective", "sft") != self.meta["config"].get("objective", "sft"):
+            raise ValueError(f"{self.out} holds a run over other data, another profile or another objective; "
+                             "use another --out or --fresh")
         from peft import set_peft_model_state_dict
         from safetensors.torch import load_file
 
@@ -442,7 +633,8 @@ class _Checkpointer:
         if not final or self.keep_state:
             tmp = self.state_path.with_suffix(".tmp")
             torch.save({"step": step, "seen": seen, "optimizer": self.opt.state_dict(), "n_batches": self.n_batches,
-                        "profile": self.profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state()}, tmp)
+                        "profile": self.profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state(),
+                        "objective": self.meta["config"].get("objective", "sft")}, tmp)
             os.replace(tmp, self.state_path)
         elif self.state_path.exists():
             self.state_path.unlink()  # a finished run without --keep-state leaves no resume state behind
@@ -465,6 +657,30 @@ class _Prober:
         self.model.train()
         self.ckpt.log({"step": step, "examples": seen, **m})
         print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
+
+
+def _reference(model, tok, examples, used: list[int], autocast, device: str, out: Path, batch_size: int) -> dict:
+    """DPO's reference log-probs by example index: computed with the starting weights and kept in
+    `out/reference_logps.json`, so that a resumed run reads them instead of recomputing them from
+    weights that have moved."""
+    path = out / "reference_logps.json"
+    key = zlib.crc32(b"".join(examples[i][0].tobytes() + str(list(examples[i][2] or [])).encode() + str(i).encode()
+                              for i in used))
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if saved.get("examples_crc") == key:
+            return {int(k): tuple(v) for k, v in saved["logps"].items()}
+    t = time.perf_counter()
+    model.eval()
+    by_len = sorted(used, key=lambda i: len(examples[i][0]))  # little padding per batch
+    sub = reference_logps(model, [examples[i] for i in by_len], tok.pad_token_id, autocast, device, batch_size)
+    ref = {by_len[k]: v for k, v in sub.items()}
+    model.train()
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"examples_crc": key, "logps": {str(k): v for k, v in ref.items()}}))
+    os.replace(tmp, path)
+    print(f"reference log-probs of {len(ref)} pairs in {time.perf_counter() - t:.0f} s", flush=True)
+    return ref
 
 
 def train_fast(cfg) -> shared.TrainResult:
@@ -496,7 +712,11 @@ def train_fast(cfg) -> shared.TrainResult:
     t_load = time.perf_counter()
     examples, batches = _batches(cfg, tok, data_dirs, history, profile)
     total = len(batches) if cfg.max_steps < 0 else min(cfg.max_steps, len(batches))
-    print(f"{len(examples)} examples ({sum(len(x) for x, _ in examples) / max(1, len(examples)):.0f} tokens mean), "
+    if cfg.objective not in OBJECTIVES:
+        raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {cfg.objective!r}")
+    n_pairs = sum(1 for e in examples if len(e) > 2 and e[2] is not None)
+    print(f"{len(examples)} examples ({sum(len(e[0]) for e in examples) / max(1, len(examples)):.0f} tokens mean), "
+          f"objective {cfg.objective}" + (f" ({n_pairs} with a rejected action)" if cfg.objective != "sft" else "") + ", "
           f"{total} steps of {cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
           f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
 
@@ -506,6 +726,10 @@ def train_fast(cfg) -> shared.TrainResult:
     states = probe_states(cfg.probe_states, ways=profile == "ways") if cfg.probe_every > 0 and cfg.probe_states > 0 else []
     probe = _Prober(model, tok, states, [prompt_text(tok, s["obs"], history, profile) for s in states], autocast, ckpt)
     step, seen, prior_seconds = ckpt.resume(cfg.fresh)
+    ref = None
+    if cfg.objective == "dpo":  # only the examples the run's steps will see (a cut run sees part of the data)
+        used = sorted({i for b in batches[:total] for i in b})
+        ref = _reference(model, tok, examples, used, autocast, device, out, cfg.batch_size)
 
     t0 = last_save = time.perf_counter()
     deadline = t0 + cfg.max_minutes * 60 if cfg.max_minutes else None
@@ -520,12 +744,14 @@ def train_fast(cfg) -> shared.TrainResult:
     while step < total:
         batch = [examples[i] for i in batches[step]]
         ts = time.perf_counter()
-        loss_v, tokens = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step), device, autocast)
+        loss_v, tokens, terms = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step),
+                                                device, autocast, cfg, [ref.get(i) for i in batches[step]] if ref else None)
         step, seen, dt = step + 1, seen + len(batch), time.perf_counter() - ts
         if step % 10 == 0:
             release_memory()
         ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1),
-                  "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2)})
+                  "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2),
+                  **{k: round(v, 5) if isinstance(v, float) else v for k, v in terms.items()}})
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")

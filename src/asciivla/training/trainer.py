@@ -120,6 +120,16 @@ class TrainConfig:
     """fast engine: ignore a resumable state.pt in --out and start over"""
     keep_state: bool = False
     """fast engine: keep state.pt (optimizer) after the run finishes"""
+    objective: str = "sft"
+    """fast engine: sft (the teacher's action), unlikelihood (that, and the rejected action's first differing
+    token pushed down) or dpo (DPO against the rejected action, reference log-probs computed once, plus
+    --sft-weight x the teacher's cross-entropy); the last two need the consequence columns of dagger-collect"""
+    ul_weight: float = 1.0
+    """fast engine, --objective unlikelihood: weight of the unlikelihood term"""
+    dpo_beta: float = 0.1
+    """fast engine, --objective dpo: DPO's beta (how far from the reference the preference may pull)"""
+    sft_weight: float = 1.0
+    """fast engine, --objective dpo: weight of the teacher's cross-entropy beside the DPO loss"""
 
 
 # --- examples -------------------------------------------------------------------------------------
@@ -246,6 +256,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         return train_fast(cfg)
     if cfg.engine != "trainer":
         raise ValueError(f"--engine must be trainer or fast, got {cfg.engine!r}")
+    if cfg.objective != "sft":
+        raise ValueError(f"--objective {cfg.objective} runs in the fast engine only (--engine fast)")
     if cfg.profile != "paper":
         raise ValueError("--engine trainer reads the prompts stored in the dataset (profile paper); use --engine fast for other profiles")
     import torch
@@ -309,7 +321,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 # (--resume is not refused by fast: it resumes from its state.pt on its own; --profile other than paper and
 # --vision with fast are refused by the engines themselves.)
 FAST_ONLY = ("extra_data", "later_steps", "threads", "probe_every", "max_batch_tokens", "probe_at_start",
-             "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state")
+             "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state", "objective", "ul_weight",
+             "dpo_beta", "sft_weight")
 TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_total_limit")
 
 
