@@ -21,13 +21,13 @@ class Stuck:
     def act(self, batch):
         return ["MOVE({},{})".format(*px_to_grid(*ob.state.gripper)) for ob in batch]
 
-    def alternatives(self, batch, avoid):  # noqa: F811 - replaced by None above where not offered
+    def alternatives(self, batch, avoid, accept):  # noqa: F811 - replaced by None above where not offered
         self.calls.append([list(a) for a in avoid])
-        # a step one cell to the right of the first avoided move
         out = []
-        for a in avoid:
+        for a, ok in zip(avoid, accept):
             x, y = map(int, a[0][5:-1].split(","))
-            out.append(f"MOVE({x + 1},{y})")
+            # the model's candidates, best first: a grip, a cell away, then four cells away
+            out.append(next((c for c in ("GRIP(PICK)", f"MOVE({x + 1},{y})", f"MOVE({x},{min(y + 5, 107)})") if ok(c)), None))
         return out
 
 
@@ -42,6 +42,8 @@ def test_a_repeated_move_from_the_same_place_is_replaced():
     assert first.guard is None  # the first proposal from a place is never replaced
     assert second.guard is not None
     assert second.guard.proposed == first.raw and second.raw == second.guard.chosen != first.raw
+    x, y = map(int, first.raw[5:-1].split(","))
+    assert second.guard.chosen == f"MOVE({x},{min(y + 5, 107)})"  # neither the grip nor the move a cell away
     assert second.action == second.guard.chosen  # what ran, and what the next prompt's history shows
     assert policy.calls[0] == [[first.raw]]
     assert log.n_guarded >= 1
@@ -70,3 +72,19 @@ def test_the_place_is_the_gripper_cell_and_the_grips_done():
     assert g.repeated(ob.ascii, (), "GRIP(PICK)") is None  # grips are never guarded
     assert g.repeated(ob.ascii, (), "MOVE(5,5)") == ((x, y, 0), ["MOVE(5,5)"])
     assert g.repeated(ob.ascii, ("GRIP(PICK)",), "MOVE(5,5)") is None  # after a grip it is another place
+
+
+def test_a_replacement_is_a_move_away_from_the_gripper_and_the_tried_targets():
+    from asciivla.acting.observation import observe_scene
+    from asciivla.core import sim
+    from asciivla.core.scenes import generate_scene
+
+    scene = generate_scene(split_seed("val", 3), "simple")
+    st = sim.initial_state(scene)
+    ob = observe_scene(scene, st, [])
+    x, y = px_to_grid(*st.gripper)
+    ok = EpisodeGuard.acceptable(ob.ascii, [f"MOVE({x + 20},{y})"])
+    assert not ok("GRIP(PICK)") and not ok("UNREACHABLE(BLOCKED)")
+    assert not ok(f"MOVE({x + 1},{y})")  # the gripper is there already
+    assert not ok(f"MOVE({x + 21},{y})")  # next to a target tried from here
+    assert ok(f"MOVE({x + 10},{y})") and ok(f"MOVE({x},{min(y + 10, 107)})")

@@ -6,19 +6,24 @@ detours to the same waypoint every time). The guard reads only what the controll
 place in the raster (`shield.find_gripper`, to the raster cell) and how many GRIPs the action history
 holds. When a proposed MOVE was already proposed from that place with as many grips behind it, the
 decision is taken again among the model's other candidates (`alternatives` of a policy that has them,
-e.g. `policies.hf.HFPolicy`: the best-scoring completion that differs from every MOVE already tried
-from here). A policy without alternatives runs unguarded. The shield, after it, stays the safety layer.
+e.g. `policies.hf.HFPolicy`): its best-scoring other MOVE whose target lies at least `AWAY_PX` from the
+gripper and from every MOVE target already tried from here. Only a MOVE: a grip offered instead re-picked
+the object just placed (val, the first version of this guard), and a MOVE a cell away changes nothing
+either. A policy without alternatives runs unguarded. The shield, after it, stays the safety layer.
 """
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 from ..core.ascii import cells_from_raster
-from ..core.scene import CELL_PX
+from ..core.scene import CELL_PX, grid_to_px
 from ..core.shield import find_gripper
 
 PLACE_PX = 2 * CELL_PX  # one raster cell of the 96x54 raster: the resolution at which "the same place" is read
+AWAY_PX = 2 * PLACE_PX  # how far from the gripper and from the tried targets a replacement MOVE must lead
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,26 @@ class EpisodeGuard:
         if action.startswith("MOVE(") and action not in self.tried[key]:
             self.tried[key].append(action)
 
+    @staticmethod
+    def acceptable(raster: str, tried: list[str]):
+        """The predicate a replacement must pass: a MOVE whose target is `AWAY_PX` or more from the
+        gripper (as the raster shows it) and from every target in `tried`."""
+        g = find_gripper(cells_from_raster(raster))
+        points = [grid_to_px(*_move_xy(t)) for t in tried if t.startswith("MOVE(")] + ([g] if g is not None else [])
+
+        def ok(action: str) -> bool:
+            if not action.startswith("MOVE("):
+                return False
+            x, y = grid_to_px(*_move_xy(action))
+            return all(math.hypot(x - px, y - py) >= AWAY_PX for px, py in points)
+
+        return ok
+
+
+def _move_xy(text: str) -> tuple[int, int]:
+    x, y = text[5:-1].split(",")
+    return int(x), int(y)
+
 
 def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) -> list[GuardEvent | None]:
     """Check every proposal of one lockstep batch; where one repeats, ask the policy for its best other
@@ -79,7 +104,8 @@ def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) 
             hits.append((i, *found))
     if not hits or alternatives is None:
         return events
-    others = alternatives([obs[i] for i, _, _ in hits], [tried for _, _, tried in hits])
+    others = alternatives([obs[i] for i, _, _ in hits], [tried for _, _, tried in hits],
+                          [EpisodeGuard.acceptable(obs[i].ascii, tried) for i, _, tried in hits])
     for (i, key, tried), other in zip(hits, others):
         if other is None:
             continue

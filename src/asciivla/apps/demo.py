@@ -1,8 +1,10 @@
 """`asciivla demo`: a few closed-loop episodes across the five regimes, shown in the terminal.
 
 The policy is the shipped LLM controller when the checkout has one (models/), else the A* teacher.
-It runs what `asciivla deploy` runs: every MOVE past the safety shield (`--no-shield`: the raw
-controller), and the header line says which.
+It runs what `asciivla deploy` runs: the progress guard (a MOVE already proposed from the same place is
+replaced by the model's next candidate; `--no-guard`) and every MOVE past the safety shield
+(`--no-shield`); `--no-shield --no-guard` is the raw controller. The header line says which, and each
+step the guard changed says so.
 Every step's frame (PNG) and raster (text) is saved under the run directory. On a terminal each
 episode animates in place; piped or logged, each step is one line (`--full-frames` prints whole frames).
 """
@@ -49,6 +51,9 @@ class DemoArgs:
     shield: bool = True
     """check every MOVE against the raster first (detour or stop), as `deploy` does; the policy is shown as
     <policy>+shield (--no-shield: the policy's MOVEs run unchecked)"""
+    guard: bool = True
+    """the progress guard, as `deploy` runs it: a MOVE the controller already proposed from the same place is
+    replaced by its next candidate (hf: policies); shown as <policy>+guard (--no-guard: no replacement)"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
@@ -63,7 +68,8 @@ def print_steps(log: EpisodeLog, stream=None) -> None:
         raw = (s.raw or "").strip().replace("\n", "\\n")
         action, event = shown_action(s)
         action = action if action is not None else f"INVALID ({s.error or 'did not parse'})"
-        out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{event}]  {s.outcome}\n")
+        out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{event}]  {s.outcome}"
+                  + (f"  (guard: {s.guard.proposed} again from here, ran its next candidate)" if s.guard else "") + "\n")
     out.write(verdict_line(log))
     out.flush()
 
@@ -82,18 +88,20 @@ def save_episode(log: EpisodeLog, out: Path, frames: bool = True) -> None:
     (d / "episode.json").write_text(json.dumps({
         "regime": log.spec.regime, "seed": log.spec.seed, "instruction": log.scene.instruction, "label": log.scene.label,
         "outcome": log.outcome, "success": log.success, "actions": [s.raw for s in log.steps],
-        **({"shield": [s.shield.record() for s in log.steps]} if log.shielded else {})}, indent=2))
+        **({"shield": [s.shield.record() for s in log.steps]} if log.shielded else {}),
+        **({"guard": [s.guard.record() if s.guard else None for s in log.steps]} if log.n_guarded else {})}, indent=2))
 
 
 def cli_main(argv: list[str]) -> int:
     a = parse_args(DemoArgs, argv, "demo")
     spec, policy = resolve_policy(a.policy)
     shield = Shield() if a.shield else None
-    name = spec + "+shield" if a.shield else spec
+    name = spec + ("+shield" if a.shield else "") + ("+guard" if a.guard else "")
     out = a.out or run_dir("demo")
     out.mkdir(parents=True, exist_ok=True)
     specs = episode_specs(a.split, a.episodes, REGIMES, a.start)
     print(f"asciivla demo: policy {name}, shield {'on, as deploy runs it' if a.shield else 'off (--no-shield)'}, "
+          f"progress guard {'on' if a.guard else 'off (--no-guard)'}, "
           f"{len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
         from ..acting.prompts import READS
@@ -110,7 +118,7 @@ def cli_main(argv: list[str]) -> int:
             print(f"  {summary()}")
     t0 = time.perf_counter()
     logs = run_episodes(policy, specs, batch_size=len(specs), want_rgb=getattr(policy, "wants_rgb", False),
-                        progress="demo episodes" if not spec == "teacher" else False, shield=shield)
+                        progress="demo episodes" if not spec == "teacher" else False, shield=shield, guard=a.guard)
     wall = time.perf_counter() - t0
     n_steps = sum(len(log.steps) for log in logs)
     if spec.startswith("hf:"):
@@ -130,5 +138,7 @@ def cli_main(argv: list[str]) -> int:
     if shield is not None:
         print(f"shield: {sum(log.n_detours for log in logs)} detours, "
               f"{sum(log.outcome == 'shield_stop' for log in logs)} stops")
+    if a.guard:
+        print(f"progress guard: {sum(log.n_guarded for log in logs)} repeated MOVEs replaced by the model's next candidate")
     print(f"\n{wins}/{len(logs)} episodes succeeded with policy {name}. Frames and rasters: {out}")
     return 0

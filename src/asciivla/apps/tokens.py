@@ -88,6 +88,12 @@ def cli_main(argv: list[str]) -> int:
     s = summarize(token_lengths(cfg.data, tok, cfg.limit), cfg.max_length)
     print(f"{cfg.data} (history {manifest['history']}), tokenizer {cfg.tokenizer}: {s['records']} records, "
           f"prompt+completion tokens mean {s['mean']:.1f}  p50 {s['p50']:.0f}  p99 {s['p99']:.0f}  max {s['max']}")
+    if manifest["config"].get("consequences"):
+        rejected = [r["rejected"] for r in read_records(cfg.data, ["rejected"]) if r["rejected"] is not None]
+        if rejected:
+            n = np.asarray([len(x) for x in tok([x + (tok.eos_token or "") for x in rejected], add_special_tokens=False)["input_ids"]])
+            print(f"rejected actions (--objective unlikelihood|dpo): {len(rejected)} rows, completion tokens mean "
+                  f"{n.mean():.1f}, max {n.max()}")
     if s["over_budget"]:
         print(f"{s['over_budget']} records exceed {cfg.max_length} tokens")
         return 1

@@ -71,6 +71,9 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
     if any(e.shielded for e in episodes):
         m["reachable.shield_stop"] = _pct(e.outcome == "shield_stop" for e in reach)
         m.update(shield_counts(episodes))
+    guarded = sum(e.n_guarded for e in episodes)
+    if guarded:
+        m["guard.replaced"] = guarded  # MOVEs the progress guard replaced (runs with --guard)
     n_steps = sum(len(e.steps) for e in episodes)
     m["invalid_action_rate"] = 100.0 * sum(e.n_invalid for e in episodes) / max(n_steps, 1)
     m["counts.episodes"] = len(episodes)
@@ -126,7 +129,8 @@ def episode_record(e: EpisodeLog) -> dict:
         "steps": [
             {"t": s.t, "raw": s.raw, "action": s.action, "error": s.error, "event": s.event, "teacher": s.teacher,
              "gripper": [round(s.state.gripper[0], 1), round(s.state.gripper[1], 1)], "held": s.state.held,
-             **({"shield": s.shield.record()} if s.shield is not None else {})}
+             **({"shield": s.shield.record()} if s.shield is not None else {}),
+             **({"guard": s.guard.record()} if s.guard is not None else {})}
             for s in e.steps
         ],
         **({"shield_detours": e.n_detours} if e.shielded else {}),
@@ -198,6 +202,9 @@ class EvalArgs:
     """with --watch: ANSI colours on a terminal (--no-color: plain characters)"""
     shield: bool = False
     """check every MOVE against the raster first (detour or stop, docs/results.md); reported as <policy>+shield"""
+    guard: bool = False
+    """the progress guard: a MOVE already proposed from the same place is replaced by the model's best other
+    candidate (hf: policies; acting/guard.py); reported as <policy>+guard"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
@@ -233,6 +240,7 @@ def cli_main(argv: list[str]) -> int:
     spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
     shield = Shield() if a.shield else None
     spec = spec + "+shield" if a.shield else spec  # shielded results are reported apart from raw ones
+    spec = spec + "+guard" if a.guard else spec
     safe = spec.replace("/", "_").replace(":", "-")[-60:]
     out = a.out or run_dir("eval", safe, a.split)
     specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
@@ -246,7 +254,7 @@ def cli_main(argv: list[str]) -> int:
                 show_episode(log, color=None if a.color else False)
 
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
-                            on_episode=on_episode, progress="eval", shield=shield)
+                            on_episode=on_episode, progress="eval", shield=shield, guard=a.guard)
     wall = time.time() - t0
     reads = None
     if getattr(policy, "profile", None) is not None:
@@ -255,10 +263,11 @@ def cli_main(argv: list[str]) -> int:
         reads = ("the 96x54 frame as an image" if getattr(policy, "vision", False) else READS[policy.profile])
     cap = getattr(policy, "capability", None)
     info = {"policy": spec, "split": a.split, "wall_s": round(wall, 1), "reads": reads, "shield": shield is not None,
+            "guard": a.guard,
             **({"capability": cap.line()} if cap is not None else {})}
     m = write_results(out, episodes, spec, info)
     if reads:
-        print(f"the model reads {reads}; shield {'on' if shield is not None else 'off'}")
+        print(f"the model reads {reads}; shield {'on' if shield is not None else 'off'}; guard {'on' if a.guard else 'off'}")
     if cap is not None:
         print(f"on this machine: {cap.line()}")
     print(markdown_table({spec: m}, with_paper=False))
@@ -267,5 +276,7 @@ def cli_main(argv: list[str]) -> int:
     if shield is not None:
         print()
         print(shield_table(m))
+    if a.guard:
+        print(f"\nprogress guard: {int(m.get('guard.replaced', 0))} repeated MOVEs replaced by the model's next candidate")
     print(f"\n{len(episodes)} episodes in {wall:.1f} s; results in {out}")
     return 0

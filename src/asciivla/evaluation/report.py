@@ -328,6 +328,31 @@ def _loss_sections(run_dir: Path) -> list[str]:
     return []
 
 
+def _consequence_sections(run_dir: Path, meta) -> list[str]:
+    """What the simulator said of the training data's actions (the consequence columns of `dagger-collect`,
+    counted in each dataset's manifest) and the preference curves of a run with --objective unlikelihood|dpo."""
+    from ..data import dataset
+
+    parts = []
+    for d in (meta.get("data") or []) if isinstance(meta, dict) else []:
+        path = Path(d) if Path(d).is_absolute() or Path(d).exists() else run_dir / d
+        try:
+            c = dataset.read_manifest(path)["config"].get("consequences")
+        except dataset.DataFormatError:
+            continue
+        if not c:
+            continue
+        reasons = list(dict.fromkeys([*c["policy"], *c["rejected"]]))
+        parts.append(f"<h3>{html.escape(str(d))}: {c['states']} states judged ({c['judge_ms_per_state']} ms each), "
+                     f"{c['with_rejected']} with a rejected action</h3><table><tr><th>verdict</th><th>the policy's own "
+                     "output</th><th>rejected action of the row</th></tr>"
+                     + "".join(f"<tr><td>{html.escape(k)}</td><td>{c['policy'].get(k, 0)}</td><td>{c['rejected'].get(k, 0)}</td></tr>"
+                               for k in reasons) + "</table>")
+    if (run_dir / "preference.png").exists():
+        parts.append(f"<img alt='preference margins' src='{_file_uri(run_dir / 'preference.png')}'>")
+    return ["<h2>Consequences: what the simulator said of the actions trained on</h2>" + "".join(parts)] if parts else []
+
+
 def _gallery_sections(run_dir: Path, evals: list[Path], gallery: int, scale: float, fps: float) -> list[str]:
     """Replays of the last eval directory that has episodes, failures first."""
     ep_dir = next((d for d in reversed(evals) if (d / "episodes.jsonl").exists()), None)
@@ -363,6 +388,7 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
     meta = _read_json(run_dir / "meta.json")
     evals = eval_dirs(run_dir)
     sections = [*_metric_sections(run_dir, evals), *_stage_sections(run_dir), *_loss_sections(run_dir)]
+    sections += _consequence_sections(run_dir, meta)
     if isinstance(meta, dict):
         sections.append("<h2>Run metadata (meta.json)</h2>" + kv_table(meta))
     sections += _gallery_sections(run_dir, evals, gallery, scale, fps)

@@ -214,64 +214,68 @@ class HFPolicy:
         images = [_image(ob.rgb) for ob in batch] if self.vision else None
         return [text for text, _, _ in self.generate([self.messages(ob) for ob in batch], images)]
 
-    def alternatives(self, batch: Sequence[Observation], avoid: Sequence[Sequence[str]], branches: int = 4) -> list[str | None]:
-        """The model's best action for each observation other than those in `avoid` (the progress
-        guard's candidates, `acting.guard`), or None where none is found.
+    def alternatives(self, batch: Sequence[Observation], avoid: Sequence[Sequence[str]], accept=None,
+                     branches: int = 3, tries: int = 8) -> list[str | None]:
+        """The model's best action for each observation other than those in `avoid` and that `accept`
+        (a predicate on the canonical text, per observation; None: any) takes: the progress guard's
+        candidates (`acting.guard`); None where none is found.
 
         Beam-like and cheap: along each avoided action's own tokens, the `branches` likeliest other tokens
         at every position that keep the text a DSL prefix are scored by their log-probability (the shared
-        prefix's plus their own), and the best branches are completed greedily until one gives a valid
-        action not in `avoid`. One teacher-forced pass per avoided action and a few short greedy
-        completions: the guard acts on a few percent of the steps."""
+        prefix's plus their own), and the best `tries` branches are completed greedily, best first, until
+        one gives a valid action not in `avoid` that `accept` takes. One teacher-forced pass per avoided
+        action and a few short greedy completions: the guard acts on a few percent of the steps."""
         if self.vision:
             return [None] * len(batch)
-        return [self._best_other(loading.chat_prompt(self.tok, self.messages(ob)), set(av), branches)
-                for ob, av in zip(batch, avoid)]
+        accept = accept if accept is not None else [None] * len(batch)
+        return [self._best_other(loading.chat_prompt(self.tok, self.messages(ob)), set(av), ok, branches, tries)
+                for ob, av, ok in zip(batch, avoid, accept)]
 
-    def _best_other(self, text: str, avoid: set[str], branches: int) -> str | None:
+    def _best_other(self, text: str, avoid: set[str], accept, branches: int, tries: int) -> str | None:
         import torch
 
         from ..core import dsl
         from ..inference.constrained import is_prefix
 
-        prompt_ids = self.tok(text, add_special_tokens=False)["input_ids"]
+        prompt = self.tok(text, add_special_tokens=False)["input_ids"]
         cands: dict[tuple[int, ...], float] = {}
         with torch.inference_mode():
             for action in sorted(avoid):
                 ids = self.tok(action, add_special_tokens=False)["input_ids"]
-                x = torch.tensor([prompt_ids + ids], device=self.device)
-                lp = torch.log_softmax(self.model(input_ids=x).logits[0, len(prompt_ids) - 1:].float(), dim=-1)
+                lp = torch.log_softmax(self._forced_logits(prompt, ids), dim=-1)  # row j predicts ids[j]
                 before = 0.0
                 for j in range(len(ids)):
                     for tok_id in lp[j].topk(branches + 1).indices.tolist():
                         branch = tuple(ids[:j]) + (tok_id,)
                         if tok_id == ids[j] or not is_prefix(self.tok.decode(list(branch))):
                             continue
-                        score = before + float(lp[j, tok_id])
-                        cands[branch] = max(score, cands.get(branch, -1e9))
+                        cands[branch] = max(before + float(lp[j, tok_id]), cands.get(branch, -1e9))
                     before += float(lp[j, ids[j]])
-            for branch, _ in sorted(cands.items(), key=lambda kv: -kv[1])[:3 * branches]:
-                out = self._complete(prompt_ids, list(branch))
-                act, _ = dsl.try_parse(out)
-                if act is not None and dsl.format_action(act) not in avoid:
-                    return dsl.format_action(act)
+            best = [list(b) for b, _ in sorted(cands.items(), key=lambda kv: -kv[1])[:tries]]
+            if not best:
+                return None
+            eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
+            # every branch completed in one batch (the lean decoder's prefix cache holds the prompt already)
+            decode = self.lean.greedy_ids if self.lean is not None else partial(_greedy_ids, self.model)
+            tails = decode([prompt + b for b in best], max_new_tokens=self.max_new_tokens, eos_ids=eos,
+                           pad_id=self.tok.pad_token_id)
+        for b, tail in zip(best, tails):
+            act, _ = dsl.try_parse(self.tok.decode(b + list(tail), skip_special_tokens=True).strip())
+            choice = dsl.format_action(act) if act is not None else None
+            if choice is not None and choice not in avoid and (accept is None or accept(choice)):
+                return choice
         return None
 
-    def _complete(self, prompt_ids: list[int], prefix: list[int], budget: int = 12) -> str:
-        """Greedy completion of `prompt_ids` + `prefix` (the Hugging Face modules, with their KV cache)."""
+    def _forced_logits(self, prompt: list[int], ids: list[int]):
+        """fp32 logits (len(ids), vocab) predicting each of `ids` after `prompt` (teacher-forced), on the lean
+        decoder where it runs (the Hugging Face modules otherwise)."""
         import torch
 
-        eos = {t for t in (self.tok.eos_token_id, self.tok.pad_token_id) if t is not None}
-        out = self.model(input_ids=torch.tensor([prompt_ids + prefix], device=self.device), use_cache=True)
-        gen = list(prefix)
-        for _ in range(budget):
-            nxt = int(out.logits[0, -1].argmax())
-            if nxt in eos:
-                break
-            gen.append(nxt)
-            out = self.model(input_ids=torch.tensor([[nxt]], device=self.device), past_key_values=out.past_key_values,
-                             use_cache=True)
-        return self.tok.decode(gen, skip_special_tokens=True).strip()
+        if self.engine == "lean" and hasattr(self.lean, "_hidden"):
+            h = self.lean._hidden(prompt + ids)
+            return self.lean._logits(h[:, len(prompt) - 1:-1])[0]
+        x = torch.tensor([prompt + ids], device=self.device)
+        return self.model(input_ids=x).logits[0, len(prompt) - 1:-1].float()
 
     # -- generation --------------------------------------------------------------------------------
 
@@ -346,6 +350,12 @@ class HFPolicy:
             self._dsl = DSLLogitsProcessor(self.tok, prompt_len)
         self._dsl.prompt_len = prompt_len
         return self._dsl
+
+
+def _greedy_ids(model, prompts_ids, **kw):
+    from ..inference.greedy import greedy_ids
+
+    return greedy_ids(model, prompts_ids, **kw)
 
 
 def _tokenizer(path: str):

@@ -7,7 +7,9 @@ the operator, then execute it: MOVE -> grid cell -> workspace metres -> robot ba
 a MOVE is first checked against the perceived raster (`shield.py`): a touching move runs as the
 detour's first waypoint, or the run ends in a shield stop with no motion (on by default for a robot:
 the default controller's raw MOVEs collided in 53-55 % of reachable val scenes, in none with the
-shield; docs/results.md). The run also ends at the horizon (30 steps), on Ctrl-C, on a camera or
+shield; docs/results.md). Before the shield, unless `--no-guard`, the progress guard
+(`acting/guard.py`) replaces a MOVE the controller already proposed from the same perceived place by its
+next candidate, and the log says so. The run also ends at the horizon (30 steps), on Ctrl-C, on a camera or
 robot error, or when a simulated episode is over; Ctrl-C, a perception refusal and a camera or robot
 error also send the robot a stop.
 Every frame, raster, raw model output and executed action is logged under the run folder.
@@ -22,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..acting.guard import EpisodeGuard, guard_batch
 from ..acting.observation import Step, history, observe
 from ..core import dsl
 from ..core.cli_args import run_dir
@@ -65,6 +68,9 @@ class DeployConfig:
     shield: bool = True
     """check every MOVE against the perceived raster first: a touching move becomes a detour, or a stop
     (--no-shield: the policy's MOVEs run unchecked)"""
+    guard: bool = True
+    """the progress guard: a MOVE already proposed from the same perceived place is replaced by the
+    controller's next candidate (hf: policies; --no-guard: it runs again)"""
     log_dir: Path | None = None
     """run folder (default runs/deploy__{seed}__{time})"""
     save_frames: bool = True
@@ -117,6 +123,7 @@ class _Run:
         self.policy, self.input_fn, self.log = policy, input_fn, log
         self.shield = Shield() if cfg.shield else None
         self.last_decision = None  # the shield's decision at the step before (a GRIP after a detour may wait)
+        self.guard = EpisodeGuard() if cfg.guard else None
         self.sim_robot = isinstance(robot, SimRobot)
         self.use_robot = not cfg.dry_run or self.sim_robot  # a dry run never moves: real robots are not even connected
         self.moves = self.use_robot and not cfg.dry_run
@@ -175,6 +182,13 @@ class _Run:
         raw = self.policy.act([obs])[0]
         base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
                     gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
+        if self.guard is not None:
+            raws = [raw if isinstance(raw, str) else ""]
+            event = guard_batch(self.policy, [self.guard], [obs], raws)[0]
+            if event is not None:
+                raw = base["raw"] = raws[0]
+                base["guard"] = event.record()
+                self.log(f"[{self.t}] guard: {event.proposed} again from this place; its next candidate {event.chosen}")
         try:
             act = dsl.parse(raw)
         except dsl.DSLError as e:
