@@ -10,7 +10,6 @@ pytest.importorskip("peft")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from asciivla.acting import prompts  # noqa: E402
-from asciivla.core import dsl
 from asciivla.policies.shipped import default_policy_spec, shipped_dir  # noqa: E402
 
 
@@ -20,17 +19,15 @@ def test_shipped_adapter_loads_offline_and_acts():
     d = shipped_dir()
     if d is None:
         pytest.skip("no adapter shipped in models/")
-    from asciivla.policies.shipped import READY, READY_AT_MOST, default_policy, missed_bars, not_ready
+    from asciivla.policies.shipped import default_policy, missed_bars, not_ready, shipped_rows, summary
 
     spec, why = default_policy()
-    if not_ready(d) is None:
-        assert spec == default_policy_spec() == f"hf:{d}" and why is None
-    else:  # shipped for the next increment, not yet the default: the teacher, with a line saying why
-        rows = [json.loads(x) for x in (d / "ledger.jsonl").read_text().splitlines() if x.strip()]
-        c = rows[-1].get("closed_loop", {})
-        short = missed_bars(c)
-        assert spec == "teacher" and short and all(k in why for k in short), why  # names each bar it misses
-        assert not any(k in why for k in {**READY, **READY_AT_MOST} if k not in short), why
+    # the shipped adapter (increment 10) passes every bar, so it is the default; a shipped adapter that
+    # does not is the teacher with a line naming each bar (test_a_measured_but_not_shipped_row_is_history_only)
+    assert not_ready(d) is None and missed_bars(shipped_rows(d / "ledger.jsonl")[-1]["closed_loop"]) == []
+    assert spec == default_policy_spec() == f"hf:{d}" and why is None
+    assert summary(d) == ("shipped controller: increment 10, 47,600 training examples; on 250 held-out episodes "
+                          f"reachable success 42%, collisions 48%, UNREACHABLE detected 98% (details: {d / 'README.md'})")
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package
     card = (d / "README.md").read_text()
@@ -50,8 +47,9 @@ def test_shipped_adapter_loads_offline_and_acts():
         st = sim.initial_state(scene)
         obs.append(Observation(scene.instruction, render.encode_scene(scene, st), scene=scene, state=st))
     outs = policy.act(obs)
-    # a trained controller answers in the DSL (the base model alone does not)
-    assert len(outs) == 2 and all(dsl.try_parse(o)[0] is not None for o in outs), outs
+    # increment 10's answers, the same in bf16 and fp32 (the teacher: MOVE(97,13), UNREACHABLE(BLOCKED));
+    # the base model alone answers in free text. A newly shipped increment updates them.
+    assert outs == ["MOVE(98,14)", "UNREACHABLE(BLOCKED)"]
 
 
 def test_missed_bars_name_each_bar_a_row_misses():
