@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import cv2
 import pytest
 
 from asciivla.acting.policy import RandomPolicy
@@ -179,9 +180,14 @@ def test_cpu_smoke_end_to_end_and_resume_after_kill(tmp_path):
             assert m["invalid_action_rate"] == pytest.approx(
                 100.0 * sum(st["action"] is None and st["event"] != "stopped" for st in steps) / len(steps))
             assert all(replay.resimulate(r, with_teacher=False).outcome == r["outcome"] for r in recs)
-    assert stages[1]["data"]["dagger_rows"] > 0
-    assert abs(stages[1]["data"]["dagger_fraction"] - 0.25) < 0.2
-    assert (out / "stages.png").stat().st_size > 5000
+    # the stages' data counts are those of the datasets they trained on
+    assert {k: stages[0]["data"][k] for k in ("teacher_rows", "dagger_rows", "dagger_fraction")} == {
+        "teacher_rows": len(_rows(out / "stage00" / "data")), "dagger_rows": 0, "dagger_fraction": 0.0}
+    mix, n_dag = _rows(out / "stage01" / "mix"), len(_rows(out / "stage01" / "dagger_data"))
+    assert n_dag > 0 and sum(r["label_source"] == "teacher_relabel" for r in mix) == n_dag
+    assert (stages[1]["data"]["dagger_rows"], stages[1]["data"]["teacher_rows"]) == (n_dag, len(mix) - n_dag)
+    assert stages[1]["data"]["dagger_fraction"] == n_dag / len(mix)
+    assert cv2.imread(str(out / "stages.png")).shape == (540, 1440, 3)  # 16 x 6 in at 90 dpi
 
 
 
