@@ -78,7 +78,7 @@ def places(tmp_path_factory) -> dict[str, str]:
     old = root / "old"
     shutil.copytree(good, old)
     m = json.loads((old / dataset.MANIFEST).read_text())
-    m["format_version"] = dataset.FORMAT_VERSION - 1
+    m["format_version"] = min(dataset.READABLE_VERSIONS) - 1  # older than any version this asciivla reads
     (old / dataset.MANIFEST).write_text(json.dumps(m))
     image = root / "frame.png"
     cv2.imwrite(str(image), render.render(generate_scene(0), scale=0.25)[..., ::-1])

@@ -261,7 +261,10 @@ def test_objectives_raise_the_label_over_the_rejected(objective, cache, pairs_da
     from asciivla.core.jsonl import read_jsonl
     from asciivla.training.trainer import train
 
-    kw = {"dpo_beta": 0.5} if objective == "dpo" else {}
+    # the bare tiny model is nearly uniform: even its own greedy token has p ~ 1e-3, and unlikelihood's pull
+    # on a token is p, so its weight is raised until that pull is the size of the label's (the shipped model
+    # gives its own mistakes p ~ 0.3, where the default weight 1 pulls as hard)
+    kw = {"dpo_beta": 0.5} if objective == "dpo" else {"ul_weight": 500.0}
     train(_cfg(pairs_data, tmp_path / "sft", objective="sft"))
     train(_cfg(pairs_data, tmp_path / objective, objective=objective, **kw))
     tg_sft, tb_sft, g_sft, b_sft = _pair_logps(tmp_path / "sft", pairs_data)
@@ -273,7 +276,7 @@ def test_objectives_raise_the_label_over_the_rejected(objective, cache, pairs_da
         assert ((tg - tb) > (tg_sft - tb_sft)).float().mean() > 0.8
         assert (tg - tg_sft).mean() > -0.5
     else:
-        assert ((g - b) > (g_sft - b_sft)).float().mean() > 0.8
+        assert ((g - b) - (g_sft - b_sft)).mean() > 1.0  # the whole actions' log-ratio, label over rejected
         assert (b - b_sft).mean() < -1.0
         assert (g - g_sft).mean() > -1.0
     log = [r for r in read_jsonl(tmp_path / objective / "train_log.jsonl") if "loss" in r]
@@ -294,3 +297,14 @@ def test_objectives_need_rejected_actions_and_the_fast_engine(cache, tmp_path):
         train(_cfg(plain, tmp_path / "r", objective="unlikelihood"))
     with pytest.raises(ValueError, match="fast engine"):
         train(_cfg(plain, tmp_path / "t", objective="dpo", engine="trainer", profile="paper"))
+
+
+def test_the_train_command_refuses_an_unknown_objective_or_the_wrong_engine():
+    from asciivla.core.errors import InputError
+    from asciivla.training.trainer import TrainConfig, check_engine_flags
+
+    with pytest.raises(InputError, match="choose one of sft, unlikelihood, dpo"):
+        check_engine_flags(TrainConfig(engine="fast", objective="ppo"), {"objective"})
+    with pytest.raises(InputError, match="fast engine only"):
+        check_engine_flags(TrainConfig(engine="trainer", objective="unlikelihood"), {"objective"})
+    check_engine_flags(TrainConfig(engine="fast", objective="dpo"), {"objective", "dpo_beta"})

@@ -207,3 +207,28 @@ def test_deploy_cli_has_the_shield_on_unless_told_otherwise():
 
     assert parse_args(DeployConfig, [], "deploy").shield is True
     assert parse_args(DeployConfig, ["--no-shield"], "deploy").shield is False
+
+
+class _RepeatsWithCandidates(_Scripted):
+    """Says the same MOVE every step; offers a MOVE far away as its next candidate."""
+
+    def alternatives(self, batch, avoid, accept):
+        return [next((c for c in ("GRIP(PICK)", "MOVE(60,60)") if ok(c)), None) for ok in accept]
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_deploy_guard_replaces_a_move_repeated_from_the_same_place(tmp_path, guard):
+    cfg = _cfg(tmp_path, seed=6, horizon=3, shield=False, guard=guard)
+    robot, cam = _robot_and_camera(cfg)
+    said = []
+    res = run_deploy(cfg, camera=cam, robot=robot, policy=_RepeatsWithCandidates(["MOVE(100,50)"] * 3),
+                     log=said.append)
+    steps = [json.loads(line) for line in (res.log_dir / "steps.jsonl").read_text().splitlines()]
+    guarded = [s for s in steps if "guard" in s]
+    if not guard:  # the default: the same MOVE runs three times
+        assert guarded == [] and [s["action"] for s in steps] == ["MOVE(100,50)"] * 3
+        return
+    # step 0 from the start, step 1 from (100,50): both new places; step 2 repeats MOVE(100,50) from there
+    assert [s["action"] for s in steps] == ["MOVE(100,50)", "MOVE(100,50)", "MOVE(60,60)"]
+    assert guarded[0]["t"] == 2 and guarded[0]["guard"]["proposed"] == "MOVE(100,50)"
+    assert any("guard: MOVE(100,50) again" in line for line in said)

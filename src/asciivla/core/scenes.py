@@ -32,7 +32,6 @@ from .scene import (
     COLORS,
     GRIPPER_RADIUS,
     HEIGHT,
-    REGIME_LABEL,
     REGIMES,
     WIDTH,
     Gripper,
@@ -401,7 +400,3 @@ def _undefined(simple: Scene, rng: np.random.Generator) -> Scene:
     s = replace(s, regime="undefined", label="UNDEFINED", meta={"missing": missing_entities(s)})
     assert certify(s)
     return s
-
-
-def regime_label(regime: str) -> str:
-    return REGIME_LABEL[regime]

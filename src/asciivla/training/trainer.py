@@ -331,6 +331,12 @@ def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
     unused = {"fast": TRAINER_ONLY, "trainer": FAST_ONLY}.get(cfg.engine)
     if unused is None:
         raise InputError(f"--engine must be trainer or fast, got {cfg.engine!r}")
+    from .fast import OBJECTIVES
+
+    if cfg.objective not in OBJECTIVES:
+        raise InputError(f"--objective {cfg.objective!r}: choose one of {', '.join(OBJECTIVES)}")
+    if cfg.objective != "sft" and cfg.engine != "fast":
+        raise InputError(f"--objective {cfg.objective} runs in the fast engine only: add --engine fast")
     other = "trainer" if cfg.engine == "fast" else "fast"
     bad = [f"--{k.replace('_', '-')}" for k in unused if k in given]
     if bad:
