@@ -153,6 +153,8 @@ def _model(dtype: str, r: int):
 def train_one(name: str, steps: int) -> dict:
     """One training configuration: warm-up step, then `steps` timed steps; examples/s, peak RSS, and
     the share of the timed steps' CPU time spent in the kernel."""
+    from types import SimpleNamespace
+
     import torch
 
     from asciivla.inference import hardware
@@ -181,8 +183,6 @@ def train_one(name: str, steps: int) -> dict:
     times, toks, n_timed, user, system = [], [], 0, 0.0, 0.0
     ref = None
     if objective == "dpo":
-        from types import SimpleNamespace
-
         model.eval()
         ref = ft.reference_logps(model, ex, tok.pad_token_id, autocast, "cpu")
         model.train()

@@ -148,6 +148,24 @@ def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
     assert rest.losses == pytest.approx(full.losses, rel=1e-4)
 
 
+def test_a_resume_with_other_settings_or_data_is_refused(data, tmp_path):
+    from test_train import make_dataset
+
+    from asciivla.training.trainer import train
+
+    first = train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, max_minutes=1e-9))
+    assert first.steps == 1 and (tmp_path / "run" / "state.pt").exists()
+    meta = json.loads((tmp_path / "run" / "meta.json").read_text())
+    assert list(meta["data_manifests"]) == [str(data)]  # every dataset trained on, with its manifest's sha256
+    with pytest.raises(ValueError, match="other settings"):
+        train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, lr=1e-3))
+    other = make_dataset(tmp_path / "other", seeds=(0, 1, 2, 3), regimes=("simple", "blocked", "undefined"), max_steps=3)
+    with pytest.raises(ValueError, match="other data"):
+        train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, extra_data=(other,)))
+    rest = train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0))  # the same settings continue
+    assert rest.steps == 6
+
+
 def test_hf_policy_applies_the_run_profile(data, tmp_path):
     from asciivla.policies import Observation, load_policy
     from asciivla.training.trainer import train

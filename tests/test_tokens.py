@@ -37,9 +37,19 @@ def test_counts_follow_the_chat_template(dataset, qwen3):
     lengths = tokens.token_lengths(dataset, qwen3)
     assert len(lengths) == read_manifest(dataset)["totals"]["rows"]
     prompt, completion = next(tokens.record_texts(dataset))
-    ids = qwen3.apply_chat_template(prompt + completion, tokenize=True)
+    from asciivla.inference.loading import CHAT_KWARGS
+
+    ids = qwen3.apply_chat_template(prompt + completion, tokenize=True, **CHAT_KWARGS)  # as training renders it
     ids = ids["input_ids"] if isinstance(ids, dict) or hasattr(ids, "keys") else ids
     assert lengths[0] == len(ids)
+    # another profile: the prompt the fast engine builds from the row's columns, then the action
+    from asciivla.training import fast
+
+    row = fast.read_rows([dataset])[0]
+    sparse = tokens.token_lengths(dataset, qwen3, profile="sparse")
+    text = fast.prompt_text(qwen3, row["obs"], read_manifest(dataset)["history"], "sparse") + fast.completion_text(qwen3, row["action"])
+    assert len(sparse) == len(lengths) and sparse[0] == len(qwen3(text, add_special_tokens=False)["input_ids"])
+    assert sparse[0] < lengths[0]  # the sparse view is shorter than the paper's raster prompt
     # later steps carry earlier rasters (frames:2), so they are longer, and all fit the paper's budget
     assert lengths.max() > lengths[0] and lengths.max() <= tokens.PAPER_MAX_LENGTH
 

@@ -1,7 +1,9 @@
 """`asciivla tokens`: prompt+completion token counts of a dataset under a model's chat template.
 
-Each record is rendered exactly as training sees it (`tokenizer.apply_chat_template` over the
-prompt messages plus the assistant completion) and counted; the command reports mean, p50, p99 and
+Each record is rendered exactly as training sees it and counted: profile `paper` (the default) as the
+trainer engine does, the stored prompt messages plus the assistant completion through the chat template
+with the project's chat settings (`loading.CHAT_KWARGS`); any other profile as the fast engine does, the
+prompt rebuilt from the row's columns in that profile (`fast.prompt_text`) plus the action and end-of-turn; the command reports mean, p50, p99 and
 max and fails when any record exceeds the context budget (the paper trains with 4096 tokens).
 """
 
@@ -13,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.cli_args import parse_args
-from ..core.errors import require
+from ..core.errors import InputError, require
 from ..data.dataset import read_manifest, read_records
 
 PAPER_MAX_LENGTH = 4096
@@ -31,6 +33,8 @@ class TokensConfig:
     """context budget every record must fit (exit status 1 otherwise)"""
     limit: int = 0
     """count only the first N records (0: all)"""
+    profile: str = "paper"
+    """prompt profile to render, as training does: paper (the stored prompts) or any fast-engine profile"""
 
     def __post_init__(self):
         require(self.max_length >= 1, f"--max-length {self.max_length}: must be at least 1")
@@ -46,8 +50,19 @@ def record_texts(data_dir: Path, limit: int = 0):
             return
 
 
-def token_lengths(data_dir: Path, tokenizer, limit: int = 0, batch: int = 512) -> np.ndarray:
-    """Token count of every record's full chat (prompt + completion) under `tokenizer`'s template."""
+def token_lengths(data_dir: Path, tokenizer, limit: int = 0, batch: int = 512, profile: str = "paper") -> np.ndarray:
+    """Token count of every record's full chat (prompt + completion) under `tokenizer`'s template, in
+    `profile` (module docstring)."""
+    from ..inference.loading import CHAT_KWARGS
+
+    if profile != "paper":
+        from ..training import fast
+
+        history = read_manifest(data_dir)["history"]
+        rows = fast.read_rows([data_dir])[:limit or None]
+        texts = [fast.prompt_text(tokenizer, r["obs"], history, profile) + fast.completion_text(tokenizer, r["action"])
+                 for r in rows]
+        return np.asarray([len(x) for x in tokenizer(texts, add_special_tokens=False)["input_ids"]], np.int64)
     lengths: list[int] = []
     texts: list[str] = []
 
@@ -57,7 +72,7 @@ def token_lengths(data_dir: Path, tokenizer, limit: int = 0, batch: int = 512) -
         texts.clear()
 
     for prompt, completion in record_texts(data_dir, limit):
-        texts.append(tokenizer.apply_chat_template(prompt + completion, tokenize=False))
+        texts.append(tokenizer.apply_chat_template(prompt + completion, tokenize=False, **CHAT_KWARGS))
         if len(texts) >= batch:
             count()
     if texts:
@@ -85,8 +100,14 @@ def cli_main(argv: list[str]) -> int:
     cfg = parse_args(TokensConfig, argv, "tokens")
     manifest = read_manifest(cfg.data)  # a missing or foreign dataset is refused before the tokenizer loads
     tok = load_tokenizer(cfg.tokenizer)
-    s = summarize(token_lengths(cfg.data, tok, cfg.limit), cfg.max_length)
-    print(f"{cfg.data} (history {manifest['history']}), tokenizer {cfg.tokenizer}: {s['records']} records, "
+    from ..acting.prompts import check_profile
+
+    try:
+        check_profile(cfg.profile)
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    s = summarize(token_lengths(cfg.data, tok, cfg.limit, profile=cfg.profile), cfg.max_length)
+    print(f"{cfg.data} (history {manifest['history']}, profile {cfg.profile}), tokenizer {cfg.tokenizer}: {s['records']} records, "
           f"prompt+completion tokens mean {s['mean']:.1f}  p50 {s['p50']:.0f}  p99 {s['p99']:.0f}  max {s['max']}")
     if manifest["config"].get("consequences"):
         rejected = [r["rejected"] for r in read_records(cfg.data, ["rejected"]) if r["rejected"] is not None]

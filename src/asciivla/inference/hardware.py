@@ -176,11 +176,17 @@ def _engine(device: str, dtype: str, int8: bool, forced: str) -> tuple[str, str]
     return "lean", gguf
 
 
-def torch_dtype(name: str = "auto", device: str | None = None):
-    """The torch dtype for "auto" (the capability's pick), "bf16" or "fp32"."""
+def torch_dtype(name: str = "auto", device: str | None = None, training: bool = False):
+    """The torch dtype for "auto" (the capability's pick), "bf16" or "fp32". With `training`, "auto" is
+    the hardware's rule alone (bf16 with bf16 units or a bf16 GPU): the inference settings
+    ASCIIVLA_ENGINE and ASCIIVLA_DTYPE choose a decoder, not the dtype a run trains in."""
     import torch
 
-    if name == "auto":
+    if name == "auto" and training:
+        cap = capability(device)
+        cuda = cap.device == "cuda"
+        name = "bf16" if (torch.cuda.is_bf16_supported() if cuda else cap.bf16_units) else "fp32"
+    elif name == "auto":
         name = capability(device).dtype
     if name not in ("bf16", "fp32"):
         raise InputError(f"dtype {name!r}: use auto, bf16 or fp32")

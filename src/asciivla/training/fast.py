@@ -585,6 +585,20 @@ def _optimizer_step(model, opt, params, batch, pad_id: int, lr: float, device: s
     return loss_v, tokens, logs
 
 
+# What a resumed run must share with the run it continues (a longer --max-steps or --max-minutes may differ)
+RESUME_KEYS = ("model", "profile", "history", "objective", "ul_weight", "dpo_beta", "sft_weight", "batch_size", "lr",
+               "warmup_steps", "schedule", "seed", "later_steps", "max_length", "max_batch_tokens", "epochs", "lora_r",
+               "lora_alpha", "lora_dropout", "target_modules", "init_adapter", "dtype")
+
+
+def resume_fingerprint(meta: dict) -> str:
+    """sha256 over the settings of `RESUME_KEYS` and the manifests of every dataset trained on."""
+    import hashlib
+
+    what = {"data": meta.get("data_manifests"), "config": {k: meta["config"].get(k) for k in RESUME_KEYS}}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
+
+
 class _Checkpointer:
     """The run directory's adapter, meta.json and `state.pt` (optimizer, step, examples seen, seconds,
     RNG): `resume` picks a run up where its last save left it, `save` writes all of it atomically."""
@@ -606,9 +620,10 @@ class _Checkpointer:
             return 0, 0, 0.0
         st = torch.load(self.state_path, weights_only=False)
         if st["n_batches"] != self.n_batches or st["profile"] != self.profile \
-                or st.get("objective", "sft") != self.meta["config"].get("objective", "sft"):
-            raise ValueError(f"{self.out} holds a run over other data, another profile or another objective; "
-                             "use another --out or --fresh")
+                or st.get("objective", "sft") != self.meta["config"].get("objective", "sft") \
+                or st.get("fingerprint", resume_fingerprint(self.meta)) != resume_fingerprint(self.meta):
+            raise ValueError(f"{self.out} holds a run over other data or with other settings (the dataset manifests "
+                             f"and {', '.join(RESUME_KEYS)} must match); use another --out or --fresh")
         from peft import set_peft_model_state_dict
         from safetensors.torch import load_file
 
@@ -634,7 +649,8 @@ class _Checkpointer:
             tmp = self.state_path.with_suffix(".tmp")
             torch.save({"step": step, "seen": seen, "optimizer": self.opt.state_dict(), "n_batches": self.n_batches,
                         "profile": self.profile, "seconds": m["train_seconds"], "rng": torch.get_rng_state(),
-                        "objective": self.meta["config"].get("objective", "sft")}, tmp)
+                        "objective": self.meta["config"].get("objective", "sft"),
+                        "fingerprint": resume_fingerprint(self.meta)}, tmp)
             os.replace(tmp, self.state_path)
         elif self.state_path.exists():
             self.state_path.unlink()  # a finished run without --keep-state leaves no resume state behind
@@ -701,7 +717,7 @@ def train_fast(cfg) -> shared.TrainResult:
     history = shared.history(cfg.history, dataset.read_manifest(data_dirs[0]))
     profile = prompts.check_profile(cfg.profile)
     hardware.keep_freed_memory()  # no page faults for every large buffer of every step (see its doc)
-    dtype = hardware.torch_dtype(cfg.dtype)  # the one dtype rule (bf16 only with bf16 units)
+    dtype = hardware.torch_dtype(cfg.dtype, training=True)  # the one dtype rule (bf16 only with bf16 units)
     base_path = loading.resolve_model(cfg.model)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     tok, model = _lora_model(cfg, base_path, dtype, device)

@@ -63,6 +63,7 @@ def run_meta(cfg, engine: str, base_path: str, data_dirs: list[Path], history: s
     return {"format_version": META_VERSION, "engine": engine, "model": cfg.model, "base_path": base_path,
             "history": history, "prompt_version": prompts.PROMPT_VERSION, "data": [str(d) for d in data_dirs],
             "data_manifest_sha256": manifest_sha256(data_dirs[0]),
+            "data_manifests": {str(d): manifest_sha256(d) for d in data_dirs},  # every directory trained on
             "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
             "versions": versions(), **extra}
 

@@ -267,11 +267,15 @@ def train(cfg: TrainConfig) -> TrainResult:
     out.mkdir(parents=True, exist_ok=True)
     manifest = data_mod.read_manifest(cfg.data)
     history = shared.history(cfg.history, manifest)
+    stored = shared.history(None, manifest)
+    if history != stored:  # the Trainer path trains on the prompts stored in the rows
+        raise InputError(f"--history {history}: the trainer engine trains on the dataset's stored prompts (history "
+                         f"{stored}); use --engine fast to rebuild them with another history")
     base_path = loading.resolve_model(cfg.model)
     vision = cfg.vision
     if vision != loading.is_vision_model(base_path):
         raise ValueError(f"{cfg.model} is {'a VLM: add' if not vision else 'not a VLM: drop'} --vision")
-    dtype = hardware.torch_dtype(cfg.dtype)  # the one dtype rule: "auto" is bf16 only with bf16 units
+    dtype = hardware.torch_dtype(cfg.dtype, training=True)  # the one dtype rule: "auto" is bf16 only with bf16 units
     meta = shared.run_meta(cfg, "trainer", base_path, [Path(cfg.data)], history, vision=vision,
                            dtype=str(dtype).replace("torch.", ""), data_shards=[Path(s["file"]).name for s in manifest["shards"]])
 
@@ -288,7 +292,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         per_device_train_batch_size=cfg.batch_size, gradient_accumulation_steps=cfg.grad_accum,
         learning_rate=cfg.lr, lr_scheduler_type="cosine", warmup_steps=cfg.warmup_steps,
         logging_steps=1, save_strategy="steps", save_steps=cfg.save_steps, save_total_limit=cfg.save_total_limit,
-        bf16=cuda and torch.cuda.is_bf16_supported(), use_cpu=not cuda,
+        bf16=cuda and dtype == torch.bfloat16, use_cpu=not cuda,  # --dtype fp32 is fp32 on a GPU too
         **_checkpointing_args(cfg.gradient_checkpointing),
         remove_unused_columns=False, report_to="none", seed=cfg.seed, data_seed=cfg.seed,
         disable_tqdm=not cfg.progress, dataloader_num_workers=0,
