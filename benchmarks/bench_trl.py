@@ -100,11 +100,11 @@ def trl_dpo(steps: int) -> dict:
     cfg = trl.DPOConfig(output_dir="/tmp/asciivla-bench-trl", per_device_train_batch_size=8, max_steps=steps + 1,
                         learning_rate=1e-5, beta=0.1, precompute_ref_log_probs=True, bf16=dt == torch.bfloat16,
                         use_cpu=True, report_to="none", save_strategy="no", logging_steps=1, max_length=4096,
-                        dataloader_num_workers=0, disable_tqdm=True, rpo_alpha=1.0)
+                        dataloader_num_workers=0, disable_tqdm=True)
     trainer = trl.DPOTrainer(model=model, args=cfg, train_dataset=data, processing_class=tok, callbacks=[Clock()])
     trainer.train()
     timed = times[1:]
-    return {"name": f"TRL {trl.__version__} DPOTrainer (precomputed reference, rpo_alpha 1)",
+    return {"name": f"TRL {trl.__version__} DPOTrainer (precomputed reference)",
             "examples_per_s": 8 * len(timed) / sum(timed), "dtype": str(dt).replace("torch.", ""),
             "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
 

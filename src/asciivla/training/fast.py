@@ -411,7 +411,8 @@ def probe_metrics(preds: list[str], states: list[dict]) -> dict:
 
 
 def plot_run(out: Path) -> None:
-    """loss.png (loss per step) and probe.png (probe curves vs examples seen)."""
+    """loss.png (loss per optimizer step, as the Trainer path draws it), probe.png (probe curves and the loss
+    against examples seen) where the run probed, preference.png where it trained on rejected actions."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -422,6 +423,12 @@ def plot_run(out: Path) -> None:
     rows = read_jsonl(out / "train_log.jsonl")
     steps = [r for r in rows if "loss" in r]
     probes = [r for r in rows if "probe/n" in r]
+    pref = [r for r in steps if "margin" in r]
+    if pref:
+        plot_preference(pref, out / "preference.png")
+    if not probes:  # loss.png: loss per optimizer step, drawn as the Trainer path draws it (one x-axis for both)
+        shared.plot_losses(out)
+        return
     fig, axes = plt.subplots(1, 3 if probes else 1, figsize=(13 if probes else 6, 3.5), squeeze=False)
     ax = axes[0][0]
     if steps:
@@ -454,11 +461,7 @@ def plot_run(out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
     plt.close(fig)
-    if probes:
-        shared.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
-    pref = [r for r in steps if "margin" in r]
-    if pref:
-        plot_preference(pref, out / "preference.png")
+    shared.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
 
 
 def plot_preference(rows: list[dict], path: Path, k: int = 10) -> None:
@@ -525,12 +528,9 @@ def _lora_model(cfg, base_path: str, dtype, device: str):
     """The tokenizer and the base model with its LoRA adapter (`--init-adapter`'s, else a fresh one over
     `--target-modules`); the trainable LoRA weights are fp32 whatever the base dtype."""
     import torch
-    from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    tok = AutoTokenizer.from_pretrained(base_path)
-    if tok.pad_token_id is None:
-        tok.pad_token = tok.eos_token
-    model = AutoModelForCausalLM.from_pretrained(base_path, dtype=dtype).to(device)
+    model, tok = loading.load_base(base_path, False, dtype)  # the one loader (tokenizer with a pad token)
+    model = model.to(device)
     torch.manual_seed(cfg.seed)  # here, not earlier: building a model preset on first use draws random numbers
     model = shared.with_lora(model, cfg)
     for p in model.parameters():
