@@ -26,7 +26,7 @@ Pure Python over the scene and state: no model, no torch.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from . import dsl, sim
 from .scene import GRID_H, GRID_W, Scene, px_to_grid
@@ -191,8 +191,6 @@ class Judge:
 def _free_of_time(state: sim.State) -> sim.State:
     """The state with its step counter at 0: cost-to-go and verdicts do not depend on the clock (the
     horizon is the rollout's business), so states that differ only in `t` share one entry."""
-    from dataclasses import replace
-
     return state if state.t == 0 else replace(state, t=0)
 
 
