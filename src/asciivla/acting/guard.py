@@ -18,6 +18,7 @@ import math
 
 from dataclasses import dataclass, field
 
+from ..core import dsl
 from ..core.ascii import cells_from_raster
 from ..core.scene import CELL_PX, grid_to_px
 from ..core.shield import find_gripper
@@ -76,20 +77,22 @@ class EpisodeGuard:
         """The predicate a replacement must pass: a MOVE whose target is `AWAY_PX` or more from the
         gripper (as the raster shows it) and from every target in `tried`."""
         g = find_gripper(cells_from_raster(raster))
-        points = [grid_to_px(*_move_xy(t)) for t in tried if t.startswith("MOVE(")] + ([g] if g is not None else [])
+        points = [grid_to_px(m.x, m.y) for m in map(_move, tried) if m is not None] + ([g] if g is not None else [])
 
         def ok(action: str) -> bool:
-            if not action.startswith("MOVE("):
+            m = _move(action)
+            if m is None:
                 return False
-            x, y = grid_to_px(*_move_xy(action))
+            x, y = grid_to_px(m.x, m.y)
             return all(math.hypot(x - px, y - py) >= AWAY_PX for px, py in points)
 
         return ok
 
 
-def _move_xy(text: str) -> tuple[int, int]:
-    x, y = text[5:-1].split(",")
-    return int(x), int(y)
+def _move(text: str) -> dsl.Move | None:
+    """The MOVE `text` parses to (the DSL's own parser), else None."""
+    act, _ = dsl.try_parse(text)
+    return act if isinstance(act, dsl.Move) else None
 
 
 def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) -> list[GuardEvent | None]:
