@@ -71,3 +71,29 @@ def test_runs_without_common_episodes_or_files_are_refused(tmp_path):
     with pytest.raises(InputError, match="share no"):
         compare.compare([other, shifted])
     assert main(["compare", "--runs", str(a), str(a), str(a)]) == 2
+
+
+def test_reachable_success_is_split_by_the_number_of_clauses(tmp_path):
+    """The benchmark scene of each seed gives its plan length; episodes whose instruction is not that
+    scene's are left out of the clause rows (and only of them)."""
+    from asciivla.core.scenes import generate_scene
+
+    rows, want = [], {1: [0, 0], 2: [0, 0], 3: [0, 0]}
+    for seed in range(40):
+        scene = generate_scene(seed, "simple")
+        ok = seed % 3 == 0
+        want[len(scene.plan)][0] += ok
+        want[len(scene.plan)][1] += 1
+        rows.append({"regime": "simple", "seed": seed, "label": "REACHABLE", "instruction": scene.instruction,
+                     "outcome": "success" if ok else "timeout", "success": ok, "declared": None})
+    rows.append({"regime": "simple", "seed": 99, "label": "REACHABLE", "instruction": "Go somewhere else.",
+                 "outcome": "success", "success": True, "declared": None})
+    d = tmp_path / "run"
+    d.mkdir()
+    (d / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    got = {r.rate: (r.k[0], r.n[0]) for r in compare.compare([compare.read_episodes(d)])}
+    assert got["reachable success"][1] == 41
+    for n, (k, total) in want.items():
+        if total:
+            assert got[f"reachable success, {n} clause{'s' * (n > 1)}"] == (k, total)
+    assert sum(total for _, total in want.values()) == 40 and all(t for _, t in want.values())

@@ -48,7 +48,8 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     log, seen = _rollout()
     assert [ob.actions for ob in seen] == [s.actions_before for s in log.steps]
     assert all(a == a.strip() and a.isupper() for ob in seen for a in ob.actions)  # canonical history
-    rollout = [prompts.messages(ob.instruction, ob.ascii, "actions", ob.actions, profile=profile) for ob in seen]
+    rollout = [prompts.messages(ob.instruction, ob.ascii, "actions", ob.actions, ob.frames, profile=profile)
+               for ob in seen]
 
     # data generation writes the paper prompt; the training engine rebuilds any profile from its fields
     dataset.write_dataset(tmp_path, [log], rgb=False)
@@ -58,8 +59,8 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
     from asciivla.training import fast
 
     stored = fast.read_rows([tmp_path])
-    rebuilt = [prompts.messages(r["obs"].instruction, r["obs"].ascii, "actions", r["obs"].actions, profile=profile)
-               for r in stored]
+    rebuilt = [prompts.messages(r["obs"].instruction, r["obs"].ascii, "actions", r["obs"].actions, r["obs"].frames,
+                                profile=profile) for r in stored]
     assert rebuilt == rollout
 
     # serving: the OpenAI client policy sends exactly the in-process prompt

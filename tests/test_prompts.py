@@ -86,6 +86,10 @@ def test_every_profile_builds_from_the_same_fields():
             assert user.split("\n") == [f"Instruction: {scene.instruction}", obstacles, targets,
                                          "Previous actions: MOVE(1,2)", objects, grip]
             assert sorted(user.split("\n")) == sorted(set(plain[-1]["content"].split("\n")) - {"Image:"})
+        elif profile == "slots-placed":  # slots-tail with the Placed line before the objects
+            tail = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-tail")
+            lines = tail[-1]["content"].split("\n")
+            assert user.split("\n") == lines[:4] + ["Placed: none"] + lines[4:]
         else:
             assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
         assert (msgs[0]["role"] == "system") == (profile == "paper")
@@ -257,3 +261,62 @@ def test_slots_tail_keeps_an_episodes_fixed_part_as_a_shared_prefix():
         a, b = user(before, (), profile), user(after, (action,), profile)
         shared = len(os.path.commonprefix([a, b]))
         assert a[:shared].count("\n") == fixed, profile  # the lines both steps share, whole
+
+
+def _placed_truth(scene, state) -> list[tuple[str, str]]:
+    """(object, target) colours of every object the simulator has on a target and not in the gripper."""
+    from asciivla.core.scene import PLACE_THRESHOLD
+
+    return sorted((c, t.color) for c, p in state.objects for t in scene.targets
+                  if c != state.held and math.dist(p, (t.x, t.y)) <= PLACE_THRESHOLD)
+
+
+def _placed_read(line: str) -> list[tuple[str, str]]:
+    assert line.startswith("Placed: ")
+    body = line[len("Placed: "):]
+    return [] if body == "none" else sorted(tuple(part.split(" on ")) for part in body.split("; "))
+
+
+def test_placed_line_agrees_with_the_simulator_along_teacher_rollouts():
+    """The Placed line is read from the rasters and the episode's own actions; along teacher rollouts of
+    multi-clause val scenes it names what the simulator has placed, same-colour placements included."""
+    from asciivla.core import dsl
+
+    agree = total = 0
+    kinds = {"same": 0, "other": 0}
+    for i in range(60):
+        scene = generate_scene(split_seed("val", 7_000 + i), ("simple", "complex")[i % 2])
+        if sum(g.kind == "place" for g in scene.plan) < 2:
+            continue
+        teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
+        while not state.done:
+            truth = _placed_truth(scene, state)
+            raster = encode_scene(scene, state)
+            got = _placed_read(prompts.placed_view(raster, tuple(acts), tuple(frames)))
+            frames.append(raster)
+            agree += got == truth
+            total += 1
+            for o, t in truth:
+                kinds["same" if o == t else "other"] += 1
+            action = teacher.act(state)
+            acts.append(dsl.format_action(dsl.parse(action)))
+            state = step(scene, state, action)[0]
+    assert total >= 100 and min(kinds.values()) >= 10, (total, kinds)
+    assert agree / total >= 0.95, (agree, total)
+
+
+def test_placed_line_leaves_out_what_the_gripper_carries():
+    """Carried onto a target the object is not placed yet; after the DROP it is."""
+    scene = next(s for s in (generate_scene(split_seed("val", 7_000 + i), "simple") for i in range(200))
+                 if s.plan[0].kind == "place" and s.plan[0].obj != s.plan[0].target)
+    teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
+    seen = []
+    while not seen or seen[-1][0] != "GRIP(DROP)":  # to the object, PICK, on to the target (detours too), DROP
+        action = teacher.act(state)
+        acts.append(action)
+        frames.append(encode_scene(scene, state))
+        state = step(scene, state, action)[0]
+        seen.append((action, _placed_read(prompts.placed_view(encode_scene(scene, state), tuple(acts), tuple(frames)))))
+    goal = (scene.plan[0].obj, scene.plan[0].target)
+    assert seen[-2][0].startswith("MOVE") and "GRIP(PICK)" in acts, seen
+    assert all(goal not in placed for _, placed in seen[:-1]) and goal in seen[-1][1], seen

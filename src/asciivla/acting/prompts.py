@@ -37,6 +37,13 @@ meta.json, and eval, serve, play and deploy apply the same one):
   actions, the objects, which move while held, and the gripper). The same facts as "slots"; a
   decoder that keeps the keys and values of the episode's previous prompt (`inference.lean`,
   llama.cpp) then prefills only the changed tail at each step instead of most of the prompt.
+- "slots-placed": the "slots-tail" lines and one more before the objects, `Placed:`, naming each object
+  that sits on a target ("green on blue"; `placed_view`): the task state a multi-clause instruction
+  needs, read from the raster as any camera user could (an object's centre within `PLACED_CELLS` of a
+  target's), with the one it carries left out (the last grip in "Previous actions" was a PICK: the line
+  is then read from the raster of that PICK, since only the carried object has moved since). An object on the target of its own colour merges with it into one blob
+  of the raster, so it is named by its absence: its colour's object was a blob of its own in the
+  episode's first raster and is none now, while its colour's target is there.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
   is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
@@ -63,7 +70,7 @@ from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_point
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "raster", "slots+raster", "ways")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
@@ -74,6 +81,8 @@ READS = {
     "slots": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), not the raster itself",
     "slots-tail": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
                   "not the raster itself, with what changes each step last",
+    "slots-placed": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
+                    "not the raster itself, with what changes each step last and which objects sit on a target",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
     "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
@@ -218,6 +227,35 @@ def _read_blobs(raster: str):
     return grip, sorted(objects), sorted(targets), blobs(cells == OBSTACLE, join=False), cells
 
 
+PLACED_CELLS = 4  # grid cells from an object's centre to a target's: it sits there (the place rule's 3, plus rounding)
+
+
+def placed_view(raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
+    """The `Placed:` line of the "slots-placed" profile: each object that sits on a target, as
+    "<object colour> on <target colour>", read from the rasters (see the module docstring).
+
+    `actions` and `frames`: the episode's previous actions and the rasters they were taken from. While
+    the gripper carries an object, nothing else moves, so the line is read from the raster of the last
+    PICK with the picked object left out: the carried object can hide another one or merge with a target."""
+    import math
+
+    last = max((i for i, a in enumerate(actions) if a.startswith("GRIP(")), default=None)
+    carrying = last is not None and actions[last] == "GRIP(PICK)"
+    if carrying and last < len(frames):
+        raster = frames[last]
+    grip, objects, targets, _, _ = _read_blobs(raster)
+
+    def under(x, y):
+        return carrying and grip is not None and math.hypot(x - grip[0], y - grip[1]) <= PLACED_CELLS
+
+    found = [(w, tw) for y, x, w in objects if not under(x, y)
+             for ty, tx, tw in targets if tw != w and math.hypot(x - tx, y - ty) <= PLACED_CELLS]
+    if frames:  # on its own colour's target an object merges into the target's blob: it is gone
+        gone = {w for _, _, w in _read_blobs(frames[0])[1]} - {w for _, _, w in objects}
+        found += [(tw, tw) for ty, tx, tw in targets if tw in gone and not under(tx, ty)]
+    return "Placed: " + ("; ".join(f"{o} on {t}" for o, t in sorted(found)) or "none")
+
+
 def _box(n, cc, rr) -> str:
     return (f"{int(cc.min()) * CELLS_X}-{int(cc.max()) * CELLS_X + CELLS_X - 1},"
             f"{int(rr.min()) * CELLS_Y}-{int(rr.max()) * CELLS_Y + CELLS_Y - 1} n{n}")
@@ -312,7 +350,9 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
     profile = check_profile(profile)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "slots-tail": slot_view,
+            "slots-placed": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
+    placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
@@ -321,6 +361,9 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     if profile == "slots-tail":  # the episode's fixed lines first, what changes each step last
         grip, objects, targets, obstacles = raster.split("\n")
         return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, objects, grip])
+    if profile == "slots-placed":  # slots-tail with the task state before the lines that move
+        grip, objects, targets, obstacles = raster.split("\n")
+        return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, placed, objects, grip])
     return "\n".join([f"Instruction: {instruction}", *history_lines, f"Image:\n{raster}"])
 
 

@@ -10,6 +10,7 @@ directories holding `episodes.jsonl`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,7 +54,25 @@ RATES = {
                                      lambda e: e["outcome"] == "unreachable" and e["declared"] == e["label"]),
     **{f"{REGIME_NAMES[r]} success": ((lambda e, r=r: e["regime"] == r), lambda e: bool(e["success"]))
        for r in REGIMES},
+    # multi-clause instructions: does the controller keep track of which part is done?
+    **{f"reachable success, {n} clause{'s' * (n > 1)}": (
+        (lambda e, n=n: e["label"] == "REACHABLE" and clauses(e) == n), lambda e: e["outcome"] == "success")
+       for n in (1, 2, 3)},
 }
+
+
+@functools.lru_cache(maxsize=None)
+def _plan_length(regime: str, seed: int, instruction: str) -> int | None:
+    from ..core.scenes import generate_scene
+
+    scene = generate_scene(seed, regime)
+    return len(scene.plan) if scene.instruction == instruction else None
+
+
+def clauses(episode: dict) -> int | None:
+    """The number of clauses of an episode's instruction: the plan of the benchmark scene of its seed
+    (None when the episode's instruction is not that scene's, e.g. a scene from elsewhere)."""
+    return _plan_length(episode["regime"], int(episode["seed"]), episode.get("instruction", ""))
 
 
 def read_episodes(run: Path) -> dict[tuple[str, int], dict]:
