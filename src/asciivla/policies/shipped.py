@@ -80,7 +80,8 @@ def default_policy_spec() -> str:
 
 
 def summary(d: Path | None = None) -> str | None:
-    """One line on the shipped controller's training and held-out results (its ledger's last shipped row)."""
+    """One line on the shipped controller's training and held-out raw results (its ledger's last shipped row: the
+    model alone; the demo says beside it whether a shield runs)."""
     d = d or shipped_dir()
     ledger = d / "ledger.jsonl" if d is not None else None
     if ledger is None or not ledger.exists():
@@ -94,6 +95,6 @@ def summary(d: Path | None = None) -> str | None:
         return "-" if c.get(k) is None else f"{c[k]:.0f}%"
 
     return (f"shipped controller: increment {r['increment']}, {r['examples_total']:,} training examples; on "
-            f"{c.get('episodes', '?')} held-out episodes reachable success {pct('reachable.success')}, "
+            f"{c.get('episodes', '?')} held-out episodes, the model alone (no shield): reachable success {pct('reachable.success')}, "
             f"collisions {pct('reachable.collision')}, UNREACHABLE detected {pct('unreachable.detect')} "
             f"(details: {d / 'README.md'})")
