@@ -19,14 +19,19 @@ Run layout (resumable at stage granularity, and inside a stage through data and 
     RUN/stageKK/dagger_data/   learner rollouts relabelled by the teacher
     RUN/stageKK/mix/           the stage's training mixture
     RUN/stages.json, RUN/stages.md, RUN/stages.png
+
+Under torchrun / `accelerate launch` every rank trains each stage (the Trainer shards it); rank 0 alone
+makes the stage's data, evaluates and writes the run directory, the other ranks waiting at a barrier
+(`training.distributed`). Between stages the trainer, its model and torch's CUDA cache are released.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 from pathlib import Path
 
 from ..acting.rollout import EpisodeSpec, run_episodes
@@ -39,6 +44,7 @@ from ..core.splits import episode_seed, split_seed
 from ..data import dataset as data_mod
 from ..data.generate import DEFAULT_MIX, GenerateConfig, check_teacher, generate, parse_mix
 from ..evaluation.evaluate import compute_metrics, json_metrics, markdown_table, metrics_from_json, write_results
+from ..training import distributed, shared
 
 PRESETS = {
     # 20 stages of 16,000 episodes, as in the paper
@@ -75,7 +81,11 @@ class DaggerConfig:
     max_steps: int = -1
     """optimizer steps per stage (-1: use --epochs)"""
     batch_size: int = 8
-    """training examples per micro-batch"""
+    """training examples per micro-batch (per GPU under torchrun/accelerate)"""
+    grad_accum: int = 1
+    """micro-batches per optimizer step (engine trainer): a smaller --batch-size at the same effective batch"""
+    gradient_checkpointing: bool = False
+    """recompute activations in the backward pass (engine trainer): less GPU memory, ~30% slower"""
     lr: float = 2e-4
     """learning rate"""
     rollout_batch: int = 64
@@ -123,14 +133,22 @@ def _stage_dir(cfg: DaggerConfig, k: int) -> Path:
     return cfg.out / f"stage{k:02d}"
 
 
-def _train(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | None):
-    from ..training.trainer import TrainConfig, train
+def _train_config(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | None):
+    """A stage's `asciivla train` settings: the run's model, schedule and memory settings (--batch-size,
+    --grad-accum, --gradient-checkpointing), continuing `init_adapter` (the previous stage's)."""
+    from ..training.trainer import TrainConfig
 
-    tc = TrainConfig(model=cfg.model, data=data_dir, out=out, vision=cfg.vision, max_steps=cfg.max_steps,
-                     epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, seed=cfg.seed, history=cfg.history,
-                     init_adapter=init_adapter if init_adapter is not None else cfg.init_adapter, save_steps=200,
-                     engine=cfg.engine, profile=cfg.profile)
-    return train(tc)
+    return TrainConfig(model=cfg.model, data=data_dir, out=out, vision=cfg.vision, max_steps=cfg.max_steps,
+                       epochs=cfg.epochs, batch_size=cfg.batch_size, grad_accum=cfg.grad_accum,
+                       gradient_checkpointing=cfg.gradient_checkpointing, lr=cfg.lr, seed=cfg.seed, history=cfg.history,
+                       init_adapter=init_adapter if init_adapter is not None else cfg.init_adapter, save_steps=200,
+                       engine=cfg.engine, profile=cfg.profile)
+
+
+def _train(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | None):
+    from ..training.trainer import train
+
+    return train(_train_config(cfg, data_dir, out, init_adapter))
 
 
 def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
@@ -152,9 +170,68 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
     return result
 
 
+@dataclass(frozen=True)
+class CollectShard:
+    """One shard of a DAgger collection: everything a worker needs to roll it out and judge it."""
+
+    policy: str
+    specs: tuple[EpisodeSpec, ...]
+    batch_size: int
+    teacher: str
+    rgb: bool
+    shield: bool
+    judge: bool
+    alternatives: bool
+    progress: str | bool = False
+
+
+def rollout_shard(job: CollectShard, *, keep_loaded: bool = False) -> tuple[list, float | None]:
+    """The shard's learner rollouts, labelled by the teacher and (with `judge`) judged; returns the logs
+    and the seconds judging took. The policy is loaded fresh (a Ray worker, `keep_loaded`, keeps an hf:
+    model loaded across its shards: `policies.worker_policy`)."""
+    from ..policies import load_policy, worker_policy
+
+    policy = worker_policy(job.policy) if keep_loaded else load_policy(job.policy)
+    logs = run_episodes(policy, list(job.specs), batch_size=job.batch_size, label_with_teacher=True,
+                        teacher=job.teacher, want_rgb=job.rgb, progress=job.progress,
+                        shield=Shield() if job.shield else None)
+    if not job.judge:
+        return logs, None
+    t0 = time.perf_counter()
+    for log in logs:
+        judge_log(log, job.alternatives)
+    return logs, round(time.perf_counter() - t0, 2)
+
+
+def _ray_shard(job: CollectShard) -> tuple[list, float | None]:
+    return rollout_shard(job, keep_loaded=True)
+
+
+def _shard_results(jobs: list[CollectShard], ray: str | None, ray_gpus: float, stage: int, done_episodes: int):
+    """(index, result) of every job: one after another here, or as Ray tasks with one progress bar over
+    all shards (the serial path has a bar per shard)."""
+    if not ray:
+        for i, job in enumerate(jobs):
+            yield i, rollout_shard(job)
+        return
+    from tqdm.auto import tqdm
+
+    from ..data import ray_tasks
+
+    results = ray_tasks.run(_ray_shard, jobs, ray, num_gpus=ray_gpus)
+    total = done_episodes + sum(len(j.specs) for j in jobs)
+    bar = tqdm(total=total, initial=done_episodes, unit="ep", desc=f"stage {stage} rollouts", file=sys.stderr,
+               smoothing=0.1)
+    for i, result in results:
+        bar.update(len(jobs[i].specs))
+        yield i, result
+    bar.close()
+
+
 def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
             batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar",
-            shield: bool = False, judge: bool = True, alternatives: bool = True) -> dict:
+            shield: bool = False, judge: bool = True, alternatives: bool = True, ray: str | None = None,
+            ray_gpus: float = 0.0) -> dict:
     """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
     regime's count from `mix`), and the teacher labels every state it visits until the episode ends
     (its collisions included: the state just before one is labelled with the teacher's move); `teacher`
@@ -171,34 +248,31 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
     Resumable at shard granularity: finished shards are kept and only the missing ones are rolled out.
     Each shard gets a freshly loaded policy, so its rows depend on the policy and its seeds only (a
     seeded random learner too), and a run resumed after a kill holds the rows of an unbroken one.
+    With `ray` (an address, or "local") the missing shards run as Ray tasks (`ray_gpus` GPUs each) and
+    come back to this process, which writes them as the serial path does: the same shard bytes and
+    manifest (but the judging's seconds). There an hf: model stays loaded in its worker across shards
+    (loading is the slow part), so its rows match a serial run's up to its decoder's floating-point
+    near-ties (the prefix cache a worker carries over); every other policy is built fresh per shard.
     Returns the dataset's manifest."""
-    from ..policies import load_policy
-
     out = Path(out)
     if data_mod.complete(out):
         return data_mod.read_manifest(out)
     specs = [EpisodeSpec(r, episode_seed("train", stage, i)) for r, n in parse_mix(mix).items() for i in range(n)]
     parts = out / "parts"
-    dirs = []
-    for j in range(0, len(specs), shard_episodes):
-        part = parts / f"{j // shard_episodes:05d}"
-        dirs.append(part)
-        if data_mod.complete(part):
-            continue
-        if part.exists():
-            shutil.rmtree(part)  # an interrupted write
-        policy = load_policy(policy_ref)
-        chunk = specs[j:j + shard_episodes]
-        logs = run_episodes(policy, chunk, batch_size=batch_size, label_with_teacher=True, teacher=teacher, want_rgb=rgb,
-                            progress=f"stage {stage} rollouts {j // shard_episodes + 1}/{-(-len(specs) // shard_episodes)}",
-                            shield=Shield() if shield else None)
-        extra = {"dagger_stage": stage}
-        if judge:
-            t0 = time.perf_counter()
-            for log in logs:
-                judge_log(log, alternatives)
-            extra["judge_seconds"] = round(time.perf_counter() - t0, 2)
-        data_mod.write_dataset(part, logs, split="train", stage=stage, history=history, rgb=rgb,
+    n_shards = -(-len(specs) // shard_episodes)
+    dirs = [parts / f"{k:05d}" for k in range(n_shards)]
+    todo = [k for k, part in enumerate(dirs) if not data_mod.complete(part)]
+    for k in todo:
+        if dirs[k].exists():
+            shutil.rmtree(dirs[k])  # an interrupted write
+    jobs = [CollectShard(policy_ref, tuple(specs[k * shard_episodes:(k + 1) * shard_episodes]), batch_size, teacher,
+                         rgb, shield, judge, alternatives,
+                         progress=False if ray else f"stage {stage} rollouts {k + 1}/{n_shards}")
+            for k in todo]
+    done_episodes = len(specs) - sum(len(j.specs) for j in jobs)
+    for i, (logs, seconds) in _shard_results(jobs, ray, ray_gpus, stage, done_episodes):
+        extra = {"dagger_stage": stage, **({"judge_seconds": seconds} if judge else {})}
+        data_mod.write_dataset(dirs[todo[i]], logs, split="train", stage=stage, history=history, rgb=rgb,
                                shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra=extra)
     config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
               "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {}),
@@ -321,61 +395,100 @@ def _summaries(cfg: DaggerConfig, stages: list[dict]) -> None:
     plot_stages(stages, cfg.out / "stages.png")
 
 
-def run(cfg: DaggerConfig) -> list[dict]:
-    """Run (or resume) every stage; returns the per-stage summaries written to stages.json."""
-    cfg.out.mkdir(parents=True, exist_ok=True)
+# settings a resumed run may change: they do not change what the stages train (stages: add more later;
+# gradient checkpointing: the same gradients with less memory, e.g. to resume a stage that ran out of it)
+RESUMABLE_CHANGES = ("stages", "gradient_checkpointing")
+
+
+def _check_config(cfg: DaggerConfig) -> None:
+    """Write RUN/config.json, or refuse a resume with other settings than the run was started with
+    (a setting added since then counts as its default: the value that run ran with)."""
     conf_path = cfg.out / "config.json"
     conf = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
     if conf_path.exists():
         old = json.loads(conf_path.read_text())
-        # a run started before a setting existed ran with its default (teacher: astar)
-        changed = {k for k in conf if k not in ("stages",) and old.get(k, "astar" if k == "teacher" else None) != conf[k]}
+        defaults = {f.name: (str(f.default) if isinstance(f.default, Path) else f.default)
+                    for f in fields(DaggerConfig) if f.default is not MISSING}
+        changed = {k for k in conf if k not in RESUMABLE_CHANGES and old.get(k, defaults.get(k)) != conf[k]}
         if changed:
             raise ValueError(f"{cfg.out} was started with other settings ({', '.join(sorted(changed))}); use a new --out")
     conf_path.write_text(json.dumps(conf, indent=2))
 
+
+def _train_dir(cfg: DaggerConfig, k: int) -> Path:
+    """Where stage k's training set lies: the teacher's data in stage 0, the mixture after."""
+    return _stage_dir(cfg, 0) / "data" if k == 0 else _stage_dir(cfg, k) / "mix"
+
+
+def _stage_data(cfg: DaggerConfig, k: int, dagger_dirs: list[Path], prev_adapter: Path | None) -> dict:
+    """Make stage k's training set at `_train_dir` (rank 0's job): the teacher's data in stage 0; then
+    the learner's relabelled rollouts (the last of `dagger_dirs`) mixed with teacher rows. Returns
+    what it holds (teacher and DAgger rows)."""
+    teacher_dir = _train_dir(cfg, 0)
+    if k == 0:
+        generate(GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix, history=cfg.history,
+                                rgb=cfg.rgb, teacher=cfg.teacher, workers=cfg.workers, ray=cfg.ray))
+        rows = data_mod.read_manifest(teacher_dir)["totals"]["rows"]
+        return {"teacher_rows": rows, "dagger_rows": 0, "dagger_fraction": 0.0}
+    _dagger_data(cfg, k, prev_adapter)
+    man = build_mixture(_train_dir(cfg, k), teacher_dir, dagger_dirs, cfg.dagger_fraction, cfg.seed + k)
+    return man["config"]["mixture"]
+
+
+def _read_done(sd: Path) -> dict:
+    summary = json.loads((sd / "done.json").read_text())
+    # its undefined rates were stored as null (json_metrics): NaN again for the tables
+    summary.update({s: metrics_from_json(summary[s]) for s in ("train", "val") if s in summary})
+    return summary
+
+
+def run(cfg: DaggerConfig) -> list[dict]:
+    """Run (or resume) every stage; returns the per-stage summaries written to stages.json.
+
+    Under torchrun / accelerate every rank trains; rank 0 makes the data, evaluates and writes the
+    summaries, while the others wait at a barrier (they return an empty list)."""
+    r = distributed.setup()
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    if r.main:
+        _check_config(cfg)
+
     stages: list[dict] = []
-    teacher_dir = _stage_dir(cfg, 0) / "data"
     prev_adapter: Path | None = None
     dagger_dirs: list[Path] = []
     for k in range(cfg.stages + 1):
         sd = _stage_dir(cfg, k)
         adapter = sd / "adapter"
+        if k > 0:
+            dagger_dirs.append(sd / "dagger_data")
         if (sd / "done.json").exists():
-            summary = json.loads((sd / "done.json").read_text())
-            # its undefined rates were stored as null (json_metrics): NaN again for the tables
-            summary.update({s: metrics_from_json(summary[s]) for s in ("train", "val") if s in summary})
-            stages.append(summary)
             prev_adapter = adapter
-            if k > 0:
-                dagger_dirs.append(sd / "dagger_data")
-            print(f"stage {k}: done earlier (val macro success {_pct(summary['val'].get('macro_success'))}%)")
+            if r.main:
+                stages.append(_read_done(sd))
+                print(f"stage {k}: done earlier (val macro success {_pct(stages[-1]['val'].get('macro_success'))}%)")
             continue
         t0 = time.time()
         sd.mkdir(parents=True, exist_ok=True)
-        if k == 0:
-            generate(GenerateConfig(out=teacher_dir, split="train", stage=0, mix=cfg.mix, history=cfg.history,
-                                    rgb=cfg.rgb, teacher=cfg.teacher, workers=cfg.workers, ray=cfg.ray))
-            train_dir = teacher_dir
-            info = {"teacher_rows": data_mod.read_manifest(teacher_dir)["totals"]["rows"], "dagger_rows": 0, "dagger_fraction": 0.0}
-        else:
-            dagger_dirs.append(_dagger_data(cfg, k, prev_adapter))
-            train_dir = sd / "mix"
-            man = build_mixture(train_dir, teacher_dir, dagger_dirs, cfg.dagger_fraction, cfg.seed + k)
-            info = man["config"]["mixture"]
-        res = _train(cfg, train_dir, adapter, prev_adapter)
-        metrics = _evaluate(cfg, adapter, sd)
-        summary = {"stage": k, "train": metrics["train"], "val": metrics["val"], "data": info,
-                   "train_steps": res.steps, "final_loss": res.losses[-1] if res.losses else None,
-                   "seconds": round(time.time() - t0, 1)}
-        (sd / "done.json").write_text(json.dumps({**summary, "train": json_metrics(summary["train"]),
-                                                  "val": json_metrics(summary["val"])}, indent=2, allow_nan=False))
-        stages.append(summary)
-        _summaries(cfg, stages)
+        info = _stage_data(cfg, k, dagger_dirs, prev_adapter) if r.main else None
+        distributed.barrier()  # the other ranks wait for the stage's data
+        res = _train(cfg, _train_dir(cfg, k), adapter, prev_adapter)
+        steps, final_loss = res.steps, (res.losses[-1] if res.losses else None)
+        shared.release(res)  # the trainer and its model, before the evaluation loads the adapter
+        del res
+        if r.main:
+            metrics = _evaluate(cfg, adapter, sd)
+            shared.release()  # the evaluated policy, before the next stage's rollouts and training
+            summary = {"stage": k, "train": metrics["train"], "val": metrics["val"], "data": info,
+                       "train_steps": steps, "final_loss": final_loss, "seconds": round(time.time() - t0, 1)}
+            (sd / "done.json").write_text(json.dumps({**summary, "train": json_metrics(summary["train"]),
+                                                      "val": json_metrics(summary["val"])}, indent=2, allow_nan=False))
+            stages.append(summary)
+            _summaries(cfg, stages)
+            print(f"stage {k}: val macro success {_pct(summary['val'].get('macro_success'))}%, "
+                  f"train {_pct(summary['train'].get('macro_success'))}% ({summary['seconds']:.0f} s)")
+        distributed.barrier()  # and for its evaluation and done.json
         prev_adapter = adapter
-        print(f"stage {k}: val macro success {_pct(summary['val'].get('macro_success'))}%, "
-              f"train {_pct(summary['train'].get('macro_success'))}% ({summary['seconds']:.0f} s)")
-    _summaries(cfg, stages)
+    if r.main:
+        _summaries(cfg, stages)
     return stages
 
 
@@ -409,6 +522,11 @@ class CollectConfig:
     alternatives: bool = True
     """with --judge, also judge the proposed alternatives (the straight MOVE at the clause's entity, the last
     MOVE again, an early grip, a re-pick, a false UNREACHABLE, the teacher's waypoint a few cells off)"""
+    ray: str | None = None
+    """roll the shards out as Ray tasks on this cluster address ('local' starts a local Ray); the same
+    shard bytes and manifest as a serial run (but the judging's seconds)"""
+    ray_gpus: float = 0.0
+    """with --ray: GPUs each task asks for (1 for an hf: learner on GPU nodes; 0: the tasks run on CPUs)"""
 
 
 def collect_main(argv: list[str]) -> int:
@@ -430,9 +548,11 @@ def collect_main(argv: list[str]) -> int:
         check_teacher(cfg.teacher)
     except ValueError as e:
         raise InputError(str(e)) from None
+    if cfg.ray_gpus < 0:
+        raise InputError(f"--ray-gpus {cfg.ray_gpus}: must be at least 0")
     man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
                   batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher, shield=cfg.shield,
-                  judge=cfg.judge, alternatives=cfg.alternatives)
+                  judge=cfg.judge, alternatives=cfg.alternatives, ray=cfg.ray, ray_gpus=cfg.ray_gpus)
     t = man["totals"]
     print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
     c = man["config"].get("consequences")
@@ -444,11 +564,16 @@ def collect_main(argv: list[str]) -> int:
 
 
 def cli_main(argv: list[str]) -> int:
+    from ..training.trainer import TrainConfig, check_engine_flags
+
     cfg = parse_args(DaggerConfig, argv, "dagger")
-    cfg = apply_preset(cfg, given_flags(argv))
+    given = given_flags(argv)
+    cfg = apply_preset(cfg, given)
+    check_engine_flags(TrainConfig(engine=cfg.engine), given)  # e.g. --grad-accum, which --engine fast would ignore
     stages = run(cfg)
-    print((cfg.out / "stages.md").read_text())
-    print(f"{len(stages)} stages; figure {cfg.out / 'stages.png'}")
+    if distributed.ranks().main:
+        print((cfg.out / "stages.md").read_text())
+        print(f"{len(stages)} stages; figure {cfg.out / 'stages.png'}")
     return 0
 
 

@@ -4,7 +4,8 @@ The CPU's model and vector/matrix extensions (AVX2, AVX-512, AVX512-BF16, AMX, V
 ARM), torch's kernel level, threads, and from them the dtype (`torch_dtype`) and the text decoder
 (lean, llama.cpp or the Hugging Face modules). Training, inference, serving, the benchmarks and the
 demo all ask it; `keep_freed_memory` is the allocator setting the CPU training engine uses.
-torch is imported inside the functions.
+`train_device` and `train_precision` are the trainer engine's half of the rule (CUDA or not; bf16,
+fp16 with loss scaling, or fp32). torch is imported inside the functions.
 """
 
 from __future__ import annotations
@@ -119,8 +120,7 @@ def capability(device: str | None = None) -> Capability:
     fbgemm = "fbgemm" in torch.backends.quantized.supported_engines and "avx2" in isa
     int8 = False
     if device.startswith("cuda"):
-        bf16 = torch.cuda.is_bf16_supported()
-        dtype, why = ("bf16" if bf16 else "fp32"), "CUDA"
+        dtype, why = ("bf16" if cuda_bf16() else "fp32"), "CUDA"
     else:
         dtype = "bf16" if units else "fp32"
         int8 = False  # measured, not picked: see ASCIIVLA_DTYPE=int8 below and docs/training.md
@@ -176,16 +176,97 @@ def _engine(device: str, dtype: str, int8: bool, forced: str) -> tuple[str, str]
     return "lean", gguf
 
 
+def cuda_bf16() -> bool:
+    """True where the GPU computes in bf16 natively (Ampere and later, ROCm). Not torch's default
+    `is_bf16_supported()`, which also says True on a pre-Ampere GPU that can merely hold bf16 tensors
+    (T4, V100: emulated, and the Trainer's bf16 mode is refused there)."""
+    import torch
+
+    return bool(torch.cuda.is_bf16_supported(including_emulation=False))
+
+
+def cuda_missing() -> str | None:
+    """Why torch cannot train on a GPU here, in a few words (None where it can)."""
+    import torch
+
+    if torch.cuda.is_available():
+        return None
+    if torch.version.cuda is None and torch.version.hip is None:
+        return f"torch {torch.__version__} is a CPU-only build"
+    return f"torch {torch.__version__} finds no CUDA device (driver, CUDA_VISIBLE_DEVICES)"
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def train_device(asked: str) -> str:
+    """"cpu" or "cuda" for the trainer engine's `--device` (auto: cuda where torch has it). An explicit
+    cuda is never turned into the CPU: without CUDA it is refused (one line, exit 2), since a run meant
+    for a GPU would otherwise spend hours on the CPU before anyone noticed."""
+    if asked not in DEVICES:
+        raise InputError(f"--device {asked!r}: use {', '.join(DEVICES)}")
+    if asked == "cpu":
+        return "cpu"
+    missing = cuda_missing()
+    if asked == "cuda" and missing:
+        raise InputError(f"--device cuda: {missing}; install a CUDA build of torch, or use --device cpu")
+    return "cpu" if missing else "cuda"
+
+
+@dataclass(frozen=True)
+class Precision:
+    """How the trainer engine holds and computes a run (`train_precision`)."""
+
+    load: str  # "bf16", "fp16" or "fp32": the dtype the base model's weights are loaded in
+    amp: str  # "bf16", "fp16" or "none": the Trainer's mixed precision (TrainingArguments bf16 / fp16)
+    why: str
+
+    @property
+    def torch_dtype(self):
+        import torch
+
+        return {"bf16": torch.bfloat16, "fp16": torch.float16, "fp32": torch.float32}[self.load]
+
+
+def train_precision(name: str = "auto", device: str | None = None) -> Precision:
+    """The training half of the dtype rule, for `--dtype` (auto, bf16, fp32) on `device`.
+
+    - CUDA with native bf16 (Ampere and later): bf16 weights, bf16 autocast.
+    - CUDA without it (pre-Ampere: T4, V100), auto: fp16 weights with fp16 autocast and the Trainer's
+      loss scaling (fp16=True); the LoRA weights stay fp32 (peft upcasts an adapter on a half base), so
+      the scaler unscales fp32 gradients. An explicit bf16 is refused there.
+    - the CPU: bf16 weights with bf16 units, else fp32 (`capability()`); no autocast.
+    - fp32 anywhere: fp32 weights and no autocast.
+    The inference settings ASCIIVLA_ENGINE and ASCIIVLA_DTYPE choose a decoder, not how a run trains."""
+    import torch
+
+    if name not in ("auto", "bf16", "fp32"):
+        raise InputError(f"dtype {name!r}: use auto, bf16 or fp32")
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if not device.startswith("cuda"):
+        units = capability(device).bf16_units
+        load = name if name != "auto" else "bf16" if units else "fp32"
+        why = f"--dtype {name}" if name != "auto" else "CPU with bf16 units" if units else "CPU without bf16 units"
+        return Precision(load, "none", why)
+    if name == "fp32":
+        return Precision("fp32", "none", "--dtype fp32")
+    if cuda_bf16():
+        return Precision("bf16", "bf16", "GPU with bf16")
+    if name == "bf16":
+        raise InputError("--dtype bf16: this GPU has no native bf16 (pre-Ampere); use --dtype auto "
+                         "(fp16 with loss scaling) or --dtype fp32")
+    return Precision("fp16", "fp16", "GPU without bf16: fp16 with loss scaling")
+
+
 def torch_dtype(name: str = "auto", device: str | None = None, training: bool = False):
     """The torch dtype for "auto" (the capability's pick), "bf16" or "fp32". With `training`, "auto" is
-    the hardware's rule alone (bf16 with bf16 units or a bf16 GPU): the inference settings
-    ASCIIVLA_ENGINE and ASCIIVLA_DTYPE choose a decoder, not the dtype a run trains in."""
+    the hardware's rule alone (`train_precision`: bf16 with bf16 units or a bf16 GPU, else fp32; the
+    fp16 of a pre-Ampere GPU needs the Trainer's loss scaling, so a loop without it stays fp32)."""
     import torch
 
     if name == "auto" and training:
-        cap = capability(device)
-        cuda = cap.device == "cuda"
-        name = "bf16" if (torch.cuda.is_bf16_supported() if cuda else cap.bf16_units) else "fp32"
+        name = "bf16" if train_precision("auto", device).load == "bf16" else "fp32"
     elif name == "auto":
         name = capability(device).dtype
     if name not in ("bf16", "fp32"):

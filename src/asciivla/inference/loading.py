@@ -306,17 +306,18 @@ def load_processor(path: str):
     return ImageTextProcessor(AutoTokenizer.from_pretrained(path), AutoImageProcessor.from_pretrained(path))
 
 
-def load_base(path: str, vision: bool, dtype):
+def load_base(path: str, vision: bool, dtype, **placement):
     """Base model in `dtype` (`hardware.torch_dtype`, the one rule both training engines and
-    `HFPolicy` take it from) and its tokenizer or processor."""
+    `HFPolicy` take it from) and its tokenizer or processor. `placement`: the trainer engine's
+    `device_map` and `quantization_config` (--device-map, --load-in-4bit), passed to `from_pretrained`."""
     from transformers import AutoModelForCausalLM, AutoModelForImageTextToText, AutoTokenizer
 
     if vision:
-        model = AutoModelForImageTextToText.from_pretrained(path, dtype=dtype)
+        model = AutoModelForImageTextToText.from_pretrained(path, dtype=dtype, **placement)
         proc = load_processor(path)
         tok = proc.tokenizer
     else:
-        model = AutoModelForCausalLM.from_pretrained(path, dtype=dtype)
+        model = AutoModelForCausalLM.from_pretrained(path, dtype=dtype, **placement)
         proc = tok = AutoTokenizer.from_pretrained(path)
     if tok.pad_token_id is None:
         tok.pad_token = tok.eos_token

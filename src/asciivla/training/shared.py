@@ -28,6 +28,27 @@ class TrainResult:
     trainer: object = field(default=None, repr=False)
 
 
+def release(result: TrainResult | None = None) -> None:
+    """Free what a finished training run holds before the next one loads a model (DAgger's stages):
+    the Trainer's model, optimizer and accelerator references are dropped, cycles collected, and
+    torch's CUDA cache handed back, so stage k+1 (and the evaluation between) does not start on a
+    GPU still filled by stage k."""
+    import gc
+
+    import torch
+
+    trainer = result.trainer if result is not None else None
+    if trainer is not None:
+        accelerator = getattr(trainer, "accelerator", None)
+        if accelerator is not None:
+            accelerator.free_memory()  # the accelerator's own lists of prepared models and optimizers
+        result.trainer = None
+        del trainer, accelerator
+    gc.collect()
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
+
+
 def history(requested: str | None, manifest: dict) -> str:
     """The prompt history a run trains with and records: the one asked for, else the dataset's."""
     h = requested or manifest.get("history") or manifest.get("config", {}).get("history") or prompts.DEFAULT_HISTORY

@@ -12,10 +12,14 @@ Run directory:
     RUN/train_log.jsonl, loss.png  one line per optimizer step: step, loss, lr
 
 Multi-GPU needs no code change: `accelerate launch -m asciivla.cli train ...` or `torchrun` (docs/training.md).
+Every rank trains and takes part in the final save (FSDP gathers the full adapter there); rank 0 writes
+the run directory's other files. `--device`, `--load-in-4bit` and `--device-map` are checked before
+anything loads (`check_gpu_options`): a GPU asked for where torch has none is one line and exit 2.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
 import time
@@ -27,7 +31,7 @@ from ..core.cli_args import given_flags, parse_args
 from ..core.errors import InputError
 from ..data import dataset as data_mod
 from ..inference import hardware, loading
-from . import shared
+from . import distributed, shared
 from .shared import TrainResult, plot_losses, trim_log, with_lora, write_meta
 
 
@@ -90,6 +94,7 @@ class TrainConfig:
     targets and obstacle boxes with their grid coordinates, no system prompt), slots (blobs with one slot
     per colour for objects and targets, and obstacles with the borders they touch and whether they close
     off floor), slots-tail (the slots lines with what changes each step last, for the prefix cache),
+    slots-placed (slots-tail and a Placed line: which objects sit on a target, read from the rasters),
     raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
     points and blocked marks); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
@@ -99,7 +104,8 @@ class TrainConfig:
     kept: it is where a scene's feasibility is judged, and unreachable episodes have no other); the
     choice is fixed by --seed, so a resumed run trains on the same rows"""
     dtype: str = "auto"
-    """the base model's dtype, both engines: auto (bf16 where the CPU/GPU has bf16 units, else fp32), bf16, fp32"""
+    """the base model's dtype, both engines: auto (bf16 where the CPU/GPU has bf16 units, else fp32; the trainer
+    engine on a GPU without bf16: fp16 with loss scaling), bf16, fp32"""
     threads: int = 0
     """fast engine: torch CPU threads (0: torch's default, one per core)"""
     probe_every: int = 0
@@ -130,6 +136,14 @@ class TrainConfig:
     """fast engine, --objective dpo: DPO's beta (how far from the reference the preference may pull)"""
     sft_weight: float = 1.0
     """fast engine, --objective dpo: weight of the teacher's cross-entropy beside the DPO loss"""
+    device: str = "auto"
+    """trainer engine: auto (the GPU where torch has CUDA, else the CPU, said in one line), cuda (refused
+    where torch has no CUDA: never a silent CPU run) or cpu"""
+    load_in_4bit: bool = False
+    """trainer engine: QLoRA, the base model's layers in 4-bit NF4 (bitsandbytes; a CUDA GPU)"""
+    device_map: str | None = None
+    """trainer engine: spread the base model over this process's GPUs at load (auto, balanced,
+    balanced_low_0, sequential); not in a run of several processes"""
 
 
 # --- examples -------------------------------------------------------------------------------------
@@ -248,6 +262,86 @@ def _checkpointing_args(on: bool) -> dict:
     return {name: True, f"{name}_kwargs": {"use_reentrant": False}}
 
 
+DEVICE_MAPS = ("auto", "balanced", "balanced_low_0", "sequential")
+
+
+def check_gpu_options(cfg: TrainConfig) -> str:
+    """The device the trainer engine trains on (`hardware.train_device`), after refusing, before
+    anything loads, the large-model options where they cannot run: --load-in-4bit without a CUDA GPU
+    or bitsandbytes (looked up, not imported), --device-map without a CUDA GPU or under several
+    processes (each would spread its copy over all the GPUs the others use)."""
+    device = hardware.train_device(cfg.device)
+    if cfg.device_map is not None and cfg.device_map not in DEVICE_MAPS:
+        raise InputError(f"--device-map {cfg.device_map!r}: use {', '.join(DEVICE_MAPS)}")
+    asked = [f for f, on in (("--load-in-4bit", cfg.load_in_4bit), ("--device-map", cfg.device_map is not None)) if on]
+    if asked and device != "cuda":
+        why = hardware.cuda_missing() or "--device cpu was asked for"
+        raise InputError(f"{' and '.join(asked)} need{'s' if len(asked) == 1 else ''} a CUDA GPU: {why}")
+    if cfg.load_in_4bit and importlib.util.find_spec("bitsandbytes") is None:
+        raise InputError("--load-in-4bit needs bitsandbytes (QLoRA): pip install 'asciivla[qlora]'")
+    if cfg.device_map is not None and distributed.ranks().world_size > 1:
+        raise InputError("--device-map spreads one model over this process's GPUs: leave it out under "
+                         "torchrun/accelerate with several processes (each trains its own copy on its own GPU)")
+    return device
+
+
+def pick_device(cfg: TrainConfig) -> str:
+    """`check_gpu_options`'s device, said in one line where --device auto lands on the CPU: the run
+    goes on, but nobody should find out from its speed that there was no GPU."""
+    device = check_gpu_options(cfg)
+    if cfg.device == "auto" and device == "cpu":
+        print(f"--device auto: training on the CPU ({hardware.cuda_missing()})")
+    return device
+
+
+def load_kwargs(cfg: TrainConfig, precision: hardware.Precision, ranks: distributed.Ranks) -> dict:
+    """What `from_pretrained` gets beyond the dtype: --device-map, and for --load-in-4bit the QLoRA
+    quantization (NF4, double quantization, computing in the run's autocast dtype) on this rank's GPU
+    (a 4-bit model is placed while it loads; it cannot be moved afterwards)."""
+    kw: dict = {}
+    if cfg.device_map is not None:
+        kw["device_map"] = cfg.device_map
+    if cfg.load_in_4bit:
+        import torch
+        from transformers import BitsAndBytesConfig
+
+        compute = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(precision.amp, torch.float32)
+        kw["quantization_config"] = BitsAndBytesConfig(load_in_4bit=True, bnb_4bit_quant_type="nf4",
+                                                       bnb_4bit_use_double_quant=True, bnb_4bit_compute_dtype=compute)
+        kw.setdefault("device_map", {"": ranks.local_rank})
+    return kw
+
+
+def training_args(cfg: TrainConfig, out: Path, device: str, precision: hardware.Precision) -> dict:
+    """The TrainingArguments of a run: the device (use_cpu), the mixed precision of the one dtype rule
+    (`hardware.train_precision`: bf16, or fp16 with loss scaling on a GPU without bf16), the memory
+    settings (--batch-size, --grad-accum, --gradient-checkpointing) and the schedule."""
+    return dict(
+        output_dir=str(out), max_steps=cfg.max_steps, num_train_epochs=cfg.epochs,
+        per_device_train_batch_size=cfg.batch_size, gradient_accumulation_steps=cfg.grad_accum,
+        learning_rate=cfg.lr, lr_scheduler_type="cosine", warmup_steps=cfg.warmup_steps,
+        logging_steps=1, save_strategy="steps", save_steps=cfg.save_steps, save_total_limit=cfg.save_total_limit,
+        bf16=precision.amp == "bf16", fp16=precision.amp == "fp16", use_cpu=device == "cpu",
+        **_checkpointing_args(cfg.gradient_checkpointing),
+        remove_unused_columns=False, report_to="none", seed=cfg.seed, data_seed=cfg.seed,
+        disable_tqdm=not cfg.progress, dataloader_num_workers=0,
+    )
+
+
+def save_final(trainer, proc, out: Path, meta: dict, step: int) -> None:
+    """The final adapter. `save_model` runs on every rank: under FSDP it gathers the shards (a
+    collective: called on rank 0 alone it waits forever), and with the full state dict asked for first,
+    since with a sharded one the Trainer writes no adapter at all. The Trainer writes on rank 0 only;
+    the tokenizer, meta.json and loss.png are rank 0's too."""
+    if trainer.is_fsdp_enabled:
+        trainer.accelerator.state.fsdp_plugin.set_state_dict_type("FULL_STATE_DICT")
+    trainer.save_model(str(out))
+    if trainer.is_world_process_zero():
+        proc.save_pretrained(str(out))
+        write_meta(out, meta, step)
+        plot_losses(out)
+
+
 def train(cfg: TrainConfig) -> TrainResult:
     """Fine-tune a LoRA adapter; returns the run directory, steps and the logged losses."""
     if cfg.engine == "fast":
@@ -260,9 +354,10 @@ def train(cfg: TrainConfig) -> TrainResult:
         raise ValueError(f"--objective {cfg.objective} runs in the fast engine only (--engine fast)")
     if cfg.profile != "paper":
         raise ValueError("--engine trainer reads the prompts stored in the dataset (profile paper); use --engine fast for other profiles")
-    import torch
     from transformers import Trainer, TrainingArguments, set_seed
 
+    device = pick_device(cfg)
+    ranks = distributed.ranks()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = data_mod.read_manifest(cfg.data)
@@ -275,49 +370,42 @@ def train(cfg: TrainConfig) -> TrainResult:
     vision = cfg.vision
     if vision != loading.is_vision_model(base_path):
         raise ValueError(f"{cfg.model} is {'a VLM: add' if not vision else 'not a VLM: drop'} --vision")
-    dtype = hardware.torch_dtype(cfg.dtype, training=True)  # the one dtype rule: "auto" is bf16 only with bf16 units
+    precision = hardware.train_precision(cfg.dtype, device)  # the one dtype rule (bf16, fp16 + loss scaling, fp32)
     meta = shared.run_meta(cfg, "trainer", base_path, [Path(cfg.data)], history, vision=vision,
-                           dtype=str(dtype).replace("torch.", ""), data_shards=[Path(s["file"]).name for s in manifest["shards"]])
+                           dtype=str(precision.torch_dtype).replace("torch.", ""), amp=precision.amp, device=device,
+                           data_shards=[Path(s["file"]).name for s in manifest["shards"]])
 
     set_seed(cfg.seed)
-    model, proc = loading.load_base(base_path, vision, dtype)
+    model, proc = loading.load_base(base_path, vision, precision.torch_dtype, **load_kwargs(cfg, precision, ranks))
+    if cfg.load_in_4bit:
+        from peft import prepare_model_for_kbit_training
+
+        model = prepare_model_for_kbit_training(model, use_gradient_checkpointing=cfg.gradient_checkpointing,
+                                                gradient_checkpointing_kwargs={"use_reentrant": False})
     model = with_lora(model, cfg)
     records = data_mod.load_records(cfg.data, ["prompt", "completion"] + (["rgb96_png"] if vision else []),
                                     demonstrations=True)
     collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
 
-    cuda = torch.cuda.is_available()
-    args = TrainingArguments(
-        output_dir=str(out), max_steps=cfg.max_steps, num_train_epochs=cfg.epochs,
-        per_device_train_batch_size=cfg.batch_size, gradient_accumulation_steps=cfg.grad_accum,
-        learning_rate=cfg.lr, lr_scheduler_type="cosine", warmup_steps=cfg.warmup_steps,
-        logging_steps=1, save_strategy="steps", save_steps=cfg.save_steps, save_total_limit=cfg.save_total_limit,
-        bf16=cuda and dtype == torch.bfloat16, use_cpu=not cuda,  # --dtype fp32 is fp32 on a GPU too
-        **_checkpointing_args(cfg.gradient_checkpointing),
-        remove_unused_columns=False, report_to="none", seed=cfg.seed, data_seed=cfg.seed,
-        disable_tqdm=not cfg.progress, dataloader_num_workers=0,
-    )
+    args = TrainingArguments(**training_args(cfg, out, device, precision))
     trainer = Trainer(model=model, args=args, train_dataset=records, data_collator=collator,
                       processing_class=proc, callbacks=[_callback(out, meta)])
     resume = last_checkpoint(out)
     if cfg.resume and resume is None:
         raise FileNotFoundError(f"--resume: no checkpoint-* in {out}")
     if resume is not None:
-        trim_log(out, int(resume.name.split("-")[1]))
+        if ranks.main:  # the log is rank 0's file
+            trim_log(out, int(resume.name.split("-")[1]))
         print(f"resuming from {resume}")
-    elif (out / "train_log.jsonl").exists():
-        (out / "train_log.jsonl").unlink()
+    elif ranks.main:
+        (out / "train_log.jsonl").unlink(missing_ok=True)
     t0 = time.perf_counter()
     trainer.train(resume_from_checkpoint=str(resume) if resume else None)
     seconds = time.perf_counter() - t0
     if getattr(collator, "truncated", 0):
         print(f"warning: {collator.truncated} examples were longer than --max-length {cfg.max_length} and were cut")
     step = trainer.state.global_step
-    if trainer.is_world_process_zero():
-        trainer.save_model(str(out))
-        proc.save_pretrained(str(out))
-        write_meta(out, {**meta, "train_seconds": seconds}, step)
-        plot_losses(out)
+    save_final(trainer, proc, out, {**meta, "train_seconds": seconds}, step)
     return TrainResult(out=out, steps=step, losses=shared.losses(out), seconds=seconds, trainer=trainer)
 
 
@@ -327,7 +415,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 FAST_ONLY = ("extra_data", "later_steps", "threads", "probe_every", "max_batch_tokens", "probe_at_start",
              "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state", "objective", "ul_weight",
              "dpo_beta", "sft_weight")
-TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_total_limit")
+TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_total_limit", "device", "load_in_4bit",
+                "device_map")
 
 
 def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
@@ -346,11 +435,15 @@ def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
     if bad:
         raise InputError(f"--engine {cfg.engine} does not use {', '.join(bad)} (only --engine {other} does): "
                          f"drop {'it' if len(bad) == 1 else 'them'} or use --engine {other}")
+    if cfg.engine == "fast" and distributed.ranks().world_size > 1:  # every rank would write the same run directory
+        raise InputError("--engine fast trains in one process: under torchrun/accelerate use --engine trainer")
 
 
 def cli_main(argv: list[str]) -> int:
     cfg = parse_args(TrainConfig, argv, "train")
     check_engine_flags(cfg, given_flags(argv))
+    if cfg.engine == "trainer":
+        check_gpu_options(cfg)  # before the datasets are read: a GPU that is not there is the first thing said
     for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
         data_mod.verify(d)
     res = train(cfg)
