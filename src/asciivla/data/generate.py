@@ -25,7 +25,7 @@ from ..core.cli_args import parse_args
 from ..core.scene import REGIMES
 from ..core.scenes import MIXTURE
 from ..core.splits import SPLITS, STAGE_OFFSET, episode_seed, split_of
-from . import dataset
+from . import dataset, ray_tasks
 
 DEFAULT_MIX = ",".join(f"{r}={n}" for r, n in MIXTURE.items())
 # Settings that change no output byte: excluded from the resume check and kept apart in the manifest.
@@ -158,18 +158,9 @@ def _local_results(jobs: list[ShardJob], workers: int) -> Iterator[tuple[bytes, 
 
 
 def _ray_results(jobs: list[ShardJob], address: str) -> Iterator[tuple[bytes, dict]]:
-    import ray
-
-    if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    task = ray.remote(num_cpus=1)(run_shard)
-    pending = [task.remote(j) for j in jobs]
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])  # bytes come back to the driver: no shared filesystem needed
+    """Connects now (Ray missing or no cluster at `address`: one line before any progress bar); the
+    shard bytes come back to the driver, so no shared filesystem is needed."""
+    return (result for _, result in ray_tasks.run(run_shard, jobs, address))
 
 
 def generate(cfg: GenerateConfig) -> dict:
@@ -184,12 +175,12 @@ def generate(cfg: GenerateConfig) -> dict:
     todo = [j for j in jobs if j.name not in done]
     total = sum(j.count for j in jobs)
     workers = cfg.workers or os.cpu_count() or 1
+    results = _ray_results(todo, cfg.ray) if cfg.ray else _local_results(todo, min(workers, max(len(todo), 1)))
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=total, initial=sum(m["episodes"] for m in done.values()), unit="ep", desc=f"generate {cfg.split} stage {cfg.stage}", file=sys.stderr, smoothing=0.1)
-    results = _ray_results(todo, cfg.ray) if cfg.ray else _local_results(todo, min(workers, max(len(todo), 1)))
     for shard, meta in results:
         name = Path(meta["file"]).name
         dataset.save_shard(cfg.out, name, shard, meta)

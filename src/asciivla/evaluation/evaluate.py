@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +38,8 @@ from ..core.errors import require
 from ..core.scene import REGIMES
 from ..core.shield import Shield
 from ..core.splits import SPLIT_SIZE, SPLITS, split_seed
-from ..policies import check_spec, resolve_policy
+from ..data import ray_tasks
+from ..policies import check_spec, load_policy, resolve_spec, worker_policy
 from ..policies.openai_api import check_options
 from . import tables
 from .tables import PAPER_COLUMNS, PAPER_ROWS  # noqa: F401 - re-exported: the paper's columns and rows
@@ -205,6 +207,14 @@ class EvalArgs:
     guard: bool = False
     """the progress guard: a MOVE already proposed from the same place is replaced by the model's best other
     candidate (hf: policies; acting/guard.py); reported as <policy>+guard"""
+    ray: str | None = None
+    """run the episodes as Ray tasks, sharded by seed, on this cluster address ('local' starts a local Ray);
+    the same episodes.jsonl and metrics.json as a serial run but wall_s (and an hf: model's capability line,
+    which names the worker's threads)"""
+    shard_episodes: int = 50
+    """with --ray: consecutive episodes per task (an hf: model is loaded once per worker, not per task)"""
+    ray_gpus: float = 0.0
+    """with --ray: GPUs each task asks for (1 for an hf: model on GPU nodes; 0: the tasks run on CPUs)"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
@@ -216,6 +226,12 @@ class EvalArgs:
                 f"--constrained with --policy {self.policy}: grammar-constrained decoding needs an hf: policy "
                 "(an openai: endpoint or the teacher would ignore it)")
         check_options(self.policy, self.model, self.profile, self.history, self.concurrency)
+        require(self.shard_episodes >= 1, f"--shard-episodes {self.shard_episodes}: must be at least 1")
+        require(self.ray_gpus >= 0, f"--ray-gpus {self.ray_gpus}: must be at least 0")
+        # one random stream runs through the whole serial batch: shards would draw other actions
+        require(self.ray is None or not self.policy.startswith("random"),
+                f"--ray with --policy {self.policy}: its single random stream spans the whole run, so sharded "
+                "episodes would differ from a serial run; run it without --ray (it is cheap)")
 
 
 def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_flag: str) -> None:
@@ -228,23 +244,96 @@ def check_run_args(policy: str, split: str, start: int, episodes: int, episodes_
         check_spec(policy)
 
 
+def policy_facts(policy) -> dict:
+    """What the results say about the policy that ran: what it reads, and the capability line of the
+    machine it ran on. Taken where the policy runs, so a Ray worker reports its own."""
+    reads = None
+    if getattr(policy, "profile", None) is not None:
+        from ..acting.prompts import READS
+
+        reads = "the 96x54 frame as an image" if getattr(policy, "vision", False) else READS[policy.profile]
+    cap = getattr(policy, "capability", None)
+    return {"reads": reads, "capability": cap.line() if cap is not None else None}
+
+
+def reported_name(spec: str, a: EvalArgs) -> str:
+    """The name results are reported under: the resolved spec, with what changes the decisions appended
+    (+constrained for an hf: model, as `HFPolicy.name` has it; +shield, +guard), so such runs never mix
+    with raw rows."""
+    name = spec + "+constrained" if a.constrained and spec.startswith("hf:") else spec
+    name = name + "+shield" if a.shield else name
+    return name + "+guard" if a.guard else name
+
+
+@dataclass(frozen=True)
+class EvalShard:
+    """Consecutive episodes of an eval run: everything a Ray task needs (the policy by its resolved spec)."""
+
+    policy: str
+    options: tuple[tuple[str, object], ...]
+    specs: tuple[EpisodeSpec, ...]
+    batch_size: int
+    shield: bool
+    guard: bool
+
+
+def run_shard(job: EvalShard) -> tuple[list[EpisodeLog], dict]:
+    """One shard's episodes and the facts of the policy that ran them (`policy_facts`)."""
+    policy = worker_policy(job.policy, **dict(job.options))
+    logs = run_episodes(policy, list(job.specs), batch_size=job.batch_size,
+                        want_rgb=getattr(policy, "wants_rgb", False), shield=Shield() if job.shield else None,
+                        guard=job.guard)
+    return logs, policy_facts(policy)
+
+
+def ray_rollouts(a: EvalArgs, spec: str, options: dict, specs: list[EpisodeSpec], on_episode=None
+                 ) -> tuple[list[EpisodeLog], dict]:
+    """`specs` cut into shards of `a.shard_episodes` and run as Ray tasks; the logs come back in spec
+    order, with the first shard's policy facts. One progress bar over all shards."""
+    from tqdm.auto import tqdm
+
+    n = a.shard_episodes
+    jobs = [EvalShard(spec, tuple(sorted(options.items())), tuple(specs[i:i + n]), a.batch_size, a.shield, a.guard)
+            for i in range(0, len(specs), n)]
+    logs: list[list[EpisodeLog]] = [[] for _ in jobs]
+    facts: list[dict] = [{} for _ in jobs]
+    results = ray_tasks.run(run_shard, jobs, a.ray, num_gpus=a.ray_gpus)
+    bar = tqdm(total=len(specs), unit="ep", desc="eval", file=sys.stderr, smoothing=0.1)
+    for i, (shard_logs, shard_facts) in results:
+        logs[i], facts[i] = shard_logs, shard_facts
+        if on_episode is not None:
+            for k, log in enumerate(shard_logs):
+                on_episode(i * n + k, log)
+        bar.update(len(shard_logs))
+    bar.close()
+    return [log for shard in logs for log in shard], facts[0]
+
+
+def checked_policy(spec: str, options: dict):
+    """The policy, loaded; an openai:URL with no server fails now, in one short try."""
+    policy = load_policy(spec, **options)
+    if hasattr(policy, "check_endpoint"):
+        policy.check_endpoint()
+    return policy
+
+
+def serial_rollouts(a: EvalArgs, policy, specs: list[EpisodeSpec], on_episode=None) -> tuple[list[EpisodeLog], dict]:
+    """All of `specs` in this process, one policy stepping `a.batch_size` episodes together."""
+    episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
+                            on_episode=on_episode, progress="eval", shield=Shield() if a.shield else None,
+                            guard=a.guard)
+    return episodes, policy_facts(policy)
+
+
 def cli_main(argv: list[str]) -> int:
     a = parse_args(EvalArgs, argv, "eval")
     kw = (dict(model=a.model, profile=a.profile, history=a.history, concurrency=a.concurrency,
                thinking_off=a.thinking_off) if a.policy.startswith("openai:") else {})
     if a.constrained:
         kw["constrained"] = True
-    spec, policy = resolve_policy(a.policy, **kw)
-    if hasattr(policy, "check_endpoint"):
-        policy.check_endpoint()  # an openai:URL with no server fails now, in one short try
-    spec = getattr(policy, "name", spec) if spec.startswith("hf:") else spec
-    shield = Shield() if a.shield else None
-    spec = spec + "+shield" if a.shield else spec  # shielded results are reported apart from raw ones
-    spec = spec + "+guard" if a.guard else spec
-    safe = spec.replace("/", "_").replace(":", "-")[-60:]
-    out = a.out or run_dir("eval", safe, a.split)
-    specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
-    t0 = time.time()
+    spec = resolve_spec(a.policy)
+    # serial: loaded before the clock starts; with --ray the tasks load it (an endpoint they call is checked now)
+    policy = checked_policy(spec, kw) if not a.ray or spec.startswith("openai:") else None
     on_episode = None
     if a.watch:
         from .live import show_episode
@@ -253,27 +342,27 @@ def cli_main(argv: list[str]) -> int:
             if i < 5:
                 show_episode(log, color=None if a.color else False)
 
-    episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
-                            on_episode=on_episode, progress="eval", shield=shield, guard=a.guard)
+    name = reported_name(spec, a)
+    safe = name.replace("/", "_").replace(":", "-")[-60:]
+    out = a.out or run_dir("eval", safe, a.split)
+    specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
+    t0 = time.time()
+    # with --ray, wall_s counts Ray's start and the workers' loads
+    episodes, facts = (ray_rollouts(a, spec, kw, specs, on_episode) if a.ray
+                       else serial_rollouts(a, policy, specs, on_episode))
     wall = time.time() - t0
-    reads = None
-    if getattr(policy, "profile", None) is not None:
-        from ..acting.prompts import READS
-
-        reads = ("the 96x54 frame as an image" if getattr(policy, "vision", False) else READS[policy.profile])
-    cap = getattr(policy, "capability", None)
-    info = {"policy": spec, "split": a.split, "wall_s": round(wall, 1), "reads": reads, "shield": shield is not None,
-            "guard": a.guard,
-            **({"capability": cap.line()} if cap is not None else {})}
-    m = write_results(out, episodes, spec, info)
+    reads, cap = facts["reads"], facts["capability"]
+    info = {"policy": name, "split": a.split, "wall_s": round(wall, 1), "reads": reads, "shield": a.shield,
+            "guard": a.guard, **({"capability": cap} if cap is not None else {})}
+    m = write_results(out, episodes, name, info)
     if reads:
-        print(f"the model reads {reads}; shield {'on' if shield is not None else 'off'}; guard {'on' if a.guard else 'off'}")
+        print(f"the model reads {reads}; shield {'on' if a.shield else 'off'}; guard {'on' if a.guard else 'off'}")
     if cap is not None:
-        print(f"on this machine: {cap.line()}")
-    print(markdown_table({spec: m}, with_paper=False))
+        print(f"on this machine: {cap}")
+    print(markdown_table({name: m}, with_paper=False))
     print()
     print(regime_table(m))
-    if shield is not None:
+    if a.shield:
         print()
         print(shield_table(m))
     if a.guard:

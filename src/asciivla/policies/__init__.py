@@ -1,7 +1,8 @@
 """Policies behind one batched interface: a list of observations in, a list of action strings out.
 
 `load_policy(spec)` understands: "teacher", "random", "random:SEED", "hf:RUN_OR_PATH", "openai:URL";
-`resolve_policy` also "default" (the shipped controller when it is ready, else the teacher). The
+`resolve_policy` also "default" (the shipped controller when it is ready, else the teacher);
+`worker_policy` keeps an `hf:` model loaded across the shard jobs of one worker process. The
 `hf:` and `openai:` policies are imported only when asked for.
 """
 
@@ -12,7 +13,7 @@ import sys
 from ..acting.policy import Observation, Policy, RandomPolicy, TeacherPolicy
 from ..core.errors import InputError
 
-__all__ = ["Observation", "Policy", "check_spec", "load_policy", "resolve_policy"]
+__all__ = ["Observation", "Policy", "check_spec", "load_policy", "resolve_policy", "resolve_spec", "worker_policy"]
 
 
 def check_spec(spec: str) -> None:
@@ -54,13 +55,37 @@ def load_policy(spec: str, **kwargs) -> Policy:
     raise AssertionError(f"check_spec let {spec!r} through")
 
 
-def resolve_policy(spec: str, **kwargs) -> tuple[str, Policy]:
-    """(spec, policy) for a spec that may be "default": the shipped controller when it can run here and
-    is good enough, else the A* teacher (saying why on stderr)."""
+def resolve_spec(spec: str) -> str:
+    """The spec "default" stands for: the shipped controller when it can run here and is good enough,
+    else the A* teacher (saying why on stderr); any other spec as it is."""
     if spec == "default":
         from .shipped import default_policy
 
         spec, why = default_policy()
         if why:
             print(f"policy default: falling back to the A* teacher ({why})", file=sys.stderr)
+    return spec
+
+
+def resolve_policy(spec: str, **kwargs) -> tuple[str, Policy]:
+    """(spec, policy) for a spec that may be "default" (`resolve_spec`)."""
+    spec = resolve_spec(spec)
     return spec, load_policy(spec, **kwargs)
+
+
+_LOADED: dict[tuple, Policy] = {}
+
+
+def worker_policy(spec: str, **kwargs) -> Policy:
+    """The policy for one shard job in a worker process (a Ray task). An `hf:` model is loaded once per
+    process and kept, keyed by its spec and options: loading takes seconds to minutes, and a worker runs
+    many shards of the same model (a new spec replaces the one kept, so a worker holds one model). Any
+    other policy is built fresh for every shard, as the serial commands build theirs: an `openai:` client
+    is cheap, and a seeded random learner restarts its stream."""
+    if not spec.startswith("hf:"):
+        return load_policy(spec, **kwargs)
+    key = (spec, tuple(sorted(kwargs.items())))
+    if key not in _LOADED:
+        _LOADED.clear()
+        _LOADED[key] = load_policy(spec, **kwargs)
+    return _LOADED[key]
