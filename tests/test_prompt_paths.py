@@ -75,6 +75,10 @@ def test_rollout_data_training_and_serving_prompts_agree(profile, tmp_path):
 
     e = env_mod.ManipEnv(regime=REGIME, split="train")
     obs, _ = e.reset(options={"scene_seed": SEED})
+    if profile in prompts.EARLIER_RASTERS:  # the observation dict has no earlier rasters: refused, not guessed
+        with pytest.raises(ValueError, match="earlier rasters"):
+            env_mod.prompt(obs, "actions", profile)
+        return
     got = []
     for s in log.steps:
         assert e.observation_space.contains(obs)

@@ -131,10 +131,13 @@ def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper") -> 
     profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy."""
     from .acting.observation import observe
     from .acting.observation import prompt as _prompt
-    from .acting.prompts import HistorySpec
+    from .acting.prompts import EARLIER_RASTERS, HistorySpec
 
     if HistorySpec.parse(history_mode).mode == "frames":
         raise ValueError("the environment's observation holds no earlier rasters: use history 'none' or 'actions'")
+    if profile in EARLIER_RASTERS:
+        raise ValueError(f"the environment's observation holds no earlier rasters, which the {profile!r} profile "
+                         "reads: build the prompt with observation.prompt from the episode's steps")
     earlier = [Step("", a, a) for a in obs.get("actions", "").split()]  # what ran at each earlier step
     return _prompt(observe(obs["instruction"], obs["ascii"], earlier), history_mode, profile)
 

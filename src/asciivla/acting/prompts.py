@@ -72,6 +72,7 @@ PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
 PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
+EARLIER_RASTERS = ("slots-placed",)  # profiles whose prompt reads the episode's earlier rasters too
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
     "paper": "the 96x54 ASCII raster (after the paper's system prompt)",
