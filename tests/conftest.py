@@ -25,3 +25,26 @@ def pytest_collection_modifyitems(config, items):
         for item in items:
             if item.get_closest_marker("smollm2"):
                 item.add_marker(pytest.mark.skip(reason=SMOLLM2_MISSING))
+
+
+@pytest.fixture
+def cut_collect(monkeypatch):
+    """`cut_collect(out, mix, stage, shard_episodes)`: a `dagger.collect` of the random:3 policy killed
+    (KeyboardInterrupt) as its second shard starts, as a user's Ctrl-C would; the patch is undone after."""
+    from asciivla.apps import dagger
+
+    def run(out, mix, stage, shard_episodes):
+        real, calls = dagger.run_episodes, []
+
+        def dies_on_the_second_shard(*a, **k):
+            calls.append(1)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+            return real(*a, **k)
+
+        monkeypatch.setattr(dagger, "run_episodes", dies_on_the_second_shard)
+        with pytest.raises(KeyboardInterrupt):
+            dagger.collect("random:3", out, mix, stage, shard_episodes=shard_episodes)
+        monkeypatch.undo()
+
+    return run

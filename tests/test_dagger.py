@@ -56,26 +56,15 @@ def test_relabeling_is_on_policy(tmp_path):
     assert differs > 0  # the learner did not simply follow the teacher
 
 
-def test_collect_resumes_after_a_kill_without_duplicates_or_loss(tmp_path, monkeypatch):
+def test_collect_resumes_after_a_kill_without_duplicates_or_loss(tmp_path, monkeypatch, cut_collect):
     """`asciivla dagger-collect`: shards already written are kept, the rest rolled out, and the
     result holds the same rows as an uninterrupted run, each labelled by the teacher."""
     mix = "simple=3,blocked=2"
     whole = dagger.collect("random:3", tmp_path / "whole", mix, 2, shard_episodes=2)
     assert whole["totals"]["episodes"] == 5 and whole["config"]["dagger_stage"] == 2
-    real = dagger.run_episodes
-    calls = []
-
-    def dies_on_the_second_shard(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(dagger, "run_episodes", dies_on_the_second_shard)
-    with pytest.raises(KeyboardInterrupt):
-        dagger.collect("random:3", tmp_path / "cut", mix, 2, shard_episodes=2)
+    cut_collect(tmp_path / "cut", mix, 2, 2)
     assert not data_mod.complete(tmp_path / "cut") and data_mod.complete(tmp_path / "cut" / "parts" / "00000")
-    calls.clear()
+    real, calls = dagger.run_episodes, []
     monkeypatch.setattr(dagger, "run_episodes", lambda *a, **k: calls.append(1) or real(*a, **k))
     again = dagger.collect("random:3", tmp_path / "cut", mix, 2, shard_episodes=2)
     assert len(calls) == 2  # shards 2 and 3 of 3; shard 1 was kept

@@ -84,22 +84,10 @@ def test_dagger_collect_on_ray_writes_the_serial_rows(ray_cluster, finish_backwa
     assert len(serial) == 5 and serial["manifest"]["totals"]["episodes"] == 10
 
 
-def test_dagger_collect_on_ray_resumes_a_killed_serial_run(ray_cluster, monkeypatch, tmp_path):
+def test_dagger_collect_on_ray_resumes_a_killed_serial_run(ray_cluster, monkeypatch, cut_collect, tmp_path):
     """Shards a killed run finished are kept; Ray rolls out only the rest, and the rows are an unbroken run's."""
     whole = dagger.collect("random:3", tmp_path / "whole", MIX, 2, shard_episodes=3)
-    real = dagger.run_episodes
-    calls = []
-
-    def dies_on_the_second_shard(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(dagger, "run_episodes", dies_on_the_second_shard)
-    with pytest.raises(KeyboardInterrupt):
-        dagger.collect("random:3", tmp_path / "cut", MIX, 2, shard_episodes=3)
-    monkeypatch.undo()
+    cut_collect(tmp_path / "cut", MIX, 2, 3)
     jobs = []
     real_run = ray_tasks.run
     monkeypatch.setattr(ray_tasks, "run",
