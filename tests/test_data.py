@@ -248,3 +248,20 @@ def test_no_test_seed_reaches_training_data(tiny, tmp_path):
     (forged / dataset.MANIFEST).write_text(json.dumps(m))
     with pytest.raises(dataset.LeakError):
         dataset.check_no_leak(forged)
+
+
+def test_via_teacher_data_records_the_listed_via_points(tmp_path):
+    """`generate --teacher via`: the manifest names the teacher, and the complex rows' detours are the
+    via points of the Ways line that the slots-via prompt of the same record shows."""
+    from asciivla.acting import prompts
+
+    man = _gen(tmp_path / "via", mix="complex=3", teacher="via")
+    assert man["config"]["teacher"] == "via"
+    recs = dataset.read_records(tmp_path / "via")
+    listed = 0
+    for r in recs:
+        vias = {v for *_, way, v in prompts.route_entries(r["ascii"]) if way == "via"}
+        listed += r["action"].startswith("MOVE(") and tuple(map(int, r["action"][5:-1].split(","))) in vias
+    assert len(recs) >= 15 and listed >= 5, (len(recs), listed)
+    with pytest.raises(ValueError, match="astar, ways, via"):
+        generate.GenerateConfig(out=tmp_path / "x", teacher="bogus")

@@ -90,6 +90,10 @@ def test_every_profile_builds_from_the_same_fields():
             tail = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-tail")
             lines = tail[-1]["content"].split("\n")
             assert user.split("\n") == lines[:4] + ["Placed: none"] + lines[4:]
+        elif profile == "slots-via":  # slots-tail with the Ways line before the gripper
+            tail = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-tail")
+            lines = tail[-1]["content"].split("\n")
+            assert user.split("\n") == lines[:-1] + [prompts.via_view(raster)] + lines[-1:]
         else:
             assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
         assert (msgs[0]["role"] == "system") == (profile == "paper")
@@ -320,3 +324,57 @@ def test_placed_line_leaves_out_what_the_gripper_carries():
     goal = (scene.plan[0].obj, scene.plan[0].target)
     assert seen[-2][0].startswith("MOVE") and "GRIP(PICK)" in acts, seen
     assert all(goal not in placed for _, placed in seen[:-1]) and goal in seen[-1][1], seen
+
+
+def _via_states(n_scenes: int = 12):
+    """(scene, state, raster) along A* teacher rollouts of complex val scenes."""
+    for i in range(n_scenes):
+        scene = generate_scene(split_seed("val", 7_400 + i), "complex")
+        teacher, state = Teacher(scene), initial_state(scene)
+        while not state.done:
+            yield scene, state, encode_scene(scene, state)
+            state = step(scene, state, teacher.act(state))[0]
+
+
+def test_via_line_lists_the_shields_detour_for_each_entity_the_straight_way_misses():
+    """Each routed entity of the Ways line is what the safety shield reads off the same raster: a
+    "straight" one passes its MOVE (or the gripper is already there), a "via" one is detoured and its via
+    point passes; the via point almost always keeps clear of the true obstacles too (the shield's margin
+    covers most of the raster's quantisation; the via teacher checks each one in the simulator)."""
+    from asciivla.core.scene import grid_to_px
+    from asciivla.core.shield import Shield
+
+    shield, kinds, clear = Shield(), {"straight": 0, "via": 0, "none": 0}, 0
+    for scene, state, raster in _via_states():
+        for colour, kind, x, y, way, via in prompts.route_entries(raster):
+            kinds[way] += 1
+            if way == "straight":
+                near = math.dist(state.gripper, grid_to_px(x, y)) <= prompts.ROUTE_REACH + 15  # the read gripper is off by a few px
+                assert near or shield.decide(raster, f"MOVE({x},{y})").kind == "pass", (scene.seed, colour, kind)
+            elif way == "via":
+                assert shield.decide(raster, f"MOVE({x},{y})").kind == "detour", (scene.seed, colour, kind)
+                assert shield.decide(raster, f"MOVE({via[0]},{via[1]})").kind == "pass", (scene.seed, via)
+                clear += not sim.swept_collides(scene, state.gripper, grid_to_px(*via), scene.gripper.radius)
+    assert kinds["via"] >= 30 and kinds["straight"] >= 30, kinds
+    assert clear >= 0.98 * kinds["via"], (clear, kinds)  # 583 of 587 on these scenes: the via teacher checks
+
+
+def test_slots_via_prompt_is_slots_tail_with_the_ways_before_the_gripper():
+    scene = generate_scene(split_seed("val", 7_401), "complex")
+    raster = encode_scene(scene)
+    tail = prompts.user_message(scene.instruction, raster, "actions", ("MOVE(3,4)",), profile="slots-tail").split("\n")
+    via = prompts.user_message(scene.instruction, raster, "actions", ("MOVE(3,4)",), profile="slots-via").split("\n")
+    assert via[:-2] == tail[:-1] and via[-1] == tail[-1] and via[-2] == prompts.via_view(raster)
+    entries = prompts.route_entries(raster)
+    listed = [e for e in entries if e[4] != "straight"]
+    body = via[-2][len("Ways: "):]
+    assert body == "all straight" if not listed else body.count(";") == len(listed) - 1
+    for colour, kind, x, y, way, v in listed:
+        assert f"{colour} {kind} {x},{y} " + (f"via {v[0]},{v[1]}" if way == "via" else "no way") in body
+
+
+def test_via_line_without_a_gripper_in_the_raster_routes_nothing():
+    scene = generate_scene(split_seed("val", 7_402), "complex")
+    raster = encode_scene(scene).replace("@", " ")
+    assert all(e[4] == "straight" for e in prompts.route_entries(raster))
+    assert prompts.via_view(raster) == "Ways: all straight"

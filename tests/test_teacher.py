@@ -179,3 +179,40 @@ def test_ways_teacher_is_the_astar_teacher_without_obstacles():
     while not st.done:
         assert a.act(st) == w.act(st)
         st, _ = sim.step(s, st, a.act(st))
+
+
+def test_via_teacher_moves_to_the_listed_via_point_and_still_succeeds():
+    """The "via" teacher (the labels of the slots-via profile's data) heads for the Ways line's via point
+    of the entity it is after whenever the prompt lists one and that move is safe, else it is the A*
+    teacher; along complex val rollouts it still succeeds without collisions."""
+    import math
+
+    from asciivla.acting import prompts
+    from asciivla.acting.policy import VIA_MATCH, teacher_policy
+    from asciivla.acting.rollout import EpisodeSpec, run_episodes
+    from asciivla.core import dsl
+    from asciivla.core.scene import px_to_grid
+    from asciivla.core.splits import split_seed
+
+    specs = [EpisodeSpec("complex", split_seed("val", 7_500 + i)) for i in range(30)]
+    via_teacher = teacher_policy("via")
+    logs = run_episodes(via_teacher, specs, batch_size=30)
+    assert sum(log.success for log in logs) >= 29 and not any(log.outcome == "collision" for log in logs)
+    copied = moves = 0
+    for spec, log in zip(specs, logs):
+        for st, ob in zip(log.steps, log.observations()):
+            action = dsl.parse(st.action)
+            if not isinstance(action, dsl.Move):
+                continue
+            moves += 1
+            teacher = via_teacher.teacher_for(ob.scene)
+            gx, gy = px_to_grid(*teacher.goal_point(ob.state))
+            near = min(prompts.route_entries(ob.ascii), key=lambda e: math.hypot(e[2] - gx, e[3] - gy))
+            listed = near[4] == "via" and math.hypot(near[2] - gx, near[3] - gy) <= VIA_MATCH
+            if listed and (action.x, action.y) == near[5]:
+                copied += 1
+            elif not listed:  # nothing listed for its goal: the A* teacher's own move
+                assert st.action == dsl.format_action(teacher.action(ob.state)), (spec.seed, st.action)
+    assert moves >= 150 and copied >= 0.3 * moves, (copied, moves)
+    with pytest.raises(ValueError, match="astar, ways, via"):
+        teacher_policy("bogus")

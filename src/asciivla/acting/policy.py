@@ -20,16 +20,27 @@ class Policy(Protocol):
         ...
 
 
+TEACHERS = ("astar", "ways", "via")  # the teachers that label data (`generate --teacher`, `dagger-collect --teacher`)
+
+
+def teacher_policy(name: str = "astar") -> "TeacherPolicy":
+    """The labelling teacher called `name` (one of `TEACHERS`)."""
+    if name not in TEACHERS:
+        raise ValueError(f"teacher must be one of {', '.join(TEACHERS)}, got {name!r}")
+    return TeacherPolicy(ways=name == "ways", via=name == "via")
+
+
 class TeacherPolicy:
     """The A* expert, reading the privileged scene and state (`ways`: detours through the way points
-    of the "ways" prompt profile, `teacher.Teacher`)."""
+    of the "ways" prompt profile, `teacher.Teacher`; `via`: see `via_move`)."""
 
     name = "teacher"
 
-    def __init__(self, cache: int = 256, ways: bool = False):
+    def __init__(self, cache: int = 256, ways: bool = False, via: bool = False):
         self._teachers: OrderedDict[int, tuple] = OrderedDict()
         self._cache = cache
         self.ways = ways
+        self.via = via
 
     def teacher_for(self, scene: Scene):
         from ..core.teacher import Teacher
@@ -47,8 +58,41 @@ class TeacherPolicy:
         for ob in batch:
             if ob.scene is None or ob.state is None:
                 raise ValueError("the teacher needs the privileged scene and state in each observation")
-            out.append(self.teacher_for(ob.scene).act(ob.state))
+            teacher = self.teacher_for(ob.scene)
+            action = teacher.action(ob.state)
+            if self.via and isinstance(action, dsl.Move):
+                action = via_move(teacher, ob, action)
+            out.append(dsl.format_action(action))
         return out
+
+
+VIA_MATCH = 4  # grid cells between the teacher's goal and the raster-read entity that stands for it
+
+
+def via_move(teacher, ob: Observation, move: dsl.Move) -> dsl.Move:
+    """The "via" teacher's MOVE: where the teacher heads for an entity that the "slots-via" prompt lists
+    with a via point (`prompts.route_entries` of the raster the policy sees), the MOVE to that point when
+    it is collision-free in the simulator; else the A* teacher's own `move`. The detours of its data are
+    then the numbers the prompt shows."""
+    import math
+
+    from ..core.scene import grid_to_px, px_to_grid
+    from ..core.sim import swept_collides
+    from .prompts import route_entries
+
+    point = teacher.goal_point(ob.state)
+    if point is None:
+        return move
+    gx, gy = px_to_grid(*point)
+    near = [(math.hypot(x - gx, y - gy), way, via) for _, _, x, y, way, via in route_entries(ob.ascii)]
+    if not near:
+        return move
+    dist, way, via = min(near, key=lambda e: e[0])
+    if dist > VIA_MATCH or way != "via":
+        return move
+    if swept_collides(ob.scene, ob.state.gripper, grid_to_px(*via), ob.scene.gripper.radius):
+        return move
+    return dsl.Move(*via)
 
 
 class RandomPolicy:

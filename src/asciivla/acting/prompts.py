@@ -44,6 +44,13 @@ meta.json, and eval, serve, play and deploy apply the same one):
   is then read from the raster of that PICK, since only the carried object has moved since). An object on the target of its own colour merges with it into one blob
   of the raster, so it is named by its absence: its colour's object was a blob of its own in the
   episode's first raster and is none now, while its colour's target is there.
+- "slots-via": the "slots-tail" lines and one more before the gripper, `Ways:`, the way the gripper
+  shown in the raster takes to each object and target it cannot reach in a straight line: "blue target
+  24,66 via 17,41" (the first waypoint of the path planned on the raster's obstacle squares, the one the
+  safety shield would run for MOVE(24,66)), or "no way" when the raster holds none; "all straight" when
+  every entity is. Read from the raster alone, as any camera user could (`route_entries`); the teacher
+  of this profile's data (`--teacher via`) moves to the listed via point whenever its goal is listed
+  and that move is safe, so a detour is a number the model copies, not geometry it must work out.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
   is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
@@ -63,6 +70,7 @@ meta.json, and eval, serve, play and deploy apply the same one):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 from ..core.ascii import DEFAULT_COLS, DEFAULT_ROWS
 from ..core.scene import GRID_H, GRID_W
@@ -70,7 +78,8 @@ from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_point
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "raster", "slots+raster", "ways")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "slots-via", "raster",
+            "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
 EARLIER_RASTERS = ("slots-placed",)  # profiles whose prompt reads the episode's earlier rasters too
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
@@ -84,6 +93,9 @@ READS = {
                   "not the raster itself, with what changes each step last",
     "slots-placed": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
                     "not the raster itself, with what changes each step last and which objects sit on a target",
+    "slots-via": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
+                 "not the raster itself, with what changes each step last and, for each entity the straight "
+                 "way misses, the first waypoint of a path planned on the raster",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
     "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
@@ -257,6 +269,46 @@ def placed_view(raster: str, actions: tuple[str, ...] = (), frames: tuple[str, .
     return "Placed: " + ("; ".join(f"{o} on {t}" for o, t in sorted(found)) or "none")
 
 
+# how far from an entity's cell the gripper may stop (px): the teacher's reach, the grasp/visit/place
+# thresholds less its 8 px of slack
+ROUTE_REACH = 22.0
+
+
+@lru_cache(maxsize=256)
+def route_entries(raster: str) -> tuple[tuple[str, str, int, int, str, tuple[int, int] | None], ...]:
+    """Each object and target of the raster as (colour, "object"|"target", x, y, way, via): way is
+    "straight" (the straight MOVE there is clear of the raster's obstacle squares, or the gripper is
+    within `ROUTE_REACH` already), "via" (`via` is the first waypoint of the raster path, the safety
+    shield's detour for that MOVE) or "none" (the raster holds no way). Without a gripper in the
+    raster nothing is routed: every way is "straight"."""
+    from ..core.shield import Shield
+
+    grip, objects, targets, _, _ = _read_blobs(raster)
+    shield = Shield()
+    out = []
+    for kind, found in (("object", objects), ("target", targets)):
+        for y, x, word in sorted(found, key=lambda e: (_COLOUR_ORDER[e[2]], e[0], e[1])):
+            way, via = "straight", None
+            if grip is not None:
+                dec = shield.route(raster, x, y, ROUTE_REACH)
+                if dec.kind == "detour":
+                    way, via = "via", tuple(int(v) for v in dec.executed[5:-1].split(","))
+                elif dec.kind == "stop" and dec.gripper is not None:
+                    way = "none"
+            out.append((word, kind, x, y, way, via))
+    return tuple(out)
+
+
+_COLOUR_ORDER = {"red": 0, "green": 1, "blue": 2}
+
+
+def via_view(raster: str) -> str:
+    """The `Ways:` line of the "slots-via" profile (see the module docstring)."""
+    parts = [f"{w} {k} {x},{y} " + (f"via {v[0]},{v[1]}" if way == "via" else "no way")
+             for w, k, x, y, way, v in route_entries(raster) if way != "straight"]
+    return "Ways: " + ("; ".join(parts) or "all straight")
+
+
 def _box(n, cc, rr) -> str:
     return (f"{int(cc.min()) * CELLS_X}-{int(cc.max()) * CELLS_X + CELLS_X - 1},"
             f"{int(rr.min()) * CELLS_Y}-{int(rr.max()) * CELLS_Y + CELLS_Y - 1} n{n}")
@@ -351,9 +403,10 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
     profile = check_profile(profile)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "slots-tail": slot_view,
-            "slots-placed": slot_view,
+            "slots-placed": slot_view, "slots-via": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
+    ways = via_view(raster) if profile == "slots-via" else None
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
@@ -365,6 +418,9 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     if profile == "slots-placed":  # slots-tail with the task state before the lines that move
         grip, objects, targets, obstacles = raster.split("\n")
         return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, placed, objects, grip])
+    if profile == "slots-via":  # slots-tail with the ways, which change with the gripper, before it
+        grip, objects, targets, obstacles = raster.split("\n")
+        return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, objects, ways, grip])
     return "\n".join([f"Instruction: {instruction}", *history_lines, f"Image:\n{raster}"])
 
 

@@ -28,7 +28,7 @@ from ..core.shield import Decision, Shield, what_runs
 from ..core.splits import split_of
 from .guard import EpisodeGuard, GuardEvent, guard_batch
 from .observation import Observation, observe, observe_scene
-from .policy import Policy, TeacherPolicy
+from .policy import Policy, teacher_policy
 
 
 @dataclass(frozen=True)
@@ -145,14 +145,15 @@ def run_episodes(
         specs: which (regime, seed) episodes to run.
         batch_size: how many episodes step together (one policy call per lockstep step).
         label_with_teacher: also record the teacher's action for every visited state (DAgger).
-        teacher: which teacher labels them: "astar" or "ways" (detours through listed way points).
+        teacher: which teacher labels them: "astar", "ways" (detours through listed way points) or "via"
+            (detours through the "slots-via" prompt's via points).
         want_rgb: also give policies (and logs) the 54x96 RGB frame.
         on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
         progress: show a tqdm bar (a string is its description).
         shield: check every output against the raster first (detours and stops, see `shield.py`).
         guard: the progress guard (`guard.py`) before the shield: no MOVE twice from the same place.
     """
-    labeller = TeacherPolicy(ways=teacher == "ways") if label_with_teacher else None
+    labeller = teacher_policy(teacher) if label_with_teacher else None
     results: list[EpisodeLog | None] = [None] * len(specs)
     bar = None
     if progress:

@@ -222,6 +222,12 @@ class RasterMap:
         return shapely.distance(self.union, shapely.linestrings(coords))
 
 
+@lru_cache(maxsize=64)
+def _raster_map(raster: str) -> RasterMap:
+    """`RasterMap.of`, kept for the few rasters in use: a prompt routes to every entity of one raster."""
+    return RasterMap.of(raster)
+
+
 class Shield:
     """Replaces a MOVE whose swept gripper disk would touch the raster's obstacles (see the module doc).
 
@@ -251,10 +257,22 @@ class Shield:
             return Decision("pass", proposed, proposed)
         return self._move(raster, action)
 
-    def _move(self, raster: str, action: dsl.Move) -> Decision:
+    def route(self, raster: str, x: int, y: int, reach: float = GOAL_TOL) -> Decision:
+        """How the gripper shown in `raster` gets to grid cell (x, y): "pass" when the straight MOVE is
+        clear or the gripper is within `reach` px of the cell already, "detour" with the first waypoint
+        (`executed`) of the raster path, "stop" when the raster holds no way. The decision the shield would
+        take on MOVE(x,y), with the goal allowed `reach` px from the cell (the "slots-via" prompt's `Ways:`)."""
+        rm = _raster_map(raster)
+        move = dsl.Move(int(x), int(y))
+        if rm.gripper is not None and float(np.hypot(*(np.subtract(rm.gripper, grid_to_px(x, y))))) <= reach:
+            proposed = dsl.format_action(move)
+            return Decision("pass", proposed, proposed, gripper=rm.gripper)
+        return self._move(raster, move, reach, rm)
+
+    def _move(self, raster: str, action: dsl.Move, goal_tol: float = GOAL_TOL, rm: RasterMap | None = None) -> Decision:
         """The decision for a MOVE (steps 1-4 of the module doc)."""
         proposed = dsl.format_action(action)
-        rm = RasterMap.of(raster)
+        rm = rm if rm is not None else RasterMap.of(raster)
         start = rm.gripper
         if start is None:
             return Decision("stop", proposed, None, "no gripper in the raster")
@@ -269,7 +287,7 @@ class Shield:
         goal = (action.y, action.x)
         if not free[goal]:
             # The squares may over-cover a safe cell by up to 15 px: aim for the nearest cell they clear.
-            goal = pl.nearest_free_cell(free, dest, GOAL_TOL)
+            goal = pl.nearest_free_cell(free, dest, goal_tol)
             if goal is None:
                 return Decision("stop", proposed, None, f"target cell ({action.x},{action.y}) lies within "
                                 f"{self.radius + self.margin:.0f} px of the raster's obstacles", start)

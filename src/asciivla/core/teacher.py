@@ -70,6 +70,17 @@ class Teacher:
         return dsl.format_action(self.action(state))
 
     def action(self, state: State) -> dsl.Action:
+        got = self._decide(state)
+        return self.move_toward(state.gripper, got) if isinstance(got, tuple) else got
+
+    def goal_point(self, state: State) -> tuple[float, float] | None:
+        """The point (px) the teacher's MOVE at `state` heads for (an object to pick, a target to visit or
+        place on); None when its action is not a MOVE."""
+        got = self._decide(state)
+        return got if isinstance(got, tuple) else None
+
+    def _decide(self, state: State) -> dsl.Action | tuple[float, float]:
+        """The action at `state`, or the point to move toward when it is a MOVE."""
         if state.done:
             raise ValueError("the episode is over")
         if self.label != "REACHABLE":
@@ -78,18 +89,18 @@ class Teacher:
         goal = scene.plan[state.progress]
         tgt = scene.target(goal.target)
         if goal.kind == "visit":
-            return self.move_toward(state.gripper, (tgt.x, tgt.y))
+            return (tgt.x, tgt.y)
         if state.held is not None and state.held != goal.obj:
             return dsl.Grip("DROP")
         if state.held == goal.obj:
             if math.dist(state.gripper, (tgt.x, tgt.y)) <= PLACE_THRESHOLD - 2:
                 return dsl.Grip("DROP")
-            return self.move_toward(state.gripper, (tgt.x, tgt.y))
+            return (tgt.x, tgt.y)
         pos = state.object_pos(goal.obj)
         near = sorted((math.dist(p, state.gripper), c) for c, p in state.objects)
         if math.dist(pos, state.gripper) <= GRASP_THRESHOLD - 2 and near[0][1] == goal.obj:
             return dsl.Grip("PICK")
-        return self.move_toward(state.gripper, pos)
+        return tuple(pos)
 
     def move_toward(self, start: tuple[float, float], point: tuple[float, float]) -> dsl.Move:
         """The next MOVE on a collision-free way from `start` to (within reach of) `point`."""

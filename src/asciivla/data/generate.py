@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Iterator
 
 from ..acting import prompts
-from ..acting.policy import TeacherPolicy
+from ..acting.policy import TEACHERS, TeacherPolicy, teacher_policy
 from ..acting.rollout import EpisodeSpec, run_episodes
 from ..core.cli_args import parse_args
 from ..core.scene import REGIMES
@@ -49,7 +49,7 @@ class GenerateConfig:
     rgb: bool = True
     """also store the 96x54 RGB frame as PNG bytes (for VLM training)"""
     teacher: str = "astar"
-    """astar: the A* teacher's waypoints; ways: detours through the way points the "ways" prompt profile lists"""
+    """astar: the A* teacher's waypoints; ways: detours through the way points the "ways" prompt profile lists; via: detours through the via points the "slots-via" profile lists"""
     shard_episodes: int = dataset.SHARD_EPISODES
     """episodes per Parquet shard (also the unit of parallel work and of resume)"""
     workers: int = 0
@@ -76,9 +76,6 @@ class GenerateConfig:
         default, so datasets made before it existed still resume)."""
         d = asdict(self)
         return {k: v for k, v in d.items() if k not in EXECUTION_FIELDS and not (k == "teacher" and v == "astar")}
-
-
-TEACHERS = ("astar", "ways")
 
 
 def check_teacher(name: str) -> str:
@@ -139,7 +136,7 @@ def run_shard(job: ShardJob) -> tuple[bytes, dict]:
     for sp in specs:  # the leak guard at the source: a job only ever draws seeds of its own split
         if split_of(sp.seed) != job.split:
             raise dataset.LeakError(f"seed {sp.seed} of split {split_of(sp.seed)} in a {job.split} job")
-    logs = run_episodes(TeacherPolicy(ways=job.teacher == "ways"), specs, batch_size=len(specs), want_rgb=job.rgb)
+    logs = run_episodes(teacher_policy(job.teacher), specs, batch_size=len(specs), want_rgb=job.rgb)
     rows = [r for log in logs for r in dataset.episode_rows(log, job.stage, job.history, job.rgb)]
     shard = dataset.shard_bytes(rows)
     return shard, dataset.shard_meta(job.name, shard, rows, job.start)

@@ -332,11 +332,13 @@ def objective_loss(model, batch: list[tuple], pad_id: int, autocast_dtype, devic
 
 # --- probes -----------------------------------------------------------------------------------------
 
-def probe_states(n: int = 300, start: int = PROBE_START, ways: bool = False) -> list[dict]:
+PROFILE_TEACHER = {"ways": "ways", "slots-via": "via"}  # the teacher whose labels a profile's probe compares with
+
+def probe_states(n: int = 300, start: int = PROBE_START, teacher: str = "astar") -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),
-    regimes in turn (reachable episodes give several states each, unreachable ones one). `ways`: the
-    teacher that detours through the listed way points (the one the "ways" profile's data holds)."""
-    from ..acting.policy import TeacherPolicy
+    regimes in turn (reachable episodes give several states each, unreachable ones one). `teacher`: the
+    one whose labels the profile's data holds (`PROFILE_TEACHER`)."""
+    from ..acting.policy import teacher_policy
     from ..acting.rollout import EpisodeSpec, run_episodes
     from ..core.splits import split_seed
 
@@ -346,7 +348,7 @@ def probe_states(n: int = 300, start: int = PROBE_START, ways: bool = False) -> 
     while len(states) < n:
         specs = [EpisodeSpec(regimes[k % 5], split_seed("val", start + k)) for k in range(i, i + 20)]
         i += 20
-        for log in run_episodes(TeacherPolicy(ways=ways), specs, batch_size=20):
+        for log in run_episodes(teacher_policy(teacher), specs, batch_size=20):
             states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
     return states[:max(n, 0)] if len(states) > n else states
 
@@ -739,7 +741,7 @@ def train_fast(cfg) -> shared.TrainResult:
     meta = shared.run_meta(cfg, "fast", base_path, data_dirs, history, vision=False, profile=profile,
                            dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
     ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), profile, cfg.keep_state)
-    states = probe_states(cfg.probe_states, ways=profile == "ways") if cfg.probe_every > 0 and cfg.probe_states > 0 else []
+    states = probe_states(cfg.probe_states, teacher=PROFILE_TEACHER.get(profile, "astar")) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
     probe = _Prober(model, tok, states, [prompt_text(tok, s["obs"], history, profile) for s in states], autocast, ckpt)
     step, seen, prior_seconds = ckpt.resume(cfg.fresh)
     ref = None

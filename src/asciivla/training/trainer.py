@@ -95,6 +95,8 @@ class TrainConfig:
     per colour for objects and targets, and obstacles with the borders they touch and whether they close
     off floor), slots-tail (the slots lines with what changes each step last, for the prefix cache),
     slots-placed (slots-tail and a Placed line: which objects sit on a target, read from the rasters),
+    slots-via (slots-tail and a Ways line: the first waypoint of a raster-planned path to each entity the
+    straight way misses; train it on --teacher via data),
     raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
     points and blocked marks); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
