@@ -129,3 +129,31 @@ def test_eval_refuses_ray_for_the_random_policy(capsys, tmp_path):
                  "--ray", "local"]) == 2
     assert "--ray with --policy random" in capsys.readouterr().err
     assert not (tmp_path / "e").exists()
+
+
+def test_the_dagger_loop_collects_and_evaluates_on_ray_as_in_series(ray_cluster, finish_backwards, tmp_path):
+    """`asciivla dagger --ray`: a stage's rollouts and its evaluation run as Ray tasks (an hf: learner
+    loaded in the workers) and give what the serial loop gives: the same relabelled rows and the same
+    episodes (outcomes and steps; the raw text of an untrained model is not compared across processes)."""
+    from pathlib import Path
+
+    from asciivla.apps.dagger import DaggerConfig
+
+    learner = Path("tiny-qwen3")  # `hf:tiny-qwen3`: the loop formats its adapter as an hf: spec
+    runs = {}
+    for name, ray in (("serial", None), ("ray", "local")):
+        cfg = DaggerConfig(out=tmp_path / name, model="tiny-qwen3", mix=MIX, eval_episodes=1, rollout_batch=4,
+                           rgb=False, ray=ray)
+        stage = tmp_path / name / "stage01"
+        stage.mkdir(parents=True)
+        dagger._dagger_data(cfg, 1, learner)
+        dagger._evaluate(cfg, learner, stage)
+        rows = sorted((r["episode_id"], r["step"], r["action"]) for r in data_mod.read_records(stage / "dagger_data"))
+        evals = {s: [(e["regime"], e["seed"], e["outcome"], e["n_steps"])
+                     for e in map(json.loads, (stage / f"eval_{s}" / "episodes.jsonl").read_text().splitlines())]
+                 for s in ("train", "val")}
+        runs[name] = rows, evals
+    assert finish_backwards == [1, 1, 1]  # the collection's one shard, then one shard per evaluated split
+    assert runs["ray"] == runs["serial"]
+    rows, evals = runs["serial"]
+    assert len({r[0] for r in rows}) == 10 and [len(v) for v in evals.values()] == [5, 5]

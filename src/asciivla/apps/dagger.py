@@ -93,7 +93,10 @@ class DaggerConfig:
     workers: int = 0
     """processes for teacher data (0: one per core)"""
     ray: str | None = None
-    """Ray address for the teacher data jobs"""
+    """Ray address ('local' starts a local Ray) for the teacher data, the learner's rollouts and the stage
+    evaluations: each sharded by seed into Ray tasks, the same files as a serial run"""
+    ray_gpus: float = 0.0
+    """with --ray: GPUs each rollout or evaluation task asks for (1 for a learner on GPU nodes)"""
     history: str = "actions"
     """prompt history: none | actions | frames:K"""
     rgb: bool = True
@@ -109,7 +112,7 @@ class DaggerConfig:
     init_adapter: Path | None = None
     """continue this LoRA adapter in stage 0 instead of starting a fresh one (e.g. models/smollm2-135m-ascii)"""
     teacher: str = "astar"
-    """which teacher makes stage 0's data and labels the rollouts: astar, or ways (detours through the way points of --profile ways)"""
+    """which teacher makes stage 0's data and labels the rollouts: astar, ways (detours through the way points of --profile ways) or via (detours through the via points of --profile slots-via)"""
 
     def __post_init__(self):
         self.out = Path(self.out)
@@ -154,7 +157,8 @@ def _train(cfg: DaggerConfig, data_dir: Path, out: Path, init_adapter: Path | No
 def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
     from ..policies import load_policy
 
-    policy = load_policy(f"hf:{adapter}")
+    spec = f"hf:{adapter}"
+    policy = load_policy(spec) if not cfg.ray else None  # with --ray each worker loads it once
     result = {}
     for split in ("train", "val"):
         out = stage_dir / f"eval_{split}"
@@ -165,7 +169,14 @@ def _evaluate(cfg: DaggerConfig, adapter: Path, stage_dir: Path) -> dict:
         # (test seeds stay for the row a shipped increment reports, measured once with `asciivla eval`)
         seeds = [episode_seed("train", 0, i) if split == "train" else split_seed("val", i) for i in range(cfg.eval_episodes)]
         specs = [EpisodeSpec(r, s) for r in REGIMES for s in seeds]
-        logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, want_rgb=cfg.vision, progress=f"eval {split}")
+        if cfg.ray:
+            from ..evaluation.evaluate import EvalArgs, ray_rollouts
+
+            args = EvalArgs(policy=spec, episodes_per_regime=cfg.eval_episodes, split=split, batch_size=cfg.rollout_batch,
+                            ray=cfg.ray, ray_gpus=cfg.ray_gpus)
+            logs, _ = ray_rollouts(args, spec, {}, specs)
+        else:
+            logs = run_episodes(policy, specs, batch_size=cfg.rollout_batch, want_rgb=cfg.vision, progress=f"eval {split}")
         result[split] = write_results(out, logs, f"{cfg.model} {stage_dir.name} ({split})")
     return result
 
@@ -302,7 +313,7 @@ def _sum_counts(counts) -> dict:
 def _dagger_data(cfg: DaggerConfig, k: int, prev_adapter: Path) -> Path:
     out = _stage_dir(cfg, k) / "dagger_data"
     collect(f"hf:{prev_adapter}", out, cfg.mix, k, history=cfg.history, rgb=cfg.rgb, batch_size=cfg.rollout_batch,
-            teacher=cfg.teacher)
+            teacher=cfg.teacher, ray=cfg.ray, ray_gpus=cfg.ray_gpus)
     return out
 
 
@@ -513,7 +524,7 @@ class CollectConfig:
     shard_episodes: int = 250
     """episodes per shard (the unit of resume)"""
     teacher: str = "astar"
-    """which teacher labels the states: astar, or ways (detours through the "ways" profile's way points)"""
+    """which teacher labels the states: astar, ways (detours through the "ways" profile's way points) or via (through the "slots-via" profile's via points)"""
     shield: bool = False
     """roll the learner out through the safety shield, as `asciivla deploy` runs it (its states after detours)"""
     judge: bool = True
