@@ -257,7 +257,7 @@ def test_via_teacher_data_records_the_listed_via_points(tmp_path):
 
     man = _gen(tmp_path / "via", mix="complex=3", teacher="via")
     assert man["config"]["teacher"] == "via"
-    recs = dataset.read_records(tmp_path / "via")
+    recs = list(dataset.read_records(tmp_path / "via"))
     listed = 0
     for r in recs:
         vias = {v for *_, way, v in prompts.route_entries(r["ascii"]) if way == "via"}
