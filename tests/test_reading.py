@@ -1,0 +1,243 @@
+"""The reading task (acting/reading.py, `asciivla probe-reading`): the ground truth scores 100 %, the slot
+parser of the raster meets its measured bound, each mistake costs exactly what it should, the parser takes
+any text, and the encodings are deterministic and (cells, rulers) lossless."""
+
+from __future__ import annotations
+
+import json
+import random
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from asciivla.acting import prompts, reading
+from asciivla.acting.reading import Reading, parse_reading, score_reading
+from asciivla.cli import main
+from asciivla.core.ascii import cells_from_raster, raster_from_cells
+from asciivla.core.jsonl import read_jsonl
+from asciivla.core.render import encode_scene
+from asciivla.core.scene import REGIMES
+from asciivla.core.scenes import generate_scene
+from asciivla.core.sim import initial_state
+from asciivla.core.splits import split_seed
+
+
+@pytest.fixture(scope="module")
+def states():
+    return reading.reading_states("val", 10)
+
+
+def _truth(s):
+    return reading.truth_reading(s.scene, s.state)
+
+
+def test_states_take_the_regimes_in_turn_with_their_rasters(states):
+    assert [s.regime for s in states] == [REGIMES[k % 5] for k in range(10)]
+    assert len({s.id for s in states}) == 10
+    for s in states:
+        assert s.raster == encode_scene(s.scene, s.state)
+        assert s.n_obstacles == len(s.scene.obstacles)
+    assert reading.reading_states("val", 3) == states[:3]  # a prefix: the same first states whatever n
+
+
+def test_the_truth_scores_100_percent(states):
+    scores = []
+    for s in states:
+        text = reading.reading_target(s.scene, s.state)
+        assert parse_reading(text) == _truth(s)  # the text holds the reading exactly
+        scores.append(score_reading(parse_reading(text), _truth(s)))
+    a = reading.aggregate(scores)
+    assert a["states"] == 10 and a["entities"] > 30 and a["obstacles"] > 10
+    assert (a["entity_share"], a["colour_accuracy"], a["obstacle_iou_median"], a["obstacle_iou_good"], a["perfect"]) \
+        == (1.0, 1.0, 1.0, 1.0, 1.0)
+    assert a["missing"] == a["extra"] == a["obstacles_missing"] == a["obstacles_extra"] == 0
+
+
+def test_the_truth_is_in_slot_units(states):
+    """Entity centres are the grid cells of the exact positions; boxes start on even cells and end on odd
+    ones (a raster cell is 2x2 grid cells), inside the 192x108 grid."""
+    s = states[0]
+    t = _truth(s)
+    assert t.gripper == (int(s.state.gripper[0] // 10), int(s.state.gripper[1] // 10))
+    for x0, x1, y0, y1 in t.obstacles:
+        assert x0 % 2 == y0 % 2 == 0 and x1 % 2 == y1 % 2 == 1
+        assert 0 <= x0 < x1 <= 191 and 0 <= y0 < y1 <= 107
+
+
+def test_the_slot_parser_meets_its_bound(states):
+    """What the controller's slot list reads from the raster, scored against the truth. Measured on 200 val
+    states (`asciivla probe-reading --policy slots --states 200`): entities 98.3 % (gripper 100, objects
+    95.7, targets 100), colours 100 %, obstacle IoU median 1.00 and 100 % >= 0.8, perfect 92.5 %; every miss
+    is an object the raster hides (on its own colour's target, or carried onto it). On these 10 states: 100 %."""
+    a = reading.aggregate([score_reading(parse_reading(prompts.slot_view(s.raster)), _truth(s)) for s in states])
+    assert a["entity_share"] >= 0.95
+    assert a["colour_accuracy"] >= 0.98
+    assert a["obstacle_iou_median"] >= 0.95 and a["obstacle_iou_good"] >= 0.95
+    assert a["extra"] == 0 and a["obstacles_extra"] == 0
+
+
+def test_a_hidden_object_is_missing_from_the_slot_list_but_not_from_the_truth():
+    """An object on the target of its own colour merges into the target's blob: any raster reader misses it."""
+    for i in range(50):
+        scene = generate_scene(split_seed("val", i), "simple")
+        colour = next((o.color for o in scene.objects if scene.target(o.color) is not None), None)
+        if colour is not None:
+            break
+    tgt, st = scene.target(colour), initial_state(scene)
+    st = replace(st, objects=tuple((c, (tgt.x, tgt.y) if c == colour else p) for c, p in st.objects))
+    truth = reading.truth_reading(scene, st)
+    assert (colour, int(tgt.x // 10), int(tgt.y // 10)) in truth.objects
+    sc = score_reading(parse_reading(prompts.slot_view(encode_scene(scene, st))), truth)
+    assert sc["missing"] == 1 and sc["objects_found"] == sc["objects"] - 1 and sc["extra"] == 0
+
+
+TRUTH = Reading(gripper=(50, 50), objects=(("red", 10, 10), ("green", 100, 20)), targets=(("blue", 150, 90),),
+                obstacles=((0, 9, 40, 59), (120, 139, 0, 19)))
+
+
+def test_each_mistake_costs_what_it_should():
+    perfect = score_reading(TRUTH, TRUTH)
+    assert perfect["perfect"] and perfect["found"] == perfect["entities"] == 4
+
+    near = score_reading(replace(TRUTH, objects=(("red", 12, 8), ("green", 100, 20))), TRUTH)
+    assert near["found"] == 4 and near["perfect"]  # 2 grid cells off on each axis: still read
+
+    shifted = score_reading(replace(TRUTH, objects=(("red", 13, 10), ("green", 100, 20))), TRUTH)
+    assert (shifted["found"], shifted["missing"], shifted["extra"]) == (3, 1, 1)
+    assert (shifted["objects_found"], shifted["colour_checked"], shifted["colour_right"]) == (1, 2, 2)
+    assert not shifted["perfect"] and shifted["obstacle_iou"] == [1.0, 1.0]
+
+    recoloured = score_reading(replace(TRUTH, objects=(("blue", 10, 10), ("green", 100, 20))), TRUTH)
+    assert (recoloured["found"], recoloured["missing"], recoloured["extra"]) == (3, 1, 1)
+    assert (recoloured["colour_checked"], recoloured["colour_right"]) == (3, 2)
+
+    dropped = score_reading(replace(TRUTH, obstacles=TRUTH.obstacles[1:]), TRUTH)
+    assert dropped["obstacle_iou"] == [0.0, 1.0] and dropped["obstacles_missing"] == 1
+    assert dropped["found"] == 4 and dropped["obstacles_extra"] == 0 and not dropped["perfect"]
+
+    grown = score_reading(replace(TRUTH, obstacles=((0, 9, 40, 63), (120, 139, 0, 19), (60, 61, 60, 61))), TRUTH)
+    assert grown["obstacle_iou"] == [0.8333, 1.0] and grown["obstacles_extra"] == 1  # 10x20 cells of 10x24
+
+    no_gripper = score_reading(replace(TRUTH, gripper=None), TRUTH)
+    assert (no_gripper["gripper_found"], no_gripper["missing"], no_gripper["found"]) == (0, 1, 3)
+
+    a = reading.aggregate([perfect, shifted, dropped])
+    assert a["entity_share"] == 11 / 12 and a["obstacle_iou_good"] == 5 / 6 and a["perfect"] == 1 / 3
+    assert a["obstacle_iou_median"] == 1.0 and a["missing"] == 1 and a["obstacles_missing"] == 1
+
+
+def test_the_parser_reads_what_it_can():
+    text = reading.format_reading(TRUTH)
+    assert parse_reading(text) == TRUTH
+    assert parse_reading(text.replace("\n", " ")) == TRUTH  # one line
+    assert parse_reading("  gripper : 50 , 50\nOBJECTS: Red 10,10 (small); green 100,20\nTargets: red none; blue "
+                         "150,90\nobstacles: 0-9,40-59 n40 edge left; 139-120,19-0 closed") == TRUTH
+    assert parse_reading("Gripper: not seen\nObjects: red 1,2 3,4; blue none") == \
+        Reading(None, (("red", 1, 2), ("red", 3, 4)), (), ())
+    assert parse_reading("Objects: 5,5 red 1,2\nObstacles: 1-2,3; 4-5,6-7") == \
+        Reading(None, (("red", 1, 2),), (), ((4, 5, 6, 7),))
+
+
+@pytest.mark.parametrize("garbage", [None, 7, b"Gripper: 1,2", ["Gripper: 1,2"], "", "Gripper:", "Gripper: ,",
+                                     "Objects: red", "Obstacles: 1-2,3", "9" * 10000, "Gripper: " + "9" * 5000 + ",1",
+                                     "Objects: red " + "1," * 3000, "Targets:" * 500, "\x00\xff\n;;;::,,--"])
+def test_the_parser_never_raises(garbage):
+    assert isinstance(parse_reading(garbage), Reading)
+
+
+def test_the_parser_never_raises_on_noise():
+    rng = random.Random(0)
+    alphabet = "Gripper: Objects: Targets: Obstacles: red green blue none 0123456789,;-\n "
+    for _ in range(300):
+        r = parse_reading("".join(rng.choice(alphabet) for _ in range(rng.randrange(200))))
+        assert all(len(e) == 3 for e in r.objects + r.targets)
+        assert all(b[0] <= b[1] and b[2] <= b[3] for b in r.obstacles)
+
+
+def test_the_encodings_are_deterministic_and_cells_and_rulers_lossless(states):
+    for s in states[:5]:
+        r = s.raster
+        for enc in reading.ENCODINGS:
+            assert reading.encode(r, enc) == reading.encode(r, enc)
+        assert reading.encode(r, "paper") == r
+        cells = reading.decode_cells(reading.encode(r, "cells"))
+        assert np.array_equal(cells, cells_from_raster(r)) and raster_from_cells(cells) == r
+        assert reading.decode_rulers(reading.encode(r, "rulers")) == r
+        coarse = reading.decode_cells(reading.encode(r, "cells-48"))
+        assert coarse.shape == (27, 48) and np.array_equal(coarse, reading.coarse_cells(cells_from_raster(r)))
+    ruled = reading.encode(states[0].raster, "rulers").split("\n")
+    assert len(ruled) == 55 and ruled[0].split() == [str(2 * c) for c in range(0, 96, 5)]
+    assert ruled[0].index("10") == reading.RULER_WIDTH + 5  # the grid x of column 5 stands above it
+    assert [int(line[:3]) for line in ruled[1:]] == list(range(0, 108, 2))
+
+
+def test_coarse_cells_keep_a_small_entity():
+    cells = np.zeros((4, 4), np.uint8)
+    cells[0, 0] = 2  # one red cell of four: the raster's 25 % share keeps it
+    cells[2:4, 2:4] = 5
+    cells[3, 3] = 1
+    assert reading.coarse_cells(cells).tolist() == [[2, 0], [0, 5]]
+
+
+@pytest.mark.smollm2
+def test_every_cell_is_one_smollm2_token(states):
+    from asciivla.inference.loading import load_tokenizer
+
+    tok = load_tokenizer("smollm2-135m")
+    ids = lambda t: tok(t, add_special_tokens=False)["input_ids"]  # noqa: E731
+    for ch in reading.CELL_CHARS:
+        assert len(ids(ch)) == 1 and len(ids(" ".join([ch] * 96))) == 96
+    rows = reading.encode(states[1].raster, "cells").split("\n")
+    assert [len(ids(row)) for row in rows] == [96] * 54
+
+
+def test_records_are_prompt_completion_pairs(states):
+    recs = reading.reading_records(states[:2], "rulers")
+    assert len(recs) == 2 and set(recs[0]) == {"prompt", "completion"}
+    user = recs[0]["prompt"][-1]
+    assert user["role"] == "user" and reading.INSTRUCTION in user["content"]
+    assert user["content"].endswith(reading.encode(states[0].raster, "rulers"))
+    target = reading.reading_target(states[0].scene, states[0].state)
+    assert recs[0]["completion"] == [{"role": "assistant", "content": target}]
+
+
+@pytest.mark.parametrize("args,named", [
+    (["--encoding", "nope"], "--encoding 'nope'"), (["--states", "0"], "--states 0"),
+    (["--split", "bogus"], "--split 'bogus'"), (["--policy", "teacher"], "--policy 'teacher'"),
+    (["--policy", "hf:/no/such/run"], "/no/such/run")])
+def test_bad_input_is_one_line_and_exit_2(args, named, capsys):
+    argv = ["probe-reading", *(["--policy", "truth"] if "--policy" not in args else []), *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("asciivla probe-reading: ") and named in err, err
+
+
+def test_probe_truth_and_slots_end_to_end(tmp_path, capsys):
+    assert main(["probe-reading", "--policy", "truth", "--states", "10", "--out", str(tmp_path / "truth")]) == 0
+    m = json.loads((tmp_path / "truth" / "metrics.json").read_text())
+    assert m["all"]["states"] == 10 and m["all"]["perfect"] == 1.0 and m["all"]["entity_share"] == 1.0
+    assert set(m["by_regime"]) == set(REGIMES) and sum(a["states"] for a in m["by_obstacles"].values()) == 10
+    rows = read_jsonl(tmp_path / "truth" / "readings.jsonl")
+    assert len(rows) == 10 and rows[0]["truth"] == rows[0]["prediction"]
+    assert set(rows[0]) == {"id", "regime", "seed", "t", "obstacles", "truth", "prediction", "scores"}
+    out = capsys.readouterr().out
+    assert "| all | 10 | 100.0 |" in out and "| narrow |" in out
+
+    assert main(["probe-reading", "--policy", "slots", "--states", "5", "--out", str(tmp_path / "slots")]) == 0
+    m = json.loads((tmp_path / "slots" / "metrics.json").read_text())
+    assert m["all"]["states"] == 5 and m["all"]["entity_share"] >= 0.95 and m["encoding"] is None
+    rows = read_jsonl(tmp_path / "slots" / "readings.jsonl")
+    assert rows[0]["prediction"].startswith("Gripper: ")
+
+
+def test_probe_reads_with_an_hf_model(tmp_path):
+    """The hf: path end to end on a tiny random model: prompts in the encoding, greedy text, parsed and scored."""
+    from asciivla.apps.reading import ProbeArgs, probe
+
+    probe(ProbeArgs(policy="hf:tiny-qwen3", encoding="rulers", states=2, max_new_tokens=4, out=tmp_path))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["encoding"] == "rulers" and m["all"]["states"] == 2 and m["all"]["entities"] > 0
+    assert m["tokens"]["prompt_mean"] > 100 and 1 <= m["tokens"]["completion_max"] <= 4
+    rows = read_jsonl(tmp_path / "readings.jsonl")
+    assert len(rows) == 2 and all(isinstance(r["prediction"], str) and "prompt" not in r for r in rows)
