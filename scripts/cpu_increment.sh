@@ -4,20 +4,20 @@
 # choice on val: the new run and the shipped default in closed loop on the same val seeds, paired
 # (asciivla compare). It stops there. Shipping is a decision taken on those val figures:
 #
-#   BLOCK=14 MINUTES=90 bash scripts/cpu_increment.sh          # data, training, the val comparison
-#   SHIP=1 BLOCK=14 bash scripts/cpu_increment.sh               # then: the test row, measured once, and ship
+#   BLOCK=33 MINUTES=90 bash scripts/cpu_increment.sh          # data, training, the val comparison
+#   SHIP=1 BLOCK=33 bash scripts/cpu_increment.sh               # then: the test row, measured once, and ship
 #
 # A rerun skips what is done (the data, a finished run, the val evals) and resumes an interrupted run.
 # BLOCK: seed block of the fresh teacher data (generate --stage BLOCK: blocks never share seeds; the
 #        first increment trained on block 0).
 # Once the model reaches states worth relabelling, the next increments are DAgger stages:
-#   asciivla dagger --engine fast --profile slots-tail --init-adapter models/$NAME --model smollm2-135m ...
+#   asciivla dagger --engine fast --profile slots-via --teacher via --init-adapter models/$NAME --model smollm2-135m ...
 # (increment 10 was one: asciivla dagger-collect, then train on the mixture; models/$NAME/README.md)
 # Everything lands under runs/increment_$BLOCK; nothing outside the repository is needed afterwards.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 NAME=${NAME:-smollm2-135m-ascii}
-BLOCK=${BLOCK:-14}  # blocks 0-13 are used (the model cards' ledgers and docs/results.md: increments 1-10)
+BLOCK=${BLOCK:-33}  # blocks 0-32 are used (the model cards' ledgers and docs/results.md: increments 1-16)
 MINUTES=${MINUTES:-90}
 EVAL_EPISODES=${EVAL_EPISODES:-50}
 LR=${LR:-5e-4}
@@ -29,12 +29,14 @@ HW=${HW:-"$(nproc)-core $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xa
 [ -x .venv/bin/asciivla ] || bash scripts/setup_venv.sh
 # the prompt profile of the shipped adapter (its meta.json): a continued adapter keeps reading what it learnt
 PROFILE=${PROFILE:-$(.venv/bin/python -c "import json, sys; print(json.load(open(sys.argv[1])).get('profile', 'paper'))" \
-  "models/$NAME/meta.json" 2>/dev/null || echo slots-tail)}
+  "models/$NAME/meta.json" 2>/dev/null || echo slots-via)}
+# the teacher whose labels that profile's data holds (the fast engine's probe picks the same one)
+case "$PROFILE" in slots-via) TEACHER=via ;; ways) TEACHER=ways ;; *) TEACHER=astar ;; esac
 mkdir -p "$OUT"
 INIT=()
 [ -f "models/$NAME/adapter_model.safetensors" ] && INIT=(--init-adapter "models/$NAME")
 [ -f "$OUT/data/.done" ] || {
-  .venv/bin/asciivla generate --out "$OUT/data" --split train --stage "$BLOCK" --no-rgb --workers 2 ${MIX:+--mix "$MIX"}
+  .venv/bin/asciivla generate --out "$OUT/data" --split train --stage "$BLOCK" --no-rgb --workers 2 --teacher "$TEACHER" ${MIX:+--mix "$MIX"}
   touch "$OUT/data/.done"
 }
 # a finished run keeps its adapter and no resume state (state.pt); an interrupted one resumes

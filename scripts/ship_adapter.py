@@ -72,7 +72,7 @@ def card(name: str, meta: dict, ledger: list[dict], m: dict | None, command: str
     targets = ",".join(sorted(targets)) if isinstance(targets, list) else targets
     rows = []
     for r in ledger:
-        p, c = r.get("probe", {}), r.get("closed_loop", {})
+        p, c = r.get("probe") or {}, r.get("closed_loop") or {}  # a row without a probe stores null
         rows.append(
             f"| {r['increment']}{'' if r.get('shipped', True) else ' (measured, not shipped)'} | {r['date']} | {r.get('profile', '-')} | {r['stage']} | {r['examples']:,} | {r['examples_total']:,} | "
             f"{r['train_minutes']:.0f} | {r['hardware']} | {_fmt(p.get('probe/move_err_median'), False)} / "
