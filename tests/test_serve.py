@@ -185,3 +185,31 @@ def test_vision_policy_served(cache, tmp_path):
         assert code == 400 and "image" in payload["error"]["message"]
     finally:
         srv.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.smollm2
+def test_the_shipped_default_served_gives_the_in_process_episodes(tmp_path):
+    """What a user of `asciivla serve` gets: the shipped default behind the server, driven by `asciivla
+    eval --policy openai:URL` (profile and history from the server's /v1/models card), ends the same
+    episodes as `asciivla eval --policy default` on the same seeds (bf16 kernels may batch differently,
+    so at least 90 % of them, not all)."""
+    from asciivla import cli
+    from asciivla.policies.shipped import default_policy
+
+    spec, why = default_policy()
+    assert why is None, why  # this checkout ships a controller that is the default
+    srv = serve(load_policy(spec))
+    try:
+        common = ["--episodes-per-regime", "2", "--split", "val", "--batch-size", "10"]
+        assert cli.main(["eval", "--policy", f"openai:{srv.url}", *common, "--out", str(tmp_path / "served")]) == 0
+    finally:
+        srv.stop()
+    assert cli.main(["eval", "--policy", "default", *common, "--out", str(tmp_path / "local")]) == 0
+
+    def outcomes(d):
+        return [(e["regime"], e["seed"], e["outcome"]) for e in map(json.loads, (d / "episodes.jsonl").read_text().splitlines())]
+
+    served, local = outcomes(tmp_path / "served"), outcomes(tmp_path / "local")
+    assert len(served) == len(local) == 10 and [s[:2] for s in served] == [s[:2] for s in local]
+    assert sum(a == b for a, b in zip(served, local)) >= 9, (served, local)
