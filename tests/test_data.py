@@ -261,7 +261,8 @@ def test_via_teacher_data_records_the_listed_via_points(tmp_path):
     listed = 0
     for r in recs:
         vias = {v for *_, way, v in prompts.route_entries(r["ascii"]) if way == "via"}
-        listed += r["action"].startswith("MOVE(") and tuple(map(int, r["action"][5:-1].split(","))) in vias
+        action = dsl.parse(r["action"])
+        listed += isinstance(action, dsl.Move) and (action.x, action.y) in vias
     assert len(recs) >= 15 and listed >= 5, (len(recs), listed)
     with pytest.raises(ValueError, match="astar, ways, via"):
         generate.GenerateConfig(out=tmp_path / "x", teacher="bogus")

@@ -281,6 +281,7 @@ def route_entries(raster: str) -> tuple[tuple[str, str, int, int, str, tuple[int
     within `ROUTE_REACH` already), "via" (`via` is the first waypoint of the raster path, the safety
     shield's detour for that MOVE) or "none" (the raster holds no way). Without a gripper in the
     raster nothing is routed: every way is "straight"."""
+    from ..core import dsl
     from ..core.shield import Shield
 
     grip, objects, targets, _, _ = _read_blobs(raster)
@@ -292,7 +293,8 @@ def route_entries(raster: str) -> tuple[tuple[str, str, int, int, str, tuple[int
             if grip is not None:
                 dec = shield.route(raster, x, y, ROUTE_REACH)
                 if dec.kind == "detour":
-                    way, via = "via", tuple(int(v) for v in dec.executed[5:-1].split(","))
+                    waypoint = dsl.parse(dec.executed)
+                    way, via = "via", (waypoint.x, waypoint.y)
                 elif dec.kind == "stop" and dec.gripper is not None:
                     way = "none"
             out.append((word, kind, x, y, way, via))

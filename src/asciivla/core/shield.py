@@ -45,6 +45,7 @@ teacher states) may move on as long as its clearance shrinks by no more than `SL
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -264,7 +265,7 @@ class Shield:
         take on MOVE(x,y), with the goal allowed `reach` px from the cell (the "slots-via" prompt's `Ways:`)."""
         rm = _raster_map(raster)
         move = dsl.Move(int(x), int(y))
-        if rm.gripper is not None and float(np.hypot(*(np.subtract(rm.gripper, grid_to_px(x, y))))) <= reach:
+        if rm.gripper is not None and math.dist(rm.gripper, grid_to_px(x, y)) <= reach:
             proposed = dsl.format_action(move)
             return Decision("pass", proposed, proposed, gripper=rm.gripper)
         return self._move(raster, move, reach, rm)
