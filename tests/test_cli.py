@@ -16,8 +16,10 @@ def run(*args):
 def test_help_lists_every_command(capsys):
     assert main(["--help"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[:3] == ["usage: asciivla <command> [options]   (asciivla <command> --help for its options)", "", "commands:"]
-    assert [ln.split(None, 1) for ln in lines[3:]] == [[name, text] for name, (_, text) in COMMANDS.items()]
+    assert lines[:4] == ["usage: asciivla <command> [options]   (asciivla <command> --help for its options)",
+                         "       asciivla --check <command> [options]   (parse and check the options, run nothing)",
+                         "", "commands:"]
+    assert [ln.split(None, 1) for ln in lines[4:]] == [[name, text] for name, (_, text) in COMMANDS.items()]
     assert main(["nope"]) == 2
     assert capsys.readouterr().err.startswith("asciivla: unknown command 'nope'\n\nusage: asciivla <command>")
 

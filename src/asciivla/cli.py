@@ -10,6 +10,7 @@ import importlib
 import os
 import sys
 
+from .core import cli_args
 from .core.errors import InputError
 
 COMMANDS = {
@@ -38,7 +39,8 @@ COMMANDS = {
 
 def usage() -> str:
     width = max(map(len, COMMANDS))
-    lines = ["usage: asciivla <command> [options]   (asciivla <command> --help for its options)", "", "commands:"]
+    lines = ["usage: asciivla <command> [options]   (asciivla <command> --help for its options)",
+             "       asciivla --check <command> [options]   (parse and check the options, run nothing)", "", "commands:"]
     lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -66,6 +68,12 @@ def _run(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
         return 0
+    check = argv[0] == "--check"
+    if check:
+        argv = argv[1:]
+        if not argv:
+            print(f"asciivla --check: name a command\n\n{usage()}", file=sys.stderr)
+            return 2
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"asciivla: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
@@ -79,14 +87,20 @@ def _run(argv: list[str]) -> int:
             print(f"asciivla {name}: needs the optional package {e.name!r} (pip install 'asciivla[all]')", file=sys.stderr)
             return 2
         raise
+    cli_args.CHECK_ONLY = check
     try:
         return int(fn(rest) or 0)
+    except cli_args.ArgumentsChecked:
+        print(f"asciivla {name}: the options are accepted (--check: nothing was run)")
+        return 0
     except _expected_errors() as e:
         print(f"asciivla {name}: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"\nasciivla {name}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        cli_args.CHECK_ONLY = False
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,6 +9,14 @@ from typing import Any, Sequence
 RUNS = Path("runs")
 
 
+class ArgumentsChecked(Exception):
+    """Raised by `parse_args` under `asciivla --check <command> ...`: the flags parsed and passed the
+    command's own checks, and nothing is run."""
+
+
+CHECK_ONLY = False  # set by `asciivla --check`
+
+
 def parse_args(spec: Any, argv: Sequence[str], command: str) -> Any:
     """The flags of `asciivla <command>` as an instance of `spec` (a dataclass, or a Union of
     subcommands); `--help` prints the usage and exits. A value the dataclass's own check
@@ -21,7 +29,10 @@ def parse_args(spec: Any, argv: Sequence[str], command: str) -> Any:
 
     check = getattr(spec, "__post_init__", None) if dataclasses.is_dataclass(spec) else None
     if check is None:
-        return tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
+        parsed = tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
+        if CHECK_ONLY:
+            raise ArgumentsChecked(command)
+        return parsed
     spec.__post_init__ = lambda self: None  # parse first, check after: tyro boxes errors raised inside it
     try:
         raw = tyro.cli(spec, args=list(argv), prog=f"asciivla {command}")
@@ -31,6 +42,8 @@ def parse_args(spec: Any, argv: Sequence[str], command: str) -> Any:
         check(raw)
     except ValueError as e:
         raise InputError(str(e)) from None
+    if CHECK_ONLY:
+        raise ArgumentsChecked(command)
     return raw
 
 
