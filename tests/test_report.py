@@ -123,3 +123,33 @@ def test_eval_cli_then_report_cli(tmp_path, capsys):
     printed = capsys.readouterr().out.strip().splitlines()[-1]
     doc = (run / "report.html").read_text()
     assert printed.endswith("report.html") and "<td>teacher</td>" in doc and len(_images(doc)["replay"]) == 1
+
+
+@pytest.mark.usefixtures("report_extra")
+def test_before_and_after_pairs_the_common_episodes(eval_run, tmp_path):
+    """The teacher after a random policy on the same seeds: every random collision is avoided, every other
+    random failure fixed, no success lost; the changed episodes are replayed side by side."""
+    after = tmp_path / "teacher"
+    write_results(after, run_episodes(load_policy("teacher"), episode_specs("test", 2)), "teacher", {"policy": "teacher"})
+    before = {(r["regime"], r["seed"]): r for r in map(json.loads, (eval_run / "episodes.jsonl").read_text().splitlines())}
+    collided = sum(r["outcome"] == "collision" for r in before.values())
+    fixed = sum(not r["success"] and r["outcome"] != "collision" for r in before.values())
+    assert collided + fixed > 0
+    doc = build_report(after, gallery=0, scale=0.2, before=eval_run, pairs=3).read_text()
+    section = doc[doc.index("<h2>Before and after: random &rarr; teacher, 10 common episodes"):]
+    assert f"<tr><td>collision avoided</td><td>{collided}</td></tr>" in section
+    assert f"<tr><td>failure fixed</td><td>{fixed}</td></tr>" in section
+    assert "<tr><td>success lost</td><td>0</td></tr>" in section
+    assert section.count("<b>before</b> (random)") == min(3, collided + fixed) == section.count("<b>after</b> (teacher)")
+    first = "collision avoided" if collided else "failure fixed"
+    assert section.index(f"<h3>{first}:") == min(section.index(f"<h3>{n}:") for n in ("collision avoided", "failure fixed") if f"<h3>{n}:" in section)
+    assert len(_images(doc)["replay"]) == 2 * min(3, collided + fixed)
+
+
+def test_before_needs_common_episodes(eval_run, tmp_path, capsys):
+    other = tmp_path / "other"
+    write_results(other, run_episodes(load_policy("random"), episode_specs("val", 1)), "random", {"policy": "random"})
+    assert cli_main([str(eval_run), "--before", str(other)]) == 2
+    assert "no (regime, seed) episode in common" in capsys.readouterr().err
+    assert cli_main([str(eval_run), "--before", str(tmp_path / "nope")]) == 2
+    assert "no episodes.jsonl there" in capsys.readouterr().err

@@ -6,7 +6,9 @@ The report reads whatever the run directory holds and skips the rest:
   first step where the policy's action differed from the teacher's for the same state;
 - a DAgger run (`stages.json`, per-stage eval subdirectories): stage-wise curves, a stage table, and
   the gallery of the last stage that has episodes;
-- a training run (`train_log.jsonl`, or only `loss.png`): the loss curve; `meta.json` as a table.
+- a training run (`train_log.jsonl`, or only `loss.png`): the loss curve; `meta.json` as a table;
+- with `--before OTHER_EVAL`: the two runs paired on their common (regime, seed) episodes, what changed
+  (collisions avoided, other failures fixed, successes lost) and those episodes' replays side by side.
 Every image is a base64 data URI, so the file can be mailed or attached as it is.
 """
 
@@ -369,8 +371,44 @@ def _gallery_sections(run_dir: Path, evals: list[Path], gallery: int, scale: flo
             + "".join(episode_card(r, scale, fps) for r in chosen)]
 
 
+BEFORE_AFTER = (  # (what changed, test on the (before, after) pair), in the order the replays are shown
+    ("collision avoided", lambda b, a: b.get("outcome") == "collision" and a.get("outcome") != "collision"),
+    ("failure fixed", lambda b, a: not b.get("success") and a.get("success") and b.get("outcome") != "collision"),
+    ("success lost", lambda b, a: b.get("success") and not a.get("success")),
+)
+
+
+def _before_after_sections(run_dir: Path, evals: list[Path], before: Path, pairs: int, scale: float,
+                           fps: float) -> list[str]:
+    """This run's episodes against `before`'s on their common (regime, seed): how many outcomes changed
+    and how, and up to `pairs` of them replayed side by side, collisions avoided first."""
+    after_dir = next((d for d in reversed(evals) if (d / "episodes.jsonl").exists()), None)
+    if after_dir is None:
+        raise InputError(f"{run_dir}: --before needs this run's episodes.jsonl (an eval run)")
+    if not (Path(before) / "episodes.jsonl").exists():
+        raise InputError(f"--before {before}: no episodes.jsonl there (an `asciivla eval` output directory)")
+    keyed = [{(r["regime"], r["seed"]): r for r in replay.read_jsonl(d / "episodes.jsonl")} for d in (Path(before), after_dir)]
+    common = sorted(set(keyed[0]) & set(keyed[1]))
+    if not common:
+        raise InputError(f"--before {before}: no (regime, seed) episode in common with {after_dir}: "
+                         "evaluate both on the same seeds")
+    changed = {name: [k for k in common if test(keyed[0][k], keyed[1][k])] for name, test in BEFORE_AFTER}
+    names = [str(m.get("policy", d.name)) if isinstance(m := _read_json(d / "metrics.json"), dict) else d.name
+             for d in (Path(before), after_dir)]
+    table = ("<table class=beforeafter><tr><th>change</th><th>episodes</th></tr>"
+             + "".join(f"<tr><td>{html.escape(n)}</td><td>{len(ks)}</td></tr>" for n, ks in changed.items())
+             + f"<tr><td>unchanged outcome</td><td>{sum(keyed[0][k].get('outcome') == keyed[1][k].get('outcome') for k in common)}</td></tr></table>")
+    shown = [(n, k) for n, ks in changed.items() for k in ks][:pairs]
+    cards = "".join(f"<h3>{html.escape(n)}: {html.escape(REGIME_NAMES.get(k[0], k[0]))}, seed {k[1]}</h3><div class=row>"
+                    f"<div><b>before</b> ({html.escape(names[0])}){episode_card(keyed[0][k], scale, fps)}</div>"
+                    f"<div><b>after</b> ({html.escape(names[1])}){episode_card(keyed[1][k], scale, fps)}</div></div>"
+                    for n, k in shown)
+    return [f"<h2>Before and after: {html.escape(names[0])} &rarr; {html.escape(names[1])}, "
+            f"{len(common)} common episodes</h2>" + table + cards]
+
+
 def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_MAX, scale: float = 0.3,
-                 fps: float = 2.0) -> Path:
+                 fps: float = 2.0, before: Path | None = None, pairs: int = 4) -> Path:
     """Write one self-contained HTML report of `run_dir` (default `run_dir/report.html`); returns its path.
 
     Args:
@@ -380,6 +418,8 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
         gallery: at most this many episodes get a replay (failures first).
         scale: replay frame size relative to the 1920x1080 workspace (0.3: 576x324, raster beside it).
         fps: replay decisions per second.
+        before: another eval run over the same seeds (the previous increment): the before/after section.
+        pairs: at most this many changed episodes replayed side by side in it.
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -388,6 +428,8 @@ def build_report(run_dir: Path, out: Path | None = None, gallery: int = GALLERY_
     meta = _read_json(run_dir / "meta.json")
     evals = eval_dirs(run_dir)
     sections = [*_metric_sections(run_dir, evals), *_stage_sections(run_dir), *_loss_sections(run_dir)]
+    if before is not None:
+        sections += _before_after_sections(run_dir, evals, before, pairs, scale, fps)
     sections += _consequence_sections(run_dir, meta)
     if isinstance(meta, dict):
         sections.append("<h2>Run metadata (meta.json)</h2>" + kv_table(meta))
@@ -418,12 +460,17 @@ class ReportArgs:
     """replay frame size relative to the 1920x1080 workspace"""
     fps: float = 2.0
     """replay decisions per second"""
+    before: Path | None = None
+    """another eval run over the same seeds (e.g. the previous increment's): adds the before/after section,
+    the changed outcomes counted and replayed side by side, collisions avoided first"""
+    pairs: int = 4
+    """with --before: at most this many changed episodes replayed side by side"""
 
 
 def cli_main(argv: list[str]) -> int:
     a = parse_args(ReportArgs, argv, "report")
     try:
-        path = build_report(a.run_dir, a.out, a.gallery, a.scale, a.fps)
+        path = build_report(a.run_dir, a.out, a.gallery, a.scale, a.fps, a.before, a.pairs)
     except (FileNotFoundError, InputError) as e:
         print(f"asciivla report: {e}", file=sys.stderr)
         return 2
