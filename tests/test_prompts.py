@@ -94,6 +94,13 @@ def test_every_profile_builds_from_the_same_fields():
             tail = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-tail")
             lines = tail[-1]["content"].split("\n")
             assert user.split("\n") == lines[:-1] + [prompts.via_view(raster)] + lines[-1:]
+        elif profile == "slots-next":  # slots-via with the Next line after the history
+            via = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-via")
+            lines = via[-1]["content"].split("\n")
+            assert user.split("\n") == lines[:4] + ["Next: unknown"] + lines[4:]  # no raster of MOVE(1,2)'s step
+            started = prompts.messages(scene.instruction, raster, "actions", profile="slots-next")[-1]["content"]
+            assert f"\nNext: {'visit' if scene.plan[0].kind == 'visit' else 'put'} " in started
+            assert f"(1 of {len(scene.plan)})\n" in started
         else:
             assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
         assert (msgs[0]["role"] == "system") == (profile == "paper")
@@ -378,3 +385,59 @@ def test_via_line_without_a_gripper_in_the_raster_routes_nothing():
     raster = encode_scene(scene).replace("@", " ")
     assert all(e[4] == "straight" for e in prompts.route_entries(raster))
     assert prompts.via_view(raster) == "Ways: all straight"
+
+
+def test_instruction_clauses_read_every_template_and_connector():
+    """Every clause template in every position and every connector reads back as the plan it was made
+    from: one colour a visit, two a place (object first)."""
+    import numpy as np
+
+    from asciivla.core.scenes import CONNECTORS, PLACE_TEMPLATES, VISIT_TEMPLATES, compose_instruction, sample_plan
+
+    rng = np.random.default_rng(0)
+    seen_templates, seen_connectors = set(), set()
+    for _ in range(400):
+        plan = sample_plan(rng)
+        text = compose_instruction(plan, rng)
+        seen_templates |= {t for t in (*VISIT_TEMPLATES, *PLACE_TEMPLATES) if t.split(" {")[0] in text.lower()}
+        seen_connectors |= {c for c in CONNECTORS if c.lower() in text.lower()}
+        assert prompts.instruction_clauses(text) == tuple(
+            (g.kind, g.obj, g.target) for g in plan), text
+    assert len(seen_connectors) == len(CONNECTORS) and len(seen_templates) >= 10
+    assert prompts.instruction_clauses("Dance.") is None  # a clause with no colour: not followed
+    assert prompts.next_view("Dance.", encode_scene(generate_scene(split_seed("val", 1), "simple"))) == "Next: unknown"
+
+
+def test_next_line_follows_the_simulators_progress_through_mistakes():
+    """The tracked clause is read from the rasters and the previous actions only; along val rollouts of
+    multi-clause scenes by a teacher that a third of the time does something else (a MOVE to a random
+    entity, a grip) it agrees with the simulator's own progress, out-of-order visits and wrong drops
+    included."""
+    import random
+
+    from asciivla.core import dsl
+
+    rnd = random.Random(0)
+    agree = total = advanced = 0
+    for i in range(40):
+        scene = generate_scene(split_seed("val", 7_100 + i), ("simple", "complex")[i % 2])
+        if len(scene.plan) < 2:
+            continue
+        teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
+        while not state.done:
+            raster = encode_scene(scene, state)
+            got = prompts.clause_progress(scene.instruction, raster, tuple(acts), tuple(frames))
+            agree += got == state.progress
+            total += 1
+            advanced += state.progress > 0
+            if rnd.random() < 1 / 3:
+                e = rnd.choice([*scene.objects, *scene.targets])
+                action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
+            else:
+                action = teacher.act(state)
+            frames.append(raster)
+            acts.append(dsl.format_action(dsl.parse(action)))
+            state = step(scene, state, action)[0]
+    assert total >= 150 and advanced >= 50, (total, advanced)
+    assert agree / total >= 0.98, (agree, total)
+    assert prompts.clause_progress(scene.instruction, raster, tuple(acts), ()) is None  # rasters missing

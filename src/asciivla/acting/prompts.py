@@ -51,6 +51,14 @@ meta.json, and eval, serve, play and deploy apply the same one):
   every entity is. Read from the raster alone, as any camera user could (`route_entries`); the teacher
   of this profile's data (`--teacher via`) moves to the listed via point whenever its goal is listed
   and that move is safe, so a detour is a number the model copies, not geometry it must work out.
+- "slots-next": the "slots-via" lines and one more after the previous actions, `Next:`, the clause of
+  the instruction still to do and its place in it ("Next: put blue on green target (2 of 3)"): the
+  task state of a multi-clause instruction, kept for the model. The instruction is split into its
+  clauses (the connectors "then", "and then", "Next,", "after that"; a clause naming two colours is a
+  place, one colour a visit), and the episode is replayed from its rasters and previous actions as a
+  camera user sees it (`clause_progress`): a visit is done when the gripper shown after a MOVE sits on
+  that target, a place when a DROP happens on the target while the gripper holds that object (the
+  object nearest the gripper at the last PICK). The clauses count in order, as the task does.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
   is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
@@ -69,19 +77,22 @@ meta.json, and eval, serve, play and deploy apply the same one):
 
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass
 from functools import lru_cache
 
+from ..core import dsl
 from ..core.ascii import DEFAULT_COLS, DEFAULT_ROWS
 from ..core.scene import GRID_H, GRID_W
 from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_points_of
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
-PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "slots-via", "raster",
-            "slots+raster", "ways")
+PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "slots-via", "slots-next",
+            "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
-EARLIER_RASTERS = ("slots-placed",)  # profiles whose prompt reads the episode's earlier rasters too
+EARLIER_RASTERS = ("slots-placed", "slots-next")  # profiles whose prompt reads the episode's earlier rasters too
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
     "paper": "the 96x54 ASCII raster (after the paper's system prompt)",
@@ -96,6 +107,10 @@ READS = {
     "slots-via": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
                  "not the raster itself, with what changes each step last and, for each entity the straight "
                  "way misses, the first waypoint of a path planned on the raster",
+    "slots-next": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
+                  "not the raster itself, with what changes each step last, the first waypoint of a path planned "
+                  "on the raster for each entity the straight way misses, and the instruction's next clause, "
+                  "tracked over the episode's rasters",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
     "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
@@ -399,16 +414,105 @@ def history_entry(raw: object) -> str:
     return raw.strip() if isinstance(raw, str) else ""
 
 
+COLOUR_WORDS = ("red", "green", "blue")
+_CONNECTORS = re.compile(r", and then |, then |\. next, |, after that | and then ")
+_COLOUR = re.compile(r"\b(" + "|".join(COLOUR_WORDS) + r")\b")
+# grid cells (10 px): the task's 30 px visit and place distances (core.scene); the grasp one plus the raster's rounding
+VISIT_CELLS = PLACE_CELLS = 3
+GRASP_CELLS = 5
+
+
+@lru_cache(maxsize=4096)
+def instruction_clauses(instruction: str) -> tuple[tuple[str, str | None, str], ...] | None:
+    """The instruction's clauses in order, each (kind, object colour, target colour): "visit" when the
+    clause names one colour, "place" (object first) when it names two; None when a clause names none or
+    more than two (an instruction this reading does not follow)."""
+    text = instruction.strip().rstrip(".").lower()
+    out = []
+    for part in _CONNECTORS.split(text):
+        colours = _COLOUR.findall(part)
+        if len(colours) == 1:
+            out.append(("visit", None, colours[0]))
+        elif len(colours) == 2:
+            out.append(("place", colours[0], colours[1]))
+        else:
+            return None
+    return tuple(out)
+
+
+def _near(points, x: float, y: float, reach: float) -> str | None:
+    """The colour of the point of (y, x, colour) `points` nearest (x, y), if within `reach` cells."""
+    best = min(((math.hypot(px - x, py - y), w) for py, px, w in points), default=None)
+    return best[1] if best is not None and best[0] <= reach else None
+
+
+def clause_progress(instruction: str, raster: str, actions: tuple[str, ...] = (),
+                    frames: tuple[str, ...] = ()) -> int | None:
+    """How many clauses of the instruction are done, read from the episode as the controller saw it:
+    `frames` are the rasters the previous `actions` were taken from (oldest first), `raster` the current
+    one. The gripper is where the last MOVE went (the first raster's gripper before any); the targets are
+    read from the first raster (they do not move). A visit counts when a MOVE ends within `VISIT_CELLS`
+    of the clause's target, a place when a DROP is made within `PLACE_CELLS` of it while holding the
+    clause's object: the object nearest the gripper (within `GRASP_CELLS`) at the last PICK, or one
+    hidden in its own colour's target there. In order: a clause done before its turn does not count, as
+    in the task. None for an instruction `instruction_clauses` does not read, or when the rasters of the
+    previous actions are missing."""
+    clauses = instruction_clauses(instruction)
+    if clauses is None or len(frames) != len(actions):
+        return None
+    first = _read_blobs(frames[0] if frames else raster)
+    targets = {w: (x, y) for y, x, w in first[2]}
+    start_objects = {w for _, _, w in first[1]}
+    grip, done, held = first[0], 0, None
+    for i, action in enumerate(actions):
+        if done == len(clauses):
+            break
+        kind, obj, tgt = clauses[done]
+        at = targets.get(tgt)
+        if action.startswith("MOVE("):
+            m, _ = dsl.try_parse(action)
+            grip = (m.x, m.y)
+            if kind == "visit" and at is not None and math.dist(grip, at) <= VISIT_CELLS:
+                done += 1
+        elif action == "GRIP(PICK)" and held is None and grip is not None:
+            objects = _read_blobs(frames[i])[1]
+            held = _near(objects, *grip, GRASP_CELLS)
+            if held is None:  # an object on its own colour's target is one blob with it
+                shown = {w for _, _, w in objects}
+                held = _near([(y, x, w) for w, (x, y) in targets.items() if w in start_objects and w not in shown],
+                             *grip, GRASP_CELLS)
+        elif action == "GRIP(DROP)":
+            if kind == "place" and held == obj and grip is not None and at is not None \
+                    and math.dist(grip, at) <= PLACE_CELLS:
+                done += 1
+            held = None
+    return done
+
+
+def next_view(instruction: str, raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
+    """The `Next:` line of the "slots-next" profile: the clause still to do, "(k of n)"."""
+    clauses = instruction_clauses(instruction)
+    done = clause_progress(instruction, raster, actions, frames)
+    if clauses is None or done is None:
+        return "Next: unknown"
+    if done >= len(clauses):
+        return "Next: done"
+    kind, obj, tgt = clauses[done]
+    what = f"visit {tgt} target" if kind == "visit" else f"put {obj} on {tgt} target"
+    return f"Next: {what} ({done + 1} of {len(clauses)})"
+
+
 def user_message(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
     profile = check_profile(profile)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "slots-tail": slot_view,
-            "slots-placed": slot_view, "slots-via": slot_view,
+            "slots-placed": slot_view, "slots-via": slot_view, "slots-next": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
-    ways = via_view(raster) if profile == "slots-via" else None
+    ways = via_view(raster) if profile in ("slots-via", "slots-next") else None
+    task = next_view(instruction, raster, actions, frames) if profile == "slots-next" else None
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
@@ -423,6 +527,9 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     if profile == "slots-via":  # slots-tail with the ways, which change with the gripper, before it
         grip, objects, targets, obstacles = raster.split("\n")
         return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, objects, ways, grip])
+    if profile == "slots-next":  # slots-via with the task state after the history
+        grip, objects, targets, obstacles = raster.split("\n")
+        return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, task, objects, ways, grip])
     return "\n".join([f"Instruction: {instruction}", *history_lines, f"Image:\n{raster}"])
 
 
