@@ -1,6 +1,6 @@
 # Two commands for a fresh machine (each sets up .venv itself):
 #   make demo   - the main job on the embedded default: closed-loop episodes across the five regimes,
-#                 shield on as `asciivla deploy` runs it (`asciivla demo --no-shield`: the raw controller)
+#                 guard and shield on as `asciivla deploy` runs them (`asciivla demo --no-shield --no-guard`: the raw controller)
 #   make test   - the test suite
 VENV := .venv
 STAMP := $(VENV)/.asciivla-stamp

@@ -57,23 +57,22 @@ def test_eval_and_demo(tmp_path):
     r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo"), "--no-color")
     assert r.returncode == 0, r.stderr
     # the shield is on by default, as in `deploy`, and the header says so
-    assert r.stdout.splitlines()[0] == (f"asciivla demo: policy teacher+shield, shield on, as deploy runs it, "
-                                        f"progress guard off (--guard turns it on), "
+    # the shield and the guard are on by default, as in `deploy`, and the header says so
+    assert r.stdout.splitlines()[0] == (f"asciivla demo: policy teacher+shield+guard, shield on, as deploy runs it, "
+                                        f"progress guard on, as deploy runs it, "
                                         f"5 episodes (1 per regime), run dir {tmp_path / 'demo'}")
-    assert "progress guard:" not in r.stdout
-    assert "\nshield: 0 detours, 0 stops\n" in r.stdout and "5/5 episodes succeeded with policy teacher+shield." in r.stdout
+    # the teacher offers no other candidates: the guard has nothing to replace, and says so
+    assert "\nprogress guard: 0 repeated MOVEs replaced by the model's next candidate\n" in r.stdout
+    assert "\nshield: 0 detours, 0 stops\n" in r.stdout and "5/5 episodes succeeded with policy teacher+shield+guard." in r.stdout
     assert len(list((tmp_path / "demo").glob("*/step00.png"))) == 5
     # piped: one line per step, no rasters; --full-frames prints every frame
     steps = [ln for ln in r.stdout.splitlines() if ln.startswith("step ")]
     assert len(steps) == sum(len(json.loads(p.read_text())["actions"]) for p in (tmp_path / "demo").glob("*/episode.json"))
     assert len(r.stdout.splitlines()) < 2 * len(steps) + 20
-    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo2"), "--no-frames", "--full-frames", "--no-shield")
+    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo2"), "--no-frames", "--full-frames", "--no-shield",
+            "--no-guard")
     assert r.returncode == 0 and r.stdout.count(" frame ") > len(steps) and "@" in r.stdout
     assert r.stdout.startswith("asciivla demo: policy teacher, shield off (--no-shield), progress guard off "
-                               "(--guard turns it on), 5 episodes")
-    assert "shield:" not in r.stdout and "5/5 episodes succeeded with policy teacher." in r.stdout
-    r = run("demo", "--policy", "teacher", "--out", str(tmp_path / "demo3"), "--no-frames", "--guard")
-    assert r.returncode == 0 and r.stdout.startswith("asciivla demo: policy teacher+shield+guard, shield on, as deploy "
-                                                     "runs it, progress guard on, 5 episodes")
-    # the teacher offers no other candidates: the guard has nothing to replace, and says so
-    assert "\nprogress guard: 0 repeated MOVEs replaced by the model's next candidate\n" in r.stdout
+                               "(--no-guard), 5 episodes")
+    assert "shield:" not in r.stdout and "progress guard:" not in r.stdout
+    assert "5/5 episodes succeeded with policy teacher." in r.stdout

@@ -85,3 +85,32 @@ def test_make_imports_the_module_itself():
     env = gym.make("asciivla.env:asciivla/Manip-Narrow-v0")
     _, info = env.reset(seed=2)
     assert info["regime"] == "narrow"
+
+
+def test_prompt_of_a_profile_that_reads_earlier_rasters_takes_them_from_the_caller():
+    """The shipped profile (slots-next) tracks the instruction over the episode's rasters: `env.prompt`
+    builds it from the observations the caller kept, as eval builds it in process, and refuses without."""
+    from asciivla.acting import prompts
+    from asciivla.env import prompt
+
+    env = gym.make("asciivla/Manip-Simple-v0", split="val")
+    for seed in range(40):  # a scene whose teacher episode finishes a first clause before the last step
+        obs, info = env.reset(seed=seed)
+        if len(info["scene"].plan) >= 2:
+            break
+    teacher, rasters, nexts, done = TeacherPolicy(), [], [], False
+    while not done:
+        msgs = prompt(obs, "actions", "slots-next", earlier_rasters=rasters)
+        assert msgs == prompts.messages(obs["instruction"], obs["ascii"], "actions", tuple(obs["actions"].split()),
+                                        tuple(rasters), "slots-next")
+        nexts.append(next(ln for ln in msgs[-1]["content"].split("\n") if ln.startswith("Next: ")))
+        a = teacher.act([Observation(obs["instruction"], obs["ascii"], scene=info["scene"], state=info["state"])])[0]
+        rasters.append(obs["ascii"])
+        obs, _, term, trunc, info = env.step(a)
+        done = term or trunc
+    n = len(info["scene"].plan)
+    assert nexts[0].endswith(f"(1 of {n})") and nexts[-1].endswith(f"({n} of {n})"), nexts
+    with pytest.raises(ValueError, match="earlier_rasters"):
+        prompt(obs, "actions", "slots-next")
+    with pytest.raises(ValueError, match="one per previous action"):
+        prompt(obs, "actions", "slots-next", earlier_rasters=rasters[:-1])

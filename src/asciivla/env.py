@@ -126,19 +126,27 @@ class ManipEnv(gym.Env):
         return None
 
 
-def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper") -> list[dict]:
+def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper",
+           earlier_rasters: list[str] | tuple[str, ...] | None = None) -> list[dict]:
     """The chat prompt of an environment observation, in a trained controller's history mode and prompt
-    profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy."""
+    profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy.
+
+    `earlier_rasters`: the episode's earlier observations' `ascii`, oldest first (one per previous action),
+    which the profiles in `prompts.EARLIER_RASTERS` ("slots-next", the shipped default's, among them) read;
+    the observation itself holds only the current raster."""
     from .acting.observation import observe
     from .acting.observation import prompt as _prompt
     from .acting.prompts import EARLIER_RASTERS, HistorySpec
 
-    if HistorySpec.parse(history_mode).mode == "frames":
-        raise ValueError("the environment's observation holds no earlier rasters: use history 'none' or 'actions'")
-    if profile in EARLIER_RASTERS:
-        raise ValueError(f"the environment's observation holds no earlier rasters, which the {profile!r} profile "
-                         "reads: build the prompt with observation.prompt from the episode's steps")
-    earlier = [Step("", a, a) for a in obs.get("actions", "").split()]  # what ran at each earlier step
+    actions = obs.get("actions", "").split()
+    rasters = list(earlier_rasters) if earlier_rasters is not None else None
+    if rasters is None and (HistorySpec.parse(history_mode).mode == "frames" or profile in EARLIER_RASTERS):
+        raise ValueError(f"history {history_mode!r} with profile {profile!r} reads the episode's earlier rasters, which "
+                         "the observation does not hold: pass earlier_rasters=[each earlier observation's 'ascii']")
+    if rasters is not None and len(rasters) != len(actions):
+        raise ValueError(f"earlier_rasters holds {len(rasters)} rasters for {len(actions)} previous actions: "
+                         "one per previous action, oldest first")
+    earlier = [Step(r, a, a) for r, a in zip(rasters or [""] * len(actions), actions)]  # what ran at each earlier step
     return _prompt(observe(obs["instruction"], obs["ascii"], earlier), history_mode, profile)
 
 

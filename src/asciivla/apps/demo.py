@@ -1,10 +1,10 @@
 """`asciivla demo`: a few closed-loop episodes across the five regimes, shown in the terminal.
 
 The policy is the shipped LLM controller when the checkout has one (models/), else the A* teacher.
-It runs what `asciivla deploy` runs: every MOVE past the safety shield (`--no-shield`: the raw
-controller); `--guard` adds the progress guard (a MOVE already proposed from the same place is replaced
-by the model's next candidate; off by default: on val it did not change the shielded success, 85 against
-86 %, and took 2.6x the time, docs/results.md). The header line says which, and each step the guard
+It runs what `asciivla deploy` runs: the progress guard (a MOVE already proposed from the same place is
+replaced by the model's next candidate) and every MOVE past the safety shield; `--no-shield --no-guard`:
+the raw controller. The guard is on by default since increment 16: on val it added 3 of 100 shielded
+reachable episodes and lost none (docs/results.md). The header line says which, and each step the guard
 changed says so.
 Every step's frame (PNG) and raster (text) is saved under the run directory. On a terminal each
 episode animates in place; piped or logged, each step is one line (`--full-frames` prints whole frames).
@@ -52,9 +52,9 @@ class DemoArgs:
     shield: bool = True
     """check every MOVE against the raster first (detour or stop), as `deploy` does; the policy is shown as
     <policy>+shield (--no-shield: the policy's MOVEs run unchecked)"""
-    guard: bool = False
-    """the progress guard (`deploy --guard` runs it too): a MOVE the controller already proposed from the same
-    place is replaced by its next candidate (hf: policies); shown as <policy>+guard"""
+    guard: bool = True
+    """the progress guard, as `deploy` runs it: a MOVE the controller already proposed from the same place is
+    replaced by its next candidate (hf: policies); shown as <policy>+guard (--no-guard: off)"""
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
@@ -102,7 +102,7 @@ def cli_main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     specs = episode_specs(a.split, a.episodes, REGIMES, a.start)
     print(f"asciivla demo: policy {name}, shield {'on, as deploy runs it' if a.shield else 'off (--no-shield)'}, "
-          f"progress guard {'on' if a.guard else 'off (--guard turns it on)'}, "
+          f"progress guard {'on, as deploy runs it' if a.guard else 'off (--no-guard)'}, "
           f"{len(specs)} episodes ({a.episodes} per regime), run dir {out}")
     if spec.startswith("hf:"):
         from ..acting.prompts import READS

@@ -7,9 +7,9 @@ the operator, then execute it: MOVE -> grid cell -> workspace metres -> robot ba
 a MOVE is first checked against the perceived raster (`shield.py`): a touching move runs as the
 detour's first waypoint, or the run ends in a shield stop with no motion (on by default for a robot:
 the default controller's raw MOVEs collided in 53-55 % of reachable val scenes, in none with the
-shield; docs/results.md). With `--guard`, the progress guard (`acting/guard.py`) first replaces a MOVE
+shield; docs/results.md). Before the shield, the progress guard (`acting/guard.py`) replaces a MOVE
 the controller already proposed from the same perceived place by its next candidate, and the log says so
-(off by default: it did not change the shielded success on val). The run also ends at the horizon (30 steps), on Ctrl-C, on a camera or
+(on by default since increment 16; `--no-guard`: off). The run also ends at the horizon (30 steps), on Ctrl-C, on a camera or
 robot error, or when a simulated episode is over; Ctrl-C, a perception refusal and a camera or robot
 error also send the robot a stop.
 Every frame, raster, raw model output and executed action is logged under the run folder.
@@ -68,9 +68,10 @@ class DeployConfig:
     shield: bool = True
     """check every MOVE against the perceived raster first: a touching move becomes a detour, or a stop
     (--no-shield: the policy's MOVEs run unchecked)"""
-    guard: bool = False
+    guard: bool = True
     """the progress guard: a MOVE already proposed from the same perceived place is replaced by the
-    controller's next candidate (hf: policies); off by default (no gain on val, docs/results.md)"""
+    controller's next candidate (hf: policies); on by default since increment 16 (on val it added 3 of
+    100 shielded reachable episodes and lost none, docs/results.md; --no-guard: off)"""
     log_dir: Path | None = None
     """run folder (default runs/deploy__{seed}__{time})"""
     save_frames: bool = True
