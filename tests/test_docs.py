@@ -118,4 +118,4 @@ def test_the_readme_quotes_the_same_success_figures():
     m = json.loads((CARD / "eval_metrics.json").read_text())
     shielded = next(r for name, r in _card_test_rows().items() if "+shield" in name)
     readme = (ROOT / "README.md").read_text()
-    assert f"{shielded[1]} % of the reachable ones with the shield ({m['reachable.success']:.1f} % raw" in readme
+    assert f"{shielded[1]} % of the reachable ones with the guard and the shield ({m['reachable.success']:.1f} % raw" in readme
