@@ -5,6 +5,7 @@ any text, and the encodings are deterministic and (cells, rulers) lossless."""
 from __future__ import annotations
 
 import json
+import math
 import random
 from dataclasses import replace
 
@@ -15,6 +16,7 @@ from asciivla.acting import prompts, reading
 from asciivla.acting.reading import Reading, parse_reading, score_reading
 from asciivla.cli import main
 from asciivla.core.ascii import cells_from_raster, raster_from_cells
+from asciivla.core.errors import InputError
 from asciivla.core.jsonl import read_jsonl
 from asciivla.core.render import encode_scene
 from asciivla.core.scene import REGIMES
@@ -241,3 +243,150 @@ def test_probe_reads_with_an_hf_model(tmp_path):
     assert m["tokens"]["prompt_mean"] > 100 and 1 <= m["tokens"]["completion_max"] <= 4
     rows = read_jsonl(tmp_path / "readings.jsonl")
     assert len(rows) == 2 and all(isinstance(r["prediction"], str) and "prompt" not in r for r in rows)
+
+
+# ---- training a reader (`asciivla train --engine fast --task reading`) -------------------------------
+
+
+def _reading_cfg(out, **kw):
+    from asciivla.training.trainer import TrainConfig
+
+    base = dict(model="tiny-qwen3", engine="fast", task="reading", encoding="rulers", out=out, max_steps=3,
+                batch_size=2, lr=5e-3, reading_examples=6, progress=False, save_minutes=1e9, dtype="fp32")
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture
+def short_readings(monkeypatch):
+    """The probe's greedy readings cut to 6 tokens: a random tiny model never ends its turn, and 192 tokens
+    per probe state are most of a test's time on a busy CPU."""
+    monkeypatch.setattr(reading, "MAX_NEW_TOKENS", 6)
+
+
+@pytest.fixture(scope="module")
+def reader(tmp_path_factory):
+    """A 3-step reading run of the tiny model (rulers, 6 train states, probes of 2 val states at steps 0 and 3)."""
+    from asciivla.training.trainer import train
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(reading, "MAX_NEW_TOKENS", 6)
+    try:
+        out = tmp_path_factory.mktemp("reader") / "run"
+        res = train(_reading_cfg(out, probe_every=3, probe_states=2))
+    finally:
+        mp.undo()
+    return out, res
+
+
+def test_the_reading_examples_are_train_states_with_their_reading_as_the_only_labels():
+    from asciivla.core.splits import split_of
+    from asciivla.inference import loading
+    from asciivla.training import fast
+
+    tok = loading.load_tokenizer(loading.resolve_model("tiny-qwen3"))
+    examples, meta = fast.reading_examples(_reading_cfg(None), tok, "cells-48")
+    states = reading.reading_states("train", 6)
+    assert {split_of(s.seed) for s in states} == {"train"}
+    assert [s.regime for s in states] == [REGIMES[k % 5] for k in range(6)]
+    assert meta["split"] == "train" and meta["start"] == 0 and meta["examples"] == 6 and meta["encoding"] == "cells-48"
+    for (ids, nc), s in zip(examples, states):
+        ids = ids.tolist()
+        prompt = loading.chat_prompt(tok, reading.reading_prompt(s.raster, "cells-48"))
+        assert tok.decode(ids[:len(ids) - nc]) == prompt  # the chat template's generation prompt, then
+        assert tok.decode(ids[len(ids) - nc:]) == reading.reading_target(s.scene, s.state) + tok.eos_token  # the labels
+    again, same = fast.reading_examples(_reading_cfg(None), tok, "cells-48")
+    assert [e[0].tolist() for e in again] == [e[0].tolist() for e in examples] and same == meta  # as a resume does
+    assert fast.reading_examples(_reading_cfg(None), tok, "rulers")[1]["records_sha256"] != meta["records_sha256"]
+    with pytest.raises(InputError, match="--max-length 200"):
+        fast.reading_examples(_reading_cfg(None, max_length=200), tok, "rulers")
+
+
+def test_a_reading_run_writes_its_adapter_task_and_learning_curve(reader):
+    out, res = reader
+    assert res.steps == 3 and len(res.losses) == 3 and all(math.isfinite(v) for v in res.losses)
+    assert res.losses[-1] < res.losses[0], res.losses
+    assert (out / "adapter_model.safetensors").stat().st_size > 0 and not (out / "state.pt").exists()
+    meta = json.loads((out / "meta.json").read_text())
+    assert (meta["task"], meta["encoding"], meta["engine"], meta["examples_seen"]) == ("reading", "rulers", "fast", 6)
+    assert meta["reading"]["split"] == "train" and meta["reading"]["examples"] == 6 and meta["data"] == []
+    assert "profile" not in meta  # an act run's prompt profile: a reader has none
+    log = read_jsonl(out / "train_log.jsonl")
+    assert [r["examples"] for r in log if "loss" in r] == [2, 4, 6]
+    probes = [r for r in log if "probe/n" in r]
+    assert [(r["step"], r["examples"], r["probe/n"]) for r in probes] == [(0, 0, 2), (3, 6, 2)]
+    for key in ("entity_share", "gripper_share", "colour_accuracy", "obstacle_iou_median", "obstacle_iou_good",
+                "perfect", "missing", "extra", "obstacles_missing", "obstacles_extra"):
+        assert all(f"probe/{key}" in r for r in probes), key
+    assert all(r["probe/perfect"] == 0.0 and r["probe/missing"] > 0 for r in probes)  # 6 tokens hold no whole reading
+    assert (out / "probe.png").stat().st_size > 0 and (out / "loss.png").stat().st_size > 0
+
+
+def test_the_reading_probe_scores_as_probe_reading_does(states):
+    from asciivla.training.fast import reading_probe_metrics
+
+    truths = [_truth(s) for s in states[:4]]
+    texts = [reading.format_reading(t) for t in truths[:3]] + ["Gripper: 1,1"]
+    m = reading_probe_metrics(texts, truths)
+    a = reading.aggregate([score_reading(parse_reading(x), t) for x, t in zip(texts, truths)])
+    assert m["probe/n"] == 4 and m["probe/perfect"] == 0.75 and m["probe/missing"] == a["missing"] > 0
+    assert m["probe/entity_share"] == round(a["entity_share"], 4) < 1 and m["probe/colour_accuracy"] == 1.0
+
+
+def test_a_reading_run_resumes_exactly(tmp_path, short_readings):
+    from asciivla.training.trainer import train
+
+    full = train(_reading_cfg(tmp_path / "full"))
+    first = train(_reading_cfg(tmp_path / "part", max_minutes=1e-9))  # stopped by its time budget after one step
+    assert first.steps == 1 and (tmp_path / "part" / "state.pt").exists()
+    with pytest.raises(ValueError, match="other settings"):  # the examples in another encoding are other data
+        train(_reading_cfg(tmp_path / "part", encoding="paper"))
+    rest = train(_reading_cfg(tmp_path / "part"))  # the examples regenerated: the same losses as the straight run
+    assert [r["step"] for r in read_jsonl(tmp_path / "part" / "train_log.jsonl")] == [1, 2, 3]
+    assert rest.losses == pytest.approx(full.losses, rel=1e-4)
+
+
+@pytest.mark.parametrize("args,named", [
+    (["--task", "reading", "--data", "data"], "--task reading does not use --data"),
+    (["--task", "reading", "--extra-data", "d2", "--profile", "slots"], "--extra-data, --profile"),
+    (["--task", "reading", "--objective", "dpo"], "--objective dpo"),
+    (["--task", "reading", "--later-steps", "0.5"], "--later-steps"),
+    (["--task", "reading", "--encoding", "bogus"], "--encoding 'bogus': choose one of paper, cells, cells-48, rulers"),
+    (["--task", "reading", "--reading-examples", "0"], "--reading-examples 0"),
+    (["--encoding", "rulers"], "--task act does not use --encoding"),
+    (["--task", "act", "--reading-examples", "5"], "--task act does not use --reading-examples"),
+    (["--task", "bogus"], "--task 'bogus'"),
+])
+def test_train_refuses_what_the_task_would_not_use(args, named, tmp_path, capsys):
+    assert main(["train", "--engine", "fast", "--model", "tiny-qwen3", "--out", str(tmp_path / "run"), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("asciivla train: ") and named in err, err
+    assert not (tmp_path / "run").exists()  # refused before anything was loaded or written
+
+
+def test_a_reading_task_needs_the_fast_engine(tmp_path, capsys):
+    assert main(["train", "--task", "reading", "--out", str(tmp_path / "run")]) == 2
+    assert "--task reading runs in the fast engine only: add --engine fast" in capsys.readouterr().err
+
+
+def test_probe_reading_reads_with_the_runs_encoding(reader, tmp_path, capsys):
+    out, _ = reader
+    assert main(["probe-reading", "--policy", f"hf:{out}", "--states", "2", "--max-new-tokens", "4",
+                 "--out", str(tmp_path / "probe")]) == 0
+    m = json.loads((tmp_path / "probe" / "metrics.json").read_text())
+    assert m["encoding"] == "rulers" and m["all"]["states"] == 2 and m["tokens"]["prompt_mean"] > 100
+    assert "(rulers)" in capsys.readouterr().out
+    assert main(["probe-reading", "--policy", f"hf:{out}", "--encoding", "rulers", "--states", "1",
+                 "--max-new-tokens", "2", "--out", str(tmp_path / "same")]) == 0  # its own encoding, named
+    capsys.readouterr()
+    assert main(["probe-reading", "--policy", f"hf:{out}", "--encoding", "cells", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--encoding cells" in err and "trained to read rulers" in err, err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("policy", ["truth", "slots"])
+def test_probe_reading_refuses_an_encoding_the_policy_would_not_read(policy, tmp_path, capsys):
+    assert main(["probe-reading", "--policy", policy, "--encoding", "rulers", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--encoding rulers: --policy {policy}" in err, err

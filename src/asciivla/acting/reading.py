@@ -38,6 +38,7 @@ from . import prompts
 INSTRUCTION = "List the gripper, objects, targets and obstacles."
 TOLERANCE = 2  # grid cells (one raster cell) an entity may be off and still count as read
 IOU_GOOD = 0.8  # an obstacle box read this well counts as read
+MAX_NEW_TOKENS = 192  # a model's generation budget per reading (a ground-truth reading is 60-164 SmolLM2 tokens)
 
 
 # ---- readings: the entity list, its text, its parser --------------------------------------------------

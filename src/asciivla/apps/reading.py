@@ -6,7 +6,8 @@ is read by the policy, the text parsed (`reading.parse_reading`) and scored agai
 kind, how well each obstacle box was read (IoU), what is missing and what was made up. Policies:
 
 - `hf:RUN_OR_PATH`: the model (loaded by `policies.hf.HFPolicy`, greedy) reads the reading prompt
-  (`reading.reading_prompt`) of the raster in `--encoding`;
+  (`reading.reading_prompt`) of the raster in `--encoding`: by default the one a reading run
+  (`asciivla train --task reading`) was trained on, from its meta.json; another is refused;
 - `truth`: the ground truth written back (scores 100 %: a check of the scorer);
 - `slots`: the "slots" profile's parser of the raster (`prompts.slot_view`), what the controller's entity
   list shows: the bound a reading model has to meet to replace it.
@@ -40,8 +41,10 @@ class ProbeArgs:
     policy: str
     """truth (the ground truth written back: 100 %) | slots (the slot parser of the raster, what the controller's
     list shows) | hf:RUN_OR_PATH (the model reads the reading prompt, greedy)"""
-    encoding: str = "cells"
-    """how the raster is shown to an hf: model: paper | cells | cells-48 | rulers (truth and slots ignore it)"""
+    encoding: str | None = None
+    """how the raster is shown to an hf: model: paper | cells | cells-48 | rulers (default: the encoding an
+    `asciivla train --task reading` run was trained on, from its meta.json, and no other; else cells);
+    refused with truth and slots, which read the raster itself"""
     split: str = "val"
     """seed split: train | val | test"""
     states: int = 200
@@ -49,14 +52,15 @@ class ProbeArgs:
     start: int = 0
     """index of the first episode's seed in the split"""
     out: Path | None = None
-    """output directory (default runs/probe-reading__<policy>__<encoding>__<split>__<time>)"""
+    """output directory (default runs/probe-reading__<policy>__<encoding>__<split>__<time>, the encoding hf: only)"""
     batch_size: int = 16
     """hf: prompts decoded together"""
-    max_new_tokens: int = 192
-    """hf: generation budget per reading (a ground-truth reading is 60-130 tokens)"""
+    max_new_tokens: int = reading.MAX_NEW_TOKENS
+    """hf: generation budget per reading (a ground-truth reading is 60-164 tokens)"""
 
     def __post_init__(self):
-        require(self.encoding in reading.ENCODINGS,
+        """The checks, and the encoding an hf: policy reads with (`run_encoding`, else `DEFAULT_ENCODING`)."""
+        require(self.encoding is None or self.encoding in reading.ENCODINGS,
                 f"--encoding {self.encoding!r}: choose one of {', '.join(reading.ENCODINGS)}")
         require(self.split in SPLITS, f"--split {self.split!r}: choose one of {', '.join(SPLITS)}")
         require(self.states >= 1, f"--states {self.states}: must be at least 1")
@@ -65,10 +69,31 @@ class ProbeArgs:
         require(self.max_new_tokens >= 1, f"--max-new-tokens {self.max_new_tokens}: must be at least 1")
         require(self.policy in ("truth", "slots") or self.policy.startswith("hf:"),
                 f"--policy {self.policy!r}: use truth, slots or hf:RUN_OR_PATH")
-        if self.policy.startswith("hf:"):
-            from ..policies import check_spec
+        if not self.policy.startswith("hf:"):
+            require(self.encoding is None, f"--encoding {self.encoding}: --policy {self.policy} reads the raster "
+                                           "itself, not an encoding (only hf: does); drop --encoding")
+            return
+        from ..policies import check_spec
 
-            check_spec(self.policy)
+        check_spec(self.policy)
+        own = run_encoding(self.policy[3:])
+        require(own is None or self.encoding in (None, own),
+                f"--encoding {self.encoding}: {self.policy[3:]} was trained to read {own} (its meta.json); drop "
+                "--encoding to read with it")
+        self.encoding = self.encoding or own or DEFAULT_ENCODING
+
+
+DEFAULT_ENCODING = "cells"  # what an hf: model that is no reading run reads, without --encoding
+
+
+def run_encoding(path: str) -> str | None:
+    """The encoding a reading run (`asciivla train --task reading`) at `path` was trained on, from its
+    meta.json; None for anything else (an act run, an adapter without meta.json, a model name)."""
+    meta = Path(path) / "meta.json"
+    if not meta.is_file():
+        return None
+    m = json.loads(meta.read_text())
+    return m.get("encoding") if m.get("task") == "reading" else None
 
 
 def read_states(cfg: ProbeArgs, states: list[reading.ReadingState]) -> tuple[list[str], dict]:
@@ -124,7 +149,7 @@ def table(m: dict) -> Table:
 def probe(cfg: ProbeArgs) -> Path:
     """Run the probe; returns the output directory."""
     safe = cfg.policy.replace("/", "_").replace(":", "-")[-60:]
-    out = cfg.out or run_dir("probe-reading", safe, cfg.encoding, cfg.split)
+    out = cfg.out or run_dir("probe-reading", safe, *([cfg.encoding] if cfg.encoding else []), cfg.split)
     t0 = time.perf_counter()
     states = reading.reading_states(cfg.split, cfg.states, cfg.start)
     truths = [reading.truth_reading(s.scene, s.state) for s in states]

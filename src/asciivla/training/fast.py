@@ -17,7 +17,11 @@ What it does differently from the Hugging Face `Trainer` path (`--engine trainer
   (-log(1 - p), at a position the label loss already computes: no extra forward pass), `dpo` is
   DPO on the whole actions with reference log-probabilities computed once before the first step
   (one forward pass per pair; none for the reference at step time) plus `--sft-weight` x the
-  cross-entropy. Both log the preference margin at the first differing token; DPO also its reward margin.
+  cross-entropy. Both log the preference margin at the first differing token; DPO also its reward margin;
+- the reading task (`--task reading`, docs/reading.md): instead of a dataset's actions, the entity
+  lists of rasters along teacher rollouts on train-split seeds (`reading.reading_records`, in
+  `--encoding`), the same chat template and completion-only loss; its probe reads held-out val states
+  greedily and scores them as `asciivla probe-reading` does, against examples seen.
 
 The run directory has the same layout as the Trainer path (adapter, meta.json, train_log.jsonl,
 loss.png), plus `state.pt` (optimizer, step, data position) for exact resume and `probe.png`.
@@ -35,7 +39,7 @@ from collections import Counter
 from contextlib import nullcontext
 from pathlib import Path
 
-from ..acting import prompts
+from ..acting import prompts, reading
 from ..acting.observation import Observation, Step, observe, prompt
 from ..data import dataset
 from ..inference import hardware, loading
@@ -112,6 +116,39 @@ def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: i
         ids = (p + c)[-max_length:]
         out.append((ids, len(c), r_ids.get(i)) if pairs else (ids, len(c)))
     return out
+
+
+READING_SPLIT, READING_START = "train", 0  # the reading task's examples: train-split seeds from index 0
+
+
+def reading_examples(cfg, tok, encoding: str) -> tuple[list[tuple], dict]:
+    """The reading task's tokenized examples, (ids as an int32 array, completion length) each, and what
+    meta.json records of them: `--reading-examples` states along teacher rollouts on train-split seeds
+    (`reading.reading_states`: deterministic, so a resumed run regenerates the same list), their reading
+    prompts in `encoding` under the chat template and their ground-truth readings plus end-of-turn as the
+    completion (`reading.reading_records`), and the sha256 of those records. An example longer than
+    `--max-length` is refused: cutting a reading prompt cuts away part of the image."""
+    import hashlib
+
+    import numpy as np
+
+    from ..core.errors import InputError
+
+    n = cfg.reading_examples if cfg.reading_examples is not None else shared.READING_EXAMPLES
+    records = reading.reading_records(reading.reading_states(READING_SPLIT, n, READING_START), encoding)
+    texts = [loading.chat_prompt(tok, r["prompt"]) for r in records]
+    comps = [completion_text(tok, r["completion"][0]["content"]) for r in records]
+    p_ids = tok(texts, add_special_tokens=False)["input_ids"]
+    c_ids = tok(comps, add_special_tokens=False)["input_ids"]
+    long = [len(p) + len(c) for p, c in zip(p_ids, c_ids) if len(p) + len(c) > cfg.max_length]
+    if long:
+        raise InputError(f"--encoding {encoding}: {len(long)} of {n} reading examples are longer than --max-length "
+                         f"{cfg.max_length} (up to {max(long)} tokens); raise --max-length (a cut prompt loses part of "
+                         "the image)")
+    digest = hashlib.sha256(json.dumps(records, sort_keys=True).encode()).hexdigest()
+    examples = [(np.asarray(p + c, dtype=np.int32), len(c)) for p, c in zip(p_ids, c_ids)]
+    return examples, {"split": READING_SPLIT, "start": READING_START, "examples": n, "encoding": encoding,
+                      "records_sha256": digest}
 
 
 def first_divergence(chosen, rejected) -> int | None:
@@ -332,7 +369,7 @@ def objective_loss(model, batch: list[tuple], pad_id: int, autocast_dtype, devic
 
 # --- probes -----------------------------------------------------------------------------------------
 
-PROFILE_TEACHER = {"ways": "ways", "slots-via": "via"}  # the teacher whose labels a profile's probe compares with
+PROFILE_TEACHER = {"ways": "ways", "slots-via": "via", "slots-next": "via"}  # the teacher whose labels a profile's probe compares with
 
 def probe_states(n: int = 300, start: int = PROBE_START, teacher: str = "astar") -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),
@@ -351,6 +388,30 @@ def probe_states(n: int = 300, start: int = PROBE_START, teacher: str = "astar")
         for log in run_episodes(teacher_policy(teacher), specs, batch_size=20):
             states += [{"obs": ob, "action": st.action} for st, ob in zip(log.steps, log.observations())]
     return states[:max(n, 0)] if len(states) > n else states
+
+
+def reading_probe(n: int, tok, encoding: str, start: int = PROBE_START) -> tuple[list[str], list]:
+    """The reading task's probe: the chat-templated reading prompts (in `encoding`) of `n` held-out
+    states (`reading.reading_states` on val seeds from index `start`; `asciivla probe-reading --split val
+    --start 500000000` reads the same states) and their ground-truth readings."""
+    states = reading.reading_states("val", n, start)
+    return ([loading.chat_prompt(tok, reading.reading_prompt(s.raster, encoding)) for s in states],
+            [reading.truth_reading(s.scene, s.state) for s in states])
+
+
+READING_RATES = ("entity_share", "gripper_share", "objects_share", "targets_share", "colour_accuracy",
+                 "obstacle_iou_median", "obstacle_iou_good", "perfect")
+READING_COUNTS = ("missing", "extra", "obstacles_missing", "obstacles_extra")
+
+
+def reading_probe_metrics(preds: list[str], truths: list) -> dict:
+    """The reading probe's log fields: each text parsed (`reading.parse_reading`) and scored against its
+    truth (`reading.score_reading`), summed by `reading.aggregate`: probe/n, the rates (entity share within
+    one raster cell, per kind, colour accuracy, obstacle IoU median, share of obstacles read to IoU >= 0.8,
+    perfect share; None where there was nothing to count) and the counts of misses and made-up entries."""
+    a = reading.aggregate([reading.score_reading(reading.parse_reading(p), t) for p, t in zip(preds, truths)])
+    return {"probe/n": a["states"], **{f"probe/{k}": None if a[k] is None else round(a[k], 4) for k in READING_RATES},
+            **{f"probe/{k}": a[k] for k in READING_COUNTS}}
 
 
 def probe_metrics(preds: list[str], states: list[dict]) -> dict:
@@ -414,7 +475,8 @@ def probe_metrics(preds: list[str], states: list[dict]) -> dict:
 
 def plot_run(out: Path) -> None:
     """loss.png (loss per optimizer step, as the Trainer path draws it), probe.png (probe curves and the loss
-    against examples seen) where the run probed, preference.png where it trained on rejected actions."""
+    against examples seen) where the run probed (a reading run's: `plot_reading`), preference.png where it
+    trained on rejected actions."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -429,6 +491,10 @@ def plot_run(out: Path) -> None:
     if pref:
         plot_preference(pref, out / "preference.png")
     if not probes:  # loss.png: loss per optimizer step, drawn as the Trainer path draws it (one x-axis for both)
+        shared.plot_losses(out)
+        return
+    if "probe/entity_share" in probes[-1]:  # a reading run's probe
+        plot_reading(steps, probes, out / "probe.png")
         shared.plot_losses(out)
         return
     fig, axes = plt.subplots(1, 3 if probes else 1, figsize=(13 if probes else 6, 3.5), squeeze=False)
@@ -464,6 +530,39 @@ def plot_run(out: Path) -> None:
     fig.savefig(out / ("probe.png" if probes else "loss.png"), dpi=100)
     plt.close(fig)
     shared.plot_losses(out)  # loss per optimizer step, as the Trainer path draws it
+
+
+def plot_reading(steps: list[dict], probes: list[dict], path: Path) -> None:
+    """probe.png of a reading run (`--task reading`), the learning curve: the training loss, and the held-out
+    reading scores (`reading_probe_metrics`) against examples seen: entities (all, per kind, colour
+    accuracy) and obstacles (IoU median, share read to IoU >= 0.8) with the share of perfect readings."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.5))
+    ax = axes[0]
+    ax.plot([r["examples"] for r in steps], [r["loss"] for r in steps], lw=0.8)
+    ax.set(xlabel="examples seen", ylabel="loss (reading tokens)", yscale="log", title="training loss")
+    x = [r["examples"] for r in probes]
+    panels = ((axes[1], "held-out entities (within one raster cell)",
+               (("entity_share", "all entities"), ("gripper_share", "gripper"), ("objects_share", "objects"),
+                ("targets_share", "targets"), ("colour_accuracy", "colour, where placed right"))),
+              (axes[2], "held-out obstacles and readings",
+               (("obstacle_iou_median", "obstacle IoU, median"), ("obstacle_iou_good", "obstacles IoU >= 0.8"),
+                ("perfect", "perfect readings"))))
+    for ax, title, keys in panels:
+        for key, lab in keys:
+            ax.plot(x, [r.get(f"probe/{key}") if r.get(f"probe/{key}") is not None else float("nan") for r in probes],
+                    marker="o", label=lab)
+        ax.set(xlabel="examples seen", ylabel="share", ylim=(0, 1.02), title=title)
+        ax.legend(fontsize=7)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def plot_preference(rows: list[dict], path: Path, k: int = 10) -> None:
@@ -554,6 +653,11 @@ def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
     examples = [(np.asarray(e[0], dtype=np.int32), *e[1:]) for e in encode_rows(tok, rows, history, profile, cfg.max_length, pairs)]
     del rows
     release_memory()  # the tokenizer's Python lists were several GB for 64k examples
+    return examples, epoch_batches(cfg, examples)
+
+
+def epoch_batches(cfg, examples: list[tuple]) -> list[list[int]]:
+    """The run's batches of example indices: length-grouped, one shuffle per epoch, cut to a fractional `--epochs`."""
     lengths = [len(e[0]) for e in examples]
     epochs = max(1, math.ceil(cfg.epochs))
     batches = []
@@ -561,7 +665,7 @@ def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
         batches += length_grouped_batches(lengths, cfg.batch_size, cfg.seed + e, max_tokens=cfg.max_batch_tokens or None)
     if cfg.epochs < epochs:
         batches = batches[:int(len(batches) / epochs * cfg.epochs)]
-    return examples, batches
+    return batches
 
 
 def _optimizer_step(model, opt, params, batch, pad_id: int, lr: float, device: str, autocast, cfg=None,
@@ -594,10 +698,14 @@ RESUME_KEYS = ("model", "profile", "history", "objective", "ul_weight", "dpo_bet
 
 
 def resume_fingerprint(meta: dict) -> str:
-    """sha256 over the settings of `RESUME_KEYS` and the manifests of every dataset trained on."""
+    """sha256 over the settings of `RESUME_KEYS` and the manifests of every dataset trained on; for the
+    reading task also over its examples (meta.json's `reading`: split, start, count, encoding and the
+    sha256 of the generated records), an act run's fingerprint being what it was before the task existed."""
     import hashlib
 
     what = {"data": meta.get("data_manifests"), "config": {k: meta["config"].get(k) for k in RESUME_KEYS}}
+    if meta.get("task", "act") != "act":
+        what["reading"] = meta.get("reading")
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -660,17 +768,24 @@ class _Checkpointer:
 
 
 class _Prober:
-    """Greedy decoding on the fixed held-out probe states; each probe is logged and printed once."""
+    """Greedy decoding on the fixed held-out probe prompts (`texts`), up to `max_new_tokens` each, scored by
+    `score(texts decoded)` (`probe_metrics` of the act task's states, `reading_probe_metrics` of the reading
+    task's truths); each probe is logged and printed once."""
 
-    def __init__(self, model, tok, states: list[dict], texts: list[str], autocast, ckpt: _Checkpointer):
-        self.model, self.tok, self.states, self.texts, self.autocast, self.ckpt = model, tok, states, texts, autocast, ckpt
+    def __init__(self, model, tok, texts: list[str], score, autocast, ckpt: _Checkpointer, max_new_tokens: int = 12):
+        self.model, self.tok, self.texts, self.score = model, tok, texts, score
+        self.autocast, self.ckpt, self.max_new_tokens = autocast, ckpt, max_new_tokens
+
+    def __bool__(self) -> bool:
+        return bool(self.texts)
 
     def __call__(self, step: int, seen: int) -> None:
         from ..inference.greedy import greedy_texts
 
         self.model.eval()
         t = time.perf_counter()
-        m = probe_metrics(greedy_texts(self.model, self.tok, self.texts, autocast_dtype=self.autocast), self.states)
+        m = self.score(greedy_texts(self.model, self.tok, self.texts, max_new_tokens=self.max_new_tokens,
+                                    autocast_dtype=self.autocast))
         m["probe/seconds"] = round(time.perf_counter() - t, 1)
         self.model.train()
         self.ckpt.log({"step": step, "examples": seen, **m})
@@ -715,9 +830,15 @@ def train_fast(cfg) -> shared.TrainResult:
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
-    history = shared.history(cfg.history, dataset.read_manifest(data_dirs[0]))
-    profile = prompts.check_profile(cfg.profile)
+    task = getattr(cfg, "task", "act")
+    if task == "reading":  # no dataset: the examples are generated (`reading_examples`)
+        data_dirs, history, profile = [], None, None
+        encoding = cfg.encoding or shared.READING_ENCODING
+        tag = f"reading:{encoding}"  # what state.pt compares on resume, where an act run has its profile
+    else:
+        data_dirs = [Path(d) for d in ([cfg.data] + list(cfg.extra_data))]
+        history = shared.history(cfg.history, dataset.read_manifest(data_dirs[0]))
+        profile = tag = prompts.check_profile(cfg.profile)
     hardware.keep_freed_memory()  # no page faults for every large buffer of every step (see its doc)
     dtype = hardware.torch_dtype(cfg.dtype, training=True)  # the one dtype rule (bf16 only with bf16 units)
     base_path = loading.resolve_model(cfg.model)
@@ -728,21 +849,37 @@ def train_fast(cfg) -> shared.TrainResult:
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0, betas=(0.9, 0.99))
 
     t_load = time.perf_counter()
-    examples, batches = _batches(cfg, tok, data_dirs, history, profile)
+    if task == "reading":
+        examples, reading_meta = reading_examples(cfg, tok, encoding)
+        batches = epoch_batches(cfg, examples)
+    else:
+        examples, batches = _batches(cfg, tok, data_dirs, history, profile)
     total = len(batches) if cfg.max_steps < 0 else min(cfg.max_steps, len(batches))
     if cfg.objective not in OBJECTIVES:
         raise ValueError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {cfg.objective!r}")
     n_pairs = sum(1 for e in examples if len(e) > 2 and e[2] is not None)
+    what = f"task reading, encoding {encoding}" if task == "reading" else f"profile {profile}"
     print(f"{len(examples)} examples ({sum(len(e[0]) for e in examples) / max(1, len(examples)):.0f} tokens mean), "
           f"objective {cfg.objective}" + (f" ({n_pairs} with a rejected action)" if cfg.objective != "sft" else "") + ", "
-          f"{total} steps of {cfg.batch_size}, profile {profile}, {str(dtype).replace('torch.', '')}, "
+          f"{total} steps of {cfg.batch_size}, {what}, {str(dtype).replace('torch.', '')}, "
           f"{sum(p.numel() for p in params) / 1e6:.2f}M trainable; prepared in {time.perf_counter() - t_load:.0f} s", flush=True)
 
-    meta = shared.run_meta(cfg, "fast", base_path, data_dirs, history, vision=False, profile=profile,
-                           dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
-    ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), profile, cfg.keep_state)
-    states = probe_states(cfg.probe_states, teacher=PROFILE_TEACHER.get(profile, "astar")) if cfg.probe_every > 0 and cfg.probe_states > 0 else []
-    probe = _Prober(model, tok, states, [prompt_text(tok, s["obs"], history, profile) for s in states], autocast, ckpt)
+    n_probe = cfg.probe_states if cfg.probe_states is not None else shared.PROBE_STATES[task]
+    on = cfg.probe_every > 0 and n_probe > 0
+    if task == "reading":
+        meta = shared.run_meta(cfg, "fast", base_path, [], None, vision=False, task="reading", encoding=encoding,
+                               reading=reading_meta, dtype=str(dtype).replace("torch.", ""),
+                               capability=hardware.capability(device).as_dict())
+        texts, truths = reading_probe(n_probe, tok, encoding) if on else ([], [])
+        score, budget = (lambda preds: reading_probe_metrics(preds, truths)), reading.MAX_NEW_TOKENS
+    else:
+        meta = shared.run_meta(cfg, "fast", base_path, data_dirs, history, vision=False, task="act", profile=profile,
+                               dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
+        states = probe_states(n_probe, teacher=PROFILE_TEACHER.get(profile, "astar")) if on else []
+        texts = [prompt_text(tok, s["obs"], history, profile) for s in states]
+        score, budget = (lambda preds: probe_metrics(preds, states)), 12
+    ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), tag, cfg.keep_state)
+    probe = _Prober(model, tok, texts, score, autocast, ckpt, max_new_tokens=budget)
     step, seen, prior_seconds = ckpt.resume(cfg.fresh)
     ref = None
     if cfg.objective == "dpo":  # only the examples the run's steps will see (a cut run sees part of the data)
@@ -757,7 +894,7 @@ def train_fast(cfg) -> shared.TrainResult:
 
         bar = tqdm(total=total, initial=step, desc="train", unit="step", dynamic_ncols=True)
     model.train()
-    if states and step == 0 and cfg.probe_at_start:
+    if probe and step == 0 and cfg.probe_at_start:
         probe(0, 0)
     while step < total:
         batch = [examples[i] for i in batches[step]]
@@ -773,7 +910,7 @@ def train_fast(cfg) -> shared.TrainResult:
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")
-        if states and step % cfg.probe_every == 0:
+        if probe and step % cfg.probe_every == 0:
             probe(step, seen)
         if time.perf_counter() - last_save > cfg.save_minutes * 60:
             ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0)
@@ -783,7 +920,7 @@ def train_fast(cfg) -> shared.TrainResult:
             break
     if bar is not None:
         bar.close()
-    if states and step % cfg.probe_every != 0:
+    if probe and step % cfg.probe_every != 0:
         probe(step, seen)
     ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0, final=step >= total)
     return shared.TrainResult(out=out, steps=step, losses=shared.losses(out), seconds=time.perf_counter() - t0)

@@ -18,6 +18,11 @@ from ..data.dataset import manifest_sha256
 
 META_VERSION = 1
 
+# The reading task's defaults (`asciivla train --task reading`, docs/reading.md)
+READING_ENCODING = "rulers"  # how the raster is shown to the reader when --encoding is not given
+READING_EXAMPLES = 2000  # states along teacher rollouts on train-split seeds (~40 ms each to generate)
+PROBE_STATES = {"act": 300, "reading": 60}  # held-out probe states when --probe-states is not given
+
 
 @dataclass
 class TrainResult:
@@ -78,12 +83,13 @@ def versions() -> dict:
             "transformers": transformers.__version__, "peft": peft.__version__}
 
 
-def run_meta(cfg, engine: str, base_path: str, data_dirs: list[Path], history: str, **extra) -> dict:
+def run_meta(cfg, engine: str, base_path: str, data_dirs: list[Path], history: str | None, **extra) -> dict:
     """What a run's meta.json records, either engine: eval, serve, play and deploy read the model,
-    the base path, the prompt history and (fast engine) the profile from it; `extra` adds an engine's own."""
+    the base path, the prompt history and (fast engine) the profile from it; `extra` adds an engine's own
+    (the fast engine: the task; a reading run, which has no dataset and no history, its encoding)."""
     return {"format_version": META_VERSION, "engine": engine, "model": cfg.model, "base_path": base_path,
             "history": history, "prompt_version": prompts.PROMPT_VERSION, "data": [str(d) for d in data_dirs],
-            "data_manifest_sha256": manifest_sha256(data_dirs[0]),
+            "data_manifest_sha256": manifest_sha256(data_dirs[0]) if data_dirs else None,
             "data_manifests": {str(d): manifest_sha256(d) for d in data_dirs},  # every directory trained on
             "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()},
             "versions": versions(), **extra}

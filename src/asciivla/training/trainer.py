@@ -4,6 +4,8 @@ The data are the conversational prompt-completion records of `asciivla generate`
 row per decision step). The loss covers the assistant action only: each row is tokenized as the chat
 template's generation prompt followed by the completion, with the prompt's labels masked, so the
 tokens trained on are exactly those the policy generates after the same prompt at inference.
+`--task reading` (fast engine) learns the reading task instead, on examples it generates (docs/reading.md);
+`check_task` refuses what that task would not use.
 
 Run directory:
     RUN/adapter_model.safetensors, adapter_config.json, tokenizer files    the final LoRA adapter
@@ -42,7 +44,7 @@ class TrainConfig:
     model: str = loading.SMOLLM2
     """hub ID, local path, or short name: smollm2-135m (embedded), tiny-qwen3, tiny-llama, tiny-qwen2-vl"""
     data: Path = Path("data")
-    """dataset directory (from `asciivla generate`, `asciivla dagger` or `asciivla play`)"""
+    """dataset directory (from `asciivla generate`, `asciivla dagger` or `asciivla play`); not with --task reading"""
     out: Path = Path("runs/train")
     """run directory (adapter, checkpoints, meta.json, train_log.jsonl, loss.png)"""
     vision: bool = False
@@ -88,6 +90,18 @@ class TrainConfig:
     engine: str = "trainer"
     """trainer: the Hugging Face Trainer (GPUs, accelerate/torchrun, --vision); fast: the lean CPU loop
     (bf16 base where supported, LM head at label positions only, length-grouped batches, probes)"""
+    task: str = "act"
+    """what is learnt: act (the controller's next action, from the --data rows) or reading (fast engine: the
+    raster's entity list, `asciivla probe-reading`'s task, docs/reading.md; the examples are generated from
+    train-split seeds, so no --data, --extra-data, --profile, --history, --later-steps or --objective other
+    than sft; its probe scores greedy readings of val states; meta.json records the task and --encoding)"""
+    encoding: str | None = None
+    """--task reading: how the raster is shown to the reader: paper | cells | cells-48 | rulers (default rulers);
+    recorded in meta.json, and `probe-reading --policy hf:RUN` reads with it"""
+    reading_examples: int | None = None
+    """--task reading: training states, every step of teacher rollouts on train-split seeds from index 0, the
+    regimes in turn (default 2000; ~40 ms each to generate at the start, and again on resume); --epochs
+    passes over them"""
     profile: str = prompts.DEFAULT_PROFILE
     """prompt profile (fast engine): paper (system prompt + raster), compact (raster, no system prompt),
     sparse (labelled rows of class runs, no system prompt), blobs (the raster read as a list of gripper, objects,
@@ -96,7 +110,8 @@ class TrainConfig:
     off floor), slots-tail (the slots lines with what changes each step last, for the prefix cache),
     slots-placed (slots-tail and a Placed line: which objects sit on a target, read from the rasters),
     slots-via (slots-tail and a Ways line: the first waypoint of a raster-planned path to each entity the
-    straight way misses; train it on --teacher via data),
+    straight way misses; train it on --teacher via data), slots-next (slots-via and a Next line: the
+    instruction's clause still to do, tracked over the episode's rasters; the shipped default's),
     raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
     points and blocked marks); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
@@ -111,13 +126,15 @@ class TrainConfig:
     threads: int = 0
     """fast engine: torch CPU threads (0: torch's default, one per core)"""
     probe_every: int = 0
-    """fast engine: score the held-out probe states every N optimizer steps (0: never)"""
+    """fast engine: score the held-out probe states every N optimizer steps (0: never); --task reading: greedy
+    readings scored as probe-reading scores them (entities within one raster cell, colours, obstacle IoU, perfect)"""
     max_batch_tokens: int = 6144
     """fast engine: most padded tokens per batch (long prompts get smaller batches; 0: no limit)"""
     probe_at_start: bool = True
     """fast engine: also probe before the first step (the baseline point of the curve)"""
-    probe_states: int = 300
-    """fast engine: number of held-out teacher states (val-split seeds) in the probe"""
+    probe_states: int | None = None
+    """fast engine: number of held-out states (val-split seeds from index 5e8) in the probe: teacher states
+    (default 300), or --task reading's reading states (default 60: a reading is ~110 greedy tokens, slow on a CPU)"""
     max_minutes: float | None = None
     """fast engine: stop (and save) after this much training time; rerunning resumes"""
     save_minutes: float = 5.0
@@ -346,6 +363,7 @@ def save_final(trainer, proc, out: Path, meta: dict, step: int) -> None:
 
 def train(cfg: TrainConfig) -> TrainResult:
     """Fine-tune a LoRA adapter; returns the run directory, steps and the logged losses."""
+    check_task(cfg)
     if cfg.engine == "fast":
         from .fast import train_fast
 
@@ -421,6 +439,47 @@ TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_tota
                 "device_map")
 
 
+TASKS = ("act", "reading")
+# What --task reading does not use (its examples are generated, its prompt is the reading prompt), and what only it uses
+READING_UNUSED = ("data", "extra_data", "profile", "history", "later_steps", "ul_weight", "dpo_beta", "sft_weight")
+READING_ONLY = ("encoding", "reading_examples")
+
+
+def _flags(names) -> list[str]:
+    return [f"--{k.replace('_', '-')}" for k in names]
+
+
+def check_task(cfg: TrainConfig, given: set[str] | None = None) -> None:
+    """Refuse a --task, or a flag the task would not use, in one line (`given`: the field names set on
+    the command line; None: those that differ from their defaults, for a config built in code)."""
+    import dataclasses
+
+    from ..acting import reading
+
+    if given is None:
+        given = {f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) !=
+                 (f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default)}
+    if cfg.task not in TASKS:
+        raise InputError(f"--task {cfg.task!r}: choose one of {', '.join(TASKS)}")
+    if cfg.task == "act":
+        bad = _flags(k for k in READING_ONLY if k in given)
+        if bad:
+            raise InputError(f"--task act does not use {', '.join(bad)} (only --task reading does): drop "
+                             f"{'it' if len(bad) == 1 else 'them'} or add --task reading")
+        return
+    if cfg.engine != "fast":
+        raise InputError("--task reading runs in the fast engine only: add --engine fast")
+    bad = _flags(k for k in READING_UNUSED if k in given) + (["--vision"] if cfg.vision else []) \
+        + ([f"--objective {cfg.objective}"] if cfg.objective != "sft" else [])
+    if bad:
+        raise InputError(f"--task reading does not use {', '.join(bad)} (its examples are generated from train-split "
+                         f"seeds and shown in the reading prompt): drop {'it' if len(bad) == 1 else 'them'}")
+    if cfg.encoding is not None and cfg.encoding not in reading.ENCODINGS:
+        raise InputError(f"--encoding {cfg.encoding!r}: choose one of {', '.join(reading.ENCODINGS)}")
+    if cfg.reading_examples is not None and cfg.reading_examples < 1:
+        raise InputError(f"--reading-examples {cfg.reading_examples}: must be at least 1")
+
+
 def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
     """Refuse a flag the chosen engine would not use (`given`: the field names set on the command line)."""
     unused = {"fast": TRAINER_ONLY, "trainer": FAST_ONLY}.get(cfg.engine)
@@ -443,11 +502,13 @@ def check_engine_flags(cfg: TrainConfig, given: set[str]) -> None:
 
 def cli_main(argv: list[str]) -> int:
     cfg = parse_args(TrainConfig, argv, "train")
-    check_engine_flags(cfg, given_flags(argv))
+    given = given_flags(argv)
+    check_task(cfg, given)  # first: --task reading without --engine fast is said as that
+    check_engine_flags(cfg, given)
     if cfg.engine == "trainer":
         check_gpu_options(cfg)  # before the datasets are read: a GPU that is not there is the first thing said
-    for d in (cfg.data, *cfg.extra_data):  # either engine: a damaged or foreign dataset is refused before a model loads
-        data_mod.verify(d)
+    for d in (cfg.data, *cfg.extra_data) if cfg.task == "act" else ():  # a damaged or foreign dataset is refused
+        data_mod.verify(d)  # before a model loads, either engine
     res = train(cfg)
     print(f"{res.steps} steps in {res.seconds:.1f} s, final loss {res.losses[-1] if res.losses else float('nan'):.4f}: {res.out}")
     return 0
