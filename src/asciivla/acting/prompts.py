@@ -265,7 +265,6 @@ def placed_view(raster: str, actions: tuple[str, ...] = (), frames: tuple[str, .
     `actions` and `frames`: the episode's previous actions and the rasters they were taken from. While
     the gripper carries an object, nothing else moves, so the line is read from the raster of the last
     PICK with the picked object left out: the carried object can hide another one or merge with a target."""
-    import math
 
     last = max((i for i, a in enumerate(actions) if a.startswith("GRIP(")), default=None)
     carrying = last is not None and actions[last] == "GRIP(PICK)"
@@ -296,7 +295,6 @@ def route_entries(raster: str) -> tuple[tuple[str, str, int, int, str, tuple[int
     within `ROUTE_REACH` already), "via" (`via` is the first waypoint of the raster path, the safety
     shield's detour for that MOVE) or "none" (the raster holds no way). Without a gripper in the
     raster nothing is routed: every way is "straight"."""
-    from ..core import dsl
     from ..core.shield import Shield
 
     grip, objects, targets, _, _ = _read_blobs(raster)
@@ -406,7 +404,6 @@ def history_entry(raw: object) -> str:
     """How one earlier model output appears in "Previous actions": its canonical DSL text when it
     parses (`MOVE( 3, 4 )` -> `MOVE(3,4)`), else the raw text stripped. `observation.history` applies
     it on every path, so a state gets the same prompt on every path."""
-    from ..core import dsl
 
     action, _ = dsl.try_parse(raw)
     if action is not None:

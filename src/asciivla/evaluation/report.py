@@ -387,7 +387,9 @@ def _before_after_sections(run_dir: Path, evals: list[Path], before: Path, pairs
         raise InputError(f"{run_dir}: --before needs this run's episodes.jsonl (an eval run)")
     if not (Path(before) / "episodes.jsonl").exists():
         raise InputError(f"--before {before}: no episodes.jsonl there (an `asciivla eval` output directory)")
-    keyed = [{(r["regime"], r["seed"]): r for r in replay.read_jsonl(d / "episodes.jsonl")} for d in (Path(before), after_dir)]
+    from .compare import read_episodes
+
+    keyed = [read_episodes(d) for d in (Path(before), after_dir)]
     common = sorted(set(keyed[0]) & set(keyed[1]))
     if not common:
         raise InputError(f"--before {before}: no (regime, seed) episode in common with {after_dir}: "
