@@ -31,7 +31,7 @@ HW=${HW:-"$(nproc)-core $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xa
 PROFILE=${PROFILE:-$(.venv/bin/python -c "import json, sys; print(json.load(open(sys.argv[1])).get('profile', 'paper'))" \
   "models/$NAME/meta.json" 2>/dev/null || echo slots-via)}
 # the teacher whose labels that profile's data holds (the fast engine's probe picks the same one)
-case "$PROFILE" in slots-via|slots-next) TEACHER=via ;; ways) TEACHER=ways ;; *) TEACHER=astar ;; esac
+case "$PROFILE" in slots-via|slots-next|slots-goal) TEACHER=via ;; ways) TEACHER=ways ;; *) TEACHER=astar ;; esac
 mkdir -p "$OUT"
 INIT=()
 [ -f "models/$NAME/adapter_model.safetensors" ] && INIT=(--init-adapter "models/$NAME")

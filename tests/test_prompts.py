@@ -101,6 +101,13 @@ def test_every_profile_builds_from_the_same_fields():
             started = prompts.messages(scene.instruction, raster, "actions", profile="slots-next")[-1]["content"]
             assert f"\nNext: {'visit' if scene.plan[0].kind == 'visit' else 'put'} " in started
             assert f"(1 of {len(scene.plan)})\n" in started
+        elif profile == "slots-goal":  # slots-next with the goal cell and what cuts a way off
+            nxt = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-next")
+            lines = nxt[-1]["content"].split("\n")
+            ways = lines.index(prompts.via_view(raster))
+            assert user.split("\n") == lines[:ways] + [prompts.gap_view(raster)] + lines[ways + 1:]
+            started = prompts.messages(scene.instruction, raster, "actions", profile="slots-goal")[-1]["content"]
+            assert re.search(r"\nNext: .* \(1 of \d\), to \w+ (object|target) \d+,\d+\n", started), started
         else:
             assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
         assert (msgs[0]["role"] == "system") == (profile == "paper")
@@ -441,3 +448,84 @@ def test_next_line_follows_the_simulators_progress_through_mistakes():
     assert total >= 150 and advanced >= 50, (total, advanced)
     assert agree / total >= 0.98, (agree, total)
     assert prompts.clause_progress(scene.instruction, raster, tuple(acts), ()) is None  # rasters missing
+
+
+def test_goal_line_names_the_cell_the_simulators_next_subgoal_needs():
+    """The "slots-goal" Next line's entity and cell, read from the rasters and the previous actions only,
+    is the one the simulator's state needs next (the clause's object until it is held, then its target)
+    along val rollouts of a teacher that a third of the time does something else."""
+    import random
+
+    from asciivla.core import dsl
+
+    rnd = random.Random(1)
+    agree = total = 0
+    for i in range(30):
+        scene = generate_scene(split_seed("val", 7_300 + i), ("simple", "complex")[i % 2])
+        teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
+        while not state.done:
+            raster = encode_scene(scene, state)
+            line = prompts.goal_view(scene.instruction, raster, tuple(acts), tuple(frames))
+            if state.progress < len(scene.plan):
+                goal = scene.plan[state.progress]
+                if goal.kind == "place" and state.held != goal.obj:
+                    word, (x, y) = f"{goal.obj} object", state.object_pos(goal.obj)
+                else:
+                    word = f"{goal.target} target"
+                    x, y = next((t.x, t.y) for t in scene.targets if t.color == goal.target)
+                m = re.search(r", to (\w+ \w+) (\d+),(\d+)$", line)
+                total += 1
+                agree += bool(m) and m.group(1) == word and \
+                    math.dist((x / CELL_PX, y / CELL_PX), (int(m.group(2)), int(m.group(3)))) <= TOL
+            if rnd.random() < 1 / 3:
+                e = rnd.choice([*scene.objects, *scene.targets])
+                action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
+            else:
+                action = teacher.act(state)
+            frames.append(raster)
+            acts.append(dsl.format_action(dsl.parse(action)))
+            state = step(scene, state, action)[0]
+    assert total >= 150, total
+    assert agree / total >= 0.95, (agree, total)
+
+
+def test_goal_line_says_when_the_clauses_entity_is_not_seen():
+    """On undefined scenes the line says "not seen" exactly when the entity the first clause needs first
+    is missing from the scene (an absent target of a place clause only shows once its object is held)."""
+    missing = 0
+    for i in range(30):
+        scene = generate_scene(split_seed("val", 7_500 + i), "undefined")
+        clause = prompts.instruction_clauses(scene.instruction)[0]
+        kind, obj, tgt = clause
+        want = obj if kind == "place" else tgt
+        there = [o.color for o in scene.objects] if kind == "place" else [t.color for t in scene.targets]
+        line = prompts.goal_view(scene.instruction, encode_scene(scene, initial_state(scene)))
+        assert line.endswith(" not seen") == (want not in there), (scene.instruction, line)
+        missing += want not in there
+    assert missing >= 5, missing
+
+
+def test_ways_line_tells_a_narrow_gap_from_a_wall():
+    """ "no way (narrow gap)" on the narrow regime's scenes, "no way (blocked)" on the blocked regime's:
+    a point's way over the raster's free floor tells them apart."""
+    verdict = {"narrow": [], "blocked": []}
+    for regime in verdict:
+        for i in range(25):
+            scene = generate_scene(split_seed("val", 7_600 + i), regime)
+            line = prompts.gap_view(encode_scene(scene, initial_state(scene)))
+            assert "no way" in line, line
+            verdict[regime].append("no way (narrow gap)" in line and "no way (blocked)" not in line)
+    assert sum(verdict["narrow"]) >= 24 and sum(verdict["blocked"]) <= 1, verdict
+    reach = generate_scene(split_seed("val", 7_600), "simple")
+    assert "no way" not in prompts.gap_view(encode_scene(reach, initial_state(reach)))
+
+
+def test_slots_goal_prompt_is_slots_next_with_the_goal_and_the_gap():
+    scene = generate_scene(split_seed("val", 7_700), "narrow")
+    raster = encode_scene(scene, initial_state(scene))
+    nxt = prompts.user_message(scene.instruction, raster, profile="slots-next").split("\n")
+    goal = prompts.user_message(scene.instruction, raster, profile="slots-goal").split("\n")
+    assert len(nxt) == len(goal)
+    diff = [(a, b) for a, b in zip(nxt, goal) if a != b]
+    assert [a.split(":")[0] for a, _ in diff] == ["Next", "Ways"], diff
+    assert diff[0][1].startswith(diff[0][0] + ", ") and "narrow gap" in diff[1][1]

@@ -59,6 +59,15 @@ meta.json, and eval, serve, play and deploy apply the same one):
   camera user sees it (`clause_progress`): a visit is done when the gripper shown after a MOVE sits on
   that target, a place when a DROP happens on the target while the gripper holds that object (the
   object nearest the gripper at the last PICK). The clauses count in order, as the task does.
+- "slots-goal": the "slots-next" lines with two cues more, both read from the rasters alone. The `Next:`
+  line ends with the entity the clause needs next and its cell, copyable as a via point is: "Next: put
+  blue on green target (2 of 3), to blue object 30,40" while the clause's object is not held (the last
+  PICK did not take it), "to green target 60,20" once it is ("blue object not seen" when the raster
+  shows none: an instruction naming an absent entity). And a `Ways:` entry with no way says what cuts it
+  off: "no way (narrow gap)" when a point could still get through the raster's free floor (the `#`
+  squares leave a passage narrower than the gripper), "no way (blocked)" when not even a point can
+  (`gap_view`). On the certified scenes the point test separates the narrow regime from the blocked one
+  on 396 of 400 and 397 of 400 train scenes.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
   is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
@@ -90,9 +99,9 @@ from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_point
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
 PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "slots-via", "slots-next",
-            "raster", "slots+raster", "ways")
+            "slots-goal", "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
-EARLIER_RASTERS = ("slots-placed", "slots-next")  # profiles whose prompt reads the episode's earlier rasters too
+EARLIER_RASTERS = ("slots-placed", "slots-next", "slots-goal")  # profiles whose prompt reads the episode's earlier rasters too
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
     "paper": "the 96x54 ASCII raster (after the paper's system prompt)",
@@ -111,6 +120,11 @@ READS = {
                   "not the raster itself, with what changes each step last, the first waypoint of a path planned "
                   "on the raster for each entity the straight way misses, and the instruction's next clause, "
                   "tracked over the episode's rasters",
+    "slots-goal": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
+                  "not the raster itself, with what changes each step last, the first waypoint of a path planned "
+                  "on the raster for each entity the straight way misses (or whether a narrow gap or a wall cuts "
+                  "it off), and the instruction's next clause with the cell it needs next, tracked over the "
+                  "episode's rasters",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
     "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
@@ -324,6 +338,39 @@ def via_view(raster: str) -> str:
     return "Ways: " + ("; ".join(parts) or "all straight")
 
 
+POINT_CLEAR = 1.0  # px: a grid cell a point can stand on lies this far outside the raster's `#` squares
+
+
+def point_reachable(raster: str, x: int, y: int) -> bool:
+    """Could a point (not the gripper) get from the gripper shown in `raster` to grid cell (x, y) over the
+    raster's free floor, 8-connected on the action grid? False without a gripper in the raster."""
+    import cv2
+    import numpy as np
+
+    from ..core.scene import px_to_grid
+    from ..core.shield import _raster_map
+
+    rm = _raster_map(raster)
+    if rm.gripper is None:
+        return False
+    free = (rm.grid >= POINT_CLEAR).astype(np.uint8)
+    _, lab = cv2.connectedComponents(free, connectivity=8)
+    col, row = px_to_grid(*rm.gripper)
+    here = lab[row, col]
+    return bool(here) and here == lab[min(max(int(y), 0), GRID_H - 1), min(max(int(x), 0), GRID_W - 1)]
+
+
+def gap_view(raster: str) -> str:
+    """The `Ways:` line of the "slots-goal" profile: `via_view`'s, each "no way" saying what cuts it off."""
+    parts = []
+    for w, k, x, y, way, v in route_entries(raster):
+        if way == "via":
+            parts.append(f"{w} {k} {x},{y} via {v[0]},{v[1]}")
+        elif way == "none":
+            parts.append(f"{w} {k} {x},{y} no way (" + ("narrow gap" if point_reachable(raster, x, y) else "blocked") + ")")
+    return "Ways: " + ("; ".join(parts) or "all straight")
+
+
 def _box(n, cc, rr) -> str:
     return (f"{int(cc.min()) * CELLS_X}-{int(cc.max()) * CELLS_X + CELLS_X - 1},"
             f"{int(rr.min()) * CELLS_Y}-{int(rr.max()) * CELLS_Y + CELLS_Y - 1} n{n}")
@@ -445,8 +492,15 @@ def _near(points, x: float, y: float, reach: float) -> str | None:
 
 def clause_progress(instruction: str, raster: str, actions: tuple[str, ...] = (),
                     frames: tuple[str, ...] = ()) -> int | None:
-    """How many clauses of the instruction are done, read from the episode as the controller saw it:
-    `frames` are the rasters the previous `actions` were taken from (oldest first), `raster` the current
+    """How many clauses of the instruction are done (`clause_state`'s first value), None where it reads none."""
+    state = clause_state(instruction, raster, actions, frames)
+    return None if state is None else state[0]
+
+
+def clause_state(instruction: str, raster: str, actions: tuple[str, ...] = (),
+                 frames: tuple[str, ...] = ()) -> tuple[int, str | None] | None:
+    """(clauses done, colour of the object held or None): how many clauses of the instruction are done,
+    read from the episode as the controller saw it: `frames` are the rasters the previous `actions` were taken from (oldest first), `raster` the current
     one. The gripper is where the last MOVE went (the first raster's gripper before any); the targets are
     read from the first raster (they do not move). A visit counts when a MOVE ends within `VISIT_CELLS`
     of the clause's target, a place when a DROP is made within `PLACE_CELLS` of it while holding the
@@ -483,7 +537,7 @@ def clause_progress(instruction: str, raster: str, actions: tuple[str, ...] = ()
                     and math.dist(grip, at) <= PLACE_CELLS:
                 done += 1
             held = None
-    return done
+    return done, held
 
 
 def next_view(instruction: str, raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
@@ -499,17 +553,46 @@ def next_view(instruction: str, raster: str, actions: tuple[str, ...] = (), fram
     return f"Next: {what} ({done + 1} of {len(clauses)})"
 
 
+def goal_view(instruction: str, raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
+    """The `Next:` line of the "slots-goal" profile: `next_view`'s and the entity the clause needs next
+    with its cell in the current raster (see the module docstring)."""
+    line = next_view(instruction, raster, actions, frames)
+    state = clause_state(instruction, raster, actions, frames)
+    clauses = instruction_clauses(instruction)
+    if state is None or clauses is None or state[0] >= len(clauses):
+        return line
+    (kind, obj, tgt), held = clauses[state[0]], state[1]
+    _, objects, targets, _, _ = _read_blobs(raster)
+    if kind == "place" and held != obj:
+        found = [(x, y) for y, x, w in objects if w == obj]
+        if not found:  # an object on its own colour's target is one blob with it (as clause_state reads)
+            start = {w for _, _, w in _read_blobs(frames[0] if frames else raster)[1]}
+            found = [(x, y) for y, x, w in targets if w == obj and obj in start]
+        word = f"{obj} object"
+    else:
+        found = [(x, y) for y, x, w in targets if w == tgt]
+        word = f"{tgt} target"
+    if not found:
+        return f"{line}, {word} not seen"
+    if len(found) > 1:  # several blobs of one colour: the nearest to where the gripper is shown
+        grip = _read_blobs(raster)[0]
+        if grip is not None:
+            found.sort(key=lambda p: math.dist(p, grip))
+    return f"{line}, to {word} {found[0][0]},{found[0][1]}"
+
+
 def user_message(instruction: str, raster: str, history: str | HistorySpec = DEFAULT_HISTORY,
                  actions: tuple[str, ...] = (), frames: tuple[str, ...] = (), profile: str = DEFAULT_PROFILE) -> str:
     """Text of the user turn."""
     spec = history if isinstance(history, HistorySpec) else HistorySpec.parse(history)
     profile = check_profile(profile)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "slots-tail": slot_view,
-            "slots-placed": slot_view, "slots-via": slot_view, "slots-next": slot_view,
+            "slots-placed": slot_view, "slots-via": slot_view, "slots-next": slot_view, "slots-goal": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
-    ways = via_view(raster) if profile in ("slots-via", "slots-next") else None
-    task = next_view(instruction, raster, actions, frames) if profile == "slots-next" else None
+    ways = via_view(raster) if profile in ("slots-via", "slots-next") else gap_view(raster) if profile == "slots-goal" else None
+    task = (next_view if profile == "slots-next" else goal_view)(instruction, raster, actions, frames) \
+        if profile in ("slots-next", "slots-goal") else None
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
@@ -524,7 +607,7 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     if profile == "slots-via":  # slots-tail with the ways, which change with the gripper, before it
         grip, objects, targets, obstacles = raster.split("\n")
         return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, objects, ways, grip])
-    if profile == "slots-next":  # slots-via with the task state after the history
+    if profile in ("slots-next", "slots-goal"):  # slots-via with the task state after the history
         grip, objects, targets, obstacles = raster.split("\n")
         return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, task, objects, ways, grip])
     return "\n".join([f"Instruction: {instruction}", *history_lines, f"Image:\n{raster}"])

@@ -112,6 +112,8 @@ class TrainConfig:
     slots-via (slots-tail and a Ways line: the first waypoint of a raster-planned path to each entity the
     straight way misses; train it on --teacher via data), slots-next (slots-via and a Next line: the
     instruction's clause still to do, tracked over the episode's rasters; the shipped default's),
+    slots-goal (slots-next whose Next line names the entity and cell the clause needs next and whose Ways
+    line says whether a narrow gap or a wall cuts an entity off),
     raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
     points and blocked marks); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
