@@ -88,7 +88,7 @@ def test_make_imports_the_module_itself():
 
 
 def test_prompt_of_a_profile_that_reads_earlier_rasters_takes_them_from_the_caller():
-    """The shipped profile (slots-next) tracks the instruction over the episode's rasters: `env.prompt`
+    """The shipped profile (slots-goal) tracks the instruction over the episode's rasters: `env.prompt`
     builds it from the observations the caller kept, as eval builds it in process, and refuses without."""
     from asciivla.acting import prompts
     from asciivla.env import prompt
@@ -100,17 +100,17 @@ def test_prompt_of_a_profile_that_reads_earlier_rasters_takes_them_from_the_call
             break
     teacher, rasters, nexts, done = TeacherPolicy(), [], [], False
     while not done:
-        msgs = prompt(obs, "actions", "slots-next", earlier_rasters=rasters)
+        msgs = prompt(obs, "actions", "slots-goal", earlier_rasters=rasters)
         assert msgs == prompts.messages(obs["instruction"], obs["ascii"], "actions", tuple(obs["actions"].split()),
-                                        tuple(rasters), "slots-next")
+                                        tuple(rasters), "slots-goal")
         nexts.append(next(ln for ln in msgs[-1]["content"].split("\n") if ln.startswith("Next: ")))
         a = teacher.act([Observation(obs["instruction"], obs["ascii"], scene=info["scene"], state=info["state"])])[0]
         rasters.append(obs["ascii"])
         obs, _, term, trunc, info = env.step(a)
         done = term or trunc
     n = len(info["scene"].plan)
-    assert nexts[0].endswith(f"(1 of {n})") and nexts[-1].endswith(f"({n} of {n})"), nexts
+    assert f"(1 of {n})" in nexts[0] and f"({n} of {n})" in nexts[-1], nexts
     with pytest.raises(ValueError, match="earlier_rasters"):
-        prompt(obs, "actions", "slots-next")
+        prompt(obs, "actions", "slots-goal")
     with pytest.raises(ValueError, match="one per previous action"):
-        prompt(obs, "actions", "slots-next", earlier_rasters=rasters[:-1])
+        prompt(obs, "actions", "slots-goal", earlier_rasters=rasters[:-1])
