@@ -415,14 +415,27 @@ def test_instruction_clauses_read_every_template_and_connector():
     assert prompts.next_view("Dance.", encode_scene(generate_scene(split_seed("val", 1), "simple"))) == "Next: unknown"
 
 
+def _erring_step(rnd, scene, teacher, state, raster, frames, acts):
+    """One step of a teacher that a third of the time does something else (a MOVE to a random entity, a
+    grip); the raster and the canonical action are appended to the episode's `frames` and `acts`."""
+    from asciivla.core import dsl
+
+    if rnd.random() < 1 / 3:
+        e = rnd.choice([*scene.objects, *scene.targets])
+        action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
+    else:
+        action = teacher.act(state)
+    frames.append(raster)
+    acts.append(dsl.format_action(dsl.parse(action)))
+    return step(scene, state, action)[0]
+
+
 def test_next_line_follows_the_simulators_progress_through_mistakes():
     """The tracked clause is read from the rasters and the previous actions only; along val rollouts of
     multi-clause scenes by a teacher that a third of the time does something else (a MOVE to a random
     entity, a grip) it agrees with the simulator's own progress, out-of-order visits and wrong drops
     included."""
     import random
-
-    from asciivla.core import dsl
 
     rnd = random.Random(0)
     agree = total = advanced = 0
@@ -437,14 +450,7 @@ def test_next_line_follows_the_simulators_progress_through_mistakes():
             agree += got == state.progress
             total += 1
             advanced += state.progress > 0
-            if rnd.random() < 1 / 3:
-                e = rnd.choice([*scene.objects, *scene.targets])
-                action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
-            else:
-                action = teacher.act(state)
-            frames.append(raster)
-            acts.append(dsl.format_action(dsl.parse(action)))
-            state = step(scene, state, action)[0]
+            state = _erring_step(rnd, scene, teacher, state, raster, frames, acts)
     assert total >= 150 and advanced >= 50, (total, advanced)
     assert agree / total >= 0.98, (agree, total)
     assert prompts.clause_progress(scene.instruction, raster, tuple(acts), ()) is None  # rasters missing
@@ -455,8 +461,6 @@ def test_goal_line_names_the_cell_the_simulators_next_subgoal_needs():
     is the one the simulator's state needs next (the clause's object until it is held, then its target)
     along val rollouts of a teacher that a third of the time does something else."""
     import random
-
-    from asciivla.core import dsl
 
     rnd = random.Random(1)
     agree = total = 0
@@ -477,14 +481,7 @@ def test_goal_line_names_the_cell_the_simulators_next_subgoal_needs():
                 total += 1
                 agree += bool(m) and m.group(1) == word and \
                     math.dist((x / CELL_PX, y / CELL_PX), (int(m.group(2)), int(m.group(3)))) <= TOL
-            if rnd.random() < 1 / 3:
-                e = rnd.choice([*scene.objects, *scene.targets])
-                action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
-            else:
-                action = teacher.act(state)
-            frames.append(raster)
-            acts.append(dsl.format_action(dsl.parse(action)))
-            state = step(scene, state, action)[0]
+            state = _erring_step(rnd, scene, teacher, state, raster, frames, acts)
     assert total >= 150, total
     assert agree / total >= 0.95, (agree, total)
 
