@@ -12,6 +12,7 @@ measured fp32 near-tie (llama.cpp sums in its own order, another order for anoth
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -220,3 +221,64 @@ def test_the_gguf_cache_keeps_the_most_recently_used_exports(tmp_path):
     gone = llamacpp.prune_gguf_cache(tmp_path, 2, keep=files[1])
     assert sorted(p.name for p in gone) == ["2.f32.gguf", "3.f32.gguf"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["0.f32.gguf", "1.f32.gguf", "4.f32.gguf", "5.f32.gguf.123.tmp"]
+
+
+@pytest.mark.slow
+def test_the_shipped_default_on_llama_cpps_own_server_gives_the_in_process_episodes(shipped, tmp_path):
+    """What a user of llama.cpp's OpenAI server gets (docs/serving.md): the shipped controller's merged
+    GGUF served by `python -m llama_cpp.server`, driven by `asciivla eval --policy openai:URL --model
+    asciivla --profile P`, ends the same episodes as `asciivla eval --policy default` on the same seeds
+    (llama.cpp and the lean decoder sum in their own orders: at least 90 % of them, not all)."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    pytest.importorskip("llama_cpp", reason=LLAMA_CPP_MISSING)
+    pytest.importorskip("llama_cpp.server.app", reason="llama-cpp-python's server extra is not installed "
+                                                       "(pip install 'llama-cpp-python[server]')")
+    from asciivla import cli
+    from asciivla.policies.shipped import default_policy
+
+    spec, why = default_policy()
+    assert why is None, why
+    profile = json.loads((Path(SHIPPED) / "meta.json").read_text())["profile"]
+    model, _ = shipped
+    gguf = llamacpp.export_gguf(model.state_dict(), loading.smollm2_gguf(), tmp_path / "shipped.f32.gguf", "F32")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"http://127.0.0.1:{port}"
+    log = open(tmp_path / "server.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "llama_cpp.server", "--model", str(gguf), "--model_alias", "asciivla",
+                             "--n_ctx", "4096", "--port", str(port), "--n_threads", str(torch.get_num_threads())],
+                            stdout=log, stderr=subprocess.STDOUT)
+    try:
+        for _ in range(240):
+            try:
+                with urllib.request.urlopen(url + "/v1/models", timeout=2) as r:
+                    listed = [m["id"] for m in json.loads(r.read())["data"]]
+                break
+            except OSError:
+                assert proc.poll() is None, (tmp_path / "server.log").read_text()[-2000:]
+                time.sleep(0.5)
+        else:
+            raise AssertionError("llama.cpp's server did not answer in 120 s")
+        assert listed == ["asciivla"]
+        common = ["--episodes-per-regime", "2", "--split", "val", "--batch-size", "10"]
+        assert cli.main(["eval", "--policy", f"openai:{url}", "--model", "asciivla", "--profile", profile, *common,
+                         "--out", str(tmp_path / "served")]) == 0
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        log.close()
+    assert cli.main(["eval", "--policy", "default", *common, "--out", str(tmp_path / "local")]) == 0
+
+    def outcomes(d):
+        return [(e["regime"], e["seed"], e["outcome"]) for e in map(json.loads, (d / "episodes.jsonl").read_text().splitlines())]
+
+    served, local = outcomes(tmp_path / "served"), outcomes(tmp_path / "local")
+    assert len(served) == len(local) == 10 and [s[:2] for s in served] == [s[:2] for s in local]
+    assert sum(a == b for a, b in zip(served, local)) >= 9, (served, local)
