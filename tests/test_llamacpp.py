@@ -23,7 +23,7 @@ pytest.importorskip("transformers")
 pytest.importorskip("gguf")
 
 from ties import LLAMA_CPP_MARGIN as FP32_TIE  # noqa: E402
-from ties import first_parting_margin
+from ties import assert_mostly_same_episodes, first_parting_margin
 
 from asciivla.core.errors import InputError  # noqa: E402
 from asciivla.inference import llamacpp, loading  # noqa: E402
@@ -276,9 +276,4 @@ def test_the_shipped_default_on_llama_cpps_own_server_gives_the_in_process_episo
         log.close()
     assert cli.main(["eval", "--policy", "default", *common, "--out", str(tmp_path / "local")]) == 0
 
-    def outcomes(d):
-        return [(e["regime"], e["seed"], e["outcome"]) for e in map(json.loads, (d / "episodes.jsonl").read_text().splitlines())]
-
-    served, local = outcomes(tmp_path / "served"), outcomes(tmp_path / "local")
-    assert len(served) == len(local) == 10 and [s[:2] for s in served] == [s[:2] for s in local]
-    assert sum(a == b for a, b in zip(served, local)) >= 9, (served, local)
+    assert_mostly_same_episodes(tmp_path / "served", tmp_path / "local", 10, 9)

@@ -19,7 +19,7 @@ pytest.importorskip("openai")
 
 from test_policies_hf import observations, train_tiny  # noqa: E402
 from test_train import cache, make_dataset  # noqa: E402,F401
-from ties import assert_same_answers, dtype  # noqa: E402
+from ties import assert_mostly_same_episodes, assert_same_answers, dtype  # noqa: E402
 
 from asciivla.core import dsl, sim  # noqa: E402
 from asciivla.core.scenes import generate_scene  # noqa: E402
@@ -207,9 +207,4 @@ def test_the_shipped_default_served_gives_the_in_process_episodes(tmp_path):
         srv.stop()
     assert cli.main(["eval", "--policy", "default", *common, "--out", str(tmp_path / "local")]) == 0
 
-    def outcomes(d):
-        return [(e["regime"], e["seed"], e["outcome"]) for e in map(json.loads, (d / "episodes.jsonl").read_text().splitlines())]
-
-    served, local = outcomes(tmp_path / "served"), outcomes(tmp_path / "local")
-    assert len(served) == len(local) == 10 and [s[:2] for s in served] == [s[:2] for s in local]
-    assert sum(a == b for a, b in zip(served, local)) >= 9, (served, local)
+    assert_mostly_same_episodes(tmp_path / "served", tmp_path / "local", 10, 9)

@@ -93,3 +93,19 @@ def first_parting_margin(model, prompt: list[int], a: list[int], b: list[int], e
     with torch.inference_mode():
         logits = model(input_ids=torch.tensor([prompt + a[:j]])).logits[0, -1].float()
     return float(logits[x] - logits[y])
+
+
+def assert_mostly_same_episodes(served, local, n: int, at_least: int) -> None:
+    """Two `asciivla eval` runs of one controller through two engines (a server and in process) on the
+    same seeds: the same `n` (regime, seed) episodes in order, and at least `at_least` with the same
+    outcome (engines sum in their own orders, so a near-tie may part them)."""
+    import json
+    from pathlib import Path
+
+    def outcomes(d):
+        return [(e["regime"], e["seed"], e["outcome"])
+                for e in map(json.loads, (Path(d) / "episodes.jsonl").read_text().splitlines())]
+
+    a, b = outcomes(served), outcomes(local)
+    assert len(a) == len(b) == n and [s[:2] for s in a] == [s[:2] for s in b], (a, b)
+    assert sum(x == y for x, y in zip(a, b)) >= at_least, (a, b)
