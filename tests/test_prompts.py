@@ -105,7 +105,7 @@ def test_every_profile_builds_from_the_same_fields():
             nxt = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-next")
             lines = nxt[-1]["content"].split("\n")
             ways = lines.index(prompts.via_view(raster))
-            assert user.split("\n") == lines[:ways] + [prompts.gap_view(raster)] + lines[ways + 1:]
+            assert user.split("\n") == lines[:ways] + [prompts.via_view(raster, gaps=True)] + lines[ways + 1:]
             started = prompts.messages(scene.instruction, raster, "actions", profile="slots-goal")[-1]["content"]
             assert re.search(r"\nNext: .* \(1 of \d\), to \w+ (object|target) \d+,\d+\n", started), started
         else:
@@ -469,7 +469,7 @@ def test_goal_line_names_the_cell_the_simulators_next_subgoal_needs():
         teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
         while not state.done:
             raster = encode_scene(scene, state)
-            line = prompts.goal_view(scene.instruction, raster, tuple(acts), tuple(frames))
+            line = prompts.next_view(scene.instruction, raster, tuple(acts), tuple(frames), goal=True)
             if state.progress < len(scene.plan):
                 goal = scene.plan[state.progress]
                 if goal.kind == "place" and state.held != goal.obj:
@@ -496,7 +496,7 @@ def test_goal_line_says_when_the_clauses_entity_is_not_seen():
         kind, obj, tgt = clause
         want = obj if kind == "place" else tgt
         there = [o.color for o in scene.objects] if kind == "place" else [t.color for t in scene.targets]
-        line = prompts.goal_view(scene.instruction, encode_scene(scene, initial_state(scene)))
+        line = prompts.next_view(scene.instruction, encode_scene(scene, initial_state(scene)), goal=True)
         assert line.endswith(" not seen") == (want not in there), (scene.instruction, line)
         missing += want not in there
     assert missing >= 5, missing
@@ -509,12 +509,12 @@ def test_ways_line_tells_a_narrow_gap_from_a_wall():
     for regime in verdict:
         for i in range(25):
             scene = generate_scene(split_seed("val", 7_600 + i), regime)
-            line = prompts.gap_view(encode_scene(scene, initial_state(scene)))
+            line = prompts.via_view(encode_scene(scene, initial_state(scene)), gaps=True)
             assert "no way" in line, line
             verdict[regime].append("no way (narrow gap)" in line and "no way (blocked)" not in line)
     assert sum(verdict["narrow"]) >= 24 and sum(verdict["blocked"]) <= 1, verdict
     reach = generate_scene(split_seed("val", 7_600), "simple")
-    assert "no way" not in prompts.gap_view(encode_scene(reach, initial_state(reach)))
+    assert "no way" not in prompts.via_view(encode_scene(reach, initial_state(reach)), gaps=True)
 
 
 def test_slots_goal_prompt_is_slots_next_with_the_goal_and_the_gap():

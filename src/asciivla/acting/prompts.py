@@ -66,7 +66,7 @@ meta.json, and eval, serve, play and deploy apply the same one):
   shows none: an instruction naming an absent entity). And a `Ways:` entry with no way says what cuts it
   off: "no way (narrow gap)" when a point could still get through the raster's free floor (the `#`
   squares leave a passage narrower than the gripper), "no way (blocked)" when not even a point can
-  (`gap_view`). On the certified scenes the point test separates the narrow regime from the blocked one
+  (`via_view(raster, gaps=True)`). On the certified scenes the point test separates the narrow regime from the blocked one
   on 396 of 400 and 397 of 400 train scenes.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
@@ -331,9 +331,13 @@ def route_entries(raster: str) -> tuple[tuple[str, str, int, int, str, tuple[int
 _COLOUR_ORDER = {"red": 0, "green": 1, "blue": 2}
 
 
-def via_view(raster: str) -> str:
-    """The `Ways:` line of the "slots-via" profile (see the module docstring)."""
-    parts = [f"{w} {k} {x},{y} " + (f"via {v[0]},{v[1]}" if way == "via" else "no way")
+def via_view(raster: str, gaps: bool = False) -> str:
+    """The `Ways:` line of the "slots-via" profile (see the module docstring); with `gaps` (the
+    "slots-goal" profile's), each "no way" also says what cuts it off: "(narrow gap)" or "(blocked)"."""
+    def no_way(x, y):
+        return "no way" + ((" (narrow gap)" if point_reachable(raster, x, y) else " (blocked)") if gaps else "")
+
+    parts = [f"{w} {k} {x},{y} " + (f"via {v[0]},{v[1]}" if way == "via" else no_way(x, y))
              for w, k, x, y, way, v in route_entries(raster) if way != "straight"]
     return "Ways: " + ("; ".join(parts) or "all straight")
 
@@ -341,9 +345,10 @@ def via_view(raster: str) -> str:
 POINT_CLEAR = 1.0  # px: a grid cell a point can stand on lies this far outside the raster's `#` squares
 
 
-def point_reachable(raster: str, x: int, y: int) -> bool:
-    """Could a point (not the gripper) get from the gripper shown in `raster` to grid cell (x, y) over the
-    raster's free floor, 8-connected on the action grid? False without a gripper in the raster."""
+@lru_cache(maxsize=64)
+def _floor_labels(raster: str):
+    """The raster's free floor for a point (action-grid cells `POINT_CLEAR` px outside the `#` squares),
+    8-connected components, and the label of the gripper's cell (0 without a gripper): once per raster."""
     import cv2
     import numpy as np
 
@@ -351,24 +356,18 @@ def point_reachable(raster: str, x: int, y: int) -> bool:
     from ..core.shield import _raster_map
 
     rm = _raster_map(raster)
+    _, lab = cv2.connectedComponents((rm.grid >= POINT_CLEAR).astype(np.uint8), connectivity=8)
     if rm.gripper is None:
-        return False
-    free = (rm.grid >= POINT_CLEAR).astype(np.uint8)
-    _, lab = cv2.connectedComponents(free, connectivity=8)
+        return lab, 0
     col, row = px_to_grid(*rm.gripper)
-    here = lab[row, col]
+    return lab, int(lab[row, col])
+
+
+def point_reachable(raster: str, x: int, y: int) -> bool:
+    """Could a point (not the gripper) get from the gripper shown in `raster` to grid cell (x, y) over the
+    raster's free floor, 8-connected on the action grid? False without a gripper in the raster."""
+    lab, here = _floor_labels(raster)
     return bool(here) and here == lab[min(max(int(y), 0), GRID_H - 1), min(max(int(x), 0), GRID_W - 1)]
-
-
-def gap_view(raster: str) -> str:
-    """The `Ways:` line of the "slots-goal" profile: `via_view`'s, each "no way" saying what cuts it off."""
-    parts = []
-    for w, k, x, y, way, v in route_entries(raster):
-        if way == "via":
-            parts.append(f"{w} {k} {x},{y} via {v[0]},{v[1]}")
-        elif way == "none":
-            parts.append(f"{w} {k} {x},{y} no way (" + ("narrow gap" if point_reachable(raster, x, y) else "blocked") + ")")
-    return "Ways: " + ("; ".join(parts) or "all straight")
 
 
 def _box(n, cc, rr) -> str:
@@ -540,29 +539,27 @@ def clause_state(instruction: str, raster: str, actions: tuple[str, ...] = (),
     return done, held
 
 
-def next_view(instruction: str, raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
-    """The `Next:` line of the "slots-next" profile: the clause still to do, "(k of n)"."""
+def _clause_text(kind: str, obj: str | None, tgt: str) -> str:
+    return f"visit {tgt} target" if kind == "visit" else f"put {obj} on {tgt} target"
+
+
+def next_view(instruction: str, raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = (),
+              goal: bool = False) -> str:
+    """The `Next:` line of the "slots-next" profile: the clause still to do, "(k of n)"; with `goal` (the
+    "slots-goal" profile's), also the entity the clause needs next with its cell in the current raster
+    (see the module docstring)."""
     clauses = instruction_clauses(instruction)
-    done = clause_progress(instruction, raster, actions, frames)
-    if clauses is None or done is None:
+    state = clause_state(instruction, raster, actions, frames)
+    if clauses is None or state is None:
         return "Next: unknown"
+    done, held = state
     if done >= len(clauses):
         return "Next: done"
     kind, obj, tgt = clauses[done]
-    what = f"visit {tgt} target" if kind == "visit" else f"put {obj} on {tgt} target"
-    return f"Next: {what} ({done + 1} of {len(clauses)})"
-
-
-def goal_view(instruction: str, raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> str:
-    """The `Next:` line of the "slots-goal" profile: `next_view`'s and the entity the clause needs next
-    with its cell in the current raster (see the module docstring)."""
-    line = next_view(instruction, raster, actions, frames)
-    state = clause_state(instruction, raster, actions, frames)
-    clauses = instruction_clauses(instruction)
-    if state is None or clauses is None or state[0] >= len(clauses):
+    line = f"Next: {_clause_text(kind, obj, tgt)} ({done + 1} of {len(clauses)})"
+    if not goal:
         return line
-    (kind, obj, tgt), held = clauses[state[0]], state[1]
-    _, objects, targets, _, _ = _read_blobs(raster)
+    grip, objects, targets, _, _ = _read_blobs(raster)
     if kind == "place" and held != obj:
         found = [(x, y) for y, x, w in objects if w == obj]
         if not found:  # an object on its own colour's target is one blob with it (as clause_state reads)
@@ -574,10 +571,8 @@ def goal_view(instruction: str, raster: str, actions: tuple[str, ...] = (), fram
         word = f"{tgt} target"
     if not found:
         return f"{line}, {word} not seen"
-    if len(found) > 1:  # several blobs of one colour: the nearest to where the gripper is shown
-        grip = _read_blobs(raster)[0]
-        if grip is not None:
-            found.sort(key=lambda p: math.dist(p, grip))
+    if len(found) > 1 and grip is not None:  # several blobs of one colour: the nearest to the gripper shown
+        found.sort(key=lambda p: math.dist(p, grip))
     return f"{line}, to {word} {found[0][0]},{found[0][1]}"
 
 
@@ -590,8 +585,8 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
             "slots-placed": slot_view, "slots-via": slot_view, "slots-next": slot_view, "slots-goal": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
-    ways = via_view(raster) if profile in ("slots-via", "slots-next") else gap_view(raster) if profile == "slots-goal" else None
-    task = (next_view if profile == "slots-next" else goal_view)(instruction, raster, actions, frames) \
+    ways = via_view(raster, gaps=profile == "slots-goal") if profile in ("slots-via", "slots-next", "slots-goal") else None
+    task = next_view(instruction, raster, actions, frames, goal=profile == "slots-goal") \
         if profile in ("slots-next", "slots-goal") else None
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:

@@ -111,9 +111,9 @@ class TrainConfig:
     slots-placed (slots-tail and a Placed line: which objects sit on a target, read from the rasters),
     slots-via (slots-tail and a Ways line: the first waypoint of a raster-planned path to each entity the
     straight way misses; train it on --teacher via data), slots-next (slots-via and a Next line: the
-    instruction's clause still to do, tracked over the episode's rasters; the shipped default's),
+    instruction's clause still to do, tracked over the episode's rasters),
     slots-goal (slots-next whose Next line names the entity and cell the clause needs next and whose Ways
-    line says whether a narrow gap or a wall cuts an entity off),
+    line says whether a narrow gap or a wall cuts an entity off; the shipped default's),
     raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
     points and blocked marks); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
