@@ -106,7 +106,9 @@ def test_each_mistake_costs_what_it_should():
     assert near["found"] == 4 and near["perfect"]  # 2 grid cells off on each axis: still read
 
     shifted = score_reading(replace(TRUTH, objects=(("red", 13, 10), ("green", 100, 20))), TRUTH)
-    assert (shifted["found"], shifted["missing"], shifted["extra"]) == (3, 1, 1)
+    assert (shifted["found"], shifted["missing"], shifted["extra"], shifted["near"]) == (3, 1, 1, 4)
+    roughly = score_reading(replace(TRUTH, objects=(("red", 18, 2), ("green", 100, 29))), TRUTH)
+    assert (roughly["found"], roughly["near"]) == (2, 3)  # 8 grid cells off on each axis is near, 9 is not
     assert (shifted["objects_found"], shifted["colour_checked"], shifted["colour_right"]) == (1, 2, 2)
     assert not shifted["perfect"] and shifted["obstacle_iou"] == [1.0, 1.0]
 
@@ -125,8 +127,26 @@ def test_each_mistake_costs_what_it_should():
     assert (no_gripper["gripper_found"], no_gripper["missing"], no_gripper["found"]) == (0, 1, 3)
 
     a = reading.aggregate([perfect, shifted, dropped])
-    assert a["entity_share"] == 11 / 12 and a["obstacle_iou_good"] == 5 / 6 and a["perfect"] == 1 / 3
+    assert a["entity_share"] == 11 / 12 and a["near_share"] == 1.0 and a["obstacle_iou_good"] == 5 / 6 and a["perfect"] == 1 / 3
     assert a["obstacle_iou_median"] == 1.0 and a["missing"] == 1 and a["obstacles_missing"] == 1
+
+
+def test_position_errors_say_how_far_off_each_entity_is():
+    pred = replace(TRUTH, gripper=(40, 57), objects=(("red", 13, 10), ("red", 30, 30)), targets=())
+    assert reading.position_errors(pred, TRUTH) == [("gripper", 10, 7), ("object", 3, 0)]  # the nearest red; no
+    assert reading.position_errors(TRUTH, TRUTH) == [("gripper", 0, 0), ("object", 0, 0), ("object", 0, 0),
+                                                     ("target", 0, 0)]  # green object, no blue target guessed
+    from asciivla.apps.reading import reading_errors, shuffled_truths
+
+    rows = [{"truth": reading.format_reading(TRUTH), "prediction": reading.format_reading(pred)}]
+    assert reading_errors(rows) == {"x_error_median": 3.25, "y_error_median": 1.75, "with_a_guess": 0.5,
+                                    "near_share": 0.25}  # the red object only: the gripper is 10 cells off
+    moved = replace(TRUTH, gripper=(0, 0))  # a step later: the same scene
+    other = Reading(gripper=(1, 1), objects=(("red", 2, 2),), targets=(("red", 3, 3),))  # another scene
+    null = shuffled_truths([{"truth": reading.format_reading(r), "prediction": ""} for r in (TRUTH, moved, other)])
+    assert [parse_reading(r["truth"]) for r in null] == [TRUTH, moved, other]
+    assert [parse_reading(r["prediction"]) for r in null] == [other, other, TRUTH]  # another scene's truth each
+    assert [parse_reading(r["prediction"]) for r in shuffled_truths(null[:2])] == [moved, TRUTH]  # one scene only
 
 
 def test_the_parser_reads_what_it_can():
@@ -315,10 +335,16 @@ def test_a_reading_run_writes_its_adapter_task_and_learning_curve(reader):
     assert [r["examples"] for r in log if "loss" in r] == [2, 4, 6]
     probes = [r for r in log if "probe/n" in r]
     assert [(r["step"], r["examples"], r["probe/n"]) for r in probes] == [(0, 0, 2), (3, 6, 2)]
-    for key in ("entity_share", "gripper_share", "colour_accuracy", "obstacle_iou_median", "obstacle_iou_good",
-                "perfect", "missing", "extra", "obstacles_missing", "obstacles_extra"):
+    for key in ("entity_share", "near_share", "gripper_share", "colour_accuracy", "obstacle_iou_median",
+                "obstacle_iou_good", "perfect", "entities", "found", "near", "missing", "extra", "obstacles",
+                "obstacles_missing", "obstacles_extra"):
         assert all(f"probe/{key}" in r for r in probes), key
     assert all(r["probe/perfect"] == 0.0 and r["probe/missing"] > 0 for r in probes)  # 6 tokens hold no whole reading
+    assert all(r["probe/entities"] == r["probe/found"] + r["probe/missing"] for r in probes)
+    kept = read_jsonl(out / "probe_readings.jsonl")  # the last probe's readings beside their truths
+    truths = [reading.truth_reading(s.scene, s.state) for s in reading.reading_states("val", 2, 500_000_000)]
+    assert [(r["step"], r["examples"], r["i"]) for r in kept] == [(3, 6, 0), (3, 6, 1)]
+    assert [parse_reading(r["truth"]) for r in kept] == truths and all(isinstance(r["prediction"], str) for r in kept)
     assert (out / "probe.png").stat().st_size > 0 and (out / "loss.png").stat().st_size > 0
 
 
@@ -390,3 +416,94 @@ def test_probe_reading_refuses_an_encoding_the_policy_would_not_read(policy, tmp
     assert main(["probe-reading", "--policy", policy, "--encoding", "rulers", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"--encoding rulers: --policy {policy}" in err, err
+
+
+def test_reading_curves_put_the_runs_probes_side_by_side(reader, tmp_path, capsys):
+    from asciivla.apps.reading import reading_errors, shuffled_truths
+
+    out, _ = reader
+    assert main(["reading-curves", str(out), "--out", str(tmp_path / "c")]) == 0
+    assert "| rulers | 6 | 2 |" in capsys.readouterr().out
+    m = json.loads((tmp_path / "c" / "curves.json").read_text())
+    last = [r for r in read_jsonl(out / "train_log.jsonl") if "probe/n" in r][-1]
+    row, null = m["runs"]  # the run, then the null reader on the same states: each read as another scene's truth
+    assert m["at"] == 6 and row["encoding"] == "rulers" and row["examples"] == 6
+    assert (row["entities"], row["found"]) == (last["probe/entities"], last["probe/found"])
+    assert row["interval"][0] <= 100 * last["probe/entity_share"] <= row["interval"][1]
+    assert (tmp_path / "c" / "curves.png").stat().st_size > 0 and "rulers" in (tmp_path / "c" / "curves.md").read_text()
+    kept = read_jsonl(out / "probe_readings.jsonl")
+    assert row["x_error_median"] == reading_errors(kept)["x_error_median"]  # the readings of that probe, kept
+    a = reading.aggregate([score_reading(parse_reading(r["prediction"]), parse_reading(r["truth"]))
+                           for r in shuffled_truths(kept)])
+    assert null["null"] == "shuffled truths" and (null["entities"], null["found"]) == (a["entities"], a["found"])
+    assert main(["reading-curves", str(out), "--at", "3", "--out", str(tmp_path / "early")]) == 0
+    early = json.loads((tmp_path / "early" / "curves.json").read_text())["runs"][0]
+    assert early["examples"] == 0 and "x_error_median" not in early  # step 0's probe, whose readings were not kept
+
+
+def test_reading_curves_count_the_probe_entities_of_runs_logged_without_them(reader, tmp_path):
+    from asciivla.apps.reading import CurvesArgs, curves
+
+    out, _ = reader
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "meta.json").write_text((out / "meta.json").read_text())
+    with open(old / "train_log.jsonl", "w") as f:  # the rows as runs before the probe logged its counts wrote them
+        for r in read_jsonl(out / "train_log.jsonl"):
+            f.write(json.dumps({k: v for k, v in r.items() if k not in ("probe/entities", "probe/found")}) + "\n")
+    row = json.loads((curves(CurvesArgs(runs=[old], out=tmp_path / "c")) / "curves.json").read_text())["runs"][0]
+    last = [r for r in read_jsonl(out / "train_log.jsonl") if "probe/n" in r][-1]
+    assert (row["entities"], row["found"]) == (last["probe/entities"], last["probe/found"])
+
+
+@pytest.mark.parametrize("make,named", [
+    (lambda d: None, "no meta.json"),
+    (lambda d: (d / "meta.json").write_text(json.dumps({"task": "act"})), "not a reading run"),
+    (lambda d: ((d / "meta.json").write_text(json.dumps({"task": "reading", "encoding": "rulers"})),
+                (d / "train_log.jsonl").write_text(json.dumps({"step": 1, "loss": 1.0}) + "\n")), "no probe rows"),
+])
+def test_reading_curves_refuse_what_is_no_reading_run_in_one_line(make, named, tmp_path, capsys):
+    d = tmp_path / "run"
+    d.mkdir()
+    make(d)
+    assert main(["reading-curves", str(d), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("asciivla reading-curves: ") and named in err, err
+    assert not (tmp_path / "c").exists()
+
+
+def test_the_picture_loss_scores_the_truth_as_training_does():
+    """Teacher-forced loss of each true reading after its own picture is the reading task's training loss of
+    that example (the same tokens, `fast.reading_examples`); after another scene's picture it differs."""
+    import torch
+
+    from asciivla.apps.reading import other_scene, picture_loss, sign_test
+    from asciivla.inference import loading
+    from asciivla.policies import load_policy
+    from asciivla.training import fast
+
+    policy = load_policy("hf:tiny-qwen3", max_new_tokens=4)
+    states = reading.reading_states("train", 6)
+    m = picture_loss(policy, states, "rulers", batch_size=4)
+    tok = loading.load_tokenizer(loading.resolve_model("tiny-qwen3"))
+    examples, _ = fast.reading_examples(_reading_cfg(None), tok, "rulers")
+    with torch.no_grad():
+        lp = fast.sequence_logps(policy.model, examples, tok.pad_token_id or tok.eos_token_id, None, "cpu")
+    assert [a for a, _ in m["per_state"]] == pytest.approx([-float(v) / e[1] for v, e in zip(lp, examples)], abs=1e-3)
+    partner = other_scene([reading.truth_reading(s.scene, s.state) for s in states])
+    assert all(j != i for i, j in enumerate(partner)) and m["n"] == 6 and m["own_lower"] <= 6
+    assert any(a != b for a, b in m["per_state"])  # another picture changes the loss
+    assert (sign_test(0, 10), sign_test(10, 10), sign_test(5, 10)) == (2 / 1024, 2 / 1024, 1.0)
+    assert sign_test(m["own_lower"], 6) == m["sign_p"]
+
+
+def test_probe_reading_measures_the_picture_loss_alone(tmp_path, capsys):
+    assert main(["probe-reading", "--policy", "hf:tiny-qwen3", "--encoding", "paper", "--states", "2",
+                 "--picture-loss", "--no-readings", "--out", str(tmp_path / "p")]) == 0
+    m = json.loads((tmp_path / "p" / "metrics.json").read_text())
+    assert m["picture_loss"]["n"] == 2 and "all" not in m and not (tmp_path / "p" / "readings.jsonl").exists()
+    assert "picture loss (mean per reading token, teacher-forced): own picture" in capsys.readouterr().out
+    assert main(["probe-reading", "--policy", "hf:tiny-qwen3", "--no-readings", "--out", str(tmp_path / "x")]) == 2
+    assert "--no-readings leaves nothing to measure" in capsys.readouterr().err
+    assert main(["probe-reading", "--policy", "slots", "--picture-loss", "--out", str(tmp_path / "x")]) == 2
+    assert "need an hf: model" in capsys.readouterr().err and not (tmp_path / "x").exists()

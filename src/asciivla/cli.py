@@ -27,6 +27,7 @@ COMMANDS = {
     "dagger": ("asciivla.apps.dagger:cli_main", "staged DAgger: rollouts, teacher relabels, training, eval"),
     "dagger-collect": ("asciivla.apps.dagger:collect_main", "one DAgger stage's data: a policy's rollouts relabelled by the teacher"),
     "probe-reading": ("asciivla.apps.reading:cli_main", "entity lists read from the raster, scored against the simulator"),
+    "reading-curves": ("asciivla.apps.reading:curves_main", "reading runs' held-out probes side by side: table and plot"),
     "compare": ("asciivla.evaluation.compare:cli_main", "rates with 95 % intervals; two runs paired on the same seeds (McNemar)"),
     "report": ("asciivla.evaluation.report:cli_main", "self-contained HTML report of a run directory"),
     "replay": ("asciivla.evaluation.replay:cli_main", "GIF/MP4 replays of recorded episodes"),

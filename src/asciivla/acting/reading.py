@@ -37,6 +37,7 @@ from . import prompts
 
 INSTRUCTION = "List the gripper, objects, targets and obstacles."
 TOLERANCE = 2  # grid cells (one raster cell) an entity may be off and still count as read
+NEAR = 8  # grid cells (four raster cells): an entity this close counts as roughly placed ("near")
 IOU_GOOD = 0.8  # an obstacle box read this well counts as read
 MAX_NEW_TOKENS = 192  # a model's generation budget per reading (a ground-truth reading is 60-164 SmolLM2 tokens)
 
@@ -190,12 +191,12 @@ def _kinded(r: Reading) -> list[tuple[str, str, int, int]]:
     return out + [("object", *e) for e in r.objects] + [("target", *e) for e in r.targets]
 
 
-def _match(truth, pred, same) -> list[tuple[int, int]]:
-    """Greedy one-to-one pairs (i, j) of true and predicted entities within `TOLERANCE` on both axes for
-    which `same(t, p)` holds, nearest first (ties: the right colour first, then list order)."""
+def _match(truth, pred, same, tol: int = TOLERANCE) -> list[tuple[int, int]]:
+    """Greedy one-to-one pairs (i, j) of true and predicted entities within `tol` grid cells on both axes
+    for which `same(t, p)` holds, nearest first (ties: the right colour first, then list order)."""
     pairs = sorted((math.hypot(t[2] - p[2], t[3] - p[3]), t[1] != p[1], i, j)
                    for i, t in enumerate(truth) for j, p in enumerate(pred)
-                   if same(t, p) and abs(t[2] - p[2]) <= TOLERANCE and abs(t[3] - p[3]) <= TOLERANCE)
+                   if same(t, p) and abs(t[2] - p[2]) <= tol and abs(t[3] - p[3]) <= tol)
     used_t, used_p, out = set(), set(), []
     for _, _, i, j in pairs:
         if i not in used_t and j not in used_p:
@@ -212,7 +213,8 @@ def score_reading(pred: Reading, truth: Reading) -> dict:
         entities/found (and per kind: gripper, objects, targets with _found): true entities, and those a
             predicted entity of the same kind and colour stands for within `TOLERANCE` grid cells on each
             axis (one-to-one, nearest first); missing (true entities not found) and extra (predicted ones
-            that stand for none);
+            that stand for none); near: true entities matched the same way within `NEAR` grid cells (four
+            raster cells), the roughly placed ones;
         colour_checked/colour_right: true objects and targets that a predicted entity of the same kind
             lies within the tolerance of, whatever its colour, and how many of those have the right colour;
         obstacles, obstacle_iou (one IoU per true obstacle box, 0 when none matches; boxes paired
@@ -220,7 +222,8 @@ def score_reading(pred: Reading, truth: Reading) -> dict:
             entity, every obstacle read to IoU >= `IOU_GOOD` and no extra obstacle.
     """
     t, p = _kinded(truth), _kinded(pred)
-    hits = _match(t, p, lambda a, b: a[0] == b[0] and a[1] == b[1])
+    same = lambda a, b: a[0] == b[0] and a[1] == b[1]  # noqa: E731
+    hits = _match(t, p, same)
     found = [t[i][0] for i, _ in hits]
     tt, pp = [e for e in t if e[0] != "gripper"], [e for e in p if e[0] != "gripper"]
     placed = _match(tt, pp, lambda a, b: a[0] == b[0])  # the right place, whatever the colour
@@ -233,6 +236,7 @@ def score_reading(pred: Reading, truth: Reading) -> dict:
             used.add(j)
     s = {
         "entities": len(t), "found": len(hits), "missing": len(t) - len(hits), "extra": len(p) - len(hits),
+        "near": len(_match(t, p, same, NEAR)),
         "gripper": int(truth.gripper is not None), "gripper_found": found.count("gripper"),
         "objects": len(truth.objects), "objects_found": found.count("object"),
         "targets": len(truth.targets), "targets_found": found.count("target"),
@@ -245,15 +249,32 @@ def score_reading(pred: Reading, truth: Reading) -> dict:
     return s
 
 
-_COUNTS = ("entities", "found", "missing", "extra", "gripper", "gripper_found", "objects", "objects_found", "targets",
-           "targets_found", "colour_checked", "colour_right", "obstacles", "obstacles_missing", "obstacles_extra")
+def position_errors(pred: Reading, truth: Reading) -> list[tuple[str, int, int]]:
+    """(kind, |dx|, |dy|) in grid cells from each true entity to the nearest predicted entity of the same
+    kind and colour (Chebyshev distance, not one-to-one); true entities with no such prediction are left
+    out. How far off a reading is where `score_reading`'s one-cell tolerance counts it as missing."""
+    p = _kinded(pred)
+    out = []
+    for kind, colour, x, y in _kinded(truth):
+        near = [(max(abs(x - q[2]), abs(y - q[3])), abs(x - q[2]), abs(y - q[3])) for q in p
+                if q[0] == kind and q[1] == colour]
+        if near:
+            _, dx, dy = min(near)
+            out.append((kind, dx, dy))
+    return out
+
+
+_COUNTS = ("entities", "found", "near", "missing", "extra", "gripper", "gripper_found", "objects", "objects_found",
+           "targets", "targets_found", "colour_checked", "colour_right", "obstacles", "obstacles_missing",
+           "obstacles_extra")
 
 
 def aggregate(scores: list[dict]) -> dict:
     """The scores of many states summed: the counts, and the rates (None where nothing was there to count).
 
     Returns:
-        states, the summed counts of `score_reading`, entity_share (found / entities, and per kind
+        states, the summed counts of `score_reading`, entity_share (found / entities; near_share: near /
+        entities, the share roughly placed, within four raster cells; and per kind
         gripper_share, objects_share, targets_share), colour_accuracy, obstacle_iou_median,
         obstacle_iou_good (share of true obstacles read to IoU >= `IOU_GOOD`), perfect (share of states).
     """
@@ -265,8 +286,9 @@ def aggregate(scores: list[dict]) -> dict:
         return out[a] / out[b] if out[b] else None
 
     ious = [v for s in scores for v in s["obstacle_iou"]]
-    out.update(entity_share=rate("found", "entities"), gripper_share=rate("gripper_found", "gripper"),
-               objects_share=rate("objects_found", "objects"), targets_share=rate("targets_found", "targets"),
+    out.update(entity_share=rate("found", "entities"), near_share=rate("near", "entities"),
+               gripper_share=rate("gripper_found", "gripper"), objects_share=rate("objects_found", "objects"),
+               targets_share=rate("targets_found", "targets"),
                colour_accuracy=rate("colour_right", "colour_checked"),
                obstacle_iou_median=float(np.median(ious)) if ious else None,
                obstacle_iou_good=sum(v >= IOU_GOOD for v in ious) / len(ious) if ious else None,

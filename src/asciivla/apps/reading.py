@@ -24,9 +24,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from tyro.conf import Positional
+
 from ..acting import prompts, reading
 from ..core.cli_args import parse_args, run_dir
 from ..core.errors import require
+from ..core.jsonl import read_jsonl
 from ..core.scene import REGIMES
 from ..core.splits import SPLIT_SIZE, SPLITS
 from ..evaluation.tables import Table, fmt, markdown
@@ -57,6 +60,11 @@ class ProbeArgs:
     """hf: prompts decoded together"""
     max_new_tokens: int = reading.MAX_NEW_TOKENS
     """hf: generation budget per reading (a ground-truth reading is 60-164 tokens)"""
+    picture_loss: bool = False
+    """hf: also score each true reading teacher-forced (its tokens' mean loss, as training scores them) with its
+    own picture and with another scene's: a model that reads the picture finds the truth likelier with its own"""
+    readings: bool = True
+    """hf: generate the readings and score them (--no-readings with --picture-loss: the loss alone)"""
 
     def __post_init__(self):
         """The checks, and the encoding an hf: policy reads with (`run_encoding`, else `DEFAULT_ENCODING`)."""
@@ -70,11 +78,14 @@ class ProbeArgs:
         require(self.policy in ("truth", "slots") or self.policy.startswith("hf:"),
                 f"--policy {self.policy!r}: use truth, slots or hf:RUN_OR_PATH")
         if not self.policy.startswith("hf:"):
+            require(not self.picture_loss and self.readings, f"--policy {self.policy}: --picture-loss and "
+                                                              "--no-readings need an hf: model")
             require(self.encoding is None, f"--encoding {self.encoding}: --policy {self.policy} reads the raster "
                                            "itself, not an encoding (only hf: does); drop --encoding")
             return
         from ..policies import check_spec
 
+        require(self.readings or self.picture_loss, "--no-readings leaves nothing to measure: add --picture-loss")
         check_spec(self.policy)
         own = run_encoding(self.policy[3:])
         require(own is None or self.encoding in (None, own),
@@ -96,15 +107,72 @@ def run_encoding(path: str) -> str | None:
     return m.get("encoding") if m.get("task") == "reading" else None
 
 
-def read_states(cfg: ProbeArgs, states: list[reading.ReadingState]) -> tuple[list[str], dict]:
-    """The policy's reading text of each state, and token counts (hf: only; else empty)."""
+def other_scene(truths: list[reading.Reading]) -> list[int]:
+    """For each state, the index of another scene's: the next state (cyclically) that has no entity where this
+    one has one (an episode's steps share their scene, and the probe's regimes share seeds, so their
+    entities), else the next state."""
+    def places(r: reading.Reading) -> set[tuple[int, int]]:
+        return {*([r.gripper] if r.gripper else []), *((x, y) for _, x, y in r.objects + r.targets)}
+
+    where = [places(t) for t in truths]
+    out = []
+    for i in range(len(truths)):
+        later = [(i + k) % len(truths) for k in range(1, len(truths))]
+        out.append(next((j for j in later if not where[j] & where[i]), later[0] if later else i))
+    return out
+
+
+def sign_test(k: int, n: int) -> float:
+    """Two-sided exact sign test: the chance of a split at least as uneven as k of n under p = 1/2."""
+    import math
+
+    tail = sum(math.comb(n, i) for i in range(0, min(k, n - k) + 1)) / 2 ** n
+    return min(1.0, 2 * tail)
+
+
+def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batch_size: int = 4) -> dict:
+    """Each state's true reading scored teacher-forced, as training scores it (mean loss per completion token:
+    the reading and the end-of-turn token), after its own picture and after another scene's (`other_scene`).
+    A model that reads the picture finds its reading likelier with its own; one that ignores it, alike.
+
+    Returns own and other (mean loss per token over the states), own_lower (states whose own picture gives
+    the lower loss) and n, with the two-sided sign-test p-value of own_lower against n / 2."""
+    import numpy as np
+    import torch
+
+    from ..inference import loading
+    from ..training.fast import completion_text, sequence_logps
+
+    tok, model = policy.tok, policy.model
+    truths = [reading.truth_reading(s.scene, s.state) for s in states]
+    partner = other_scene(truths)
+    comps = tok([completion_text(tok, reading.reading_target(s.scene, s.state)) for s in states],
+                add_special_tokens=False)["input_ids"]
+    prompts_ = tok([loading.chat_prompt(tok, reading.reading_prompt(s.raster, encoding)) for s in states],
+                   add_special_tokens=False)["input_ids"]
+    pad = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
+
+    def mean_loss(pictures: list[int]) -> np.ndarray:
+        ex = [(np.asarray(prompts_[j] + comps[i], dtype=np.int32), len(comps[i])) for i, j in enumerate(pictures)]
+        out = []
+        for k in range(0, len(ex), batch_size):
+            lp = sequence_logps(model, ex[k:k + batch_size], pad, None, policy.device)
+            out += [-float(v) / e[1] for v, e in zip(lp, ex[k:k + batch_size])]
+        return np.asarray(out)
+
+    with torch.no_grad():
+        own, other = mean_loss(list(range(len(states)))), mean_loss(partner)
+    n, k = len(states), int((own < other).sum())
+    return {"own": float(own.mean()), "other": float(other.mean()), "own_lower": k, "n": n,
+            "sign_p": sign_test(k, n), "per_state": [[round(a, 4), round(b, 4)] for a, b in zip(own, other)]}
+
+
+def read_states(cfg: ProbeArgs, states: list[reading.ReadingState], policy=None) -> tuple[list[str], dict]:
+    """The policy's reading text of each state, and token counts (hf: only, by `policy`; else empty)."""
     if cfg.policy == "truth":
         return [reading.reading_target(s.scene, s.state) for s in states], {}
     if cfg.policy == "slots":
         return [prompts.slot_view(s.raster) for s in states], {}
-    from ..policies import load_policy
-
-    policy = load_policy(cfg.policy, max_new_tokens=cfg.max_new_tokens, batch_size=cfg.batch_size)
     outs = policy.generate([reading.reading_prompt(s.raster, cfg.encoding) for s in states])
     p, c = [n for _, n, _ in outs], [n for _, _, n in outs]
     tokens = {"prompt_mean": sum(p) / len(p), "prompt_max": max(p), "completion_mean": sum(c) / len(c),
@@ -132,16 +200,16 @@ def _pct(v) -> str:
 
 def table(m: dict) -> Table:
     """The reading table: every state, then by regime, then by obstacle count."""
-    t = Table(["Group", "States", "Entities (%)", "Gripper (%)", "Objects (%)", "Targets (%)", "Colour (%)",
-               "Obstacle IoU (median)", "IoU>=0.8 (%)", "Missing", "Extra", "Obst. missing", "Obst. extra",
-               "Perfect (%)"])
+    t = Table(["Group", "States", "Entities (%)", "Within 4 cells (%)", "Gripper (%)", "Objects (%)", "Targets (%)",
+               "Colour (%)", "Obstacle IoU (median)", "IoU>=0.8 (%)", "Missing", "Extra", "Obst. missing",
+               "Obst. extra", "Perfect (%)"])
     rows = [("all", m["all"])] + [(r, a) for r, a in m["by_regime"].items()] + \
            [(f"{k} obstacles", a) for k, a in m["by_obstacles"].items()]
     for name, a in rows:
         iou = a["obstacle_iou_median"]
-        t.add([name, a["states"], _pct(a["entity_share"]), _pct(a["gripper_share"]), _pct(a["objects_share"]),
-               _pct(a["targets_share"]), _pct(a["colour_accuracy"]), f"{iou:.2f}" if iou is not None else "n/a",
-               _pct(a["obstacle_iou_good"]), a["missing"], a["extra"], a["obstacles_missing"],
+        t.add([name, a["states"], _pct(a["entity_share"]), _pct(a["near_share"]), _pct(a["gripper_share"]),
+               _pct(a["objects_share"]), _pct(a["targets_share"]), _pct(a["colour_accuracy"]),
+               f"{iou:.2f}" if iou is not None else "n/a", _pct(a["obstacle_iou_good"]), a["missing"], a["extra"], a["obstacles_missing"],
                a["obstacles_extra"], _pct(a["perfect"])])
     return t
 
@@ -153,27 +221,236 @@ def probe(cfg: ProbeArgs) -> Path:
     t0 = time.perf_counter()
     states = reading.reading_states(cfg.split, cfg.states, cfg.start)
     truths = [reading.truth_reading(s.scene, s.state) for s in states]
-    texts, tokens = read_states(cfg, states)
+    policy = None
+    if cfg.policy.startswith("hf:"):
+        from ..policies import load_policy
+
+        policy = load_policy(cfg.policy, max_new_tokens=cfg.max_new_tokens, batch_size=cfg.batch_size)
+    texts, tokens = read_states(cfg, states, policy) if cfg.readings else ([], {})
     scores = [reading.score_reading(reading.parse_reading(x), t) for x, t in zip(texts, truths)]
+    loss = picture_loss(policy, states, cfg.encoding) if cfg.picture_loss else None
     m = {"policy": cfg.policy, "encoding": cfg.encoding if cfg.policy.startswith("hf:") else None,
          "split": cfg.split, "start": cfg.start, "tolerance_cells": reading.TOLERANCE, "iou_good": reading.IOU_GOOD,
-         **grouped(states, scores), "tokens": tokens or None, "wall_s": round(time.perf_counter() - t0, 1)}
+         "states": len(states), **(grouped(states, scores) if cfg.readings else {}), "tokens": tokens or None,
+         "picture_loss": loss, "wall_s": round(time.perf_counter() - t0, 1)}
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(m, indent=1) + "\n")
-    with open(out / "readings.jsonl", "w") as f:
-        for s, t, x, sc in zip(states, truths, texts, scores):
-            f.write(json.dumps({"id": s.id, "regime": s.regime, "seed": s.seed, "t": s.t, "obstacles": s.n_obstacles,
-                                "truth": reading.format_reading(t), "prediction": x, "scores": sc}) + "\n")
     shown = f"{cfg.policy} ({cfg.encoding})" if cfg.policy.startswith("hf:") else cfg.policy
     print(f"reading by {shown}: {len(states)} {cfg.split} states -> {out}")
-    print(markdown(table(m)))
+    if cfg.readings:
+        with open(out / "readings.jsonl", "w") as f:
+            for s, t, x, sc in zip(states, truths, texts, scores):
+                f.write(json.dumps({"id": s.id, "regime": s.regime, "seed": s.seed, "t": s.t,
+                                    "obstacles": s.n_obstacles, "truth": reading.format_reading(t), "prediction": x,
+                                    "scores": sc}) + "\n")
+        print(markdown(table(m)))
     if tokens:
         print(f"tokens: prompt mean {tokens['prompt_mean']:.0f} max {tokens['prompt_max']}, completion mean "
               f"{tokens['completion_mean']:.0f} max {tokens['completion_max']} ({tokens['hit_budget']} hit the budget)")
+    if loss:
+        print(f"picture loss (mean per reading token, teacher-forced): own picture {loss['own']:.4f}, another "
+              f"scene's {loss['other']:.4f}; own lower in {loss['own_lower']} of {loss['n']} states "
+              f"(sign test p = {loss['sign_p']:.2g})")
     sys.stdout.flush()
     return out
 
 
 def cli_main(argv: list[str]) -> int:
     probe(parse_args(ProbeArgs, argv, "probe-reading"))
+    return 0
+
+
+# ---- `asciivla reading-curves`: reading runs side by side ---------------------------------------------
+
+
+@dataclass
+class CurvesArgs:
+    """Reading runs side by side: each `asciivla train --task reading` run's held-out probe (its train_log.jsonl)
+    against examples seen, in one table and one plot (curves.md, curves.json, curves.png)."""
+
+    runs: Positional[list[Path]]
+    """reading run directories (meta.json with task reading and the encoding, train_log.jsonl with probe rows)"""
+    out: Path | None = None
+    """output directory (default runs/reading-curves__<time>)"""
+    at: int | None = None
+    """examples seen at which the runs are compared (default: the most that a probe of every run reached)"""
+
+    def __post_init__(self):
+        require(len(self.runs) >= 1, "give at least one reading run directory")
+        for r in self.runs:
+            require((r / "meta.json").is_file(), f"{r}: no meta.json (not a training run directory)")
+            require(run_encoding(str(r)) is not None, f"{r}: not a reading run (its meta.json says no task reading)")
+            require(any("probe/entity_share" in row for row in read_jsonl(r / "train_log.jsonl")),
+                    f"{r}: no probe rows in its train_log.jsonl yet")
+        require(self.at is None or self.at >= 1, f"--at {self.at}: must be at least 1")
+
+
+def run_curve(path: Path) -> dict:
+    """One reading run's curve: its encoding, the probe rows (examples seen and the rates), the loss per
+    step, training seconds per example and the CPU it ran on (meta.json's capability)."""
+    meta = json.loads((path / "meta.json").read_text())
+    rows = read_jsonl(path / "train_log.jsonl")
+    by_step: dict[int, dict] = {}
+    for r in rows:  # a resumed run may log a probe twice at one step: the last one stands
+        if "probe/entity_share" in r:
+            by_step[r["step"]] = r
+    steps = [r for r in rows if "loss" in r]
+    cap = meta.get("capability") or {}
+    seconds = sum(r.get("seconds", 0.0) for r in steps)
+    seen = max((r["examples"] for r in steps), default=0)
+    return {"run": str(path), "encoding": meta["encoding"], "probes": [by_step[k] for k in sorted(by_step)],
+            "readings": read_jsonl(path / "probe_readings.jsonl"),
+            "loss": [(r["examples"], r["loss"]) for r in steps],
+            "seconds_per_example": seconds / seen if seen else None,
+            "cpu": f"{cap.get('cpu', '?')} [{'/'.join(cap.get('isa') or [])}], {meta.get('dtype', '?')}"}
+
+
+def _probe_entities(n: int) -> int:
+    """True entities in the fast engine's reading probe of `n` states (for runs logged before the probe
+    wrote `probe/entities`): the same states (`reading.reading_states("val", n, PROBE_START)`), counted."""
+    from ..training.shared import PROBE_START
+
+    truths = [reading.truth_reading(s.scene, s.state) for s in reading.reading_states("val", n, PROBE_START)]
+    return sum(reading.score_reading(t, t)["entities"] for t in truths)
+
+
+def reading_errors(rows: list[dict]) -> dict:
+    """How far off kept readings are (rows with "truth" and "prediction" texts, as `probe_readings.jsonl` and
+    `probe-reading`'s readings.jsonl hold them): the median |dx| and |dy| in raster cells from each true
+    entity to the nearest predicted one of its kind and colour (`reading.position_errors`), the share of
+    true entities that have one at all, and the share read within four raster cells (`score_reading`'s near)."""
+    import numpy as np
+
+    errs, n, near = [], 0, 0
+    for r in rows:
+        truth, pred = reading.parse_reading(r["truth"]), reading.parse_reading(r["prediction"])
+        sc = reading.score_reading(pred, truth)
+        n, near = n + sc["entities"], near + sc["near"]
+        errs += reading.position_errors(pred, truth)
+
+    def median_cells(axis: int) -> float | None:  # grid cells -> raster cells
+        return float(np.median([e[axis] for e in errs])) / 2 if errs else None
+
+    return {"x_error_median": median_cells(1), "y_error_median": median_cells(2),
+            "with_a_guess": len(errs) / n if n else None, "near_share": near / n if n else None}
+
+
+def shuffled_truths(rows: list[dict]) -> list[dict]:
+    """The null reader: each state "read" as the truth of another scene (`other_scene`): a reading that knows
+    what scenes look like and nothing of this one. A reader no better than this reads nothing."""
+    partner = other_scene([reading.parse_reading(r["truth"]) for r in rows])
+    return [{"truth": r["truth"], "prediction": rows[j]["truth"]} for r, j in zip(rows, partner)]
+
+
+def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
+    """Each run's probe at `at` examples seen (the last probe at or before it): entity share with its 95 %
+    Wilson interval over the probe's entities, the other rates, and where the run kept that probe's
+    readings, how far off its entities are (`reading_errors`). Below them the null reader
+    (`shuffled_truths`) on the same states."""
+    from ..evaluation.compare import wilson
+
+    t = Table(["Encoding", "Examples seen", "Probe states", "Entities (%)", "95 % interval", "Within 4 cells (%)",
+               "Gripper (%)", "Objects (%)", "Targets (%)", "Colour (%)", "Obstacle IoU (median)", "IoU>=0.8 (%)",
+               "Perfect (%)", "x error (cells)", "y error (cells)", "Train s/example", "CPU"])
+    picked, counts = [], {}
+    for c in curves:
+        row = [p for p in c["probes"] if p["examples"] <= at][-1:] or c["probes"][:1]
+        p = row[0]
+        n = p.get("probe/entities")
+        if n is None:
+            n = counts.setdefault(p["probe/n"], _probe_entities(p["probe/n"]))
+        k = round(p["probe/entity_share"] * n)
+        lo, hi = wilson(k, n)
+        iou = p.get("probe/obstacle_iou_median")
+        spe = c["seconds_per_example"]
+        kept = [r for r in c["readings"] if r.get("examples") == p["examples"]]  # the readings of this probe
+        e = reading_errors(kept) if kept else {}
+        t.add([c["encoding"], p["examples"], p["probe/n"], _pct(p["probe/entity_share"]), f"{lo:.1f}-{hi:.1f}",
+               _pct(p.get("probe/near_share", e.get("near_share"))), _pct(p["probe/gripper_share"]),
+               _pct(p["probe/objects_share"]),
+               _pct(p["probe/targets_share"]), _pct(p["probe/colour_accuracy"]),
+               f"{iou:.2f}" if iou is not None else "n/a", _pct(p["probe/obstacle_iou_good"]), _pct(p["probe/perfect"]),
+               _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
+               f"{spe:.1f}" if spe is not None else "n/a", c["cpu"]])
+        picked.append({"encoding": c["encoding"], "run": c["run"], "examples": p["examples"], "entities": n,
+                       "found": k, "interval": [round(lo, 1), round(hi, 1)], **e,
+                       **{k2: v for k2, v in p.items() if k2.startswith("probe/")}})
+    kept = next((c["readings"] for c in curves if c["readings"]), [])
+    if kept:  # the null reader on the probe's own states
+        null = shuffled_truths(kept)
+        a = reading.aggregate([reading.score_reading(reading.parse_reading(r["prediction"]),
+                                                     reading.parse_reading(r["truth"])) for r in null])
+        e = reading_errors(null)
+        lo, hi = wilson(a["found"], a["entities"])
+        iou = a["obstacle_iou_median"]
+        t.add(["another state's truth (reads nothing)", "-", a["states"], _pct(a["entity_share"]),
+               f"{lo:.1f}-{hi:.1f}", _pct(a["near_share"]), _pct(a["gripper_share"]), _pct(a["objects_share"]),
+               _pct(a["targets_share"]), _pct(a["colour_accuracy"]), f"{iou:.2f}" if iou is not None else "n/a",
+               _pct(a["obstacle_iou_good"]), _pct(a["perfect"]), _cells(e["x_error_median"]),
+               _cells(e["y_error_median"]), "-", "-"])
+        picked.append({"encoding": None, "null": "shuffled truths", "entities": a["entities"], "found": a["found"],
+                       "interval": [round(lo, 1), round(hi, 1)], **e,
+                       **{f"probe/{k}": a[k] for k in ("entity_share", "near_share", "obstacle_iou_good", "perfect")}})
+    return t, picked
+
+
+def _cells(v) -> str:
+    return f"{v:.1f}" if v is not None else "n/a"
+
+
+def plot_curves(curves: list[dict], path: Path) -> None:
+    """curves.png: entity share (within one raster cell, and within four), obstacles read to IoU >= 0.8,
+    and the training loss, each against examples seen, one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for i, c in enumerate(curves):
+        colour = f"C{i}"
+        x = [p["examples"] for p in c["probes"]]
+
+        def ys(key):
+            return [p.get(f"probe/{key}") if p.get(f"probe/{key}") is not None else float("nan") for p in c["probes"]]
+
+        axes[0].plot(x, ys("entity_share"), marker="o", color=colour, label=f"{c['encoding']}: within 1 cell")
+        if any(p.get("probe/near_share") is not None for p in c["probes"]):
+            axes[0].plot(x, ys("near_share"), marker=".", ls="--", color=colour, label=f"{c['encoding']}: within 4")
+        axes[1].plot(x, ys("obstacle_iou_good"), marker="o", color=colour, label=c["encoding"])
+        k = 10
+        lx, ly = [e for e, _ in c["loss"]], [v for _, v in c["loss"]]
+        if len(ly) > k:
+            lx, ly = lx[k - 1:], [sum(ly[j - k:j]) / k for j in range(k, len(ly) + 1)]
+        axes[2].plot(lx, ly, color=colour, lw=1, label=c["encoding"])
+    axes[0].set(title="held-out entities read", ylabel="share of entities", ylim=(0, 1.02))
+    axes[1].set(title="held-out obstacles read (IoU >= 0.8)", ylabel="share of obstacles", ylim=(0, 1.02))
+    axes[2].set(title="training loss (reading tokens, mean of 10 steps)", yscale="log")
+    for ax in axes:
+        ax.set_xlabel("examples seen")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def curves(cfg: CurvesArgs) -> Path:
+    """Write curves.md, curves.json and curves.png; returns the output directory."""
+    runs = [run_curve(r) for r in cfg.runs]
+    at = cfg.at or min(c["probes"][-1]["examples"] for c in runs)
+    out = cfg.out or run_dir("reading-curves")
+    out.mkdir(parents=True, exist_ok=True)
+    t, picked = curves_table(runs, at)
+    text = markdown(t)
+    (out / "curves.md").write_text(f"Reading probe at {at} examples seen (or the last probe before it)\n\n{text}\n")
+    (out / "curves.json").write_text(json.dumps({"at": at, "runs": picked, "curves": runs}, indent=1) + "\n")
+    plot_curves(runs, out / "curves.png")
+    print(f"{len(runs)} reading runs at {at} examples seen -> {out}")
+    print(text)
+    return out
+
+
+def curves_main(argv: list[str]) -> int:
+    curves(parse_args(CurvesArgs, argv, "reading-curves"))
     return 0

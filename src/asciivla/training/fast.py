@@ -46,7 +46,7 @@ from ..inference import hardware, loading
 from ..inference.greedy import body_and_head
 from . import shared
 
-PROBE_START = 500_000_000  # probe states: val seeds far from those a val evaluation uses (which start at 0)
+PROBE_START = shared.PROBE_START
 
 
 # --- hardware ---------------------------------------------------------------------------------------
@@ -399,9 +399,9 @@ def reading_probe(n: int, tok, encoding: str, start: int = PROBE_START) -> tuple
             [reading.truth_reading(s.scene, s.state) for s in states])
 
 
-READING_RATES = ("entity_share", "gripper_share", "objects_share", "targets_share", "colour_accuracy",
+READING_RATES = ("entity_share", "near_share", "gripper_share", "objects_share", "targets_share", "colour_accuracy",
                  "obstacle_iou_median", "obstacle_iou_good", "perfect")
-READING_COUNTS = ("missing", "extra", "obstacles_missing", "obstacles_extra")
+READING_COUNTS = ("entities", "found", "near", "missing", "extra", "obstacles", "obstacles_missing", "obstacles_extra")
 
 
 def reading_probe_metrics(preds: list[str], truths: list) -> dict:
@@ -770,11 +770,14 @@ class _Checkpointer:
 class _Prober:
     """Greedy decoding on the fixed held-out probe prompts (`texts`), up to `max_new_tokens` each, scored by
     `score(texts decoded)` (`probe_metrics` of the act task's states, `reading_probe_metrics` of the reading
-    task's truths); each probe is logged and printed once."""
+    task's truths); each probe is logged and printed once. With `dump` (the reading task's), the latest
+    probe's texts are kept in `probe_readings.jsonl`, one row per state (`dump(texts)`'s rows with the step
+    and examples seen), rewritten at each probe: the readings behind the run's last curve point."""
 
-    def __init__(self, model, tok, texts: list[str], score, autocast, ckpt: _Checkpointer, max_new_tokens: int = 12):
+    def __init__(self, model, tok, texts: list[str], score, autocast, ckpt: _Checkpointer, max_new_tokens: int = 12,
+                 dump=None):
         self.model, self.tok, self.texts, self.score = model, tok, texts, score
-        self.autocast, self.ckpt, self.max_new_tokens = autocast, ckpt, max_new_tokens
+        self.autocast, self.ckpt, self.max_new_tokens, self.dump = autocast, ckpt, max_new_tokens, dump
 
     def __bool__(self) -> bool:
         return bool(self.texts)
@@ -784,9 +787,16 @@ class _Prober:
 
         self.model.eval()
         t = time.perf_counter()
-        m = self.score(greedy_texts(self.model, self.tok, self.texts, max_new_tokens=self.max_new_tokens,
-                                    autocast_dtype=self.autocast))
+        preds = greedy_texts(self.model, self.tok, self.texts, max_new_tokens=self.max_new_tokens,
+                             autocast_dtype=self.autocast)
+        m = self.score(preds)
         m["probe/seconds"] = round(time.perf_counter() - t, 1)
+        if self.dump is not None:
+            path = self.ckpt.out / "probe_readings.jsonl"
+            with open(path.with_suffix(".tmp"), "w") as f:
+                for i, row in enumerate(self.dump(preds)):
+                    f.write(json.dumps({"step": step, "examples": seen, "i": i, **row}) + "\n")
+            os.replace(path.with_suffix(".tmp"), path)
         self.model.train()
         self.ckpt.log({"step": step, "examples": seen, **m})
         print(json.dumps({"step": step, "examples": seen, **m}), flush=True)
@@ -872,14 +882,17 @@ def train_fast(cfg) -> shared.TrainResult:
                                capability=hardware.capability(device).as_dict())
         texts, truths = reading_probe(n_probe, tok, encoding) if on else ([], [])
         score, budget = (lambda preds: reading_probe_metrics(preds, truths)), reading.MAX_NEW_TOKENS
+
+        def dump(preds: list[str]) -> list[dict]:  # the last probe's readings beside their truths
+            return [{"truth": reading.format_reading(t), "prediction": p} for p, t in zip(preds, truths)]
     else:
         meta = shared.run_meta(cfg, "fast", base_path, data_dirs, history, vision=False, task="act", profile=profile,
                                dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
         states = probe_states(n_probe, teacher=PROFILE_TEACHER.get(profile, "astar")) if on else []
         texts = [prompt_text(tok, s["obs"], history, profile) for s in states]
-        score, budget = (lambda preds: probe_metrics(preds, states)), 12
+        score, budget, dump = (lambda preds: probe_metrics(preds, states)), 12, None
     ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), tag, cfg.keep_state)
-    probe = _Prober(model, tok, texts, score, autocast, ckpt, max_new_tokens=budget)
+    probe = _Prober(model, tok, texts, score, autocast, ckpt, max_new_tokens=budget, dump=dump)
     step, seen, prior_seconds = ckpt.resume(cfg.fresh)
     ref = None
     if cfg.objective == "dpo":  # only the examples the run's steps will see (a cut run sees part of the data)

@@ -22,6 +22,7 @@ META_VERSION = 1
 READING_ENCODING = "rulers"  # how the raster is shown to the reader when --encoding is not given
 READING_EXAMPLES = 2000  # states along teacher rollouts on train-split seeds (~40 ms each to generate)
 PROBE_STATES = {"act": 300, "reading": 60}  # held-out probe states when --probe-states is not given
+PROBE_START = 500_000_000  # probe states: val seeds far from those a val evaluation uses (which start at 0)
 
 
 @dataclass
