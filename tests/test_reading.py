@@ -477,7 +477,8 @@ def test_the_picture_loss_scores_the_truth_as_training_does():
     that example (the same tokens, `fast.reading_examples`); after another scene's picture it differs."""
     import torch
 
-    from asciivla.apps.reading import other_scene, picture_loss, sign_test
+    from asciivla.apps.reading import other_scene, picture_loss
+    from asciivla.evaluation.compare import mcnemar_exact
     from asciivla.inference import loading
     from asciivla.policies import load_policy
     from asciivla.training import fast
@@ -493,8 +494,7 @@ def test_the_picture_loss_scores_the_truth_as_training_does():
     partner = other_scene([reading.truth_reading(s.scene, s.state) for s in states])
     assert all(j != i for i, j in enumerate(partner)) and m["n"] == 6 and m["own_lower"] <= 6
     assert any(a != b for a, b in m["per_state"])  # another picture changes the loss
-    assert (sign_test(0, 10), sign_test(10, 10), sign_test(5, 10)) == (2 / 1024, 2 / 1024, 1.0)
-    assert sign_test(m["own_lower"], 6) == m["sign_p"]
+    assert mcnemar_exact(m["own_lower"], 6 - m["own_lower"]) == m["sign_p"]
 
 
 def test_probe_reading_measures_the_picture_loss_alone(tmp_path, capsys):

@@ -122,24 +122,18 @@ def other_scene(truths: list[reading.Reading]) -> list[int]:
     return out
 
 
-def sign_test(k: int, n: int) -> float:
-    """Two-sided exact sign test: the chance of a split at least as uneven as k of n under p = 1/2."""
-    import math
-
-    tail = sum(math.comb(n, i) for i in range(0, min(k, n - k) + 1)) / 2 ** n
-    return min(1.0, 2 * tail)
-
-
 def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batch_size: int = 4) -> dict:
     """Each state's true reading scored teacher-forced, as training scores it (mean loss per completion token:
     the reading and the end-of-turn token), after its own picture and after another scene's (`other_scene`).
     A model that reads the picture finds its reading likelier with its own; one that ignores it, alike.
 
     Returns own and other (mean loss per token over the states), own_lower (states whose own picture gives
-    the lower loss) and n, with the two-sided sign-test p-value of own_lower against n / 2."""
+    the lower loss) and n, with the two-sided sign-test p-value of own_lower against n / 2 (the exact
+    McNemar test, `compare.mcnemar_exact`, on own_lower against the rest)."""
     import numpy as np
     import torch
 
+    from ..evaluation.compare import mcnemar_exact
     from ..inference import loading
     from ..training.fast import completion_text, sequence_logps
 
@@ -164,7 +158,7 @@ def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batc
         own, other = mean_loss(list(range(len(states)))), mean_loss(partner)
     n, k = len(states), int((own < other).sum())
     return {"own": float(own.mean()), "other": float(other.mean()), "own_lower": k, "n": n,
-            "sign_p": sign_test(k, n), "per_state": [[round(a, 4), round(b, 4)] for a, b in zip(own, other)]}
+            "sign_p": mcnemar_exact(k, n - k), "per_state": [[round(a, 4), round(b, 4)] for a, b in zip(own, other)]}
 
 
 def read_states(cfg: ProbeArgs, states: list[reading.ReadingState], policy=None) -> tuple[list[str], dict]:
