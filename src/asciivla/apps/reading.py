@@ -355,17 +355,13 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
             n = counts.setdefault(p["probe/n"], _probe_entities(p["probe/n"]))
         k = round(p["probe/entity_share"] * n)
         lo, hi = wilson(k, n)
-        iou = p.get("probe/obstacle_iou_median")
         spe = c["seconds_per_example"]
         kept = [r for r in c["readings"] if r.get("examples") == p["examples"]]  # the readings of this probe
         e = reading_errors(kept) if kept else {}
-        t.add([c["encoding"], p["examples"], p["probe/n"], _pct(p["probe/entity_share"]), f"{lo:.1f}-{hi:.1f}",
-               _pct(p.get("probe/near_share", e.get("near_share"))), _pct(p["probe/gripper_share"]),
-               _pct(p["probe/objects_share"]),
-               _pct(p["probe/targets_share"]), _pct(p["probe/colour_accuracy"]),
-               f"{iou:.2f}" if iou is not None else "n/a", _pct(p["probe/obstacle_iou_good"]), _pct(p["probe/perfect"]),
-               _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
-               f"{spe:.1f}" if spe is not None else "n/a", c["cpu"]])
+        rates = {key[len("probe/"):]: v for key, v in p.items() if key.startswith("probe/")}
+        rates.setdefault("near_share", e.get("near_share"))  # runs logged before the probe counted near ones
+        t.add(_curve_row(c["encoding"], p["examples"], p["probe/n"], rates, (lo, hi), e,
+                         f"{spe:.1f}" if spe is not None else "n/a", c["cpu"]))
         picked.append({"encoding": c["encoding"], "run": c["run"], "examples": p["examples"], "entities": n,
                        "found": k, "interval": [round(lo, 1), round(hi, 1)], **e,
                        **{k2: v for k2, v in p.items() if k2.startswith("probe/")}})
@@ -376,16 +372,22 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
                                                      reading.parse_reading(r["truth"])) for r in null])
         e = reading_errors(null)
         lo, hi = wilson(a["found"], a["entities"])
-        iou = a["obstacle_iou_median"]
-        t.add(["another state's truth (reads nothing)", "-", a["states"], _pct(a["entity_share"]),
-               f"{lo:.1f}-{hi:.1f}", _pct(a["near_share"]), _pct(a["gripper_share"]), _pct(a["objects_share"]),
-               _pct(a["targets_share"]), _pct(a["colour_accuracy"]), f"{iou:.2f}" if iou is not None else "n/a",
-               _pct(a["obstacle_iou_good"]), _pct(a["perfect"]), _cells(e["x_error_median"]),
-               _cells(e["y_error_median"]), "-", "-"])
+        t.add(_curve_row("another state's truth (reads nothing)", "-", a["states"], a, (lo, hi), e, "-", "-"))
         picked.append({"encoding": None, "null": "shuffled truths", "entities": a["entities"], "found": a["found"],
                        "interval": [round(lo, 1), round(hi, 1)], **e,
                        **{f"probe/{k}": a[k] for k in ("entity_share", "near_share", "obstacle_iou_good", "perfect")}})
     return t, picked
+
+
+def _curve_row(name: str, examples, states: int, a: dict, interval: tuple[float, float], e: dict, spe: str,
+               cpu: str) -> list:
+    """One row of the curves table: rates `a` (`reading.aggregate`'s names), the entity share's interval,
+    position errors `e` (`reading_errors`; empty where no readings were kept)."""
+    iou = a.get("obstacle_iou_median")
+    return [name, examples, states, _pct(a["entity_share"]), f"{interval[0]:.1f}-{interval[1]:.1f}",
+            _pct(a.get("near_share")), _pct(a["gripper_share"]), _pct(a["objects_share"]), _pct(a["targets_share"]),
+            _pct(a["colour_accuracy"]), f"{iou:.2f}" if iou is not None else "n/a", _pct(a["obstacle_iou_good"]),
+            _pct(a["perfect"]), _cells(e.get("x_error_median")), _cells(e.get("y_error_median")), spe, cpu]
 
 
 def _cells(v) -> str:
