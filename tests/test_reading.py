@@ -140,7 +140,11 @@ def test_position_errors_say_how_far_off_each_entity_is():
 
     rows = [{"truth": reading.format_reading(TRUTH), "prediction": reading.format_reading(pred)}]
     assert reading_errors(rows) == {"x_error_median": 3.25, "y_error_median": 1.75, "with_a_guess": 0.5,
-                                    "near_share": 0.25}  # the red object only: the gripper is 10 cells off
+                                    "near_share": 0.25, "grippers_read": 1, "grippers_true": 1}  # the red object
+    same = [{"truth": reading.format_reading(replace(TRUTH, gripper=(g, 9))), "prediction": "Gripper: 128,10"}
+            for g in (10, 20, 30)]  # a reader that writes one place, whatever the picture shows
+    assert (reading_errors(same)["grippers_read"], reading_errors(same)["grippers_true"]) == (1, 3)
+    assert reading_errors([dict(r, prediction="Objects: red 1,1") for r in same])["grippers_read"] == 0  # none named
     moved = replace(TRUTH, gripper=(0, 0))  # a step later: the same scene
     other = Reading(gripper=(1, 1), objects=(("red", 2, 2),), targets=(("red", 3, 3),))  # another scene
     null = shuffled_truths([{"truth": reading.format_reading(r), "prediction": ""} for r in (TRUTH, moved, other)])
@@ -341,10 +345,10 @@ def test_a_reading_run_writes_its_adapter_task_and_learning_curve(reader):
         assert all(f"probe/{key}" in r for r in probes), key
     assert all(r["probe/perfect"] == 0.0 and r["probe/missing"] > 0 for r in probes)  # 6 tokens hold no whole reading
     assert all(r["probe/entities"] == r["probe/found"] + r["probe/missing"] for r in probes)
-    kept = read_jsonl(out / "probe_readings.jsonl")  # the last probe's readings beside their truths
+    kept = read_jsonl(out / "probe_readings.jsonl")  # every probe's readings beside their truths
     truths = [reading.truth_reading(s.scene, s.state) for s in reading.reading_states("val", 2, 500_000_000)]
-    assert [(r["step"], r["examples"], r["i"]) for r in kept] == [(3, 6, 0), (3, 6, 1)]
-    assert [parse_reading(r["truth"]) for r in kept] == truths and all(isinstance(r["prediction"], str) for r in kept)
+    assert [(r["step"], r["examples"], r["i"]) for r in kept] == [(0, 0, 0), (0, 0, 1), (3, 6, 0), (3, 6, 1)]
+    assert [parse_reading(r["truth"]) for r in kept] == truths * 2 and all(isinstance(r["prediction"], str) for r in kept)
     assert (out / "probe.png").stat().st_size > 0 and (out / "loss.png").stat().st_size > 0
 
 
@@ -370,6 +374,27 @@ def test_a_reading_run_resumes_exactly(tmp_path, short_readings):
     rest = train(_reading_cfg(tmp_path / "part"))  # the examples regenerated: the same losses as the straight run
     assert [r["step"] for r in read_jsonl(tmp_path / "part" / "train_log.jsonl")] == [1, 2, 3]
     assert rest.losses == pytest.approx(full.losses, rel=1e-4)
+
+
+def test_a_resumed_reading_run_keeps_each_probes_readings_once(tmp_path, short_readings):
+    from asciivla.training.trainer import train
+
+    out = tmp_path / "run"
+
+    def cfg(**kw):
+        return _reading_cfg(out, probe_every=2, probe_states=2, keep_state=True, **kw)
+
+    train(cfg(max_minutes=1e-9))  # probes at the start and where the time budget stopped it (step 1)
+    assert [r["step"] for r in read_jsonl(out / "probe_readings.jsonl")] == [0, 0, 1, 1]
+    with open(out / "probe_readings.jsonl", "a") as f:  # a probe after the last save, by a run then killed
+        f.write(json.dumps({"step": 2, "examples": 4, "i": 0, "truth": "", "prediction": "killed"}) + "\n")
+    train(cfg())  # resumed at step 1: the killed run's row goes, steps 2 and 3 are probed
+    train(cfg())  # the finished run again (its state kept): its end probe at step 3 replaces that probe's rows
+    kept = read_jsonl(out / "probe_readings.jsonl")
+    assert [(r["step"], r["i"]) for r in kept] == [(s, i) for s in (0, 1, 2, 3) for i in (0, 1)]
+    assert "killed" not in [r["prediction"] for r in kept]
+    train(cfg(fresh=True, max_steps=1, probe_at_start=False))  # a new run in the same directory starts a new file
+    assert [r["step"] for r in read_jsonl(out / "probe_readings.jsonl")] == [1, 1]
 
 
 @pytest.mark.parametrize("args,named", [
@@ -431,14 +456,18 @@ def test_reading_curves_put_the_runs_probes_side_by_side(reader, tmp_path, capsy
     assert (row["entities"], row["found"]) == (last["probe/entities"], last["probe/found"])
     assert row["interval"][0] <= 100 * last["probe/entity_share"] <= row["interval"][1]
     assert (tmp_path / "c" / "curves.png").stat().st_size > 0 and "rulers" in (tmp_path / "c" / "curves.md").read_text()
-    kept = read_jsonl(out / "probe_readings.jsonl")
+    kept = [r for r in read_jsonl(out / "probe_readings.jsonl") if r["step"] == 3]
     assert row["x_error_median"] == reading_errors(kept)["x_error_median"]  # the readings of that probe, kept
+    curve = [(e["examples"], e["x_error_median"]) for e in m["curves"][0]["errors"]]  # and at every probe
+    assert curve == [(0, reading_errors([r for r in read_jsonl(out / "probe_readings.jsonl") if r["step"] == 0])
+                      ["x_error_median"]), (6, row["x_error_median"])]
+    assert "Every probe of every run" in (tmp_path / "c" / "curves.md").read_text()
     a = reading.aggregate([score_reading(parse_reading(r["prediction"]), parse_reading(r["truth"]))
                            for r in shuffled_truths(kept)])
     assert null["null"] == "shuffled truths" and (null["entities"], null["found"]) == (a["entities"], a["found"])
     assert main(["reading-curves", str(out), "--at", "3", "--out", str(tmp_path / "early")]) == 0
     early = json.loads((tmp_path / "early" / "curves.json").read_text())["runs"][0]
-    assert early["examples"] == 0 and "x_error_median" not in early  # step 0's probe, whose readings were not kept
+    assert early["examples"] == 0 and "x_error_median" in early  # step 0's probe, whose readings were kept too
 
 
 def test_reading_curves_count_the_probe_entities_of_runs_logged_without_them(reader, tmp_path):

@@ -280,8 +280,9 @@ class CurvesArgs:
 
 
 def run_curve(path: Path) -> dict:
-    """One reading run's curve: its encoding, the probe rows (examples seen and the rates), the loss per
-    step, training seconds per example and the CPU it ran on (meta.json's capability)."""
+    """One reading run's curve: its encoding, the probe rows (examples seen and the rates), the readings the
+    probes kept and how far off they are at each probe (`reading_errors`), the loss per step, training
+    seconds per example and the CPU it ran on (meta.json's capability)."""
     meta = json.loads((path / "meta.json").read_text())
     rows = read_jsonl(path / "train_log.jsonl")
     by_step: dict[int, dict] = {}
@@ -292,8 +293,12 @@ def run_curve(path: Path) -> dict:
     cap = meta.get("capability") or {}
     seconds = sum(r.get("seconds", 0.0) for r in steps)
     seen = max((r["examples"] for r in steps), default=0)
+    kept = read_jsonl(path / "probe_readings.jsonl")
+    at: dict[int, list[dict]] = {}
+    for r in kept:
+        at.setdefault(r["examples"], []).append(r)
     return {"run": str(path), "encoding": meta["encoding"], "probes": [by_step[k] for k in sorted(by_step)],
-            "readings": read_jsonl(path / "probe_readings.jsonl"),
+            "readings": kept, "errors": [{"examples": k, **reading_errors(at[k])} for k in sorted(at)],
             "loss": [(r["examples"], r["loss"]) for r in steps],
             "seconds_per_example": seconds / seen if seen else None,
             "cpu": f"{cap.get('cpu', '?')} [{'/'.join(cap.get('isa') or [])}], {meta.get('dtype', '?')}"}
@@ -308,25 +313,37 @@ def _probe_entities(n: int) -> int:
     return sum(reading.score_reading(t, t)["entities"] for t in truths)
 
 
+def _entities(probe: dict, counts: dict[int, int]) -> int:
+    """True entities of a probe row: its own count, or for runs logged before the probe counted them, the
+    probe states' count (`_probe_entities`, once per probe size in `counts`)."""
+    n = probe.get("probe/entities")
+    return n if n is not None else counts.setdefault(probe["probe/n"], _probe_entities(probe["probe/n"]))
+
+
 def reading_errors(rows: list[dict]) -> dict:
     """How far off kept readings are (rows with "truth" and "prediction" texts, as `probe_readings.jsonl` and
     `probe-reading`'s readings.jsonl hold them): the median |dx| and |dy| in raster cells from each true
     entity to the nearest predicted one of its kind and colour (`reading.position_errors`), the share of
-    true entities that have one at all, and the share read within four raster cells (`score_reading`'s near)."""
+    true entities that have one at all, the share read within four raster cells (`score_reading`'s near),
+    and how many distinct gripper cells the readings name against the truths' (a reader that writes one
+    place whatever the picture shows names one)."""
     import numpy as np
 
-    errs, n, near = [], 0, 0
+    errs, n, near, said, true = [], 0, 0, set(), set()
     for r in rows:
         truth, pred = reading.parse_reading(r["truth"]), reading.parse_reading(r["prediction"])
         sc = reading.score_reading(pred, truth)
         n, near = n + sc["entities"], near + sc["near"]
         errs += reading.position_errors(pred, truth)
+        said.add(pred.gripper)
+        true.add(truth.gripper)
 
     def median_cells(axis: int) -> float | None:  # grid cells -> raster cells
         return float(np.median([e[axis] for e in errs])) / 2 if errs else None
 
     return {"x_error_median": median_cells(1), "y_error_median": median_cells(2),
-            "with_a_guess": len(errs) / n if n else None, "near_share": near / n if n else None}
+            "with_a_guess": len(errs) / n if n else None, "near_share": near / n if n else None,
+            "grippers_read": len(said - {None}), "grippers_true": len(true - {None})}
 
 
 def shuffled_truths(rows: list[dict]) -> list[dict]:
@@ -345,14 +362,13 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
 
     t = Table(["Encoding", "Examples seen", "Probe states", "Entities (%)", "95 % interval", "Within 4 cells (%)",
                "Gripper (%)", "Objects (%)", "Targets (%)", "Colour (%)", "Obstacle IoU (median)", "IoU>=0.8 (%)",
-               "Perfect (%)", "x error (cells)", "y error (cells)", "Train s/example", "CPU"])
+               "Perfect (%)", "x error (cells)", "y error (cells)", "Gripper cells read / true", "Train s/example",
+               "CPU"])
     picked, counts = [], {}
     for c in curves:
         row = [p for p in c["probes"] if p["examples"] <= at][-1:] or c["probes"][:1]
         p = row[0]
-        n = p.get("probe/entities")
-        if n is None:
-            n = counts.setdefault(p["probe/n"], _probe_entities(p["probe/n"]))
+        n = _entities(p, counts)
         k = round(p["probe/entity_share"] * n)
         lo, hi = wilson(k, n)
         spe = c["seconds_per_example"]
@@ -365,7 +381,7 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
         picked.append({"encoding": c["encoding"], "run": c["run"], "examples": p["examples"], "entities": n,
                        "found": k, "interval": [round(lo, 1), round(hi, 1)], **e,
                        **{k2: v for k2, v in p.items() if k2.startswith("probe/")}})
-    kept = next((c["readings"] for c in curves if c["readings"]), [])
+    kept = _last_probe(next((c["readings"] for c in curves if c["readings"]), []))
     if kept:  # the null reader on the probe's own states
         null = shuffled_truths(kept)
         a = reading.aggregate([reading.score_reading(reading.parse_reading(r["prediction"]),
@@ -379,6 +395,34 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
     return t, picked
 
 
+def points_table(curves: list[dict]) -> Table:
+    """Every probe of every run, one row each: the learning curves in numbers (entity share and its 95 %
+    Wilson interval, within four cells, obstacles IoU >= 0.8, and where the probe kept its readings, the
+    median position errors and the gripper cells named)."""
+    from ..evaluation.compare import wilson
+
+    t = Table(["Encoding", "Examples seen", "Entities (%)", "95 % interval", "Within 4 cells (%)", "IoU>=0.8 (%)",
+               "x error (cells)", "y error (cells)", "Gripper cells read / true"])
+    counts: dict[int, int] = {}
+    for c in curves:
+        errors = {e["examples"]: e for e in c.get("errors", [])}
+        for p in c["probes"]:
+            n = _entities(p, counts)
+            lo, hi = wilson(round(p["probe/entity_share"] * n), n)
+            e = errors.get(p["examples"], {})
+            t.add([c["encoding"], p["examples"], _pct(p["probe/entity_share"]), f"{lo:.1f}-{hi:.1f}",
+                   _pct(p.get("probe/near_share", e.get("near_share"))), _pct(p["probe/obstacle_iou_good"]),
+                   _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
+                   f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a"])
+    return t
+
+
+def _last_probe(rows: list[dict]) -> list[dict]:
+    """The kept readings of the last probe among `rows` (every probe reads the same states)."""
+    last = max((r["step"] for r in rows), default=None)
+    return [r for r in rows if r["step"] == last]
+
+
 def _curve_row(name: str, examples, states: int, a: dict, interval: tuple[float, float], e: dict, spe: str,
                cpu: str) -> list:
     """One row of the curves table: rates `a` (`reading.aggregate`'s names), the entity share's interval,
@@ -387,7 +431,8 @@ def _curve_row(name: str, examples, states: int, a: dict, interval: tuple[float,
     return [name, examples, states, _pct(a["entity_share"]), f"{interval[0]:.1f}-{interval[1]:.1f}",
             _pct(a.get("near_share")), _pct(a["gripper_share"]), _pct(a["objects_share"]), _pct(a["targets_share"]),
             _pct(a["colour_accuracy"]), f"{iou:.2f}" if iou is not None else "n/a", _pct(a["obstacle_iou_good"]),
-            _pct(a["perfect"]), _cells(e.get("x_error_median")), _cells(e.get("y_error_median")), spe, cpu]
+            _pct(a["perfect"]), _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
+            f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a", spe, cpu]
 
 
 def _cells(v) -> str:
@@ -396,13 +441,20 @@ def _cells(v) -> str:
 
 def plot_curves(curves: list[dict], path: Path) -> None:
     """curves.png: entity share (within one raster cell, and within four), obstacles read to IoU >= 0.8,
+    the median position error (x and y, where the probes kept their readings, beside the null reader's)
     and the training loss, each against examples seen, one line per run."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
+    kept = _last_probe(next((c["readings"] for c in curves if c["readings"]), []))
+    if kept:
+        null = reading_errors(shuffled_truths(kept))
+        for key, ls in (("x_error_median", "-"), ("y_error_median", "--")):
+            if null[key] is not None:
+                axes[2].axhline(null[key], color="grey", ls=ls, lw=1, label=f"null reader: {key[0]}")
     for i, c in enumerate(curves):
         colour = f"C{i}"
         x = [p["examples"] for p in c["probes"]]
@@ -414,18 +466,24 @@ def plot_curves(curves: list[dict], path: Path) -> None:
         if any(p.get("probe/near_share") is not None for p in c["probes"]):
             axes[0].plot(x, ys("near_share"), marker=".", ls="--", color=colour, label=f"{c['encoding']}: within 4")
         axes[1].plot(x, ys("obstacle_iou_good"), marker="o", color=colour, label=c["encoding"])
+        for key, ls in (("x_error_median", "-"), ("y_error_median", "--")):
+            pts = [(e["examples"], e[key]) for e in c.get("errors", []) if e[key] is not None]
+            if pts:
+                axes[2].plot(*zip(*pts), marker="o", ls=ls, color=colour, label=f"{c['encoding']}: {key[0]}")
         k = 10
         lx, ly = [e for e, _ in c["loss"]], [v for _, v in c["loss"]]
         if len(ly) > k:
             lx, ly = lx[k - 1:], [sum(ly[j - k:j]) / k for j in range(k, len(ly) + 1)]
-        axes[2].plot(lx, ly, color=colour, lw=1, label=c["encoding"])
+        axes[3].plot(lx, ly, color=colour, lw=1, label=c["encoding"])
     axes[0].set(title="held-out entities read", ylabel="share of entities", ylim=(0, 1.02))
     axes[1].set(title="held-out obstacles read (IoU >= 0.8)", ylabel="share of obstacles", ylim=(0, 1.02))
-    axes[2].set(title="training loss (reading tokens, mean of 10 steps)", yscale="log")
+    axes[2].set(title="median position error", ylabel="raster cells", ylim=(0, None))
+    axes[3].set(title="training loss (reading tokens, mean of 10 steps)", yscale="log")
     for ax in axes:
         ax.set_xlabel("examples seen")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -439,7 +497,9 @@ def curves(cfg: CurvesArgs) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     t, picked = curves_table(runs, at)
     text = markdown(t)
-    (out / "curves.md").write_text(f"Reading probe at {at} examples seen (or the last probe before it)\n\n{text}\n")
+    points = markdown(points_table(runs))
+    (out / "curves.md").write_text(f"Reading probe at {at} examples seen (or the last probe before it)\n\n{text}\n\n"
+                                   f"Every probe of every run\n\n{points}\n")
     (out / "curves.json").write_text(json.dumps({"at": at, "runs": picked, "curves": runs}, indent=1) + "\n")
     plot_curves(runs, out / "curves.png")
     print(f"{len(runs)} reading runs at {at} examples seen -> {out}")

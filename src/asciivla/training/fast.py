@@ -41,6 +41,7 @@ from pathlib import Path
 
 from ..acting import prompts, reading
 from ..acting.observation import Observation, Step, observe, prompt
+from ..core.jsonl import read_jsonl
 from ..data import dataset
 from ..inference import hardware, loading
 from ..inference.greedy import body_and_head
@@ -721,12 +722,14 @@ class _Checkpointer:
 
     def resume(self, fresh: bool) -> tuple[int, int, float]:
         """(step, examples seen, seconds trained before) of the run in `out`: zeros for a new run (whose
-        old log is removed); an earlier run over other data or another profile is refused."""
+        old log and probe readings are removed); an earlier run over other data or
+        another profile is refused."""
         import torch
 
         if not self.state_path.exists() or fresh:
-            if self.log_path.exists():
-                self.log_path.unlink()
+            for old in (self.log_path, self.out / PROBE_READINGS):
+                if old.exists():
+                    old.unlink()
             return 0, 0, 0.0
         st = torch.load(self.state_path, weights_only=False)
         if st["n_batches"] != self.n_batches or st["profile"] != self.profile \
@@ -742,6 +745,7 @@ class _Checkpointer:
         if "rng" in st:  # LoRA dropout continues the same random stream
             torch.set_rng_state(st["rng"])
         shared.trim_log(self.out, st["step"])
+        shared.trim_log(self.out, st["step"], PROBE_READINGS)
         print(f"resuming at step {st['step']} ({st['seen']} examples)", flush=True)
         return st["step"], st["seen"], st["seconds"]
 
@@ -767,12 +771,16 @@ class _Checkpointer:
         plot_run(self.out)
 
 
+PROBE_READINGS = "probe_readings.jsonl"  # a reading run's probe readings, every probe's, beside train_log.jsonl
+
+
 class _Prober:
     """Greedy decoding on the fixed held-out probe prompts (`texts`), up to `max_new_tokens` each, scored by
     `score(texts decoded)` (`probe_metrics` of the act task's states, `reading_probe_metrics` of the reading
-    task's truths); each probe is logged and printed once. With `dump` (the reading task's), the latest
-    probe's texts are kept in `probe_readings.jsonl`, one row per state (`dump(texts)`'s rows with the step
-    and examples seen), rewritten at each probe: the readings behind the run's last curve point."""
+    task's truths); each probe is logged and printed once. With `dump` (the reading task's), every probe's
+    texts are kept in `probe_readings.jsonl` (`PROBE_READINGS`), one row per state (`dump(texts)`'s rows with
+    the step and examples seen): the readings behind every point of the run's curve. A probe at a step that
+    the file already holds (a run resumed at its last probe) replaces those rows."""
 
     def __init__(self, model, tok, texts: list[str], score, autocast, ckpt: _Checkpointer, max_new_tokens: int = 12,
                  dump=None):
@@ -792,8 +800,10 @@ class _Prober:
         m = self.score(preds)
         m["probe/seconds"] = round(time.perf_counter() - t, 1)
         if self.dump is not None:
-            path = self.ckpt.out / "probe_readings.jsonl"
+            path = self.ckpt.out / PROBE_READINGS
+            earlier = [r for r in read_jsonl(path) if r["step"] != step] if path.exists() else []
             with open(path.with_suffix(".tmp"), "w") as f:
+                f.writelines(json.dumps(r) + "\n" for r in earlier)
                 for i, row in enumerate(self.dump(preds)):
                     f.write(json.dumps({"step": step, "examples": seen, "i": i, **row}) + "\n")
             os.replace(path.with_suffix(".tmp"), path)

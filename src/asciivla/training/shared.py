@@ -111,9 +111,9 @@ def losses(out: Path) -> list[float]:
     return [r["loss"] for r in log_rows(out) if "loss" in r]
 
 
-def trim_log(out: Path, step: int) -> None:
-    """On resume, drop log lines past the checkpoint (they are about to be trained again)."""
-    log = Path(out) / "train_log.jsonl"
+def trim_log(out: Path, step: int, name: str = "train_log.jsonl") -> None:
+    """On resume, drop the rows of log `name` past the checkpoint (they are about to be trained again)."""
+    log = Path(out) / name
     if log.exists():
         keep = [r for r in read_jsonl(log) if r["step"] <= step]
         log.write_text("".join(json.dumps(r) + "\n" for r in keep))
