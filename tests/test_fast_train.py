@@ -148,6 +148,40 @@ def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
     assert rest.losses == pytest.approx(full.losses, rel=1e-4)
 
 
+@pytest.mark.parametrize("sig,times", [("SIGINT", 1), ("SIGTERM", 1), ("SIGINT", 2)])
+def test_a_stop_signal_ends_the_run_after_its_step_saved_and_resumable(data, tmp_path, monkeypatch, sig, times):
+    import os
+    import signal
+
+    from asciivla.training import fast
+    from asciivla.training.trainer import train
+
+    full = train(_cfg(data, tmp_path / "full", max_steps=4, probe_every=0))
+    real, calls = fast._optimizer_step, []
+
+    def step_then_signal(*a, **k):  # Ctrl-C (or a scheduler's SIGTERM) arrives during the second step
+        calls.append(1)
+        if len(calls) == 2:
+            for _ in range(times):
+                os.kill(os.getpid(), getattr(signal, sig))
+        return real(*a, **k)
+
+    monkeypatch.setattr(fast, "_optimizer_step", step_then_signal)
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(data, tmp_path / "part", max_steps=4, probe_every=0))
+    assert signal.getsignal(signal.SIGINT) is before  # the handlers are the caller's again
+    log = [json.loads(x)["step"] for x in (tmp_path / "part" / "train_log.jsonl").read_text().splitlines()]
+    if times == 2:  # Ctrl-C twice: at once, inside the step, which is neither logged nor saved
+        assert log == [1] and not (tmp_path / "part" / "state.pt").exists()
+        return
+    assert log == [1, 2] and (tmp_path / "part" / "state.pt").exists()  # the step it was in, finished and saved
+    monkeypatch.setattr(fast, "_optimizer_step", real)
+    rest = train(_cfg(data, tmp_path / "part", max_steps=4, probe_every=0))
+    assert [json.loads(x)["step"] for x in (tmp_path / "part" / "train_log.jsonl").read_text().splitlines()] == [1, 2, 3, 4]
+    assert rest.losses == pytest.approx(full.losses, rel=1e-4)
+
+
 def test_a_resume_with_other_settings_or_data_is_refused(data, tmp_path):
     from test_train import make_dataset
 

@@ -33,6 +33,8 @@ import json
 import math
 import os
 import random
+import signal
+import threading
 import time
 import zlib
 from collections import Counter
@@ -771,6 +773,32 @@ class _Checkpointer:
         plot_run(self.out)
 
 
+class _StopRequest:
+    """Ctrl-C or SIGTERM (a scheduler's stop) during the training loop: the first asks the loop to stop after
+    the step it is in, so that it saves a whole step and the same command resumes there with nothing lost;
+    a second Ctrl-C stops at once. Outside the main thread (where signals cannot be caught) it does nothing."""
+
+    def __init__(self):
+        self.asked, self._old = False, {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._ask)
+        return self
+
+    def _ask(self, signum, frame):
+        if self.asked and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.asked = True
+        print("\nstopping after this step, then saving (Ctrl-C again: stop now, losing the step)", flush=True)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
 PROBE_READINGS = "probe_readings.jsonl"  # a reading run's probe readings, every probe's, beside train_log.jsonl
 
 
@@ -909,7 +937,7 @@ def train_fast(cfg) -> shared.TrainResult:
         used = sorted({i for b in batches[:total] for i in b})
         ref = _reference(model, tok, examples, used, autocast, device, out, cfg.batch_size)
 
-    t0 = last_save = time.perf_counter()
+    t0 = time.perf_counter()
     deadline = t0 + cfg.max_minutes * 60 if cfg.max_minutes else None
     bar = None
     if cfg.progress:
@@ -917,32 +945,38 @@ def train_fast(cfg) -> shared.TrainResult:
 
         bar = tqdm(total=total, initial=step, desc="train", unit="step", dynamic_ncols=True)
     model.train()
-    if probe and step == 0 and cfg.probe_at_start:
-        probe(0, 0)
-    while step < total:
-        batch = [examples[i] for i in batches[step]]
-        ts = time.perf_counter()
-        loss_v, tokens, terms = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step),
-                                                device, autocast, cfg, [ref.get(i) for i in batches[step]] if ref else None)
-        step, seen, dt = step + 1, seen + len(batch), time.perf_counter() - ts
-        if step % 10 == 0:
-            release_memory()
-        ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1),
-                  "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2),
-                  **{k: round(v, 5) if isinstance(v, float) else v for k, v in terms.items()}})
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")
-        if probe and step % cfg.probe_every == 0:
-            probe(step, seen)
-        if time.perf_counter() - last_save > cfg.save_minutes * 60:
-            ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0)
-            last_save = time.perf_counter()
-        if deadline is not None and time.perf_counter() > deadline:
-            print(f"time budget of {cfg.max_minutes} min reached at step {step}", flush=True)
-            break
+    t_save = time.perf_counter()
+    with _StopRequest() as stop:
+        if probe and step == 0 and cfg.probe_at_start:
+            probe(0, 0)
+        while step < total and not stop.asked:
+            batch = [examples[i] for i in batches[step]]
+            ts = time.perf_counter()
+            loss_v, tokens, terms = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step),
+                                                    device, autocast, cfg, [ref.get(i) for i in batches[step]] if ref else None)
+            step, seen, dt = step + 1, seen + len(batch), time.perf_counter() - ts
+            if step % 10 == 0:
+                release_memory()
+            ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1),
+                      "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2),
+                      **{k: round(v, 5) if isinstance(v, float) else v for k, v in terms.items()}})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss_v:.3f}", ex_s=f"{len(batch) / dt:.2f}")
+            if probe and step % cfg.probe_every == 0:
+                probe(step, seen)
+            if time.perf_counter() - t_save > cfg.save_minutes * 60:
+                ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0)
+                t_save = time.perf_counter()
+            if deadline is not None and time.perf_counter() > deadline:
+                print(f"time budget of {cfg.max_minutes} min reached at step {step}", flush=True)
+                break
     if bar is not None:
         bar.close()
+    if stop.asked and step < total:  # a whole step saved: the same command resumes here
+        ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0)
+        print(f"stopped at step {step} ({seen} examples) and saved: the same command resumes here", flush=True)
+        raise KeyboardInterrupt
     if probe and step % cfg.probe_every != 0:
         probe(step, seen)
     ckpt.save(step, seen, prior_seconds + time.perf_counter() - t0, final=step >= total)
