@@ -506,7 +506,7 @@ def test_the_picture_loss_scores_the_truth_as_training_does():
     that example (the same tokens, `fast.reading_examples`); after another scene's picture it differs."""
     import torch
 
-    from asciivla.apps.reading import other_scene, picture_loss
+    from asciivla.apps.reading import other_scene, picture_loss, section_labels
     from asciivla.evaluation.compare import mcnemar_exact
     from asciivla.inference import loading
     from asciivla.policies import load_policy
@@ -524,6 +524,18 @@ def test_the_picture_loss_scores_the_truth_as_training_does():
     assert all(j != i for i, j in enumerate(partner)) and m["n"] == 6 and m["own_lower"] <= 6
     assert any(a != b for a, b in m["per_state"])  # another picture changes the loss
     assert mcnemar_exact(m["own_lower"], 6 - m["own_lower"]) == m["sign_p"]
+    assert list(m["sections"]) == ["Gripper", "Objects", "Targets", "Obstacles", "end"]  # and per section:
+    ids = examples[0][0].tolist()[-examples[0][1]:]
+    labels = section_labels(tok, ids)
+    assert labels[-1] == "end" and labels[0] == "Gripper" and labels.count("end") == 1
+    assert tok.decode([t for t, s in zip(ids, labels) if s == "Targets"]).startswith("Targets: ")
+    per_token = fast.token_logps(policy.model, examples, tok.pad_token_id or tok.eos_token_id, None, "cpu")
+    assert [sum(t) for t in per_token] == pytest.approx([float(v) for v in lp], abs=1e-3)  # the sequences' sums
+    grip = []
+    for (x, nc), t in zip(examples, per_token):
+        own = [-v for v, s in zip(t, section_labels(tok, x.tolist()[-nc:])) if s == "Gripper"]
+        grip.append(sum(own) / len(own))
+    assert m["sections"]["Gripper"]["own"] == pytest.approx(sum(grip) / 6, abs=1e-3)
 
 
 def test_probe_reading_measures_the_picture_loss_alone(tmp_path, capsys):

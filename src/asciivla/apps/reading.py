@@ -129,13 +129,14 @@ def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batc
 
     Returns own and other (mean loss per token over the states), own_lower (states whose own picture gives
     the lower loss) and n, with the two-sided sign-test p-value of own_lower against n / 2 (the exact
-    McNemar test, `compare.mcnemar_exact`, on own_lower against the rest)."""
+    McNemar test, `compare.mcnemar_exact`, on own_lower against the rest); and the same per section of the
+    reading (`sections`: Gripper, Objects, Targets, Obstacles, and the end-of-turn token as "end"), which
+    says what part of the picture the model uses."""
     import numpy as np
-    import torch
 
     from ..evaluation.compare import mcnemar_exact
     from ..inference import loading
-    from ..training.fast import completion_text, sequence_logps
+    from ..training.fast import completion_text, token_logps
 
     tok, model = policy.tok, policy.model
     truths = [reading.truth_reading(s.scene, s.state) for s in states]
@@ -145,20 +146,41 @@ def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batc
     prompts_ = tok([loading.chat_prompt(tok, reading.reading_prompt(s.raster, encoding)) for s in states],
                    add_special_tokens=False)["input_ids"]
     pad = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
+    labels = [section_labels(tok, c) for c in comps]
 
-    def mean_loss(pictures: list[int]) -> np.ndarray:
+    def token_losses(pictures: list[int]) -> list[np.ndarray]:
         ex = [(np.asarray(prompts_[j] + comps[i], dtype=np.int32), len(comps[i])) for i, j in enumerate(pictures)]
         out = []
         for k in range(0, len(ex), batch_size):
-            lp = sequence_logps(model, ex[k:k + batch_size], pad, None, policy.device)
-            out += [-float(v) / e[1] for v, e in zip(lp, ex[k:k + batch_size])]
-        return np.asarray(out)
+            out += [-np.asarray(v) for v in token_logps(model, ex[k:k + batch_size], pad, None, policy.device)]
+        return out
 
-    with torch.no_grad():
-        own, other = mean_loss(list(range(len(states)))), mean_loss(partner)
-    n, k = len(states), int((own < other).sum())
-    return {"own": float(own.mean()), "other": float(other.mean()), "own_lower": k, "n": n,
-            "sign_p": mcnemar_exact(k, n - k), "per_state": [[round(a, 4), round(b, 4)] for a, b in zip(own, other)]}
+    own_t, other_t = token_losses(list(range(len(states)))), token_losses(partner)
+
+    def compare(pick) -> dict:  # mean loss per token of the tokens `pick(i)` selects, own against other
+        own = np.asarray([own_t[i][pick(i)].mean() for i in range(len(states))])
+        other = np.asarray([other_t[i][pick(i)].mean() for i in range(len(states))])
+        k = int((own < other).sum())
+        return {"own": float(own.mean()), "other": float(other.mean()), "own_lower": k, "n": len(states),
+                "sign_p": mcnemar_exact(k, len(states) - k), "pairs": list(zip(own, other))}
+
+    every = compare(lambda i: slice(None))
+    names = list(dict.fromkeys(n for lab in labels for n in lab))
+    sections = {}
+    for name in names:
+        if all(name in lab for lab in labels):  # a section every reading has
+            c = compare(lambda i, name=name: np.asarray(labels[i]) == name)
+            sections[name] = {k: v for k, v in c.items() if k != "pairs"}
+    pairs = every.pop("pairs")
+    return {**every, "per_state": [[round(float(a), 4), round(float(b), 4)] for a, b in pairs], "sections": sections}
+
+
+def section_labels(tok, ids: list[int]) -> list[str]:
+    """The reading section of each completion token: the key of the line it starts in ("Gripper",
+    "Objects", "Targets", "Obstacles"), and "end" for the closing end-of-turn token."""
+    keys = [line.split(":", 1)[0].strip() for line in tok.decode(ids).split("\n")]
+    return ["end" if k == len(ids) - 1 and t == tok.eos_token_id else keys[tok.decode(ids[:k]).count("\n")]
+            for k, t in enumerate(ids)]
 
 
 def read_states(cfg: ProbeArgs, states: list[reading.ReadingState], policy=None) -> tuple[list[str], dict]:
@@ -245,6 +267,9 @@ def probe(cfg: ProbeArgs) -> Path:
         print(f"picture loss (mean per reading token, teacher-forced): own picture {loss['own']:.4f}, another "
               f"scene's {loss['other']:.4f}; own lower in {loss['own_lower']} of {loss['n']} states "
               f"(sign test p = {loss['sign_p']:.2g})")
+        for name, c in loss["sections"].items():
+            print(f"  {name}: own {c['own']:.4f}, another scene's {c['other']:.4f}, own lower in {c['own_lower']} "
+                  f"of {c['n']} (p = {c['sign_p']:.2g})")
     sys.stdout.flush()
     return out
 

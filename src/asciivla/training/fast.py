@@ -286,8 +286,9 @@ def rejected_examples(examples: list[tuple]) -> tuple[list[int], list[tuple]]:
     return idx, out
 
 
-def sequence_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str):
-    """Sum of log-probabilities of each example's completion tokens (one forward pass over the batch)."""
+def _completion_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str):
+    """(log-probability of every completion token, its example's row), in example then position order (one
+    forward pass over the batch)."""
     import torch
 
     ids, mask, rows, pos, tgt = collate(examples, pad_id)
@@ -296,8 +297,25 @@ def sequence_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, de
     with ctx:
         h = body(input_ids=ids.to(device)).last_hidden_state
         logits = head(h[rows, pos])
-    lp = torch.log_softmax(logits.float(), dim=-1).gather(1, tgt.to(device)[:, None])[:, 0]
+    return torch.log_softmax(logits.float(), dim=-1).gather(1, tgt.to(device)[:, None])[:, 0], rows
+
+
+def sequence_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str):
+    """Sum of log-probabilities of each example's completion tokens (one forward pass over the batch)."""
+    import torch
+
+    lp, rows = _completion_logps(model, examples, pad_id, autocast_dtype, device)
     return torch.zeros(len(examples), device=lp.device).index_add(0, rows.to(lp.device), lp)
+
+
+def token_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str) -> list[list[float]]:
+    """The log-probability of each completion token of each example, in order (no gradients kept)."""
+    import torch
+
+    with torch.no_grad():
+        lp, rows = _completion_logps(model, examples, pad_id, autocast_dtype, device)
+    counts = torch.bincount(rows, minlength=len(examples)).tolist()
+    return [part.tolist() for part in torch.split(lp.cpu(), counts)]
 
 
 def reference_logps(model, examples: list[tuple], pad_id: int, autocast_dtype, device: str,
