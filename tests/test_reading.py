@@ -468,6 +468,12 @@ def test_reading_curves_put_the_runs_probes_side_by_side(reader, tmp_path, capsy
     assert main(["reading-curves", str(out), "--at", "3", "--out", str(tmp_path / "early")]) == 0
     early = json.loads((tmp_path / "early" / "curves.json").read_text())["runs"][0]
     assert early["examples"] == 0 and "x_error_median" in early  # step 0's probe, whose readings were kept too
+    import shutil
+
+    shutil.copytree(out, tmp_path / "again")  # two runs of one encoding: told apart by their directories
+    assert main(["reading-curves", str(out), str(tmp_path / "again"), "--out", str(tmp_path / "two")]) == 0
+    md = (tmp_path / "two" / "curves.md").read_text()
+    assert f"| rulers ({out.name}) | 6 |" in md and "| rulers (again) | 6 |" in md
 
 
 def test_reading_curves_count_the_probe_entities_of_runs_logged_without_them(reader, tmp_path):

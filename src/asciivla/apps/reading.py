@@ -401,7 +401,7 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
         e = reading_errors(kept) if kept else {}
         rates = {key[len("probe/"):]: v for key, v in p.items() if key.startswith("probe/")}
         rates.setdefault("near_share", e.get("near_share"))  # runs logged before the probe counted near ones
-        t.add(_curve_row(c["encoding"], p["examples"], p["probe/n"], rates, (lo, hi), e,
+        t.add(_curve_row(c["name"], p["examples"], p["probe/n"], rates, (lo, hi), e,
                          f"{spe:.1f}" if spe is not None else "n/a", c["cpu"]))
         picked.append({"encoding": c["encoding"], "run": c["run"], "examples": p["examples"], "entities": n,
                        "found": k, "interval": [round(lo, 1), round(hi, 1)], **e,
@@ -435,7 +435,7 @@ def points_table(curves: list[dict]) -> Table:
             n = _entities(p, counts)
             lo, hi = wilson(round(p["probe/entity_share"] * n), n)
             e = errors.get(p["examples"], {})
-            t.add([c["encoding"], p["examples"], _pct(p["probe/entity_share"]), f"{lo:.1f}-{hi:.1f}",
+            t.add([c["name"], p["examples"], _pct(p["probe/entity_share"]), f"{lo:.1f}-{hi:.1f}",
                    _pct(p.get("probe/near_share", e.get("near_share"))), _pct(p["probe/obstacle_iou_good"]),
                    _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
                    f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a"])
@@ -487,19 +487,19 @@ def plot_curves(curves: list[dict], path: Path) -> None:
         def ys(key):
             return [p.get(f"probe/{key}") if p.get(f"probe/{key}") is not None else float("nan") for p in c["probes"]]
 
-        axes[0].plot(x, ys("entity_share"), marker="o", color=colour, label=f"{c['encoding']}: within 1 cell")
+        axes[0].plot(x, ys("entity_share"), marker="o", color=colour, label=f"{c['name']}: within 1 cell")
         if any(p.get("probe/near_share") is not None for p in c["probes"]):
-            axes[0].plot(x, ys("near_share"), marker=".", ls="--", color=colour, label=f"{c['encoding']}: within 4")
-        axes[1].plot(x, ys("obstacle_iou_good"), marker="o", color=colour, label=c["encoding"])
+            axes[0].plot(x, ys("near_share"), marker=".", ls="--", color=colour, label=f"{c['name']}: within 4")
+        axes[1].plot(x, ys("obstacle_iou_good"), marker="o", color=colour, label=c["name"])
         for key, ls in (("x_error_median", "-"), ("y_error_median", "--")):
             pts = [(e["examples"], e[key]) for e in c.get("errors", []) if e[key] is not None]
             if pts:
-                axes[2].plot(*zip(*pts), marker="o", ls=ls, color=colour, label=f"{c['encoding']}: {key[0]}")
+                axes[2].plot(*zip(*pts), marker="o", ls=ls, color=colour, label=f"{c['name']}: {key[0]}")
         k = 10
         lx, ly = [e for e, _ in c["loss"]], [v for _, v in c["loss"]]
         if len(ly) > k:
             lx, ly = lx[k - 1:], [sum(ly[j - k:j]) / k for j in range(k, len(ly) + 1)]
-        axes[3].plot(lx, ly, color=colour, lw=1, label=c["encoding"])
+        axes[3].plot(lx, ly, color=colour, lw=1, label=c["name"])
     axes[0].set(title="held-out entities read", ylabel="share of entities", ylim=(0, 1.02))
     axes[1].set(title="held-out obstacles read (IoU >= 0.8)", ylabel="share of obstacles", ylim=(0, 1.02))
     axes[2].set(title="median position error", ylabel="raster cells", ylim=(0, None))
@@ -517,6 +517,10 @@ def plot_curves(curves: list[dict], path: Path) -> None:
 def curves(cfg: CurvesArgs) -> Path:
     """Write curves.md, curves.json and curves.png; returns the output directory."""
     runs = [run_curve(r) for r in cfg.runs]
+    shared_encoding = [c["encoding"] for c in runs]
+    for c in runs:  # runs of one encoding are told apart by their directory's name
+        c["name"] = c["encoding"] if shared_encoding.count(c["encoding"]) == 1 else \
+            f"{c['encoding']} ({Path(c['run']).name})"
     at = cfg.at or min(c["probes"][-1]["examples"] for c in runs)
     out = cfg.out or run_dir("reading-curves")
     out.mkdir(parents=True, exist_ok=True)
