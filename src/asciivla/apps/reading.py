@@ -397,8 +397,8 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
         k = round(p["probe/entity_share"] * n)
         lo, hi = wilson(k, n)
         spe = c["seconds_per_example"]
-        kept = [r for r in c["readings"] if r.get("examples") == p["examples"]]  # the readings of this probe
-        e = reading_errors(kept) if kept else {}
+        e = next(({k: v for k, v in x.items() if k != "examples"} for x in c["errors"]  # this probe's kept readings
+                  if x["examples"] == p["examples"]), {})
         rates = {key[len("probe/"):]: v for key, v in p.items() if key.startswith("probe/")}
         rates.setdefault("near_share", e.get("near_share"))  # runs logged before the probe counted near ones
         t.add(_curve_row(c["name"], p["examples"], p["probe/n"], rates, (lo, hi), e,
