@@ -9,6 +9,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import json
+import math
 import os
 
 import pytest
@@ -198,6 +199,43 @@ def test_a_resume_with_other_settings_or_data_is_refused(data, tmp_path):
         train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, extra_data=(other,)))
     rest = train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0))  # the same settings continue
     assert rest.steps == 6
+
+
+def test_a_landed_run_without_optimizer_state_goes_on_from_its_adapter(data, tmp_path, capsys):
+    """--resume-adapter: a run whose state.pt is gone (an adapter landed without optimizer state) goes on at
+    its step with fresh moments and the warmup again, keeps its log and says where it restarted."""
+    from asciivla import cli
+    from asciivla.training.trainer import train
+
+    first = train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, warmup_steps=2, max_minutes=1e-9))
+    assert first.steps == 1
+    train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, warmup_steps=2, max_minutes=1e-9))  # to step 2
+    (tmp_path / "run" / "state.pt").unlink()
+    with pytest.raises(ValueError, match="other settings"):  # the settings must be the landed run's
+        train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, warmup_steps=2, lr=1e-3, resume_adapter=True))
+    with pytest.raises(ValueError, match="no adapter"):
+        train(_cfg(data, tmp_path / "none", max_steps=6, probe_every=0, warmup_steps=2, resume_adapter=True))
+    rest = train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, warmup_steps=2, resume_adapter=True,
+                      keep_state=True))
+    assert rest.steps == 6
+    log = [json.loads(x) for x in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log] == [1, 2, 3, 4, 5, 6]
+    cosine = [5e-3 * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * f / 4))) for f in range(4)]  # steps 3-6
+    assert [r["lr"] for r in log] == pytest.approx([2.5e-3, 5e-3, cosine[0] / 2, *cosine[1:]])  # warmed up again
+    assert json.loads((tmp_path / "run" / "meta.json").read_text())["restarts"] == [2]
+    # an exact resume from the state.pt saved after that keeps the record
+    train(_cfg(data, tmp_path / "run", max_steps=6, probe_every=0, warmup_steps=2, keep_state=True))
+    assert json.loads((tmp_path / "run" / "meta.json").read_text())["restarts"] == [2]
+    # on the command line a run that cannot go on is one line and exit 2
+    args = ["train", "--engine", "fast", "--model", "tiny-qwen3", "--data", str(data), "--out", str(tmp_path / "run"),
+            "--profile", "sparse", "--no-progress", "--dtype", "fp32", "--resume-adapter", "--fresh"]
+    capsys.readouterr()
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--fresh starts over" in err and len(err.splitlines()) == 1  # said before any model loads
+    assert cli.main(args[:-1] + ["--lr", "1e-3"]) == 2  # the state.pt there: the exact resume, refused too
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "other settings" in err[-1] and not any("Traceback" in x for x in err)
 
 
 def test_hf_policy_applies_the_run_profile(data, tmp_path):

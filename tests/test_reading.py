@@ -136,7 +136,7 @@ def test_position_errors_say_how_far_off_each_entity_is():
     assert reading.position_errors(pred, TRUTH) == [("gripper", 10, 7), ("object", 3, 0)]  # the nearest red; no
     assert reading.position_errors(TRUTH, TRUTH) == [("gripper", 0, 0), ("object", 0, 0), ("object", 0, 0),
                                                      ("target", 0, 0)]  # green object, no blue target guessed
-    from asciivla.apps.reading import reading_errors, shuffled_truths
+    from asciivla.apps.reading import central_guess, reading_errors, shuffled_truths
 
     rows = [{"truth": reading.format_reading(TRUTH), "prediction": reading.format_reading(pred)}]
     assert reading_errors(rows) == {"x_error_median": 3.25, "y_error_median": 1.75, "with_a_guess": 0.5,
@@ -151,6 +151,13 @@ def test_position_errors_say_how_far_off_each_entity_is():
     assert [parse_reading(r["truth"]) for r in null] == [TRUTH, moved, other]
     assert [parse_reading(r["prediction"]) for r in null] == [other, other, TRUTH]  # another scene's truth each
     assert [parse_reading(r["prediction"]) for r in shuffled_truths(null[:2])] == [moved, TRUTH]  # one scene only
+    guess = [parse_reading(r["prediction"]) for r in central_guess(null)]  # one cell, the median of all true ones
+    cells = sorted(e[1:] for t in (TRUTH, moved, other) for e in (*t.objects, *t.targets)) \
+        + [t.gripper for t in (TRUTH, moved, other)]
+    mid = tuple(int(np.median([c[k] for c in cells])) for k in (0, 1))
+    assert guess[2] == Reading(gripper=mid, objects=(("red", *mid),), targets=(("red", *mid),))
+    assert [sorted(c for c, *_ in g.objects) for g in guess] == [sorted(c for c, *_ in t.objects) for t in (TRUTH, moved, other)]
+    assert all(g.obstacles == () and {e[1:] for e in (*g.objects, *g.targets)} <= {mid} for g in guess)
 
 
 def test_the_parser_reads_what_it_can():
@@ -444,14 +451,14 @@ def test_probe_reading_refuses_an_encoding_the_policy_would_not_read(policy, tmp
 
 
 def test_reading_curves_put_the_runs_probes_side_by_side(reader, tmp_path, capsys):
-    from asciivla.apps.reading import reading_errors, shuffled_truths
+    from asciivla.apps.reading import central_guess, reading_errors, shuffled_truths
 
     out, _ = reader
     assert main(["reading-curves", str(out), "--out", str(tmp_path / "c")]) == 0
     assert "| rulers | 6 | 2 |" in capsys.readouterr().out
     m = json.loads((tmp_path / "c" / "curves.json").read_text())
     last = [r for r in read_jsonl(out / "train_log.jsonl") if "probe/n" in r][-1]
-    row, null = m["runs"]  # the run, then the null reader on the same states: each read as another scene's truth
+    row, null, central = m["runs"]  # the run, then the picture-blind readers on the same states
     assert m["at"] == 6 and row["encoding"] == "rulers" and row["examples"] == 6
     assert (row["entities"], row["found"]) == (last["probe/entities"], last["probe/found"])
     assert row["interval"][0] <= 100 * last["probe/entity_share"] <= row["interval"][1]
@@ -465,15 +472,22 @@ def test_reading_curves_put_the_runs_probes_side_by_side(reader, tmp_path, capsy
     a = reading.aggregate([score_reading(parse_reading(r["prediction"]), parse_reading(r["truth"]))
                            for r in shuffled_truths(kept)])
     assert null["null"] == "shuffled truths" and (null["entities"], null["found"]) == (a["entities"], a["found"])
+    assert central["null"] == "central guess" and central["x_error_median"] == reading_errors(central_guess(kept))["x_error_median"]
+    assert m["curves"][0]["restarts"] == [] and "went on without" not in (tmp_path / "c" / "curves.md").read_text()
     assert main(["reading-curves", str(out), "--at", "3", "--out", str(tmp_path / "early")]) == 0
     early = json.loads((tmp_path / "early" / "curves.json").read_text())["runs"][0]
     assert early["examples"] == 0 and "x_error_median" in early  # step 0's probe, whose readings were kept too
     import shutil
 
     shutil.copytree(out, tmp_path / "again")  # two runs of one encoding: told apart by their directories
+    meta = json.loads((out / "meta.json").read_text())  # the copy went on from its adapter at step 3
+    (tmp_path / "again" / "meta.json").write_text(json.dumps({**meta, "restarts": [3]}))
     assert main(["reading-curves", str(out), str(tmp_path / "again"), "--out", str(tmp_path / "two")]) == 0
     md = (tmp_path / "two" / "curves.md").read_text()
     assert f"| rulers ({out.name}) | 6 |" in md and "| rulers (again) | 6 |" in md
+    at3 = [r["examples"] for r in read_jsonl(out / "train_log.jsonl") if r.get("step") == 3 and "loss" in r]
+    assert json.loads((tmp_path / "two" / "curves.json").read_text())["curves"][1]["restarts"] == at3
+    assert f"rulers (again) went on without its optimizer state (--resume-adapter) at {at3[0]} examples" in md
 
 
 def test_reading_curves_count_the_probe_entities_of_runs_logged_without_them(reader, tmp_path):

@@ -306,7 +306,8 @@ class CurvesArgs:
 
 def run_curve(path: Path) -> dict:
     """One reading run's curve: its encoding, the probe rows (examples seen and the rates), the readings the
-    probes kept and how far off they are at each probe (`reading_errors`), the loss per step, training
+    probes kept and how far off they are at each probe (`reading_errors`), the loss per step, the examples
+    seen where it went on without optimizer state (meta.json's restarts, --resume-adapter), training
     seconds per example and the CPU it ran on (meta.json's capability)."""
     meta = json.loads((path / "meta.json").read_text())
     rows = read_jsonl(path / "train_log.jsonl")
@@ -319,12 +320,13 @@ def run_curve(path: Path) -> dict:
     seconds = sum(r.get("seconds", 0.0) for r in steps)
     seen = max((r["examples"] for r in steps), default=0)
     kept = read_jsonl(path / "probe_readings.jsonl")
+    restarts = [r["examples"] for r in steps if r["step"] in set(meta.get("restarts", []))]
     at: dict[int, list[dict]] = {}
     for r in kept:
         at.setdefault(r["examples"], []).append(r)
     return {"run": str(path), "encoding": meta["encoding"], "probes": [by_step[k] for k in sorted(by_step)],
             "readings": kept, "errors": [{"examples": k, **reading_errors(at[k])} for k in sorted(at)],
-            "loss": [(r["examples"], r["loss"]) for r in steps],
+            "loss": [(r["examples"], r["loss"]) for r in steps], "restarts": restarts,
             "seconds_per_example": seconds / seen if seen else None,
             "cpu": f"{cap.get('cpu', '?')} [{'/'.join(cap.get('isa') or [])}], {meta.get('dtype', '?')}"}
 
@@ -378,6 +380,24 @@ def shuffled_truths(rows: list[dict]) -> list[dict]:
     return [{"truth": r["truth"], "prediction": rows[j]["truth"]} for r, j in zip(rows, partner)]
 
 
+def central_guess(rows: list[dict]) -> list[dict]:
+    """The central reader: each state "read" as its own entities (kinds and colours) all written at one cell,
+    the median of every true entity's cell over `rows`, and no obstacles: what a reader that knows which
+    entities a scene has and where they tend to be, and nothing of where they are, gets. It bounds the
+    position errors as the null reader (`shuffled_truths`) bounds the shares: a central guess beats another
+    scene's truth on the median error."""
+    import numpy as np
+
+    truths = [reading.parse_reading(r["truth"]) for r in rows]
+    cells = [e[1:] for t in truths for e in (*t.objects, *t.targets)] + [t.gripper for t in truths if t.gripper]
+    if not cells:
+        return [{"truth": r["truth"], "prediction": r["truth"]} for r in rows]
+    x, y = (int(np.median([c[k] for c in cells])) for k in (0, 1))
+    guess = [reading.Reading(gripper=(x, y) if t.gripper else None, objects=tuple((c, x, y) for c, _, _ in t.objects),
+                             targets=tuple((c, x, y) for c, _, _ in t.targets)) for t in truths]
+    return [{"truth": r["truth"], "prediction": reading.format_reading(g)} for r, g in zip(rows, guess)]
+
+
 def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
     """Each run's probe at `at` examples seen (the last probe at or before it): entity share with its 95 %
     Wilson interval over the probe's entities, the other rates, and where the run kept that probe's
@@ -407,14 +427,17 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
                        "found": k, "interval": [round(lo, 1), round(hi, 1)], **e,
                        **{k2: v for k2, v in p.items() if k2.startswith("probe/")}})
     kept = _last_probe(next((c["readings"] for c in curves if c["readings"]), []))
-    if kept:  # the null reader on the probe's own states
-        null = shuffled_truths(kept)
+    for name, what, blind in (("another state's truth (reads nothing)", "shuffled truths", shuffled_truths),
+                              ("one central cell for all (reads nothing)", "central guess", central_guess)):
+        if not kept:
+            break
+        null = blind(kept)  # a picture-blind reader on the probe's own states
         a = reading.aggregate([reading.score_reading(reading.parse_reading(r["prediction"]),
                                                      reading.parse_reading(r["truth"])) for r in null])
         e = reading_errors(null)
         lo, hi = wilson(a["found"], a["entities"])
-        t.add(_curve_row("another state's truth (reads nothing)", "-", a["states"], a, (lo, hi), e, "-", "-"))
-        picked.append({"encoding": None, "null": "shuffled truths", "entities": a["entities"], "found": a["found"],
+        t.add(_curve_row(name, "-", a["states"], a, (lo, hi), e, "-", "-"))
+        picked.append({"encoding": None, "null": what, "entities": a["entities"], "found": a["found"],
                        "interval": [round(lo, 1), round(hi, 1)], **e,
                        **{f"probe/{k}": a[k] for k in ("entity_share", "near_share", "obstacle_iou_good", "perfect")}})
     return t, picked
@@ -466,8 +489,9 @@ def _cells(v) -> str:
 
 def plot_curves(curves: list[dict], path: Path) -> None:
     """curves.png: entity share (within one raster cell, and within four), obstacles read to IoU >= 0.8,
-    the median position error (x and y, where the probes kept their readings, beside the null reader's)
-    and the training loss, each against examples seen, one line per run."""
+    the median position error (x and y, where the probes kept their readings, beside the two picture-blind
+    readers': another scene's truth and the central guess) and the training loss, each against examples seen,
+    one line per run, a dotted line where a run's optimizer began again (its restarts)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -475,11 +499,11 @@ def plot_curves(curves: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
     kept = _last_probe(next((c["readings"] for c in curves if c["readings"]), []))
-    if kept:
-        null = reading_errors(shuffled_truths(kept))
+    for blind, colour, what in ((shuffled_truths, "grey", "another scene's truth"), (central_guess, "black", "central guess")):
+        null = reading_errors(blind(kept)) if kept else {}
         for key, ls in (("x_error_median", "-"), ("y_error_median", "--")):
-            if null[key] is not None:
-                axes[2].axhline(null[key], color="grey", ls=ls, lw=1, label=f"null reader: {key[0]}")
+            if null.get(key) is not None:
+                axes[2].axhline(null[key], color=colour, ls=ls, lw=1, label=f"{what}: {key[0]}")
     for i, c in enumerate(curves):
         colour = f"C{i}"
         x = [p["examples"] for p in c["probes"]]
@@ -500,6 +524,9 @@ def plot_curves(curves: list[dict], path: Path) -> None:
         if len(ly) > k:
             lx, ly = lx[k - 1:], [sum(ly[j - k:j]) / k for j in range(k, len(ly) + 1)]
         axes[3].plot(lx, ly, color=colour, lw=1, label=c["name"])
+        for r in c.get("restarts", []):  # where the optimizer began again without its moments (--resume-adapter)
+            for ax in axes:
+                ax.axvline(r, color=colour, ls=":", lw=1)
     axes[0].set(title="held-out entities read", ylabel="share of entities", ylim=(0, 1.02))
     axes[1].set(title="held-out obstacles read (IoU >= 0.8)", ylabel="share of obstacles", ylim=(0, 1.02))
     axes[2].set(title="median position error", ylabel="raster cells", ylim=(0, None))
@@ -527,8 +554,10 @@ def curves(cfg: CurvesArgs) -> Path:
     t, picked = curves_table(runs, at)
     text = markdown(t)
     points = markdown(points_table(runs))
+    restarted = "".join(f"\n{c['name']} went on without its optimizer state (--resume-adapter) at "
+                        f"{', '.join(str(r) for r in c['restarts'])} examples." for c in runs if c["restarts"])
     (out / "curves.md").write_text(f"Reading probe at {at} examples seen (or the last probe before it)\n\n{text}\n\n"
-                                   f"Every probe of every run\n\n{points}\n")
+                                   f"Every probe of every run\n\n{points}\n{restarted}\n")
     (out / "curves.json").write_text(json.dumps({"at": at, "runs": picked, "curves": runs}, indent=1) + "\n")
     plot_curves(runs, out / "curves.png")
     print(f"{len(runs)} reading runs at {at} examples seen -> {out}")

@@ -43,6 +43,7 @@ from pathlib import Path
 
 from ..acting import prompts, reading
 from ..acting.observation import Observation, Step, observe, prompt
+from ..core.errors import InputError
 from ..core.jsonl import read_jsonl
 from ..data import dataset
 from ..inference import hardware, loading
@@ -50,6 +51,10 @@ from ..inference.greedy import body_and_head
 from . import shared
 
 PROBE_START = shared.PROBE_START
+
+
+class ResumeError(InputError, ValueError):
+    """--out holds a run this one cannot go on from (other data or settings, nothing to resume): one line, exit 2."""
 
 
 # --- hardware ---------------------------------------------------------------------------------------
@@ -636,8 +641,13 @@ def _adapter_files(model, tok, out: Path, meta: dict) -> None:
     tmp.rmdir()
 
 
-def lr_at(cfg, total: int, s: int) -> float:
-    """The learning rate of optimizer step `s` of `total`: linear warmup, then constant or cosine to 10 %."""
+def lr_at(cfg, total: int, s: int, restarts: tuple[int, ...] = ()) -> float:
+    """The learning rate of optimizer step `s` of `total`: linear warmup, then constant or cosine to 10 %;
+    after each of `restarts` (steps where the optimizer began again without its moments, --resume-adapter)
+    the same linear warmup again, over that schedule."""
+    since = [s - r for r in restarts if r <= s]
+    if since and min(since) < cfg.warmup_steps:
+        return lr_at(cfg, total, s) * (min(since) + 1) / cfg.warmup_steps
     if s < cfg.warmup_steps:
         return cfg.lr * (s + 1) / cfg.warmup_steps
     if cfg.schedule == "constant":
@@ -740,12 +750,16 @@ class _Checkpointer:
         self.state_path = out / "state.pt"
         self.log_path = out / "train_log.jsonl"
 
-    def resume(self, fresh: bool) -> tuple[int, int, float]:
+    def resume(self, fresh: bool, from_adapter: bool = False) -> tuple[int, int, float]:
         """(step, examples seen, seconds trained before) of the run in `out`: zeros for a new run (whose
         old log and probe readings are removed); an earlier run over other data or
-        another profile is refused."""
+        another profile is refused. `from_adapter` (--resume-adapter): where there is no state.pt, go on
+        from the adapter and meta.json at the step meta.json records, with fresh optimizer moments
+        (`restarts` in meta.json lists those steps; the learning rate is warmed up again from each)."""
         import torch
 
+        if from_adapter and not fresh and not self.state_path.exists():
+            return self._resume_adapter(self.out / "meta.json")
         if not self.state_path.exists() or fresh:
             for old in (self.log_path, self.out / PROBE_READINGS):
                 if old.exists():
@@ -755,8 +769,8 @@ class _Checkpointer:
         if st["n_batches"] != self.n_batches or st["profile"] != self.profile \
                 or st.get("objective", "sft") != self.meta["config"].get("objective", "sft") \
                 or st.get("fingerprint", resume_fingerprint(self.meta)) != resume_fingerprint(self.meta):
-            raise ValueError(f"{self.out} holds a run over other data or with other settings (the dataset manifests "
-                             f"and {', '.join(RESUME_KEYS)} must match); use another --out or --fresh")
+            raise ResumeError(f"{self.out} holds a run over other data or with other settings (the dataset manifests "
+                              f"and {', '.join(RESUME_KEYS)} must match); use another --out or --fresh")
         from peft import set_peft_model_state_dict
         from safetensors.torch import load_file
 
@@ -764,10 +778,41 @@ class _Checkpointer:
         self.opt.load_state_dict(st["optimizer"])
         if "rng" in st:  # LoRA dropout continues the same random stream
             torch.set_rng_state(st["rng"])
+        self._keep_restarts()
         shared.trim_log(self.out, st["step"])
         shared.trim_log(self.out, st["step"], PROBE_READINGS)
         print(f"resuming at step {st['step']} ({st['seen']} examples)", flush=True)
         return st["step"], st["seen"], st["seconds"]
+
+    def _resume_adapter(self, old_meta: Path) -> tuple[int, int, float]:
+        """--resume-adapter where `out` holds an adapter and meta.json but no optimizer state (a landed run):
+        the same settings are required, the adapter and logs are kept, AdamW starts with fresh moments."""
+        from peft import set_peft_model_state_dict
+        from safetensors.torch import load_file
+
+        adapter = self.out / "adapter_model.safetensors"
+        if not adapter.exists() or not old_meta.exists():
+            raise ResumeError(f"--resume-adapter: {self.out} holds no adapter_model.safetensors and meta.json to go on from")
+        m = json.loads(old_meta.read_text())
+        if "step" not in m or resume_fingerprint(m) != resume_fingerprint(self.meta):
+            raise ResumeError(f"--resume-adapter: {self.out} holds a run over other data or with other settings (the "
+                              f"dataset manifests and {', '.join(RESUME_KEYS)} must match); use another --out")
+        if m["step"] > self.n_batches:
+            raise ResumeError(f"--resume-adapter: {self.out} is at step {m['step']}, past this run's {self.n_batches} batches")
+        set_peft_model_state_dict(self.model, load_file(str(adapter)))
+        shared.trim_log(self.out, m["step"])
+        shared.trim_log(self.out, m["step"], PROBE_READINGS)
+        self._keep_restarts()
+        if m["step"] not in self.meta["restarts"]:
+            self.meta["restarts"].append(m["step"])
+        print(f"resuming from the adapter at step {m['step']} ({m['examples_seen']} examples) with fresh optimizer "
+              f"moments: no state.pt in {self.out}", flush=True)
+        return m["step"], m["examples_seen"], m.get("train_seconds", 0.0)
+
+    def _keep_restarts(self) -> None:
+        """A resumed run keeps the steps where it went on without optimizer state (meta.json's `restarts`)."""
+        old = self.out / "meta.json"
+        self.meta["restarts"] = list(json.loads(old.read_text()).get("restarts", [])) if old.exists() else []
 
     def log(self, row: dict) -> None:
         with open(self.log_path, "a") as f:
@@ -892,6 +937,8 @@ def train_fast(cfg) -> shared.TrainResult:
 
     if cfg.vision:
         raise ValueError("--engine fast trains text models; use --engine trainer for --vision")
+    if cfg.fresh and getattr(cfg, "resume_adapter", False):
+        raise ResumeError("--resume-adapter goes on from the adapter in --out, --fresh starts over: give one")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
@@ -949,7 +996,8 @@ def train_fast(cfg) -> shared.TrainResult:
         score, budget, dump = (lambda preds: probe_metrics(preds, states)), 12, None
     ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), tag, cfg.keep_state)
     probe = _Prober(model, tok, texts, score, autocast, ckpt, max_new_tokens=budget, dump=dump)
-    step, seen, prior_seconds = ckpt.resume(cfg.fresh)
+    step, seen, prior_seconds = ckpt.resume(cfg.fresh, getattr(cfg, "resume_adapter", False))
+    restarts = tuple(meta.get("restarts", ()))
     ref = None
     if cfg.objective == "dpo":  # only the examples the run's steps will see (a cut run sees part of the data)
         used = sorted({i for b in batches[:total] for i in b})
@@ -970,12 +1018,12 @@ def train_fast(cfg) -> shared.TrainResult:
         while step < total and not stop.asked:
             batch = [examples[i] for i in batches[step]]
             ts = time.perf_counter()
-            loss_v, tokens, terms = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step),
+            loss_v, tokens, terms = _optimizer_step(model, opt, params, batch, tok.pad_token_id, lr_at(cfg, total, step, restarts),
                                                     device, autocast, cfg, [ref.get(i) for i in batches[step]] if ref else None)
             step, seen, dt = step + 1, seen + len(batch), time.perf_counter() - ts
             if step % 10 == 0:
                 release_memory()
-            ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1),
+            ckpt.log({"step": step, "examples": seen, "loss": round(loss_v, 5), "lr": lr_at(cfg, total, step - 1, restarts),
                       "seconds": round(dt, 3), "tokens": tokens, "rss_gb": round(rss_gb(), 2),
                       **{k: round(v, 5) if isinstance(v, float) else v for k, v in terms.items()}})
             if bar is not None:

@@ -147,6 +147,11 @@ class TrainConfig:
     """fast engine: ignore a resumable state.pt in --out and start over"""
     keep_state: bool = False
     """fast engine: keep state.pt (optimizer) after the run finishes"""
+    resume_adapter: bool = False
+    """fast engine: where --out holds no state.pt but an adapter and meta.json of the same settings (a landed
+    run: adapter, meta.json, train_log.jsonl, no optimizer state), go on from the step meta.json records with
+    fresh AdamW moments, the learning rate warmed up again over --warmup-steps; meta.json's `restarts` lists
+    those steps. With a state.pt there, the exact resume is taken"""
     objective: str = "sft"
     """fast engine: sft (the teacher's action), unlikelihood (that, and the rejected action's first differing
     token pushed down) or dpo (DPO against the rejected action, reference log-probs computed once, plus
@@ -435,8 +440,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 # (--resume is not refused by fast: it resumes from its state.pt on its own; --profile other than paper and
 # --vision with fast are refused by the engines themselves.)
 FAST_ONLY = ("extra_data", "later_steps", "threads", "probe_every", "max_batch_tokens", "probe_at_start",
-             "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state", "objective", "ul_weight",
-             "dpo_beta", "sft_weight")
+             "probe_states", "max_minutes", "save_minutes", "schedule", "fresh", "keep_state", "resume_adapter",
+             "objective", "ul_weight", "dpo_beta", "sft_weight")
 TRAINER_ONLY = ("grad_accum", "gradient_checkpointing", "save_steps", "save_total_limit", "device", "load_in_4bit",
                 "device_map")
 
