@@ -117,6 +117,40 @@ def test_exact_resume(cache, data, tmp_path):
     assert resumed.losses == pytest.approx(full.losses, rel=1e-5, abs=1e-6)
 
 
+def test_a_stop_signal_ends_a_trainer_run_with_a_checkpoint_of_its_step(cache, data, tmp_path, monkeypatch):
+    """Ctrl-C (or SIGTERM) during a Trainer step: the step finishes, is checkpointed and logged, the run raises
+    KeyboardInterrupt, and the same command resumes there with the straight run's losses."""
+    import signal
+
+    from transformers import Trainer
+
+    from asciivla.training.trainer import TrainConfig, train
+
+    def cfg(out):
+        return TrainConfig(model="tiny-qwen3", data=data, out=out, max_steps=4, batch_size=2, lr=5e-3, save_steps=100,
+                           progress=False)
+
+    full = train(cfg(tmp_path / "a"))
+    real, calls = Trainer.training_step, []
+
+    def step_then_signal(self, *a, **k):  # Ctrl-C arrives during the second step
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Trainer, "training_step", step_then_signal)
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg(tmp_path / "b"))
+    assert signal.getsignal(signal.SIGINT) is before
+    assert (tmp_path / "b" / "checkpoint-2").is_dir() and not (tmp_path / "b" / "checkpoint-3").exists()
+    monkeypatch.setattr(Trainer, "training_step", real)
+    rest = train(cfg(tmp_path / "b"))
+    assert [json.loads(x)["step"] for x in (tmp_path / "b" / "train_log.jsonl").read_text().splitlines()] == [1, 2, 3, 4]
+    assert rest.losses == pytest.approx(full.losses, rel=1e-5, abs=1e-6)
+
+
 def test_vision_trains_a_step(cache, tmp_path):
     from asciivla.training.trainer import TrainConfig, train
 

@@ -33,8 +33,6 @@ import json
 import math
 import os
 import random
-import signal
-import threading
 import time
 import zlib
 from collections import Counter
@@ -836,32 +834,6 @@ class _Checkpointer:
         plot_run(self.out)
 
 
-class _StopRequest:
-    """Ctrl-C or SIGTERM (a scheduler's stop) during the training loop: the first asks the loop to stop after
-    the step it is in, so that it saves a whole step and the same command resumes there with nothing lost;
-    a second Ctrl-C stops at once. Outside the main thread (where signals cannot be caught) it does nothing."""
-
-    def __init__(self):
-        self.asked, self._old = False, {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._ask)
-        return self
-
-    def _ask(self, signum, frame):
-        if self.asked and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.asked = True
-        print("\nstopping after this step, then saving (Ctrl-C again: stop now, losing the step)", flush=True)
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        return False
-
-
 PROBE_READINGS = "probe_readings.jsonl"  # a reading run's probe readings, every probe's, beside train_log.jsonl
 
 
@@ -1012,7 +984,7 @@ def train_fast(cfg) -> shared.TrainResult:
         bar = tqdm(total=total, initial=step, desc="train", unit="step", dynamic_ncols=True)
     model.train()
     t_save = time.perf_counter()
-    with _StopRequest() as stop:
+    with shared.StopRequest() as stop:
         if probe and step == 0 and cfg.probe_at_start:
             probe(0, 0)
         while step < total and not stop.asked:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import platform
+import signal
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -133,3 +135,30 @@ def plot_losses(out: Path) -> None:
     fig.tight_layout()
     fig.savefig(Path(out) / "loss.png", dpi=100)
     plt.close(fig)
+
+
+class StopRequest:
+    """Ctrl-C or SIGTERM (a scheduler's stop) during a training loop, either engine's: the first asks the loop
+    to stop after the step it is in, so that it saves a whole step and the same command resumes there with
+    nothing lost; a second Ctrl-C stops at once. Outside the main thread (where signals cannot be caught) it
+    does nothing."""
+
+    def __init__(self):
+        self.asked, self._old = False, {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._ask)
+        return self
+
+    def _ask(self, signum, frame):
+        if self.asked and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.asked = True
+        print("\nstopping after this step, then saving (Ctrl-C again: stop now, losing the step)", flush=True)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False

@@ -25,6 +25,7 @@ import importlib.util
 import io
 import json
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -273,6 +274,19 @@ def _callback(out: Path, meta: dict):
     return RunFiles()
 
 
+def _stop_callback(stop: shared.StopRequest):
+    """A Ctrl-C or SIGTERM (`shared.StopRequest`) ends the Trainer's run after the step it is in, with a
+    checkpoint of that step, so that the same command resumes there."""
+    from transformers import TrainerCallback
+
+    class StopAfterStep(TrainerCallback):
+        def on_step_end(self, args, state, control, **kw):
+            if stop.asked:
+                control.should_save = control.should_training_stop = True
+
+    return StopAfterStep()
+
+
 # --- training -------------------------------------------------------------------------------------
 
 def _checkpointing_args(on: bool) -> dict:
@@ -415,8 +429,10 @@ def train(cfg: TrainConfig) -> TrainResult:
     collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
 
     args = TrainingArguments(**training_args(cfg, out, device, precision))
-    trainer = Trainer(model=model, args=args, train_dataset=records, data_collator=collator,
-                      processing_class=proc, callbacks=[_callback(out, meta)])
+    # one process: Ctrl-C or SIGTERM saves the step it is in (several ranks could see it at different steps)
+    stop = shared.StopRequest() if ranks.world_size == 1 else None
+    trainer = Trainer(model=model, args=args, train_dataset=records, data_collator=collator, processing_class=proc,
+                      callbacks=[_callback(out, meta)] + ([_stop_callback(stop)] if stop is not None else []))
     resume = last_checkpoint(out)
     if cfg.resume and resume is None:
         raise FileNotFoundError(f"--resume: no checkpoint-* in {out}")
@@ -427,8 +443,13 @@ def train(cfg: TrainConfig) -> TrainResult:
     elif ranks.main:
         (out / "train_log.jsonl").unlink(missing_ok=True)
     t0 = time.perf_counter()
-    trainer.train(resume_from_checkpoint=str(resume) if resume else None)
+    with stop if stop is not None else nullcontext():
+        trainer.train(resume_from_checkpoint=str(resume) if resume else None)
     seconds = time.perf_counter() - t0
+    if stop is not None and stop.asked and trainer.state.global_step < trainer.state.max_steps:
+        print(f"stopped at step {trainer.state.global_step} and saved checkpoint-{trainer.state.global_step}: "
+              f"the same command resumes there", flush=True)
+        raise KeyboardInterrupt
     if getattr(collator, "truncated", 0):
         print(f"warning: {collator.truncated} examples were longer than --max-length {cfg.max_length} and were cut")
     step = trainer.state.global_step
