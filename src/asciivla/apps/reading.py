@@ -383,9 +383,9 @@ def shuffled_truths(rows: list[dict]) -> list[dict]:
 def central_guess(rows: list[dict]) -> list[dict]:
     """The central reader: each state "read" as its own entities (kinds and colours) all written at one cell,
     the median of every true entity's cell over `rows`, and no obstacles: what a reader that knows which
-    entities a scene has and where they tend to be, and nothing of where they are, gets. It bounds the
-    position errors as the null reader (`shuffled_truths`) bounds the shares: a central guess beats another
-    scene's truth on the median error."""
+    entities a scene has and where they tend to be, and nothing of where they are, gets. A central guess
+    beats another scene's truth (`shuffled_truths`) on the median errors, so a reader must beat both before
+    its errors say it reads; neither is a strict bound (another fixed cell can beat the median on one axis)."""
     import numpy as np
 
     truths = [reading.parse_reading(r["truth"]) for r in rows]

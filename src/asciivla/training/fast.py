@@ -792,7 +792,7 @@ class _Checkpointer:
         if not adapter.exists() or not old_meta.exists():
             raise ResumeError(f"--resume-adapter: {self.out} holds no adapter_model.safetensors and meta.json to go on from")
         m = json.loads(old_meta.read_text())
-        if "step" not in m or resume_fingerprint(m) != resume_fingerprint(self.meta):
+        if "examples_seen" not in m or resume_fingerprint(m) != resume_fingerprint(self.meta):
             raise ResumeError(f"--resume-adapter: {self.out} holds a run over other data or with other settings (the "
                               f"dataset manifests and {', '.join(RESUME_KEYS)} must match); use another --out")
         if m["step"] > self.n_batches:
