@@ -320,7 +320,8 @@ def run_curve(path: Path) -> dict:
     seconds = sum(r.get("seconds", 0.0) for r in steps)
     seen = max((r["examples"] for r in steps), default=0)
     kept = read_jsonl(path / "probe_readings.jsonl")
-    restarts = [r["examples"] for r in steps if r["step"] in set(meta.get("restarts", []))]
+    restarted = set(meta.get("restarts", []))
+    restarts = [r["examples"] for r in steps if r["step"] in restarted]
     at: dict[int, list[dict]] = {}
     for r in kept:
         at.setdefault(r["examples"], []).append(r)
@@ -398,6 +399,12 @@ def central_guess(rows: list[dict]) -> list[dict]:
     return [{"truth": r["truth"], "prediction": reading.format_reading(g)} for r, g in zip(rows, guess)]
 
 
+# The picture-blind readers beside every curve: (table row name, curves.json name, plot label, plot colour, reader)
+BLIND_READERS = (("another state's truth (reads nothing)", "shuffled truths", "another scene's truth", "grey",
+                  shuffled_truths),
+                 ("one central cell for all (reads nothing)", "central guess", "central guess", "black", central_guess))
+
+
 def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
     """Each run's probe at `at` examples seen (the last probe at or before it): entity share with its 95 %
     Wilson interval over the probe's entities, the other rates, and where the run kept that probe's
@@ -427,10 +434,7 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
                        "found": k, "interval": [round(lo, 1), round(hi, 1)], **e,
                        **{k2: v for k2, v in p.items() if k2.startswith("probe/")}})
     kept = _last_probe(next((c["readings"] for c in curves if c["readings"]), []))
-    for name, what, blind in (("another state's truth (reads nothing)", "shuffled truths", shuffled_truths),
-                              ("one central cell for all (reads nothing)", "central guess", central_guess)):
-        if not kept:
-            break
+    for name, what, _, _, blind in BLIND_READERS if kept else ():
         null = blind(kept)  # a picture-blind reader on the probe's own states
         a = reading.aggregate([reading.score_reading(reading.parse_reading(r["prediction"]),
                                                      reading.parse_reading(r["truth"])) for r in null])
@@ -499,8 +503,8 @@ def plot_curves(curves: list[dict], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 4, figsize=(17, 3.6))
     kept = _last_probe(next((c["readings"] for c in curves if c["readings"]), []))
-    for blind, colour, what in ((shuffled_truths, "grey", "another scene's truth"), (central_guess, "black", "central guess")):
-        null = reading_errors(blind(kept)) if kept else {}
+    for _, _, what, colour, blind in BLIND_READERS if kept else ():
+        null = reading_errors(blind(kept))
         for key, ls in (("x_error_median", "-"), ("y_error_median", "--")):
             if null.get(key) is not None:
                 axes[2].axhline(null[key], color=colour, ls=ls, lw=1, label=f"{what}: {key[0]}")

@@ -140,14 +140,15 @@ def plot_losses(out: Path) -> None:
 class StopRequest:
     """Ctrl-C or SIGTERM (a scheduler's stop) during a training loop, either engine's: the first asks the loop
     to stop after the step it is in, so that it saves a whole step and the same command resumes there with
-    nothing lost; a second Ctrl-C stops at once. Outside the main thread (where signals cannot be caught) it
-    does nothing."""
+    nothing lost; a second Ctrl-C stops at once. Outside the main thread (where signals cannot be caught), or
+    not `enabled` (a run of several processes, whose ranks could see the signal at different steps), it does
+    nothing."""
 
-    def __init__(self):
-        self.asked, self._old = False, {}
+    def __init__(self, enabled: bool = True):
+        self.asked, self._old, self.enabled = False, {}, enabled
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        if self.enabled and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._ask)
         return self

@@ -25,7 +25,6 @@ import importlib.util
 import io
 import json
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -429,10 +428,9 @@ def train(cfg: TrainConfig) -> TrainResult:
     collator = VisionCollator(proc, cfg.max_length) if vision else TextCollator(proc, cfg.max_length)
 
     args = TrainingArguments(**training_args(cfg, out, device, precision))
-    # one process: Ctrl-C or SIGTERM saves the step it is in (several ranks could see it at different steps)
-    stop = shared.StopRequest() if ranks.world_size == 1 else None
+    stop = shared.StopRequest(enabled=ranks.world_size == 1)  # one process: Ctrl-C saves the step it is in
     trainer = Trainer(model=model, args=args, train_dataset=records, data_collator=collator, processing_class=proc,
-                      callbacks=[_callback(out, meta)] + ([_stop_callback(stop)] if stop is not None else []))
+                      callbacks=[_callback(out, meta), _stop_callback(stop)])
     resume = last_checkpoint(out)
     if cfg.resume and resume is None:
         raise FileNotFoundError(f"--resume: no checkpoint-* in {out}")
@@ -443,10 +441,10 @@ def train(cfg: TrainConfig) -> TrainResult:
     elif ranks.main:
         (out / "train_log.jsonl").unlink(missing_ok=True)
     t0 = time.perf_counter()
-    with stop if stop is not None else nullcontext():
+    with stop:
         trainer.train(resume_from_checkpoint=str(resume) if resume else None)
     seconds = time.perf_counter() - t0
-    if stop is not None and stop.asked and trainer.state.global_step < trainer.state.max_steps:
+    if stop.asked and trainer.state.global_step < trainer.state.max_steps:
         print(f"stopped at step {trainer.state.global_step} and saved checkpoint-{trainer.state.global_step}: "
               f"the same command resumes there", flush=True)
         raise KeyboardInterrupt
