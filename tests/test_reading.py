@@ -526,7 +526,7 @@ def test_the_picture_loss_scores_the_truth_as_training_does():
     that example (the same tokens, `fast.reading_examples`); after another scene's picture it differs."""
     import torch
 
-    from asciivla.apps.reading import other_scene, picture_loss, section_labels
+    from asciivla.apps.reading import other_scene, picture_loss, place_labels, section_labels
     from asciivla.evaluation.compare import mcnemar_exact
     from asciivla.inference import loading
     from asciivla.policies import load_policy
@@ -556,6 +556,28 @@ def test_the_picture_loss_scores_the_truth_as_training_does():
         own = [-v for v, s in zip(t, section_labels(tok, x.tolist()[-nc:])) if s == "Gripper"]
         grip.append(sum(own) / len(own))
     assert m["sections"]["Gripper"]["own"] == pytest.approx(sum(grip) / 6, abs=1e-3)
+    assert list(m["places"]) == ["words and marks", "leading digits", "last digit"]  # and per digit place:
+    lead = []
+    for (x, nc), t in zip(examples, per_token):
+        own = [-v for v, s in zip(t, place_labels(tok, x.tolist()[-nc:])) if s == "leading digits"]
+        lead.append(sum(own) / len(own))
+    assert m["places"]["leading digits"]["own"] == pytest.approx(sum(lead) / 6, abs=1e-3)
+
+
+@pytest.mark.parametrize("model", ["tiny-qwen3", pytest.param("smollm2-135m", marks=pytest.mark.smollm2)])
+def test_digit_places_split_each_coordinate_into_its_leading_digits_and_its_last(model):
+    from asciivla.apps.reading import place_labels
+    from asciivla.inference.loading import load_tokenizer
+
+    tok = load_tokenizer(model)
+    ids = tok("Gripper: 32,7\nObstacles: 6-11,104-151; none", add_special_tokens=False)["input_ids"]
+    labels = place_labels(tok, ids)
+    assert len(labels) == len(ids)
+    digits = {name: "".join(c for t, lab in zip(ids, labels) if lab == name for c in tok.decode([t]) if c.isdigit())
+              for name in ("leading digits", "last digit")}  # tiny-qwen3 has tokens such as "2,7" and ",10"
+    assert digits == {"leading digits": "311015", "last digit": "276141"}
+    words = tok.decode([t for t, lab in zip(ids, labels) if lab == "words and marks"])
+    assert not any(c.isdigit() for c in words) and "Obstacles" in words
 
 
 def test_probe_reading_measures_the_picture_loss_alone(tmp_path, capsys):

@@ -62,7 +62,8 @@ class ProbeArgs:
     """hf: generation budget per reading (a ground-truth reading is 60-164 tokens)"""
     picture_loss: bool = False
     """hf: also score each true reading teacher-forced (its tokens' mean loss, as training scores them) with its
-    own picture and with another scene's: a model that reads the picture finds the truth likelier with its own"""
+    own picture and with another scene's: a model that reads the picture finds the truth likelier with its own
+    (in all, per section of the reading, and per digit place: a coordinate's leading digits and its last)"""
     readings: bool = True
     """hf: generate the readings and score them (--no-readings with --picture-loss: the loss alone)"""
 
@@ -131,7 +132,10 @@ def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batc
     the lower loss) and n, with the two-sided sign-test p-value of own_lower against n / 2 (the exact
     McNemar test, `compare.mcnemar_exact`, on own_lower against the rest); and the same per section of the
     reading (`sections`: Gripper, Objects, Targets, Obstacles, and the end-of-turn token as "end"), which
-    says what part of the picture the model uses."""
+    says what part of the picture the model uses; and per digit place (`places`, `place_labels`): a
+    coordinate's leading digits (its tens of grid cells, where on the picture to within five raster cells),
+    its last digit, and the words and marks around them, which says whether the model takes rough places
+    from the picture before exact ones."""
     import numpy as np
 
     from ..evaluation.compare import mcnemar_exact
@@ -147,6 +151,7 @@ def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batc
                    add_special_tokens=False)["input_ids"]
     pad = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
     labels = [section_labels(tok, c) for c in comps]
+    places = [place_labels(tok, c) for c in comps]
 
     def token_losses(pictures: list[int]) -> list[np.ndarray]:
         ex = [(np.asarray(prompts_[j] + comps[i], dtype=np.int32), len(comps[i])) for i, j in enumerate(pictures)]
@@ -164,15 +169,18 @@ def picture_loss(policy, states: list[reading.ReadingState], encoding: str, batc
         return {"own": float(own.mean()), "other": float(other.mean()), "own_lower": k, "n": len(states),
                 "sign_p": mcnemar_exact(k, len(states) - k), "pairs": list(zip(own, other))}
 
+    def by_label(per_state: list[list[str]]) -> dict:  # compare() per label that every reading has
+        out = {}
+        for name in dict.fromkeys(n for lab in per_state for n in lab):
+            if all(name in lab for lab in per_state):
+                c = compare(lambda i, name=name: np.asarray(per_state[i]) == name)
+                out[name] = {k: v for k, v in c.items() if k != "pairs"}
+        return out
+
     every = compare(lambda i: slice(None))
-    names = list(dict.fromkeys(n for lab in labels for n in lab))
-    sections = {}
-    for name in names:
-        if all(name in lab for lab in labels):  # a section every reading has
-            c = compare(lambda i, name=name: np.asarray(labels[i]) == name)
-            sections[name] = {k: v for k, v in c.items() if k != "pairs"}
     pairs = every.pop("pairs")
-    return {**every, "per_state": [[round(float(a), 4), round(float(b), 4)] for a, b in pairs], "sections": sections}
+    return {**every, "per_state": [[round(float(a), 4), round(float(b), 4)] for a, b in pairs],
+            "sections": by_label(labels), "places": by_label(places)}
 
 
 def section_labels(tok, ids: list[int]) -> list[str]:
@@ -181,6 +189,23 @@ def section_labels(tok, ids: list[int]) -> list[str]:
     keys = [line.split(":", 1)[0].strip() for line in tok.decode(ids).split("\n")]
     return ["end" if k == len(ids) - 1 and t == tok.eos_token_id else keys[tok.decode(ids[:k]).count("\n")]
             for k, t in enumerate(ids)]
+
+
+def place_labels(tok, ids: list[int]) -> list[str]:
+    """The digit place of each completion token: "leading digits" for a digit that another digit of the same
+    number follows (a coordinate's tens and hundreds of grid cells), "last digit" for a number's last, and
+    "words and marks" for the rest (keys, colours, "none", punctuation, the end-of-turn token). SmolLM2's and
+    Qwen3's tokenizers write one digit per token; a token of several characters takes the place of its first
+    digit."""
+    pieces = [tok.decode([t]) for t in ids]
+    text = "".join(pieces)
+    out, at = [], 0
+    for piece in pieces:
+        first = next((at + k for k, c in enumerate(piece) if c in "0123456789"), None)
+        out.append("words and marks" if first is None else
+                   "leading digits" if first + 1 < len(text) and text[first + 1] in "0123456789" else "last digit")
+        at += len(piece)
+    return out
 
 
 def read_states(cfg: ProbeArgs, states: list[reading.ReadingState], policy=None) -> tuple[list[str], dict]:
@@ -267,7 +292,7 @@ def probe(cfg: ProbeArgs) -> Path:
         print(f"picture loss (mean per reading token, teacher-forced): own picture {loss['own']:.4f}, another "
               f"scene's {loss['other']:.4f}; own lower in {loss['own_lower']} of {loss['n']} states "
               f"(sign test p = {loss['sign_p']:.2g})")
-        for name, c in loss["sections"].items():
+        for name, c in [*loss["sections"].items(), *loss["places"].items()]:
             print(f"  {name}: own {c['own']:.4f}, another scene's {c['other']:.4f}, own lower in {c['own_lower']} "
                   f"of {c['n']} (p = {c['sign_p']:.2g})")
     sys.stdout.flush()
