@@ -131,6 +131,22 @@ def test_each_mistake_costs_what_it_should():
     assert a["obstacle_iou_median"] == 1.0 and a["missing"] == 1 and a["obstacles_missing"] == 1
 
 
+def test_span_overlaps_score_each_axis_of_a_box_alone():
+    # first box: its rows, columns elsewhere; second box: its columns, half its rows
+    pred = replace(TRUTH, obstacles=((60, 69, 40, 59), (120, 139, 10, 19)))
+    assert reading.span_overlaps(pred, TRUTH) == [(0.0, 1.0), (1.0, 0.5)]
+    assert reading.score_reading(pred, TRUTH)["obstacle_iou"][0] == 0.0  # the box IoU needs both axes at once
+    assert reading.span_overlaps(replace(TRUTH, obstacles=()), TRUTH) == [(0.0, 0.0), (0.0, 0.0)]
+    assert reading.span_overlaps(TRUTH, replace(TRUTH, obstacles=())) == []
+    from asciivla.apps.reading import reading_errors
+
+    rows = [{"truth": reading.format_reading(TRUTH), "prediction": reading.format_reading(pred)}]
+    e = reading_errors(rows)
+    assert (e["box_x_overlap"], e["box_y_overlap"]) == (0.5, 0.75)
+    none = reading_errors([{"truth": reading.format_reading(replace(TRUTH, obstacles=())), "prediction": ""}])
+    assert none["box_x_overlap"] is None and none["box_y_overlap"] is None
+
+
 def test_position_errors_say_how_far_off_each_entity_is():
     pred = replace(TRUTH, gripper=(40, 57), objects=(("red", 13, 10), ("red", 30, 30)), targets=())
     assert reading.position_errors(pred, TRUTH) == [("gripper", 10, 7), ("object", 3, 0)]  # the nearest red; no
@@ -140,7 +156,8 @@ def test_position_errors_say_how_far_off_each_entity_is():
 
     rows = [{"truth": reading.format_reading(TRUTH), "prediction": reading.format_reading(pred)}]
     assert reading_errors(rows) == {"x_error_median": 3.25, "y_error_median": 1.75, "with_a_guess": 0.5,
-                                    "near_share": 0.25, "grippers_read": 1, "grippers_true": 1}  # the red object
+                                    "near_share": 0.25, "grippers_read": 1, "grippers_true": 1,  # the red object
+                                    "box_x_overlap": 1.0, "box_y_overlap": 1.0}  # TRUTH's own boxes
     same = [{"truth": reading.format_reading(replace(TRUTH, gripper=(g, 9))), "prediction": "Gripper: 128,10"}
             for g in (10, 20, 30)]  # a reader that writes one place, whatever the picture shows
     assert (reading_errors(same)["grippers_read"], reading_errors(same)["grippers_true"]) == (1, 3)

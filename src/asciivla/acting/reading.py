@@ -249,6 +249,19 @@ def score_reading(pred: Reading, truth: Reading) -> dict:
     return s
 
 
+def span_overlaps(pred: Reading, truth: Reading) -> list[tuple[float, float]]:
+    """(x, y) for each true obstacle box: the best overlap (1-D IoU, in grid cells) of its x span with any
+    predicted box's x span and, separately, of its y span. `score_reading`'s IoU needs both axes at once; a
+    reader that finds a box's rows and not its columns scores high in y and low in x here."""
+    def overlap(a0: int, a1: int, b0: int, b1: int) -> float:
+        inter = min(a1, b1) - max(a0, b0) + 1
+        return inter / (max(a1, b1) - min(a0, b0) + 1) if inter > 0 else 0.0
+
+    return [(max((overlap(x0, x1, b[0], b[1]) for b in pred.obstacles), default=0.0),
+             max((overlap(y0, y1, b[2], b[3]) for b in pred.obstacles), default=0.0))
+            for x0, x1, y0, y1 in truth.obstacles]
+
+
 def position_errors(pred: Reading, truth: Reading) -> list[tuple[str, int, int]]:
     """(kind, |dx|, |dy|) in grid cells from each true entity to the nearest predicted entity of the same
     kind and colour (Chebyshev distance, not one-to-one); true entities with no such prediction are left

@@ -378,16 +378,18 @@ def reading_errors(rows: list[dict]) -> dict:
     `probe-reading`'s readings.jsonl hold them): the median |dx| and |dy| in raster cells from each true
     entity to the nearest predicted one of its kind and colour (`reading.position_errors`), the share of
     true entities that have one at all, the share read within four raster cells (`score_reading`'s near),
-    and how many distinct gripper cells the readings name against the truths' (a reader that writes one
-    place whatever the picture shows names one)."""
+    how many distinct gripper cells the readings name against the truths' (a reader that writes one
+    place whatever the picture shows names one), and the mean best overlap of each true obstacle box's x
+    span and y span with a predicted box's (`reading.span_overlaps`; None without obstacles)."""
     import numpy as np
 
-    errs, n, near, said, true = [], 0, 0, set(), set()
+    errs, n, near, said, true, spans = [], 0, 0, set(), set(), []
     for r in rows:
         truth, pred = reading.parse_reading(r["truth"]), reading.parse_reading(r["prediction"])
         sc = reading.score_reading(pred, truth)
         n, near = n + sc["entities"], near + sc["near"]
         errs += reading.position_errors(pred, truth)
+        spans += reading.span_overlaps(pred, truth)
         said.add(pred.gripper)
         true.add(truth.gripper)
 
@@ -396,7 +398,9 @@ def reading_errors(rows: list[dict]) -> dict:
 
     return {"x_error_median": median_cells(1), "y_error_median": median_cells(2),
             "with_a_guess": len(errs) / n if n else None, "near_share": near / n if n else None,
-            "grippers_read": len(said - {None}), "grippers_true": len(true - {None})}
+            "grippers_read": len(said - {None}), "grippers_true": len(true - {None}),
+            "box_x_overlap": float(np.mean([s[0] for s in spans])) if spans else None,
+            "box_y_overlap": float(np.mean([s[1] for s in spans])) if spans else None}
 
 
 def shuffled_truths(rows: list[dict]) -> list[dict]:
@@ -439,8 +443,8 @@ def curves_table(curves: list[dict], at: int) -> tuple[Table, list[dict]]:
 
     t = Table(["Encoding", "Examples seen", "Probe states", "Entities (%)", "95 % interval", "Within 4 cells (%)",
                "Gripper (%)", "Objects (%)", "Targets (%)", "Colour (%)", "Obstacle IoU (median)", "IoU>=0.8 (%)",
-               "Perfect (%)", "x error (cells)", "y error (cells)", "Gripper cells read / true", "Train s/example",
-               "CPU"])
+               "Perfect (%)", "x error (cells)", "y error (cells)", "Gripper cells read / true",
+               "Box span overlap x / y", "Train s/example", "CPU"])
     picked, counts = [], {}
     for c in curves:
         row = [p for p in c["probes"] if p["examples"] <= at][-1:] or c["probes"][:1]
@@ -479,7 +483,7 @@ def points_table(curves: list[dict]) -> Table:
     from ..evaluation.compare import wilson
 
     t = Table(["Encoding", "Examples seen", "Entities (%)", "95 % interval", "Within 4 cells (%)", "IoU>=0.8 (%)",
-               "x error (cells)", "y error (cells)", "Gripper cells read / true"])
+               "x error (cells)", "y error (cells)", "Gripper cells read / true", "Box span overlap x / y"])
     counts: dict[int, int] = {}
     for c in curves:
         errors = {e["examples"]: e for e in c.get("errors", [])}
@@ -490,8 +494,13 @@ def points_table(curves: list[dict]) -> Table:
             t.add([c["name"], p["examples"], _pct(p["probe/entity_share"]), f"{lo:.1f}-{hi:.1f}",
                    _pct(p.get("probe/near_share", e.get("near_share"))), _pct(p["probe/obstacle_iou_good"]),
                    _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
-                   f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a"])
+                   f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a", _spans(e)])
     return t
+
+
+def _spans(e: dict) -> str:
+    x, y = e.get("box_x_overlap"), e.get("box_y_overlap")
+    return f"{x:.2f} / {y:.2f}" if x is not None and y is not None else "n/a"
 
 
 def _last_probe(rows: list[dict]) -> list[dict]:
@@ -509,7 +518,7 @@ def _curve_row(name: str, examples, states: int, a: dict, interval: tuple[float,
             _pct(a.get("near_share")), _pct(a["gripper_share"]), _pct(a["objects_share"]), _pct(a["targets_share"]),
             _pct(a["colour_accuracy"]), f"{iou:.2f}" if iou is not None else "n/a", _pct(a["obstacle_iou_good"]),
             _pct(a["perfect"]), _cells(e.get("x_error_median")), _cells(e.get("y_error_median")),
-            f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a", spe, cpu]
+            f"{e['grippers_read']} / {e['grippers_true']}" if e else "n/a", _spans(e), spe, cpu]
 
 
 def _cells(v) -> str:
