@@ -252,13 +252,10 @@ def score_reading(pred: Reading, truth: Reading) -> dict:
 def span_overlaps(pred: Reading, truth: Reading) -> list[tuple[float, float]]:
     """(x, y) for each true obstacle box: the best overlap (1-D IoU, in grid cells) of its x span with any
     predicted box's x span and, separately, of its y span. `score_reading`'s IoU needs both axes at once; a
-    reader that finds a box's rows and not its columns scores high in y and low in x here."""
-    def overlap(a0: int, a1: int, b0: int, b1: int) -> float:
-        inter = min(a1, b1) - max(a0, b0) + 1
-        return inter / (max(a1, b1) - min(a0, b0) + 1) if inter > 0 else 0.0
-
-    return [(max((overlap(x0, x1, b[0], b[1]) for b in pred.obstacles), default=0.0),
-             max((overlap(y0, y1, b[2], b[3]) for b in pred.obstacles), default=0.0))
+    reader that finds a box's rows and not its columns scores high in y and low in x here. A span is `_iou`'s
+    box one cell thick on the other axis."""
+    return [(max((_iou((x0, x1, 0, 0), (b[0], b[1], 0, 0)) for b in pred.obstacles), default=0.0),
+             max((_iou((0, 0, y0, y1), (0, 0, b[2], b[3])) for b in pred.obstacles), default=0.0))
             for x0, x1, y0, y1 in truth.obstacles]
 
 
