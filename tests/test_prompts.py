@@ -15,6 +15,7 @@ from asciivla.core.scene import CELL_PX, REGIMES
 from asciivla.core.scenes import generate_scene
 from asciivla.core.sim import initial_state, step
 from asciivla.core.splits import split_seed
+from asciivla.core.wording import template_clauses
 from asciivla.core.teacher import Teacher
 
 TOL = 2.0  # action-grid cells: one raster column is 2 cells, so a centre is known to about one
@@ -108,6 +109,12 @@ def test_every_profile_builds_from_the_same_fields():
             assert user.split("\n") == lines[:ways] + [prompts.via_view(raster, gaps=True)] + lines[ways + 1:]
             started = prompts.messages(scene.instruction, raster, "actions", profile="slots-goal")[-1]["content"]
             assert re.search(r"\nNext: .* \(1 of \d\), to \w+ (object|target) \d+,\d+\n", started), started
+        elif profile == "slots-facts":  # slots-goal less its Next line, with the Events and Holding lines
+            goal = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-goal")
+            lines = goal[-1]["content"].split("\n")
+            assert user.split("\n") == lines[:4] + ["Events: unknown", "Holding: unknown"] + lines[5:]  # no raster of MOVE(1,2)'s step
+            started = prompts.messages(scene.instruction, raster, "actions", profile="slots-facts")[-1]["content"]
+            assert "\nEvents: none\nHolding: nothing\n" in started
         else:
             assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
         assert (msgs[0]["role"] == "system") == (profile == "paper")
@@ -394,7 +401,7 @@ def test_via_line_without_a_gripper_in_the_raster_routes_nothing():
     assert prompts.via_view(raster) == "Ways: all straight"
 
 
-def test_instruction_clauses_read_every_template_and_connector():
+def test_template_grammar_reads_every_template_and_connector():
     """Every clause template in every position and every connector reads back as the plan it was made
     from: one colour a visit, two a place (object first)."""
     import numpy as np
@@ -408,10 +415,10 @@ def test_instruction_clauses_read_every_template_and_connector():
         text = compose_instruction(plan, rng)
         seen_templates |= {t for t in (*VISIT_TEMPLATES, *PLACE_TEMPLATES) if t.split(" {")[0] in text.lower()}
         seen_connectors |= {c for c in CONNECTORS if c.lower() in text.lower()}
-        assert prompts.instruction_clauses(text) == tuple(
+        assert template_clauses(text) == tuple(
             (g.kind, g.obj, g.target) for g in plan), text
     assert len(seen_connectors) == len(CONNECTORS) and len(seen_templates) >= 10
-    assert prompts.instruction_clauses("Dance.") is None  # a clause with no colour: not followed
+    assert template_clauses("Dance.") is None  # a clause with no colour: not followed
     assert prompts.next_view("Dance.", encode_scene(generate_scene(split_seed("val", 1), "simple"))) == "Next: unknown"
 
 
@@ -492,7 +499,7 @@ def test_goal_line_says_when_the_clauses_entity_is_not_seen():
     missing = 0
     for i in range(30):
         scene = generate_scene(split_seed("val", 7_500 + i), "undefined")
-        clause = prompts.instruction_clauses(scene.instruction)[0]
+        clause = template_clauses(scene.instruction)[0]
         kind, obj, tgt = clause
         want = obj if kind == "place" else tgt
         there = [o.color for o in scene.objects] if kind == "place" else [t.color for t in scene.targets]

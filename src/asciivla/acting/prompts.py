@@ -68,6 +68,17 @@ meta.json, and eval, serve, play and deploy apply the same one):
   squares leave a passage narrower than the gripper), "no way (blocked)" when not even a point can
   (`via_view(raster, gaps=True)`). On the certified scenes the point test separates the narrow regime from the blocked one
   on 396 of 400 and 397 of 400 train scenes.
+- "slots-facts": the "slots-goal" lines less the `Next:` line, and two lines in its place that hold
+  nothing of the instruction: `Events:`, what the episode's rasters show happened, in order ("at red
+  target; put blue on green target"; `episode_events`), and `Holding:`, the object the gripper took at
+  its last PICK ("blue object", "nothing"). Every line but `Instruction:` is perception and geometry
+  over the rasters: the entity list, the ways and gap verdicts for every entity, what happened and what
+  is held. Which entity each clause names, which clauses are done, when to grip and when to declare
+  UNREACHABLE is the model's reading of the instruction, the language the model is for: two wordings
+  of one plan give prompts that differ in the `Instruction:` line only. "slots-next" and "slots-goal"
+  (`READS_INSTRUCTION`) parse the instruction with the template grammar instead (`wording.template_clauses`);
+  they stay for the adapters trained on them, and the prompt-rule policy (`acting.rule`) is that
+  grammar on the "slots-facts" prompt, the baseline that says what the model adds.
 - "raster": no system prompt; the 96x54 raster itself with its edge characters left out and each row's
   trailing blanks trimmed (`class_raster`). The edges follow from the class characters and the width
   is fixed, so `full_raster` gives back the exact raster: a lossless view at about 30 % of the
@@ -87,21 +98,23 @@ meta.json, and eval, serve, play and deploy apply the same one):
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 
 from ..core import dsl
 from ..core.ascii import DEFAULT_COLS, DEFAULT_ROWS
 from ..core.scene import GRID_H, GRID_W
+from ..core.wording import template_clauses
 from ..core.ways import CELLS_X, CELLS_Y, blobs, straight_way_blocked, way_points_of
 
 PROMPT_VERSION = 1
 DEFAULT_HISTORY = "actions"
 PROFILES = ("paper", "compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "slots-via", "slots-next",
-            "slots-goal", "raster", "slots+raster", "ways")
+            "slots-goal", "slots-facts", "raster", "slots+raster", "ways")
 DEFAULT_PROFILE = "paper"
-EARLIER_RASTERS = ("slots-placed", "slots-next", "slots-goal")  # profiles whose prompt reads the episode's earlier rasters too
+EARLIER_RASTERS = ("slots-placed", "slots-next", "slots-goal", "slots-facts")  # profiles whose prompt reads the episode's earlier rasters too
+# profiles with a line computed from the instruction's words (legacy: the language is the model's, no new one)
+READS_INSTRUCTION = ("slots-next", "slots-goal")
 # what a model reading each profile sees, in words (the demo, eval and the model card say it)
 READS = {
     "paper": "the 96x54 ASCII raster (after the paper's system prompt)",
@@ -125,6 +138,11 @@ READS = {
                   "on the raster for each entity the straight way misses (or whether a narrow gap or a wall cuts "
                   "it off), and the instruction's next clause with the cell it needs next, tracked over the "
                   "episode's rasters",
+    "slots-facts": "an entity list parsed from the ASCII raster (gripper, objects, targets, obstacle boxes), "
+                   "not the raster itself, with the first waypoint of a path planned on the raster for each entity "
+                   "the straight way misses (or whether a narrow gap or a wall cuts it off), and what the episode's "
+                   "rasters show happened (targets reached, objects picked and put down, what the gripper holds); "
+                   "the instruction verbatim",
     "raster": "the 96x54 ASCII raster (its class characters; the outline, which follows from them, left out)",
     "slots+raster": "the 96x54 ASCII raster (class characters) and an entity list parsed from it",
     "ways": "the 96x54 ASCII raster (class characters) and an entity list parsed from it, with way-round "
@@ -457,30 +475,9 @@ def history_entry(raw: object) -> str:
     return raw.strip() if isinstance(raw, str) else ""
 
 
-COLOUR_WORDS = ("red", "green", "blue")
-_CONNECTORS = re.compile(r", and then |, then |\. next, |, after that | and then ")
-_COLOUR = re.compile(r"\b(" + "|".join(COLOUR_WORDS) + r")\b")
 # grid cells (10 px): the task's 30 px visit and place distances (core.scene); the grasp one plus the raster's rounding
 VISIT_CELLS = PLACE_CELLS = 3
 GRASP_CELLS = 5
-
-
-@lru_cache(maxsize=4096)
-def instruction_clauses(instruction: str) -> tuple[tuple[str, str | None, str], ...] | None:
-    """The instruction's clauses in order, each (kind, object colour, target colour): "visit" when the
-    clause names one colour, "place" (object first) when it names two; None when a clause names none or
-    more than two (an instruction this reading does not follow)."""
-    text = instruction.strip().rstrip(".").lower()
-    out = []
-    for part in _CONNECTORS.split(text):
-        colours = _COLOUR.findall(part)
-        if len(colours) == 1:
-            out.append(("visit", None, colours[0]))
-        elif len(colours) == 2:
-            out.append(("place", colours[0], colours[1]))
-        else:
-            return None
-    return tuple(out)
 
 
 def _near(points, x: float, y: float, reach: float) -> str | None:
@@ -505,9 +502,9 @@ def clause_state(instruction: str, raster: str, actions: tuple[str, ...] = (),
     of the clause's target, a place when a DROP is made within `PLACE_CELLS` of it while holding the
     clause's object: the object nearest the gripper (within `GRASP_CELLS`) at the last PICK, or one
     hidden in its own colour's target there. In order: a clause done before its turn does not count, as
-    in the task. None for an instruction `instruction_clauses` does not read, or when the rasters of the
+    in the task. None for an instruction `wording.template_clauses` does not read, or when the rasters of the
     previous actions are missing."""
-    clauses = instruction_clauses(instruction)
+    clauses = template_clauses(instruction)
     if clauses is None or len(frames) != len(actions):
         return None
     first = _read_blobs(frames[0] if frames else raster)
@@ -525,18 +522,80 @@ def clause_state(instruction: str, raster: str, actions: tuple[str, ...] = (),
             if kind == "visit" and at is not None and math.dist(grip, at) <= VISIT_CELLS:
                 done += 1
         elif action == "GRIP(PICK)" and held is None and grip is not None:
-            objects = _read_blobs(frames[i])[1]
-            held = _near(objects, *grip, GRASP_CELLS)
-            if held is None:  # an object on its own colour's target is one blob with it
-                shown = {w for _, _, w in objects}
-                held = _near([(y, x, w) for w, (x, y) in targets.items() if w in start_objects and w not in shown],
-                             *grip, GRASP_CELLS)
+            held = _held_at_pick(frames[i], grip, targets, start_objects)
         elif action == "GRIP(DROP)":
             if kind == "place" and held == obj and grip is not None and at is not None \
                     and math.dist(grip, at) <= PLACE_CELLS:
                 done += 1
             held = None
     return done, held
+
+
+def _held_at_pick(frame: str, grip, targets: dict, start_objects: set) -> str | None:
+    """The colour of the object a PICK from `grip` takes in `frame`: the object nearest the gripper within
+    `GRASP_CELLS`, or one hidden in its own colour's target there (an object on the target of its colour is
+    one blob with it)."""
+    objects = _read_blobs(frame)[1]
+    held = _near(objects, *grip, GRASP_CELLS)
+    if held is None:
+        shown = {w for _, _, w in objects}
+        held = _near([(y, x, w) for w, (x, y) in targets.items() if w in start_objects and w not in shown],
+                     *grip, GRASP_CELLS)
+    return held
+
+
+def episode_events(raster: str, actions: tuple[str, ...] = (),
+                   frames: tuple[str, ...] = ()) -> tuple[tuple[tuple[str, ...], ...], str | None] | None:
+    """What the episode's rasters show happened, in order, and the colour of the object held now (or None).
+
+    Read as a camera user reads it, with no word of the instruction: `frames` are the rasters the previous
+    `actions` were taken from (oldest first), `raster` the current one. The targets are those of the first
+    raster (they do not move); the gripper is where the last MOVE went. Events: ("at", target colour) when a
+    MOVE with nothing held ends within `VISIT_CELLS` of a target (once while it stays there); ("put",
+    object, target) when a DROP of the held object is within `PLACE_CELLS` of a target, else ("dropped",
+    object). The held object: the one a PICK took (the object nearest the gripper within `GRASP_CELLS`, or
+    one hidden in its own colour's target), until a DROP. None when the rasters of the previous actions are missing."""
+    if len(frames) != len(actions):
+        return None
+    first = _read_blobs(frames[0] if frames else raster)
+    targets = {w: (x, y) for y, x, w in first[2]}
+    start_objects = {w for _, _, w in first[1]}
+    grip, held, events = first[0], None, []
+    for i, action in enumerate(actions):
+        if action.startswith("MOVE("):
+            m, _ = dsl.try_parse(action)
+            if m is None:
+                continue
+            grip = (m.x, m.y)
+            if held is None:  # carried to a target, the object's DROP says what happened there
+                events += [("at", w) for w, at in targets.items()
+                           if math.dist(grip, at) <= VISIT_CELLS and (not events or events[-1] != ("at", w))]
+        elif action == "GRIP(PICK)" and held is None and grip is not None:
+            held = _held_at_pick(frames[i], grip, targets, start_objects)  # the Holding line says it
+        elif action == "GRIP(DROP)" and held is not None:
+            on = [w for w, at in targets.items() if grip is not None and math.dist(grip, at) <= PLACE_CELLS]
+            events.append(("put", held, on[0]) if on else ("dropped", held))
+            held = None
+    return tuple(events), held
+
+
+def _event_text(ev: tuple[str, ...]) -> str:
+    if ev[0] == "at":
+        return f"at {ev[1]} target"
+    if ev[0] == "put":
+        return f"put {ev[1]} on {ev[2]} target"
+    return f"{ev[0]} {ev[1]}"
+
+
+def facts_view(raster: str, actions: tuple[str, ...] = (), frames: tuple[str, ...] = ()) -> tuple[str, str]:
+    """The `Events:` and `Holding:` lines of the "slots-facts" profile (`episode_events`), e.g.
+    "Events: at red target; put blue on green target" and "Holding: nothing"."""
+    read = episode_events(raster, actions, frames)
+    if read is None:
+        return "Events: unknown", "Holding: unknown"
+    events, held = read
+    return ("Events: " + ("; ".join(_event_text(e) for e in events) or "none"),
+            "Holding: " + (f"{held} object" if held else "nothing"))
 
 
 def _clause_text(kind: str, obj: str | None, tgt: str) -> str:
@@ -548,7 +607,7 @@ def next_view(instruction: str, raster: str, actions: tuple[str, ...] = (), fram
     """The `Next:` line of the "slots-next" profile: the clause still to do, "(k of n)"; with `goal` (the
     "slots-goal" profile's), also the entity the clause needs next with its cell in the current raster
     (see the module docstring)."""
-    clauses = instruction_clauses(instruction)
+    clauses = template_clauses(instruction)
     state = clause_state(instruction, raster, actions, frames)
     if clauses is None or state is None:
         return "Next: unknown"
@@ -583,11 +642,15 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     profile = check_profile(profile)
     view = {"sparse": sparse_raster, "blobs": blob_view, "slots": slot_view, "slots-tail": slot_view,
             "slots-placed": slot_view, "slots-via": slot_view, "slots-next": slot_view, "slots-goal": slot_view,
+            "slots-facts": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
     ways = via_view(raster, gaps=profile == "slots-goal") if profile in ("slots-via", "slots-next", "slots-goal") else None
     task = next_view(instruction, raster, actions, frames, goal=profile == "slots-goal") \
-        if profile in ("slots-next", "slots-goal") else None
+        if profile in READS_INSTRUCTION else None
+    facts = facts_view(raster, actions, frames) if profile == "slots-facts" else None
+    if profile == "slots-facts":
+        ways = via_view(raster, gaps=True)
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)
@@ -605,6 +668,9 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
     if profile in ("slots-next", "slots-goal"):  # slots-via with the task state after the history
         grip, objects, targets, obstacles = raster.split("\n")
         return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, task, objects, ways, grip])
+    if profile == "slots-facts":  # slots-goal's lines less the instruction-derived Next line, and the episode's facts
+        grip, objects, targets, obstacles = raster.split("\n")
+        return "\n".join([f"Instruction: {instruction}", obstacles, targets, *history_lines, *facts, objects, ways, grip])
     return "\n".join([f"Instruction: {instruction}", *history_lines, f"Image:\n{raster}"])
 
 

@@ -26,6 +26,7 @@ from ..core.scene import Scene
 from ..core.scenes import generate_scene
 from ..core.shield import Decision, Shield, what_runs
 from ..core.splits import split_of
+from ..core.wording import reword
 from .guard import EpisodeGuard, GuardEvent, guard_batch
 from .observation import Observation, observe, observe_scene
 from .policy import Policy, teacher_policy
@@ -35,6 +36,11 @@ from .policy import Policy, teacher_policy
 class EpisodeSpec:
     regime: str
     seed: int
+    wording: str = "templates"  # the instruction's language (`core.wording`): templates | train | held-out
+
+    def scene(self) -> Scene:
+        """The episode's scene, its instruction in this spec's wording."""
+        return reword(generate_scene(self.seed, self.regime), self.wording)
 
     @property
     def split(self) -> str:
@@ -170,7 +176,7 @@ def run_episodes(
             if i is None:
                 return
             sp = specs[i]
-            scene = generate_scene(sp.seed, sp.regime)
+            scene = sp.scene()
             active.append((i, EpisodeLog(sp, scene), sim.initial_state(scene)))
 
     refill()

@@ -32,7 +32,7 @@ class DemoArgs:
     """Closed-loop episodes across the regimes, shown step by step in the terminal."""
 
     policy: str = "default"
-    """teacher | random | hf:RUN_OR_PATH | openai:URL | default (shipped adapter if present, else teacher)"""
+    """teacher | rule (the prompt-rule script) | random | hf:RUN_OR_PATH | openai:URL | default (shipped adapter if present, else teacher)"""
     episodes: int = 1
     """episodes per regime"""
     split: str = "test"

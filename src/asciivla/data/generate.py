@@ -50,6 +50,9 @@ class GenerateConfig:
     """also store the 96x54 RGB frame as PNG bytes (for VLM training)"""
     teacher: str = "astar"
     """astar: the A* teacher's waypoints; ways: detours through the way points the "ways" prompt profile lists; via: detours through the via points the "slots-via" profile lists"""
+    wording: str = "templates"
+    """the instructions' language (docs/wording.md): templates (the project's own) | train (the training
+    families, and the templates one time in three); held-out families never enter training data"""
     shard_episodes: int = dataset.SHARD_EPISODES
     """episodes per Parquet shard (also the unit of parallel work and of resume)"""
     workers: int = 0
@@ -70,12 +73,16 @@ class GenerateConfig:
         if self.shard_episodes < 1:
             raise ValueError("shard_episodes must be >= 1")
         check_teacher(self.teacher)
+        if self.wording not in ("templates", "train"):
+            raise ValueError(f"--wording {self.wording!r}: training data takes templates or train wording "
+                             "(held-out families are for val and test only)")
 
     def data_config(self) -> dict:
         """The fields that define the output bytes (what resume compares; `teacher` only when not the
         default, so datasets made before it existed still resume)."""
         d = asdict(self)
-        return {k: v for k, v in d.items() if k not in EXECUTION_FIELDS and not (k == "teacher" and v == "astar")}
+        return {k: v for k, v in d.items() if k not in EXECUTION_FIELDS and not (k == "teacher" and v == "astar")
+                and not (k == "wording" and v == "templates")}
 
 
 def check_teacher(name: str) -> str:
@@ -115,19 +122,22 @@ class ShardJob:
     history: str
     rgb: bool
     teacher: str = "astar"
+    wording: str = "templates"
 
     @property
     def name(self) -> str:
         return dataset.shard_name(self.split, self.index, self.n_shards)
 
     def specs(self) -> list[EpisodeSpec]:
-        return [EpisodeSpec(self.regime, episode_seed(self.split, self.stage, k)) for k in range(self.start, self.start + self.count)]
+        return [EpisodeSpec(self.regime, episode_seed(self.split, self.stage, k), self.wording)
+                for k in range(self.start, self.start + self.count)]
 
 
 def shard_jobs(cfg: GenerateConfig) -> list[ShardJob]:
     """The fixed job list: regimes in mix order, each cut into `shard_episodes` chunks."""
     chunks = [(r, s, min(cfg.shard_episodes, n - s)) for r, n in parse_mix(cfg.mix).items() for s in range(0, n, cfg.shard_episodes)]
-    return [ShardJob(i, len(chunks), cfg.split, cfg.stage, r, s, c, cfg.history, cfg.rgb, cfg.teacher) for i, (r, s, c) in enumerate(chunks)]
+    return [ShardJob(i, len(chunks), cfg.split, cfg.stage, r, s, c, cfg.history, cfg.rgb, cfg.teacher, cfg.wording)
+            for i, (r, s, c) in enumerate(chunks)]
 
 
 def run_shard(job: ShardJob) -> tuple[bytes, dict]:

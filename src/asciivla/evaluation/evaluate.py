@@ -38,6 +38,7 @@ from ..core.errors import require
 from ..core.scene import REGIMES
 from ..core.shield import Shield
 from ..core.splits import SPLIT_SIZE, SPLITS, split_seed
+from ..core.wording import WORDINGS
 from ..data import ray_tasks
 from ..policies import check_spec, load_policy, resolve_spec, worker_policy
 from ..policies.openai_api import check_options
@@ -139,8 +140,9 @@ def episode_record(e: EpisodeLog) -> dict:
     }
 
 
-def episode_specs(split: str, per_regime: int, regimes=REGIMES, start: int = 0) -> list[EpisodeSpec]:
-    return [EpisodeSpec(r, split_seed(split, start + i)) for r in regimes for i in range(per_regime)]
+def episode_specs(split: str, per_regime: int, regimes=REGIMES, start: int = 0,
+                  wording: str = "templates") -> list[EpisodeSpec]:
+    return [EpisodeSpec(r, split_seed(split, start + i), wording) for r in regimes for i in range(per_regime)]
 
 
 def json_metrics(m: dict) -> dict:
@@ -172,13 +174,16 @@ class EvalArgs:
     """Closed-loop evaluation with the paper's metric suite (metrics.json, metrics.md, episodes.jsonl)."""
 
     policy: str = "default"
-    """teacher | random | hf:RUN_OR_PATH | openai:URL | default (the shipped adapter if present, else teacher)"""
+    """teacher | rule (the prompt-rule script) | random | hf:RUN_OR_PATH | openai:URL | default (the shipped adapter if present, else teacher)"""
     episodes_per_regime: int = 100
     """episodes for each regime"""
     split: str = "test"
     """seed split: train | val | test"""
     regimes: tuple[str, ...] = REGIMES
     """which regimes to run"""
+    wording: str = "templates"
+    """the instructions' language (docs/wording.md): templates (the project's own) | held-out (families no
+    training data holds) | train (the training families)"""
     out: Path | None = None
     """output directory (default runs/eval__<policy>__<split>__<time>)"""
     batch_size: int = 32
@@ -218,6 +223,7 @@ class EvalArgs:
 
     def __post_init__(self):
         check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
+        require(self.wording in WORDINGS, f"--wording {self.wording!r}: choose one of {', '.join(WORDINGS)}")
         require(bool(self.regimes), "--regimes: give at least one regime")
         bad = [r for r in self.regimes if r not in REGIMES]
         require(not bad, f"--regimes {' '.join(bad)}: choose from {', '.join(REGIMES)}")
@@ -345,18 +351,18 @@ def cli_main(argv: list[str]) -> int:
     name = reported_name(spec, a)
     safe = name.replace("/", "_").replace(":", "-")[-60:]
     out = a.out or run_dir("eval", safe, a.split)
-    specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start)
+    specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start, a.wording)
     t0 = time.time()
     # with --ray, wall_s counts Ray's start and the workers' loads
     episodes, facts = (ray_rollouts(a, spec, kw, specs, on_episode) if a.ray
                        else serial_rollouts(a, policy, specs, on_episode))
     wall = time.time() - t0
     reads, cap = facts["reads"], facts["capability"]
-    info = {"policy": name, "split": a.split, "wall_s": round(wall, 1), "reads": reads, "shield": a.shield,
+    info = {"policy": name, "split": a.split, "wording": a.wording, "wall_s": round(wall, 1), "reads": reads, "shield": a.shield,
             "guard": a.guard, **({"capability": cap} if cap is not None else {})}
     m = write_results(out, episodes, name, info)
     if reads:
-        print(f"the model reads {reads}; shield {'on' if a.shield else 'off'}; guard {'on' if a.guard else 'off'}")
+        print(f"the model reads {reads}; wording {a.wording}; shield {'on' if a.shield else 'off'}; guard {'on' if a.guard else 'off'}")
     if cap is not None:
         print(f"on this machine: {cap}")
     print(markdown_table({name: m}, with_paper=False))

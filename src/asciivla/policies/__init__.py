@@ -1,6 +1,7 @@
 """Policies behind one batched interface: a list of observations in, a list of action strings out.
 
-`load_policy(spec)` understands: "teacher", "random", "random:SEED", "hf:RUN_OR_PATH", "openai:URL";
+`load_policy(spec)` understands: "teacher", "rule" (the prompt-rule script, `acting.rule`), "random",
+"random:SEED", "hf:RUN_OR_PATH", "openai:URL";
 `resolve_policy` also "default" (the shipped controller when it is ready, else the teacher);
 `worker_policy` keeps an `hf:` model loaded across the shard jobs of one worker process. The
 `hf:` and `openai:` policies are imported only when asked for.
@@ -18,7 +19,7 @@ __all__ = ["Observation", "Policy", "check_spec", "load_policy", "resolve_policy
 
 def check_spec(spec: str) -> None:
     """Refuse a policy spec that names no policy, or an `hf:` path that is missing, before anything loads."""
-    if spec in ("teacher", "random"):
+    if spec in ("teacher", "rule", "random"):
         return
     if spec.startswith("random:"):
         if not spec[7:].isdigit():
@@ -34,14 +35,18 @@ def check_spec(spec: str) -> None:
         return
     if spec.startswith("openai:") and spec[7:].startswith(("http://", "https://")):
         return
-    raise InputError(f"unknown policy {spec!r}: use teacher, random, random:SEED, hf:RUN_OR_PATH or openai:http(s)://HOST:PORT")
+    raise InputError(f"unknown policy {spec!r}: use teacher, rule, random, random:SEED, hf:RUN_OR_PATH or openai:http(s)://HOST:PORT")
 
 
 def load_policy(spec: str, **kwargs) -> Policy:
-    """Build a policy from its spec: teacher | random | hf:RUN_OR_PATH | openai:URL."""
+    """Build a policy from its spec: teacher | rule | random | hf:RUN_OR_PATH | openai:URL."""
     check_spec(spec)
     if spec == "teacher":
         return TeacherPolicy()
+    if spec == "rule":
+        from ..acting.rule import RulePolicy
+
+        return RulePolicy()
     if spec == "random" or spec.startswith("random:"):
         return RandomPolicy(int(spec.split(":", 1)[1]) if ":" in spec else 0)
     if spec.startswith("hf:"):

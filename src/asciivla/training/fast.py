@@ -393,7 +393,7 @@ def objective_loss(model, batch: list[tuple], pad_id: int, autocast_dtype, devic
 
 # --- probes -----------------------------------------------------------------------------------------
 
-PROFILE_TEACHER = {"ways": "ways", "slots-via": "via", "slots-next": "via", "slots-goal": "via"}  # the teacher whose labels a profile's probe compares with
+PROFILE_TEACHER = {"ways": "ways", "slots-via": "via", "slots-next": "via", "slots-goal": "via", "slots-facts": "via"}  # the teacher whose labels a profile's probe compares with
 
 def probe_states(n: int = 300, start: int = PROBE_START, teacher: str = "astar") -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),

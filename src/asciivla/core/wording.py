@@ -1,0 +1,227 @@
+"""Instruction language as data: many wordings of one plan, in families split like the seeds.
+
+A scene's plan (`scene.Subgoal`s: visit a target, put an object on a target) is fixed by its seed; the
+words that ask for it are not. `word_plan(plan, seed, wording)` writes the plan in one of three
+languages:
+
+- "templates": the project's own templates (`scenes.compose_instruction`), the scene's instruction as
+  generated;
+- "train": the training families below (and, one time in `TEMPLATE_SHARE`, the templates themselves),
+  the only wordings that may enter training data;
+- "held-out": the held-out families, for val and test only. Their verbs, nouns, colour phrases,
+  connectors, orderings and fillers appear in no training family and in no template, so a score on them
+  measures reading language the model has not seen.
+
+A family is one way of saying one part of an instruction: a verb phrase for a visit or a placement (each
+with its own argument order: "onto the green cross, drop the blue ball" names the target first), the
+nouns for objects and targets, where the colour word goes ("the red ball", "the ball that is red"), how
+clauses join and in which order they are said ("before you A, B" says the second clause first), and the
+filler and politeness around them. Casing and final punctuation vary in both languages. Every wording is
+a pure function of (plan, seed, wording): the same episode gets the same words on every machine.
+
+The colour words stay "red", "green" and "blue" (any casing): they name what the raster shows.
+"""
+
+from __future__ import annotations
+
+import re
+import zlib
+from functools import lru_cache
+
+import numpy as np
+
+from .scene import Subgoal
+
+WORDINGS = ("templates", "train", "held-out")
+TEMPLATE_SHARE = 0.3  # of "train" wordings that are the project's templates, so they are never forgotten
+
+# ---- families --------------------------------------------------------------------------------------
+# {t}: the target's noun phrase, {o}: the object's. Each list is one family's forms.
+
+VISIT = {
+    "train": (
+        "go over to {t}", "drive the gripper to {t}", "travel to {t}", "proceed to {t}", "make your way to {t}",
+        "stop at {t}", "approach {t}", "touch {t}", "get to {t}", "bring the gripper to {t}", "drive over to {t}",
+        "go and touch {t}",
+    ),
+    "held-out": (
+        "swing by {t}", "hover above {t}", "pay {t} a call", "tap {t}", "check in at {t}", "roll up to {t}",
+        "pop across to {t}", "station yourself above {t}", "settle on {t}", "steer toward {t} and halt there",
+    ),
+}
+PLACE = {
+    "train": (
+        "put {o} on {t}", "set {o} down on {t}", "drop {o} onto {t}", "transfer {o} to {t}", "deliver {o} to {t}",
+        "take {o} to {t}", "get {o} onto {t}", "grab {o} and leave it on {t}", "pick up {o} and drop it on {t}",
+        "onto {t}, put {o}", "to {t}, bring {o}", "lift {o} and set it on {t}",
+    ),
+    "held-out": (
+        "stack {o} on {t}", "park {o} at {t}", "lay {o} on top of {t}", "position {o} above {t}",
+        "relocate {o} to {t}", "plant {o} on {t}", "{t} should receive {o}", "fetch {o} and rest it on {t}",
+        "on {t}, deposit {o}", "shift {o} across to {t}",
+    ),
+}
+OBJECT_NOUNS = {
+    "train": ("ball", "disk", "puck", "token", "piece", "item", "block"),
+    "held-out": ("chip", "counter", "sphere", "bead", "marble"),
+}
+TARGET_NOUNS = {
+    "train": ("cross", "mark", "goal", "spot", "zone", "x", "goal marker"),
+    "held-out": ("landing pad", "destination", "pad", "bullseye", "checkpoint"),
+}
+COLOURED = {  # where the colour word goes: {c} colour, {n} noun
+    "train": ("the {c} {n}", "the {c}-coloured {n}", "that {c} {n}"),
+    "held-out": ("the {n} that is {c}", "the {n} in {c}", "the {c}-tinted {n}", "the {c}-hued {n}"),
+}
+# forward connectors: clause order as spoken
+JOIN = {
+    "train": (", and after that ", "; then ", ". Afterwards, ", ", subsequently ", ". Then ", " and next ",
+              ", and once that is done ", "; after this, "),
+    "held-out": (", having finished that, ", ". When that is finished, ", " and later on ", ". With that complete, ",
+                 "; later, ", ", following that, "),
+}
+# whole-instruction orderings; "{a}", "{b}": the first and the second clause of the plan
+PAIR = {
+    "train": ("first {a}, then {b}", "before you {b}, {a}", "{b}, but first {a}", "after you {a}, {b}"),
+    "held-out": ("{b}, yet {a} beforehand", "start by doing this: {a}; end with this: {b}",
+                 "prior to when you {b}, {a}", "{a} initially, {b} later"),
+}
+ORDINALS = {  # three or more clauses said with ordinals: (opening, middle, last)
+    "train": (("First, ", ". Second, ", ". Lastly, "), ("To begin, ", ", then ", ", and finally ")),
+    "held-out": (("Step one: ", ". Step two: ", ". Closing step: "), ("Kick off by doing this: ", "; following on, ", "; to wrap up, ")),
+}
+OPENERS = {
+    "train": ("", "", "Please ", "Kindly ", "Now ", "Robot, ", "Your task: ", "Could you "),
+    "held-out": ("", "Hey there, ", "I'd like you to ", "If you can, ", "Here's the job: ", "Be so good as to "),
+}
+CLOSERS = {
+    "train": ("", "", "", " please", ", thanks", " when ready"),
+    "held-out": ("", " - thank you!", ", cheers", " at your convenience"),
+}
+
+
+def check_wording(wording: str) -> str:
+    if wording not in WORDINGS:
+        raise ValueError(f"wording must be one of {', '.join(WORDINGS)}, got {wording!r}")
+    return wording
+
+
+def _rng(plan: tuple[Subgoal, ...], seed: int, wording: str) -> np.random.Generator:
+    key = zlib.crc32(f"{wording}|{plan}".encode())  # stable across processes (str hash is salted)
+    return np.random.default_rng([int(seed) % (2**32), key])
+
+
+def _pick(rng: np.random.Generator, forms):
+    return forms[int(rng.integers(len(forms)))]
+
+
+def _phrase(rng, fam: str, colour: str, nouns: dict) -> str:
+    return _pick(rng, COLOURED[fam]).format(c=colour, n=_pick(rng, nouns[fam]))
+
+
+def _clause(rng, fam: str, goal: Subgoal) -> str:
+    t = _phrase(rng, fam, goal.target, TARGET_NOUNS)
+    if goal.kind == "visit":
+        return _pick(rng, VISIT[fam]).format(t=t)
+    return _pick(rng, PLACE[fam]).format(o=_phrase(rng, fam, goal.obj, OBJECT_NOUNS), t=t)
+
+
+def _case(rng, text: str) -> str:
+    style = int(rng.integers(10))
+    if style == 0:
+        return text.lower()
+    if style == 1:
+        return text.upper()
+    return text[0].upper() + text[1:]
+
+
+def compose(plan: tuple[Subgoal, ...], rng: np.random.Generator, fam: str) -> str:
+    """One wording of `plan` from the families of `fam` ("train" or "held-out")."""
+    clauses = [_clause(rng, fam, g) for g in plan]
+    n, form = len(clauses), rng.random()
+    if n == 2 and form < 0.45:
+        body = _pick(rng, PAIR[fam]).format(a=clauses[0], b=clauses[1])
+    elif n >= 3 and form < 0.35:
+        first, middle, last = _pick(rng, ORDINALS[fam])
+        body = first + clauses[0] + "".join(middle + c for c in clauses[1:-1]) + last + clauses[-1]
+    elif n >= 3 and form < 0.55:  # "A. Before you C, B": the last two clauses said in reverse
+        body = clauses[0] + _pick(rng, JOIN[fam]) + _pick(rng, PAIR[fam]).format(a=clauses[1], b=clauses[2])
+    else:
+        body = clauses[0] + "".join(_pick(rng, JOIN[fam]) + c for c in clauses[1:])
+    opener = _pick(rng, OPENERS[fam])
+    text = opener + (body[0].lower() + body[1:] if opener else body) + _pick(rng, CLOSERS[fam])
+    return _case(rng, text) + _pick(rng, (".", ".", "!", ""))
+
+
+def word_plan(plan: tuple[Subgoal, ...], seed: int, wording: str, template: str | None = None) -> str:
+    """The instruction for `plan` in `wording` (see the module docstring); `template` is the scene's own
+    templated instruction, returned for "templates" (and for "train" one time in `TEMPLATE_SHARE`)."""
+    check_wording(wording)
+    if wording == "templates":
+        if template is None:
+            raise ValueError("the templates wording is the scene's own instruction: pass template")
+        return template
+    rng = _rng(plan, seed, wording)
+    if wording == "train" and template is not None and rng.random() < TEMPLATE_SHARE:
+        return template
+    return compose(plan, rng, "train" if wording == "train" else "held-out")
+
+
+def reword(scene, wording: str):
+    """`scene` with its instruction in `wording` (the same scene for "templates")."""
+    from dataclasses import replace
+
+    if check_wording(wording) == "templates":
+        return scene
+    return replace(scene, instruction=word_plan(scene.plan, scene.seed, wording, scene.instruction))
+
+
+# words that carry no verb, noun or connector of their own (shared by every family)
+FUNCTION_WORDS = frozenset("the a an to on at it and you your of that is this by for there when if can i'd like "
+                           "with up in top".split())
+
+
+def family_words(fam: str) -> set[str]:
+    """The content words (not `FUNCTION_WORDS`) the family set `fam` ("templates", "train" or
+    "held-out") uses outside the braces: the test that held-out wording shares no verb, noun, colour
+    phrase or connector with training data compares these sets."""
+    from . import scenes
+
+    if fam == "templates":
+        forms = [*scenes.VISIT_TEMPLATES, *scenes.PLACE_TEMPLATES, *scenes.CONNECTORS]
+    else:
+        forms = []
+        for table in (VISIT, PLACE, OBJECT_NOUNS, TARGET_NOUNS, COLOURED, JOIN, PAIR, OPENERS, CLOSERS):
+            forms.extend(table[fam])
+        for triple in ORDINALS[fam]:
+            forms.extend(triple)
+    words = {w for f in forms for w in re.findall(r"[a-z']+", re.sub(r"\{\w+\}", " ", f.lower()))}
+    return words - FUNCTION_WORDS
+
+
+# ---- the project's template grammar ----------------------------------------------------------------
+# What a script can read of an instruction: the templates' five connectors split the clauses, and a clause
+# naming two colours is a placement (object first), one colour a visit. The prompt-rule policy
+# (`acting.rule`) reads instructions this way; no prompt line of the default profile does.
+
+COLOUR_WORDS = ("red", "green", "blue")
+TEMPLATE_CONNECTORS = re.compile(r", and then |, then |\. next, |, after that | and then ")
+_COLOUR = re.compile(r"\b(" + "|".join(COLOUR_WORDS) + r")\b")
+
+
+@lru_cache(maxsize=4096)
+def template_clauses(instruction: str) -> tuple[tuple[str, str | None, str], ...] | None:
+    """The instruction's clauses in order by the template grammar, each (kind, object colour, target
+    colour): "visit" when the clause names one colour, "place" (object first) when it names two; None when
+    a clause names none or more than two (an instruction this grammar does not read)."""
+    text = instruction.strip().rstrip(".!").lower()
+    out = []
+    for part in TEMPLATE_CONNECTORS.split(text):
+        colours = _COLOUR.findall(part)
+        if len(colours) == 1:
+            out.append(("visit", None, colours[0]))
+        elif len(colours) == 2:
+            out.append(("place", colours[0], colours[1]))
+        else:
+            return None
+    return tuple(out)
