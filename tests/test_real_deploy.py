@@ -169,6 +169,11 @@ def test_deploy_cli_smoke(tmp_path, capsys):
     assert "outcome: success" in capsys.readouterr().out
     assert deploy_main(["--robot", "flexiv", "--camera", str(tmp_path), "--instruction", "go", "--log-dir", str(tmp_path / "fx")]) == 2
     assert "flexivrdk" in capsys.readouterr().err
+    for bad, why in (("   ", "the instruction is empty"), ("go " * 300, "past the prompt's room")):
+        assert deploy_main(["--robot", "sim", "--camera", "synthetic", "--policy", "teacher", "--instruction", bad,
+                            "--log-dir", str(tmp_path / "i")]) == 2
+        assert why in capsys.readouterr().err
+    assert not (tmp_path / "i").exists()
     for bad in ("0", "-1", "nan"):
         assert deploy_main(["--camera-timeout-s", bad, "--log-dir", str(tmp_path / "t")]) == 2
         assert "--camera-timeout-s must be > 0" in capsys.readouterr().err

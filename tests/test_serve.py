@@ -104,6 +104,8 @@ def test_openai_client_matches_in_process_policy(served):
     (json.dumps({"messages": [{"role": "user", "content": "x"}], "max_tokens": 100000}).encode(), 400),
     (json.dumps({"messages": [{"role": "user", "content": [{"type": "image_url", "image_url": {"url": "data:,"}}]}]}).encode(), 400),
     (json.dumps({"messages": [{"role": "user", "content": "x" * 300_000}]}).encode(), 413),
+    (json.dumps({"messages": [{"role": "user", "content": "Instruction:  \nGripper: 3,4"}]}).encode(), 400),
+    (json.dumps({"messages": [{"role": "user", "content": "Instruction: " + "go " * 300 + "\nGripper: 3,4"}]}).encode(), 400),
 ])
 def test_bad_requests_get_json_4xx(served, body, status):
     _, srv = served

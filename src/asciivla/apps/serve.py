@@ -108,12 +108,33 @@ def parse_request(body: dict, vision: bool, cap: int, default_tokens: int) -> tu
         chat.append({"role": m["role"], "content": parts if vision else "".join(p["text"] for p in parts)})
     if vision and len(images) != 1:
         raise RequestError(400, "a vision request carries exactly one image", "messages")
+    _check_instruction_line(chat)
     n = body.get("max_completion_tokens", body.get("max_tokens", default_tokens))
     if n is None:
         n = default_tokens
     if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= cap:
         raise RequestError(400, f"max_tokens must be an integer in 1..{cap}", "max_tokens")
     return chat, images, n
+
+
+def _check_instruction_line(chat: list[dict]) -> None:
+    """A controller prompt's `Instruction:` line (the last user turn's, as `prompts.user_message` writes
+    it) must hold an instruction the controller takes (`wording.check_instruction`): 400 otherwise. A
+    chat with no such line is not a controller prompt and is not checked."""
+    from ..core.errors import InputError
+    from ..core.wording import check_instruction
+
+    users = [m["content"] for m in chat if m["role"] == "user"]
+    text = users[-1] if users else ""
+    if not isinstance(text, str):
+        text = "".join(p.get("text", "") for p in text if p.get("type") == "text")
+    for line in text.split("\n"):
+        if line.startswith("Instruction:"):
+            try:
+                check_instruction(line[len("Instruction:"):])
+            except InputError as e:
+                raise RequestError(400, str(e), "messages") from None
+            return
 
 
 class Batcher:

@@ -150,7 +150,8 @@ def compose(plan: tuple[Subgoal, ...], rng: np.random.Generator, fam: str) -> st
         body = clauses[0] + "".join(_pick(rng, JOIN[fam]) + c for c in clauses[1:])
     opener = _pick(rng, OPENERS[fam])
     text = opener + (body[0].lower() + body[1:] if opener else body) + _pick(rng, CLOSERS[fam])
-    return _case(rng, text) + _pick(rng, (".", ".", "!", ""))
+    end = _pick(rng, (".", ".", "!", ""))
+    return _case(rng, text) + ("" if text[-1] in ".!?" else end)
 
 
 def word_plan(plan: tuple[Subgoal, ...], seed: int, wording: str, template: str | None = None) -> str:
@@ -225,3 +226,22 @@ def template_clauses(instruction: str) -> tuple[tuple[str, str | None, str], ...
         else:
             return None
     return tuple(out)
+
+
+# ---- what an instruction may be --------------------------------------------------------------------
+INSTRUCTION_MAX_CHARS = 600  # the prompt's room for the instruction: ~150 SmolLM2 tokens; generated wordings stay under 300
+
+
+def check_instruction(text: str) -> str:
+    """`text` stripped, or an `InputError` naming why it is refused: empty, or past the prompt's room
+    (`INSTRUCTION_MAX_CHARS`). One that names nothing the scene holds is not refused here: answering it
+    with UNREACHABLE(UNDEFINED) is the controller's job."""
+    from .errors import InputError
+
+    text = (text or "").strip()
+    if not text:
+        raise InputError("the instruction is empty: say what to do, e.g. \"put the red ball on the blue cross\"")
+    if len(text) > INSTRUCTION_MAX_CHARS:
+        raise InputError(f"the instruction is {len(text)} characters, past the prompt's room for one "
+                         f"({INSTRUCTION_MAX_CHARS}): say it shorter")
+    return text

@@ -113,6 +113,7 @@ def perceive_main(argv: list[str]) -> int:
 
 
 def deploy_main(argv: list[str]) -> int:
+    from ..core.errors import InputError
     from .camera import CameraError
     from .deploy import DeployConfig, run_deploy
     from .robot import RobotUnavailable
@@ -123,7 +124,7 @@ def deploy_main(argv: list[str]) -> int:
         return 2
     try:
         res = run_deploy(cfg)
-    except (RobotUnavailable, CameraError, ValueError) as e:  # a setup error: one line, exit 2
+    except (RobotUnavailable, CameraError, ValueError, InputError) as e:  # a setup error: one line, exit 2
         print(f"asciivla deploy: {e}", file=sys.stderr)
         return 2
     print(f"# {res.steps} steps, stopped: {res.stop}" + (f", outcome: {res.outcome}" if res.outcome else "") + f"; log in {res.log_dir}")

@@ -31,6 +31,7 @@ from ..core.cli_args import run_dir
 from ..core.render import downsample
 from ..core.shield import Shield, what_runs
 from ..core.sim import HORIZON
+from ..core.wording import check_instruction
 from ..policies import load_policy
 from .camera import Camera, CameraConfig, CameraError, open_camera
 from .pipeline import load_config, perceive
@@ -250,6 +251,7 @@ class _Run:
             instruction = cfg.instruction or (robot.scene.instruction if self.sim_robot else "")
             if not instruction:
                 raise ValueError("--instruction is required with a real robot")
+            instruction = check_instruction(instruction)
             for self.t in range(cfg.horizon):
                 per = self.perceive()
                 if per is None:
@@ -261,6 +263,8 @@ class _Run:
 
 def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | None = None, policy=None, input_fn=input, log=print) -> DeployResult:
     """Run one closed-loop episode; `camera`/`robot`/`policy` override the ones `cfg` names."""
+    if cfg.instruction:  # before a camera opens or a model loads
+        check_instruction(cfg.instruction)
     pcfg = load_config(cfg.config)
     to_base = Transform2D.load(cfg.transform) if cfg.transform else Transform2D.identity()
     robot = robot or make_robot(cfg)
