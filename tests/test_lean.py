@@ -105,6 +105,27 @@ def test_prefix_cache_reuses_earlier_prompts_and_keeps_the_answers(cache):
     assert tight.greedy_ids([shared], **KW) == [want[0]] and tight.prefilled[1] == 20 + 12 + 24  # evicted: no reuse
 
 
+def test_forced_logits_of_many_sequences_in_one_pass_are_each_ones_own(cache):
+    """The guard's teacher-forced pass: several continuations of one prompt scored together (the prompt
+    computed once, or taken from the prefix cache) give each continuation's own logits (fp32: to
+    rounding), the HF modules' included."""
+    model = _tiny_llama(torch.float32)
+    prompt, a, b, c = _prompts(model, (23, 4, 7, 1))
+    with torch.inference_mode():
+        want = [model(input_ids=torch.tensor([prompt + s])).logits[0, len(prompt) - 1:-1].float() for s in (a, b, c)]
+        for mb in (0, 64):
+            dec = lean.LeanLlama(model, prefix_cache_mb=mb)
+            got = dec.forced_logits(prompt, [a, b, c])
+            assert [g.shape[0] for g in got] == [4, 7, 1]
+            for g, w in zip(got, want):
+                torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-4)
+            if mb:  # after a decode of the prompt, the cache holds it and the pass runs only the continuations
+                dec.greedy_ids([prompt], **KW)
+                for g, w in zip(dec.forced_logits(prompt, [a, b, c]), want):
+                    torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-4)
+        assert dec.forced_logits(prompt, []) == []
+
+
 def _outlier_llama():
     """The tiny Llama with one large input channel per RMSNorm, as trained LLMs have."""
     model = _tiny_llama(torch.float32)

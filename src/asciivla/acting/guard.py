@@ -107,7 +107,9 @@ def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) 
             hits.append((i, *found))
     if not hits or alternatives is None:
         return events
-    others = alternatives([obs[i] for i, _, _ in hits], [tried for _, _, tried in hits],
+    # the repeated proposal last: a policy that searches only the latest avoided actions searches it
+    avoid = [[t for t in tried if t != raws[i].strip()] + [raws[i].strip()] for i, _, tried in hits]
+    others = alternatives([obs[i] for i, _, _ in hits], avoid,
                           [EpisodeGuard.acceptable(obs[i].ascii, tried) for i, _, tried in hits])
     for (i, key, tried), other in zip(hits, others):
         if other is None:

@@ -31,7 +31,7 @@ same for 1 token as for 30); without them it feeds one token per row;
   bytes, and MKL's fp32 GEMM for a few rows was slow besides: with the AVX2 path emulated on a Zen 4
   EPYC one pass's products took 16 ms against 72 (packed fp32), the LM head 2.5 against 19, a decision
   0.36 s against 0.59. The weights are rounded to 11 significant bits, so answers follow fp32 up to
-  near-ties (300 of 300 val answers equal, docs/training.md, session 15).
+  near-ties (300 of 300 val answers equal, docs/training.md, "fp16 weight copies for the fp32 path").
 """
 
 from __future__ import annotations
@@ -338,6 +338,30 @@ class LeanLlama:
     def _hidden(self, ids: list[int]):
         """Hidden states (1, T, d) of one prompt from slot 0 in a cache of its own (no prefix cache)."""
         return self._feed(self._empty_cache(1, len(ids)), [(0, 0, list(ids))])[0]
+
+    def forced_logits(self, prompt: Sequence[int], seqs: Sequence[Sequence[int]]) -> list:
+        """fp32 logits (len(s), vocab) predicting each token of every `s` in `seqs` after `prompt`
+        (teacher-forced), in one packed pass: the prompt's keys and values are computed once (the
+        leading tokens the prefix cache holds are copied) and every sequence attends to them from a row
+        of its own. Row j of `s`'s logits predicts s[j]."""
+        if not seqs:
+            return []
+        prompt = list(prompt)
+        base, n = prompt[:-1], len(prompt) - 1
+        cache = self._empty_cache(len(seqs), len(prompt) + max(len(s) for s in seqs))
+        k, kv = self.prefix.longest(base) if self.prefix is not None and n else (0, None)
+        for li, (kc, vc) in enumerate(cache):
+            if k:
+                kc[0, :, :k] = kv[li, 0, :, :k]
+                vc[0, :, :k] = kv[li, 1, :, :k]
+        if k < n:
+            self._feed(cache, [(0, k, base[k:])])
+        for kc, vc in cache:  # every row holds the prompt's keys and values
+            kc[1:, :, :n] = kc[0:1, :, :n]
+            vc[1:, :, :n] = vc[0:1, :, :n]
+        h, segments = self._feed(cache, [(r, n, [prompt[-1]] + list(s[:-1])) for r, s in enumerate(seqs)])
+        logits = self._logits(h)[0]
+        return [logits[off:off + m] for _, off, m, _ in segments]
 
     @staticmethod
     def _packed_attention(q, k, v, kc, vc, packed, masks):

@@ -26,6 +26,8 @@ from ..acting import prompts
 from ..acting.observation import Observation, prompt
 from ..inference import hardware, loading
 
+BRANCH_FROM = 4  # the guard's search branches from the last this many avoided actions (it avoids them all)
+
 
 def _image(rgb):
     from PIL import Image
@@ -220,29 +222,32 @@ class HFPolicy:
         (a predicate on the canonical text, per observation; None: any) takes: the progress guard's
         candidates (`acting.guard`); None where none is found.
 
-        Beam-like and cheap: along each avoided action's own tokens, the `branches` likeliest other tokens
-        at every position that keep the text a DSL prefix are scored by their log-probability (the shared
-        prefix's plus their own), and the best `tries` branches are completed greedily, best first, until
-        one gives a valid action not in `avoid` that `accept` takes. One teacher-forced pass per avoided
-        action and a few short greedy completions: the guard acts on a few percent of the steps."""
+        Beam-like and cheap: along the tokens of the last `BRANCH_FROM` avoided actions (the order given:
+        the guard puts the repeated proposal last), the `branches` likeliest other tokens at every position
+        that keep the text a DSL prefix are scored by their log-probability (the shared prefix's plus their
+        own), and the best `tries` branches are completed greedily, best first, until one gives a valid
+        action not in `avoid` (all of it) that `accept` takes. One teacher-forced pass for all the searched
+        actions together (the prompt's keys and values computed once, on the lean decoder) and one batch
+        of short greedy completions, so a guarded step costs the same however long the episode has looped."""
         if self.vision:
             return [None] * len(batch)
         accept = accept if accept is not None else [None] * len(batch)
-        return [self._best_other(loading.chat_prompt(self.tok, self.messages(ob)), set(av), ok, branches, tries)
+        return [self._best_other(loading.chat_prompt(self.tok, self.messages(ob)), list(av), ok, branches, tries)
                 for ob, av, ok in zip(batch, avoid, accept)]
 
-    def _best_other(self, text: str, avoid: set[str], accept, branches: int, tries: int) -> str | None:
+    def _best_other(self, text: str, avoid: list[str], accept, branches: int, tries: int) -> str | None:
         import torch
 
         from ..core import dsl
         from ..inference.constrained import is_prefix
 
         prompt = self.tok(text, add_special_tokens=False)["input_ids"]
+        searched = list(dict.fromkeys(avoid))[-BRANCH_FROM:]
         cands: dict[tuple[int, ...], float] = {}
         with torch.inference_mode():
-            for action in sorted(avoid):
-                ids = self.tok(action, add_special_tokens=False)["input_ids"]
-                lp = torch.log_softmax(self._forced_logits(prompt, ids), dim=-1)  # row j predicts ids[j]
+            seqs = [self.tok(a, add_special_tokens=False)["input_ids"] for a in searched]
+            for ids, logits in zip(seqs, self._forced_logits(prompt, seqs)):
+                lp = torch.log_softmax(logits, dim=-1)  # row j predicts ids[j]
                 before = 0.0
                 for j in range(len(ids)):
                     for tok_id in lp[j].topk(branches + 1).indices.tolist():
@@ -262,20 +267,23 @@ class HFPolicy:
         for b, tail in zip(best, tails):
             act, _ = dsl.try_parse(self.tok.decode(b + list(tail), skip_special_tokens=True).strip())
             choice = dsl.format_action(act) if act is not None else None
-            if choice is not None and choice not in avoid and (accept is None or accept(choice)):
+            if choice is not None and choice not in set(avoid) and (accept is None or accept(choice)):
                 return choice
         return None
 
-    def _forced_logits(self, prompt: list[int], ids: list[int]):
-        """fp32 logits (len(ids), vocab) predicting each of `ids` after `prompt` (teacher-forced), on the lean
-        decoder where it runs (the Hugging Face modules otherwise)."""
+    def _forced_logits(self, prompt: list[int], seqs: list[list[int]]) -> list:
+        """fp32 logits (len(s), vocab) predicting each token of every `s` in `seqs` after `prompt`
+        (teacher-forced): one packed pass on the lean decoder where it runs (`LeanLlama.forced_logits`),
+        one pass per sequence through the Hugging Face modules otherwise."""
         import torch
 
-        if self.engine == "lean" and hasattr(self.lean, "_hidden"):
-            h = self.lean._hidden(prompt + ids)
-            return self.lean._logits(h[:, len(prompt) - 1:-1])[0]
-        x = torch.tensor([prompt + ids], device=self.device)
-        return self.model(input_ids=x).logits[0, len(prompt) - 1:-1].float()
+        if self.engine == "lean" and hasattr(self.lean, "forced_logits"):
+            return self.lean.forced_logits(prompt, seqs)
+        out = []
+        for ids in seqs:
+            x = torch.tensor([prompt + list(ids)], device=self.device)
+            out.append(self.model(input_ids=x).logits[0, len(prompt) - 1:-1].float())
+        return out
 
     # -- generation --------------------------------------------------------------------------------
 
