@@ -71,5 +71,8 @@ def test_write_results(tmp_path):
     assert m["reachable.success"] == 100.0
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 10 and json.loads(lines[0])["steps"][0]["raw"]
+    # every step's lockstep pass is timed; the clock stays out of episodes.jsonl (reruns are byte-equal)
+    assert 0 < m["decision_s.p50"] <= m["decision_s.p99"]
+    assert all(s.decide_s is not None for e in eps for s in e.steps) and "decide_s" not in lines[0]
     md = (tmp_path / "metrics.md").read_text()
     assert "Reachable Success" in md and "paper: Qwen3-0.6B" in md

@@ -45,9 +45,11 @@ def finish_backwards(monkeypatch):
 
 
 def _without_wall_clock(path) -> list[str]:
+    """metrics.json less what the clock says: the run's wall time and its decisions' p50/p99."""
     lines = path.read_text().splitlines()
     assert sum('"wall_s"' in ln for ln in lines) == 1
-    return [ln for ln in lines if '"wall_s"' not in ln]
+    assert sum('"decision_s.' in ln for ln in lines) == 2
+    return [ln for ln in lines if '"wall_s"' not in ln and '"decision_s.' not in ln]
 
 
 def test_eval_on_ray_writes_the_serial_files(ray_cluster, finish_backwards, tmp_path):

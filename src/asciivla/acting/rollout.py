@@ -16,6 +16,8 @@ and the step's `guard` records what was replaced), before the shield.
 
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -63,6 +65,7 @@ class StepLog:
     shield: Decision | None = None  # the shield's decision on `raw`, in shielded runs
     guard: GuardEvent | None = None  # the progress guard's replacement of the controller's first proposal
     consequence: dict | None = None  # what the simulator says of this output and others (`consequences.judge_log`)
+    decide_s: float | None = None  # seconds of the lockstep pass that decided this step (policy call + guard)
 
 
 @dataclass
@@ -182,16 +185,20 @@ def run_episodes(
     refill()
     while active:
         obs = [observe_scene(log.scene, st, log.steps, rgb=want_rgb) for _, log, st in active]
+        labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
+        t0 = time.perf_counter()  # one lockstep pass: the policy call, the guard, the shield and the simulator step
         raws = policy.act(obs)
         if len(raws) != len(obs):
             raise RuntimeError(f"policy {getattr(policy, 'name', policy)} returned {len(raws)} actions for {len(obs)} observations")
-        labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
         raws = [raw if isinstance(raw, str) else "" for raw in raws]
         events = guard_batch(policy, [guards.setdefault(i, EpisodeGuard()) for i, _, _ in active], obs, raws) \
             if guard else [None] * len(obs)
+        nexts = [_step(log, st, ob, raw, lab, shield, ev) for (_, log, st), ob, raw, lab, ev
+                 in zip(active, obs, raws, labels, events)]
+        decide_s = time.perf_counter() - t0
         still = []
-        for (i, log, st), ob, raw, lab, ev in zip(active, obs, raws, labels, events):
-            new = _step(log, st, ob, raw, lab, shield, ev)
+        for (i, log, _), new in zip(active, nexts):
+            log.steps[-1].decide_s = decide_s
             if new.done:
                 guards.pop(i, None)
                 log.final = new

@@ -78,6 +78,9 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
     if guarded:
         m["guard.replaced"] = guarded  # MOVEs the progress guard replaced (runs with --guard)
     n_steps = sum(len(e.steps) for e in episodes)
+    took = [s.decide_s for e in episodes for s in e.steps if s.decide_s is not None]
+    if took:  # each step's lockstep pass (policy call, guard, shield, simulator), over the steps
+        m["decision_s.p50"], m["decision_s.p99"] = (round(float(v), 4) for v in np.percentile(took, [50, 99]))
     m["invalid_action_rate"] = 100.0 * sum(e.n_invalid for e in episodes) / max(n_steps, 1)
     m["counts.episodes"] = len(episodes)
     m["counts.steps"] = n_steps
@@ -358,7 +361,8 @@ def cli_main(argv: list[str]) -> int:
                        else serial_rollouts(a, policy, specs, on_episode))
     wall = time.time() - t0
     reads, cap = facts["reads"], facts["capability"]
-    info = {"policy": name, "split": a.split, "wording": a.wording, "wall_s": round(wall, 1), "reads": reads, "shield": a.shield,
+    info = {"policy": name, "split": a.split, "wording": a.wording, "wall_s": round(wall, 1), "batch_size": a.batch_size,
+            "reads": reads, "shield": a.shield,
             "guard": a.guard, **({"capability": cap} if cap is not None else {})}
     m = write_results(out, episodes, name, info)
     if reads:
@@ -373,5 +377,8 @@ def cli_main(argv: list[str]) -> int:
         print(shield_table(m))
     if a.guard:
         print(f"\nprogress guard: {int(m.get('guard.replaced', 0))} repeated MOVEs replaced by the model's next candidate")
+    if "decision_s.p50" in m:
+        print(f"\nper decision (one lockstep pass of up to {a.batch_size} episodes): p50 {m['decision_s.p50']:.3f} s, "
+              f"p99 {m['decision_s.p99']:.3f} s")
     print(f"\n{len(episodes)} episodes in {wall:.1f} s; results in {out}")
     return 0
