@@ -16,7 +16,7 @@ import pytest
 from asciivla.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = ("docs/scaling.md", "docs/serving.md", "docs/training.md")
+DOCS = ("docs/scaling.md", "docs/serving.md", "docs/training.md", "docs/wording.md")
 ENV = re.compile(r"^[A-Z_][A-Z0-9_]*=\S*$")
 
 

@@ -1,5 +1,6 @@
-"""The documents say what the code does: every asciivla import they show resolves, and the figures
-they quote for the shipped controller are those of its metrics files."""
+"""The documents say what the code does: every asciivla import they show resolves, the figures they quote
+for the shipped controller and the defaults before it are those of their metrics files, and the links and
+document names between them point at files in the repository."""
 
 from __future__ import annotations
 
@@ -7,9 +8,11 @@ import importlib
 import json
 import re
 from pathlib import Path
+from urllib.parse import unquote
 
 import pytest
 
+from asciivla.core.jsonl import read_jsonl
 from asciivla.evaluation.compare import wilson
 from asciivla.evaluation.tables import PAPER_COLUMNS, PAPER_ROWS, fmt
 
@@ -119,3 +122,64 @@ def test_the_readme_quotes_the_same_success_figures():
     shielded = next(r for name, r in _card_test_rows().items() if "+shield" in name)
     readme = (ROOT / "README.md").read_text()
     assert f"{shielded[1]} % of the reachable ones with the guard and the shield ({m['reachable.success']:.1f} % raw" in readme
+
+
+def test_results_earlier_defaults_are_their_ledger_rows():
+    """A first-table row "increment N ..., raw" is the test row of increment N in the model card's ledger.jsonl."""
+    ledger = {r["increment"]: r for r in read_jsonl(CARD / "ledger.jsonl", missing_ok=False)}
+    rows = _first_table((ROOT / "docs" / "results.md").read_text())
+    checked = 0
+    for row in rows[1:]:
+        m = re.match(r"increment (\d+)\b.*, raw$", row[0])
+        if not m:
+            continue
+        cl = ledger[int(m.group(1))]["closed_loop"]
+        assert cl["split"] == "test", row[0]
+        n = cl["episodes"] * 2 // 5  # the reachable episodes: two of five regimes, equal per regime
+        lo, hi = wilson(round(cl["reachable.success"] * n / 100), n)
+        assert row[1] == f"{cl['reachable.success']:.1f} [{lo:.1f}, {hi:.1f}]", row[0]
+        assert row[2:7] == [fmt(cl[key], key) for key, _ in PAPER_COLUMNS[1:]], row[0]
+        assert row[7].startswith(f"{cl['episodes']} ("), row[0]
+        checked += 1
+    assert checked >= 1  # the table names at least one earlier default, and the pattern finds it
+
+
+# ---- links -------------------------------------------------------------------------------------
+
+LINKED = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "models").glob("**/README.md"))]
+LINK = re.compile(r"\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")  # [text](target) and ![alt](target)
+DOC_PATH = re.compile(r"\bdocs/[\w.-]+\.md\b")  # a document named in the text: "docs/training.md, ..."
+FENCE = re.compile(r"^\s*(```|~~~)")
+CODE_SPAN = re.compile(r"`[^`]*`")
+
+
+def _references() -> list[tuple[str, int, Path, str]]:
+    """(document, line number, the file it points to, as written) for every relative Markdown link outside
+    code, and every docs/NAME.md the text names."""
+    found = []
+    for path in LINKED:
+        doc = str(path.relative_to(ROOT))
+        fenced = False
+        for no, line in enumerate(path.read_text().splitlines(), 1):
+            if FENCE.match(line):
+                fenced = not fenced
+                continue
+            if fenced:
+                continue
+            for m in LINK.finditer(CODE_SPAN.sub("", line)):
+                target = m.group(1)
+                if target.startswith(("http://", "https://", "mailto:", "#")):
+                    continue
+                found.append((doc, no, path.parent / unquote(target.split("#", 1)[0]), target))
+            for m in DOC_PATH.finditer(line):
+                found.append((doc, no, ROOT / m.group(0), m.group(0)))
+    return found
+
+
+def test_the_links_between_the_documents_resolve():
+    refs = _references()
+    # the extraction finds what it is meant to check: links and named documents
+    assert {("docs/results.md", "ledger.md"), ("README.md", "docs/results.md"),
+            ("docs/training.md", "docs/ledger.md")} <= {(doc, written) for doc, _, _, written in refs}
+    broken = [f"{doc}:{no}: {written}" for doc, no, file, written in refs if not file.exists()]
+    assert broken == [], "links to files that are not in the repository:\n" + "\n".join(broken)

@@ -87,21 +87,21 @@ def capability(device: str | None = None) -> Capability:
     `ASCIIVLA_ENGINE=llama.cpp` runs llama.cpp on a GGUF export of the merged model instead
     (`asciivla.inference.llamacpp`, the `llamacpp` extra; `ASCIIVLA_GGUF=F32|F16|Q8_0` the weights it
     reads). It used to be the pick on x86 CPUs with AVX2 but no AVX-512 (on the 2-core Zen 1 EPYC 0.61 s
-    per decision against 0.88 for the fp32 lean decoder, session 8); with fp16 weight copies the lean
+    per decision against 0.88 for the fp32 lean decoder, 2026-12-18); with fp16 weight copies the lean
     decoder is faster there: with the AVX2 path emulated on a Zen 4 EPYC and llama.cpp built for AVX2
     only, three interleaved pairs, 0.329-0.368 s per decision against 0.405-0.564 (F32 GGUF) and
-    0.344-0.392 (F16), batched 2.59-3.21 decisions/s against 2.23-2.39 (docs/training.md, session 15).
+    0.344-0.392 (F16), batched 2.59-3.21 decisions/s against 2.23-2.39 (docs/training.md, "fp16 weight copies").
     Where the dtype is fp32 (no bf16 units) on x86 with torch's fbgemm, the lean decoder multiplies by
     fp16 copies of the weights (`fp16_rows`: fbgemm's fp16 GEMM, fp32 activations and accumulation, half
     the bytes of fp32): with the AVX2 path emulated on a Zen 4 EPYC, a decision 0.59 -> 0.36 s, the same
-    answers as fp32 up to near-ties (docs/training.md, session 15); on the bf16 path it made no difference
+    answers as fp32 up to near-ties (docs/training.md, "fp16 weight copies"); on the bf16 path it made no difference
     there, so bf16 models keep their bf16 products.
     `ASCIIVLA_DTYPE=fp32|fp16|bf16|int8` overrides the pick (fp32: exact fp32 weights throughout, e.g. to
     time the fp32 path on an AMX machine; fp16: fp32 with the fp16 weight copies where it would not be
     picked; int8: fp32 weights with int8 layers in the lean decoder and the float decoder as referee
     at near-ties, `lean.RefereedInt8`, where torch has fbgemm). int8 is not picked by itself: on the
     2-core Skylake Xeon it kept too few fp32 answers alone (96.5 %) and was slower than fp32 with the
-    referee (docs/training.md, session 7).
+    referee (docs/training.md, "int8 in the product path").
     """
     import torch
 
