@@ -124,6 +124,14 @@ def test_forced_logits_of_many_sequences_in_one_pass_are_each_ones_own(cache):
                 for g, w in zip(dec.forced_logits(prompt, [a, b, c]), want):
                     torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-4)
         assert dec.forced_logits(prompt, []) == []
+        # several prompts at once (the guard's chunk), one of them with no sequence
+        other = _prompts(model, (12,))[0]
+        got = dec.forced_logits_many([prompt, other, prompt[:9]], [[a, c], [], [b]])
+        assert [len(g) for g in got] == [2, 0, 1]
+        solo = [dec.forced_logits(p, ss) for p, ss in ((prompt, [a, c]), (prompt[:9], [b]))]
+        for g, w in zip(got[0] + got[2], solo[0] + solo[1]):
+            torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-4)
+        assert dec.forced_logits_many([prompt], [[]]) == [[]]
 
 
 def _outlier_llama():
@@ -379,3 +387,32 @@ def test_shipped_controller_on_the_int8_path_when_asked(monkeypatch, tmp_path):
     monkeypatch.setenv("ASCIIVLA_DTYPE", "int8")
     again = HFPolicy(str(shipped), batch_size=8, device="cpu")  # the cached ranges: the same int8 layers
     assert list((tmp_path / "int8").glob("*.pt")) == cached and again.act(obs) == got
+
+
+@pytest.mark.smollm2
+def test_guard_alternatives_batched_are_the_ones_found_one_at_a_time(monkeypatch):
+    """The progress guard's search on the shipped controller (fp32: exact): observations searched together,
+    in chunks, choose what each would alone, and none of them an avoided action."""
+    from pathlib import Path
+
+    from asciivla.acting import observation
+    from asciivla.core import sim
+    from asciivla.core.scenes import generate_scene
+    from asciivla.core.splits import split_seed
+    from asciivla.policies import hf
+
+    shipped = Path(__file__).resolve().parents[1] / "models" / "smollm2-135m-ascii"
+    if not (shipped / "adapter_model.safetensors").exists():
+        pytest.skip("no shipped adapter in models/")
+    monkeypatch.setenv("ASCIIVLA_DTYPE", "fp32")
+    monkeypatch.setattr(hf, "GUARD_CHUNK", 2)  # three observations: a chunk of two and one alone
+    pol = hf.HFPolicy(str(shipped), batch_size=8, device="cpu")
+    obs = []
+    for k in range(3):
+        s = generate_scene(split_seed("test", 700_000_100 + k), ("simple", "complex", "simple")[k])
+        obs.append(observation.observe_scene(s, sim.initial_state(s)))
+    first = [a.strip() for a in pol.act(obs)]
+    avoid = [[f] for f in first]
+    together = pol.alternatives(obs, avoid)
+    assert all(t is not None and t != f for t, f in zip(together, first))
+    assert [pol.alternatives([o], [av])[0] for o, av in zip(obs, avoid)] == together

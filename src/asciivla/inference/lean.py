@@ -341,27 +341,53 @@ class LeanLlama:
 
     def forced_logits(self, prompt: Sequence[int], seqs: Sequence[Sequence[int]]) -> list:
         """fp32 logits (len(s), vocab) predicting each token of every `s` in `seqs` after `prompt`
-        (teacher-forced), in one packed pass: the prompt's keys and values are computed once (the
-        leading tokens the prefix cache holds are copied) and every sequence attends to them from a row
-        of its own. Row j of `s`'s logits predicts s[j]."""
-        if not seqs:
-            return []
-        prompt = list(prompt)
-        base, n = prompt[:-1], len(prompt) - 1
-        cache = self._empty_cache(len(seqs), len(prompt) + max(len(s) for s in seqs))
-        k, kv = self.prefix.longest(base) if self.prefix is not None and n else (0, None)
-        for li, (kc, vc) in enumerate(cache):
-            if k:
-                kc[0, :, :k] = kv[li, 0, :, :k]
-                vc[0, :, :k] = kv[li, 1, :, :k]
-        if k < n:
-            self._feed(cache, [(0, k, base[k:])])
-        for kc, vc in cache:  # every row holds the prompt's keys and values
-            kc[1:, :, :n] = kc[0:1, :, :n]
-            vc[1:, :, :n] = vc[0:1, :, :n]
-        h, segments = self._feed(cache, [(r, n, [prompt[-1]] + list(s[:-1])) for r, s in enumerate(seqs)])
+        (teacher-forced); row j of `s`'s logits predicts s[j]. `forced_logits_many` for one prompt."""
+        return self.forced_logits_many([prompt], [seqs])[0]
+
+    def forced_logits_many(self, prompts: Sequence[Sequence[int]], seqs: Sequence[Sequence[Sequence[int]]]) -> list:
+        """For every prompt i, the teacher-forced fp32 logits of each sequence in `seqs[i]` after it, in two
+        packed passes for all of them: the prompts' keys and values (less the leading tokens the prefix
+        cache holds, which are copied), then every sequence from a row of its own holding its prompt's."""
+        import torch
+
+        rows = [(i, s) for i, ss in enumerate(seqs) for s in ss]
+        if not rows:
+            return [[] for _ in prompts]
+        prompts = [list(p) for p in prompts]
+        cache = self._empty_cache(len(rows), max(len(prompts[i]) + len(s) for i, s in rows))
+        first = {}  # prompt -> its first row, where its keys and values are computed
+        for r, (i, _) in enumerate(rows):
+            first.setdefault(i, r)
+        base_feed = []
+        for i, r in first.items():
+            base = prompts[i][:-1]
+            k, kv = self.prefix.longest(base) if self.prefix is not None and base else (0, None)
+            for li, (kc, vc) in enumerate(cache):
+                if k:
+                    kc[r, :, :k] = kv[li, 0, :, :k]
+                    vc[r, :, :k] = kv[li, 1, :, :k]
+            if k < len(base):
+                base_feed.append((r, k, base[k:]))
+        if base_feed:
+            self._feed(cache, base_feed)
+        if self.prefix is not None:  # held for the greedy completions of the same prompts that follow
+            for i, r in first.items():
+                n = len(prompts[i]) - 1
+                if n:
+                    self.prefix.add(prompts[i][:-1], torch.stack([torch.stack((kc[r, :, :n], vc[r, :, :n])) for kc, vc in cache]))
+        for r, (i, _) in enumerate(rows):  # every other row of a prompt holds its keys and values too
+            r0, n = first[i], len(prompts[i]) - 1
+            if r != r0 and n:
+                for kc, vc in cache:
+                    kc[r, :, :n] = kc[r0, :, :n]
+                    vc[r, :, :n] = vc[r0, :, :n]
+        h, segments = self._feed(cache, [(r, len(prompts[i]) - 1, [prompts[i][-1]] + list(s[:-1]))
+                                         for r, (i, s) in enumerate(rows)])
         logits = self._logits(h)[0]
-        return [logits[off:off + m] for _, off, m, _ in segments]
+        out = [[] for _ in prompts]
+        for (i, _), (_, off, m, _) in zip(rows, segments):
+            out[i].append(logits[off:off + m])
+        return out
 
     @staticmethod
     def _packed_attention(q, k, v, kc, vc, packed, masks):

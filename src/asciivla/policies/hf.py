@@ -27,6 +27,7 @@ from ..acting.observation import Observation, prompt
 from ..inference import hardware, loading
 
 BRANCH_FROM = 4  # the guard's search branches from the last this many avoided actions (it avoids them all)
+GUARD_CHUNK = 8  # guarded observations searched together: their prompts' keys and values fit the prefix cache
 
 
 def _image(rgb):
@@ -226,63 +227,82 @@ class HFPolicy:
         the guard puts the repeated proposal last), the `branches` likeliest other tokens at every position
         that keep the text a DSL prefix are scored by their log-probability (the shared prefix's plus their
         own), and the best `tries` branches are completed greedily, best first, until one gives a valid
-        action not in `avoid` (all of it) that `accept` takes. One teacher-forced pass for all the searched
-        actions together (the prompt's keys and values computed once, on the lean decoder) and one batch
-        of short greedy completions, so a guarded step costs the same however long the episode has looped."""
+        action not in `avoid` (all of it) that `accept` takes. The observations go `GUARD_CHUNK` at a time: two
+        packed teacher-forced passes for all their searched actions (each prompt's keys and values computed
+        once and kept in the lean decoder's prefix cache) and one batch of short greedy completions for all
+        their branches, so a guarded step costs the same however long its episode has looped, and a step
+        with many guarded episodes a few batched passes, not a pass per episode and avoided action."""
         if self.vision:
             return [None] * len(batch)
-        accept = accept if accept is not None else [None] * len(batch)
-        return [self._best_other(loading.chat_prompt(self.tok, self.messages(ob)), list(av), ok, branches, tries)
-                for ob, av, ok in zip(batch, avoid, accept)]
+        accept = list(accept) if accept is not None else [None] * len(batch)
+        out: list[str | None] = []
+        for c in range(0, len(batch), GUARD_CHUNK):  # a chunk's prompts stay in the prefix cache until completed
+            out += self._best_others([loading.chat_prompt(self.tok, self.messages(ob)) for ob in batch[c:c + GUARD_CHUNK]],
+                                     [list(av) for av in avoid[c:c + GUARD_CHUNK]], accept[c:c + GUARD_CHUNK],
+                                     branches, tries)
+        return out
 
-    def _best_other(self, text: str, avoid: list[str], accept, branches: int, tries: int) -> str | None:
+    def _best_others(self, texts: list[str], avoid: list[list[str]], accept: list, branches: int,
+                     tries: int) -> list[str | None]:
         import torch
 
         from ..core import dsl
-        from ..inference.constrained import is_prefix
 
-        prompt = self.tok(text, add_special_tokens=False)["input_ids"]
-        searched = list(dict.fromkeys(avoid))[-BRANCH_FROM:]
-        cands: dict[tuple[int, ...], float] = {}
+        prompts = [self.tok(t, add_special_tokens=False)["input_ids"] for t in texts]
+        searched = [[self.tok(a, add_special_tokens=False)["input_ids"] for a in list(dict.fromkeys(av))[-BRANCH_FROM:]]
+                    for av in avoid]
         with torch.inference_mode():
-            seqs = [self.tok(a, add_special_tokens=False)["input_ids"] for a in searched]
-            for ids, logits in zip(seqs, self._forced_logits(prompt, seqs)):
-                lp = torch.log_softmax(logits, dim=-1)  # row j predicts ids[j]
-                before = 0.0
-                for j in range(len(ids)):
-                    for tok_id in lp[j].topk(branches + 1).indices.tolist():
-                        branch = tuple(ids[:j]) + (tok_id,)
-                        if tok_id == ids[j] or not is_prefix(self.tok.decode(list(branch))):
-                            continue
-                        cands[branch] = max(before + float(lp[j, tok_id]), cands.get(branch, -1e9))
-                    before += float(lp[j, ids[j]])
-            best = [list(b) for b, _ in sorted(cands.items(), key=lambda kv: -kv[1])[:tries]]
-            if not best:
-                return None
+            forced = self._forced_logits(prompts, searched)
+            flat = [(i, b) for i, (seqs, logits) in enumerate(zip(searched, forced))
+                    for b in self._branches(seqs, logits, branches, tries)]
             eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
-            # every branch completed in one batch (the lean decoder's prefix cache holds the prompt already)
+            # every branch of every prompt completed in one batch (the prefix cache holds the prompts now)
             decode = self.lean.greedy_ids if self.lean is not None else partial(_greedy_ids, self.model)
-            tails = decode([prompt + b for b in best], max_new_tokens=self.max_new_tokens, eos_ids=eos,
-                           pad_id=self.tok.pad_token_id)
-        for b, tail in zip(best, tails):
+            tails = decode([prompts[i] + b for i, b in flat], max_new_tokens=self.max_new_tokens, eos_ids=eos,
+                           pad_id=self.tok.pad_token_id) if flat else []
+        out: list[str | None] = [None] * len(prompts)
+        for (i, b), tail in zip(flat, tails):  # best first within each prompt
+            if out[i] is not None:
+                continue
             act, _ = dsl.try_parse(self.tok.decode(b + list(tail), skip_special_tokens=True).strip())
             choice = dsl.format_action(act) if act is not None else None
-            if choice is not None and choice not in set(avoid) and (accept is None or accept(choice)):
-                return choice
-        return None
+            if choice is not None and choice not in set(avoid[i]) and (accept[i] is None or accept[i](choice)):
+                out[i] = choice
+        return out
 
-    def _forced_logits(self, prompt: list[int], seqs: list[list[int]]) -> list:
-        """fp32 logits (len(s), vocab) predicting each token of every `s` in `seqs` after `prompt`
-        (teacher-forced): one packed pass on the lean decoder where it runs (`LeanLlama.forced_logits`),
-        one pass per sequence through the Hugging Face modules otherwise."""
+    def _branches(self, seqs: list[list[int]], logits: list, branches: int, tries: int) -> list[list[int]]:
+        """The best `tries` token prefixes that leave the avoided sequences `seqs` at one position for one
+        of the `branches` likeliest other tokens there and still read as a DSL prefix, best first by
+        log-probability (the shared prefix's plus the new token's)."""
         import torch
 
-        if self.engine == "lean" and hasattr(self.lean, "forced_logits"):
-            return self.lean.forced_logits(prompt, seqs)
+        from ..inference.constrained import is_prefix
+
+        cands: dict[tuple[int, ...], float] = {}
+        for ids, lg in zip(seqs, logits):
+            lp = torch.log_softmax(lg, dim=-1)  # row j predicts ids[j]
+            before = 0.0
+            for j in range(len(ids)):
+                for tok_id in lp[j].topk(branches + 1).indices.tolist():
+                    branch = tuple(ids[:j]) + (tok_id,)
+                    if tok_id == ids[j] or not is_prefix(self.tok.decode(list(branch))):
+                        continue
+                    cands[branch] = max(before + float(lp[j, tok_id]), cands.get(branch, -1e9))
+                before += float(lp[j, ids[j]])
+        return [list(b) for b, _ in sorted(cands.items(), key=lambda kv: -kv[1])[:tries]]
+
+    def _forced_logits(self, prompts: list[list[int]], seqs: list[list[list[int]]]) -> list:
+        """Per prompt, the fp32 logits (len(s), vocab) predicting each token of every `s` of its `seqs`
+        (teacher-forced): two packed passes for all on the lean decoder where it runs
+        (`LeanLlama.forced_logits_many`), one pass per sequence through the Hugging Face modules otherwise."""
+        import torch
+
+        if self.engine == "lean" and hasattr(self.lean, "forced_logits_many"):
+            return self.lean.forced_logits_many(prompts, seqs)
         out = []
-        for ids in seqs:
-            x = torch.tensor([prompt + list(ids)], device=self.device)
-            out.append(self.model(input_ids=x).logits[0, len(prompt) - 1:-1].float())
+        for prompt, ss in zip(prompts, seqs):
+            out.append([self.model(input_ids=torch.tensor([prompt + list(ids)], device=self.device)).logits[0, len(prompt) - 1:-1].float()
+                        for ids in ss])
         return out
 
     # -- generation --------------------------------------------------------------------------------
