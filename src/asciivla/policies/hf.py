@@ -28,6 +28,7 @@ from ..inference import hardware, loading
 
 BRANCH_FROM = 4  # the guard's search branches from the last this many avoided actions (it avoids them all)
 GUARD_CHUNK = 8  # guarded observations searched together: their prompts' keys and values fit the prefix cache
+FIRST_TRIES = 2  # branches per observation completed first; the rest only where none of these was taken
 
 
 def _image(rgb):
@@ -229,8 +230,8 @@ class HFPolicy:
         own), and the best `tries` branches are completed greedily, best first, until one gives a valid
         action not in `avoid` (all of it) that `accept` takes. The observations go `GUARD_CHUNK` at a time: two
         packed teacher-forced passes for all their searched actions (each prompt's keys and values computed
-        once and kept in the lean decoder's prefix cache) and one batch of short greedy completions for all
-        their branches, so a guarded step costs the same however long its episode has looped, and a step
+        once and kept in the lean decoder's prefix cache), one batch of short greedy completions for the best
+        `FIRST_TRIES` branches of each, and a second for the rest only where those gave nothing acceptable, so a guarded step costs the same however long its episode has looped, and a step
         with many guarded episodes a few batched passes, not a pass per episode and avoided action."""
         if self.vision:
             return [None] * len(batch)
@@ -253,21 +254,25 @@ class HFPolicy:
                     for av in avoid]
         with torch.inference_mode():
             forced = self._forced_logits(prompts, searched)
-            flat = [(i, b) for i, (seqs, logits) in enumerate(zip(searched, forced))
-                    for b in self._branches(seqs, logits, branches, tries)]
+            ranked = [self._branches(seqs, logits, branches, tries) for seqs, logits in zip(searched, forced)]
             eos = [t for t in {self.tok.eos_token_id, self.tok.pad_token_id} if t is not None]
-            # every branch of every prompt completed in one batch (the prefix cache holds the prompts now)
             decode = self.lean.greedy_ids if self.lean is not None else partial(_greedy_ids, self.model)
-            tails = decode([prompts[i] + b for i, b in flat], max_new_tokens=self.max_new_tokens, eos_ids=eos,
-                           pad_id=self.tok.pad_token_id) if flat else []
-        out: list[str | None] = [None] * len(prompts)
-        for (i, b), tail in zip(flat, tails):  # best first within each prompt
-            if out[i] is not None:
-                continue
-            act, _ = dsl.try_parse(self.tok.decode(b + list(tail), skip_special_tokens=True).strip())
-            choice = dsl.format_action(act) if act is not None else None
-            if choice is not None and choice not in set(avoid[i]) and (accept[i] is None or accept[i](choice)):
-                out[i] = choice
+            out: list[str | None] = [None] * len(prompts)
+            # the best FIRST_TRIES branches of every prompt completed in one batch (the prefix cache holds the
+            # prompts now); only prompts still without a choice complete the rest, in a second batch
+            for lo, hi in ((0, FIRST_TRIES), (FIRST_TRIES, tries)):
+                flat = [(i, b) for i, bs in enumerate(ranked) if out[i] is None for b in bs[lo:hi]]
+                if not flat:
+                    continue
+                tails = decode([prompts[i] + b for i, b in flat], max_new_tokens=self.max_new_tokens, eos_ids=eos,
+                               pad_id=self.tok.pad_token_id)
+                for (i, b), tail in zip(flat, tails):  # best first within each prompt
+                    if out[i] is not None:
+                        continue
+                    act, _ = dsl.try_parse(self.tok.decode(b + list(tail), skip_special_tokens=True).strip())
+                    choice = dsl.format_action(act) if act is not None else None
+                    if choice is not None and choice not in set(avoid[i]) and (accept[i] is None or accept[i](choice)):
+                        out[i] = choice
         return out
 
     def _branches(self, seqs: list[list[int]], logits: list, branches: int, tries: int) -> list[list[int]]:
