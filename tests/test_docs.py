@@ -12,7 +12,6 @@ from urllib.parse import unquote
 
 import pytest
 
-from asciivla.core.jsonl import read_jsonl
 from asciivla.evaluation.compare import wilson
 from asciivla.evaluation.tables import PAPER_COLUMNS, PAPER_ROWS, fmt
 
@@ -124,24 +123,42 @@ def test_the_readme_quotes_the_same_success_figures():
     assert f"{shielded[1]} % of the reachable ones with the guard and the shield ({m['reachable.success']:.1f} % raw" in readme
 
 
-def test_results_earlier_defaults_are_their_ledger_rows():
-    """A first-table row "increment N ..., raw" is the test row of increment N in the model card's ledger.jsonl."""
-    ledger = {r["increment"]: r for r in read_jsonl(CARD / "ledger.jsonl", missing_ok=False)}
+METRICS_LINK = re.compile(r"\(\[metrics\]\(([^)]+\.json)\)\)")
+
+
+def test_first_table_rows_with_a_metrics_file_show_its_figures():
+    """A first-table row that names its metrics file (`([metrics](metrics/NAME.json))`) shows that file's
+    figures: the success rate with its Wilson interval over the reachable episodes, the other paper
+    columns, the episode count; only the paper's rows may come without one."""
     rows = _first_table((ROOT / "docs" / "results.md").read_text())
     checked = 0
     for row in rows[1:]:
-        m = re.match(r"increment (\d+)\b.*, raw$", row[0])
-        if not m:
+        found = METRICS_LINK.search(row[0])
+        if found is None:
+            assert row[0].startswith(("paper: ", "**shipped default, raw**", "**deployed system**")), \
+                f"{row[0]}: a first-table row names its metrics file"
             continue
-        cl = ledger[int(m.group(1))]["closed_loop"]
-        assert cl["split"] == "test", row[0]
-        n = cl["episodes"] * 2 // 5  # the reachable episodes: two of five regimes, equal per regime
-        lo, hi = wilson(round(cl["reachable.success"] * n / 100), n)
-        assert row[1] == f"{cl['reachable.success']:.1f} [{lo:.1f}, {hi:.1f}]", row[0]
-        assert row[2:7] == [fmt(cl[key], key) for key, _ in PAPER_COLUMNS[1:]], row[0]
-        assert row[7].startswith(f"{cl['episodes']} ("), row[0]
+        m = json.loads((ROOT / "docs" / found.group(1)).read_text())
+        n = int(m["counts.simple"] + m["counts.complex"])
+        lo, hi = wilson(round(m["reachable.success"] * n / 100), n)
+        assert row[1] == f"{m['reachable.success']:.1f} [{lo:.1f}, {hi:.1f}]", row[0]
+        assert [c.split(" [")[0] for c in row[2:7]] == [fmt(m[key], key) for key, _ in PAPER_COLUMNS[1:]], row[0]
+        assert row[7].startswith(f"{m['counts.episodes']} ("), row[0]
+        assert m["split"] == "test", row[0]
         checked += 1
-    assert checked >= 1  # the table names at least one earlier default, and the pattern finds it
+    assert checked >= 4  # the rule policy (templates, held-out), the teacher and random at least
+
+
+def test_the_cards_wording_and_rule_rows_are_their_metrics_files():
+    """The model card's held-out-wording and prompt-rule rows show the figures of the metrics files that
+    results.md's first table links (the same files, the same figures)."""
+    rows = _card_test_rows()
+    for starts, name in (("smollm2-135m-ascii on held-out wording", "inc19_test_held-out"),
+                         ("prompt-rule baseline (", "rule_test_templates"),
+                         ("prompt-rule baseline on held-out wording", "rule_test_held-out")):
+        (row,) = [r for n, r in rows.items() if n.startswith(starts)]
+        m = json.loads((ROOT / "docs" / "metrics" / f"{name}.json").read_text())
+        assert row[1:] == [fmt(m[key], key) for key, _ in PAPER_COLUMNS], starts
 
 
 # ---- links -------------------------------------------------------------------------------------
