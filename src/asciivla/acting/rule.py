@@ -25,7 +25,7 @@ import re
 from typing import Sequence
 
 from ..core.wording import template_clauses
-from .observation import Observation
+from .observation import Observation, prompt
 
 REACH = 2.5  # grid cells: grip here (the task's 30 px grasp and place distances, less the raster's rounding)
 PROFILE = "slots-facts"
@@ -131,7 +131,5 @@ class RulePolicy:
     profile = PROFILE  # what it reads, as a model's meta.json says it
 
     def act(self, batch: Sequence[Observation]) -> list[str]:
-        from .prompts import user_message
-
-        return [decide(user_message(ob.instruction, ob.ascii, "actions", ob.actions, ob.frames, PROFILE))
-                for ob in batch]
+        # the user turn of the prompt a model reading this profile gets (`observation.prompt`, the one builder)
+        return [decide(prompt(ob, "actions", PROFILE)[-1]["content"]) for ob in batch]
