@@ -645,12 +645,11 @@ def user_message(instruction: str, raster: str, history: str | HistorySpec = DEF
             "slots-facts": slot_view,
             "raster": class_raster, "slots+raster": slots_and_raster, "ways": ways_view}.get(profile)
     placed = placed_view(raster, actions, frames) if profile == "slots-placed" else None
-    ways = via_view(raster, gaps=profile == "slots-goal") if profile in ("slots-via", "slots-next", "slots-goal") else None
+    ways = via_view(raster, gaps=profile in ("slots-goal", "slots-facts")) \
+        if profile in ("slots-via", "slots-next", "slots-goal", "slots-facts") else None
     task = next_view(instruction, raster, actions, frames, goal=profile == "slots-goal") \
         if profile in READS_INSTRUCTION else None
     facts = facts_view(raster, actions, frames) if profile == "slots-facts" else None
-    if profile == "slots-facts":
-        ways = via_view(raster, gaps=True)
     frames = frames[-spec.frames:] if spec.mode == "frames" else ()  # the only earlier rasters shown
     if view is not None:
         raster, frames = view(raster), tuple(view(f) for f in frames)

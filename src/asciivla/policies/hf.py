@@ -271,7 +271,7 @@ class HFPolicy:
                         continue
                     act, _ = dsl.try_parse(self.tok.decode(b + list(tail), skip_special_tokens=True).strip())
                     choice = dsl.format_action(act) if act is not None else None
-                    if choice is not None and choice not in set(avoid[i]) and (accept[i] is None or accept[i](choice)):
+                    if choice is not None and choice not in avoid[i] and (accept[i] is None or accept[i](choice)):
                         out[i] = choice
         return out
 
