@@ -174,7 +174,7 @@ def main() -> None:
         "profile": meta.get("profile", "paper"),
         "train_minutes": float(meta.get("train_seconds", 0)) / 60, "hardware": a.hardware or _hardware(meta),
         "probe": {k: v for k, v in last_probe(a.run).items() if k.startswith("probe/")},
-        "closed_loop": {"episodes": m["counts.episodes"], "split": m.get("split", "test"),
+        "closed_loop": {"episodes": m["counts.episodes"], "split": m.get("split", "test"), "wording": m.get("wording", "templates"),
                         **{k: m.get(k) for k in CLOSED_LOOP}} if m else {},
         "command": a.command,
     })

@@ -26,7 +26,8 @@ def test_shipped_adapter_loads_offline_and_acts():
     # does not is the teacher with a line naming each bar (test_a_measured_but_not_shipped_row_is_history_only)
     assert not_ready(d) is None and missed_bars(shipped_rows(d / "ledger.jsonl")[-1]["closed_loop"]) == []
     assert spec == default_policy_spec() == f"hf:{d}" and why is None
-    assert summary(d) == ("shipped controller: increment 19, 52,352 training examples; on 250 held-out episodes, "
+    assert summary(d) == ("shipped controller: increment 19, 52,352 training examples; on 250 held-out episodes "
+                          "with instructions in templates wording (docs/wording.md), "
                           f"the model alone (no shield): reachable success 96%, collisions 3%, UNREACHABLE detected 100% (details: {d / 'README.md'})")
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package

@@ -95,6 +95,7 @@ def summary(d: Path | None = None) -> str | None:
         return "-" if c.get(k) is None else f"{c[k]:.0f}%"
 
     return (f"shipped controller: increment {r['increment']}, {r['examples_total']:,} training examples; on "
-            f"{c.get('episodes', '?')} held-out episodes, the model alone (no shield): reachable success {pct('reachable.success')}, "
+            f"{c.get('episodes', '?')} held-out episodes with instructions in {c.get('wording', 'templates')} wording (docs/wording.md), "
+            f"the model alone (no shield): reachable success {pct('reachable.success')}, "
             f"collisions {pct('reachable.collision')}, UNREACHABLE detected {pct('unreachable.detect')} "
             f"(details: {d / 'README.md'})")
