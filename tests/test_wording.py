@@ -41,6 +41,19 @@ def test_held_out_families_share_no_content_word_with_training_language():
     assert len(held) >= 40 and len(family_words("train")) >= 40
 
 
+def test_generated_training_instructions_hold_no_held_out_word():
+    """What enters training data, made-up words included, spells no held-out word, and some of it is
+    made up (a pseudo-word outside every family and template)."""
+    held = family_words("held-out")
+    known = family_words("train") | family_words("templates") | wording.FUNCTION_WORDS | set(wording.COLOUR_WORDS)
+    made_up = 0
+    for scene in _scenes(600, start=20_000):
+        words = set(re.findall(r"[a-z']+", word_plan(scene.plan, scene.seed, "train", scene.instruction).lower()))
+        assert not words & held, (words & held, scene.seed)
+        made_up += bool(words - known)
+    assert 60 <= made_up <= 300, made_up
+
+
 def test_every_wording_names_the_plans_colours_in_every_clause():
     """The words change, the task does not: each clause's colours are in the instruction, and the
     held-out wordings are not readable by the template grammar (or the score on them would measure it)."""

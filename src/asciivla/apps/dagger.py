@@ -242,13 +242,14 @@ def _shard_results(jobs: list[CollectShard], ray: str | None, ray_gpus: float, s
 def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = "actions", rgb: bool = False,
             batch_size: int = 64, shard_episodes: int = data_mod.SHARD_EPISODES, teacher: str = "astar",
             shield: bool = False, judge: bool = True, alternatives: bool = True, ray: str | None = None,
-            ray_gpus: float = 0.0) -> dict:
+            ray_gpus: float = 0.0, wording: str = "templates") -> dict:
     """One DAgger stage's data: the learner `policy_ref` acts on fresh train seeds of `stage` (each
     regime's count from `mix`), and the teacher labels every state it visits until the episode ends
     (its collisions included: the state just before one is labelled with the teacher's move); `teacher`
     "ways" labels detours with the way points of the "ways" prompt profile. With `shield` the learner acts
     through the safety shield (`core/shield.py`), as `asciivla deploy` runs it: the states are those after
-    its detours, and each row's history shows what ran.
+    its detours, and each row's history shows what ran. `wording` ("templates" or "train",
+    `core.wording`) is the language of the instructions the learner is given.
 
     With `judge` (the default) every visited state is also judged by the simulator
     (`core/consequences.py`): the verdict on the policy's own output, on the proposed alternatives
@@ -268,7 +269,11 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
     out = Path(out)
     if data_mod.complete(out):
         return data_mod.read_manifest(out)
-    specs = [EpisodeSpec(r, episode_seed("train", stage, i)) for r, n in parse_mix(mix).items() for i in range(n)]
+    if wording not in ("templates", "train"):
+        raise ValueError(f"wording {wording!r}: training data takes templates or train wording "
+                         "(held-out families are for val and test only)")
+    specs = [EpisodeSpec(r, episode_seed("train", stage, i), wording)
+             for r, n in parse_mix(mix).items() for i in range(n)]
     parts = out / "parts"
     n_shards = -(-len(specs) // shard_episodes)
     dirs = [parts / f"{k:05d}" for k in range(n_shards)]
@@ -287,7 +292,7 @@ def collect(policy_ref: str, out: Path, mix: str, stage: int, *, history: str = 
                                shard_episodes=shard_episodes, source=f"policy:{policy_ref}", extra=extra)
     config = {"split": "train", "stage": stage, "history": str(history), "source": f"policy:{policy_ref}",
               "dagger_stage": stage, "mix": mix, **({"teacher": teacher} if teacher != "astar" else {}),
-              **({"shield": True} if shield else {})}
+              **({"shield": True} if shield else {}), **({"wording": wording} if wording != "templates" else {})}
     if judge:
         seconds = sum(data_mod.read_manifest(d)["config"].get("judge_seconds", 0.0) for d in dirs)
         counts = [data_mod.consequence_counts(d) for d in dirs]
@@ -525,6 +530,9 @@ class CollectConfig:
     """episodes per shard (the unit of resume)"""
     teacher: str = "astar"
     """which teacher labels the states: astar, ways (detours through the "ways" profile's way points) or via (through the "slots-via" profile's via points)"""
+    wording: str = "templates"
+    """the instructions' language (docs/wording.md): templates | train (the training families, and the
+    templates one time in three); held-out families never enter training data"""
     shield: bool = False
     """roll the learner out through the safety shield, as `asciivla deploy` runs it (its states after detours)"""
     judge: bool = True
@@ -561,9 +569,13 @@ def collect_main(argv: list[str]) -> int:
         raise InputError(str(e)) from None
     if cfg.ray_gpus < 0:
         raise InputError(f"--ray-gpus {cfg.ray_gpus}: must be at least 0")
+    if cfg.wording not in ("templates", "train"):
+        raise InputError(f"--wording {cfg.wording!r}: training data takes templates or train wording "
+                         "(held-out families are for val and test only)")
     man = collect(ref, cfg.out, cfg.mix, cfg.stage, history=cfg.history, rgb=cfg.rgb,
                   batch_size=cfg.batch_size, shard_episodes=cfg.shard_episodes, teacher=cfg.teacher, shield=cfg.shield,
-                  judge=cfg.judge, alternatives=cfg.alternatives, ray=cfg.ray, ray_gpus=cfg.ray_gpus)
+                  judge=cfg.judge, alternatives=cfg.alternatives, ray=cfg.ray, ray_gpus=cfg.ray_gpus,
+                  wording=cfg.wording)
     t = man["totals"]
     print(f"{cfg.out}: {t['episodes']} episodes, {t['rows']} rows labelled by the teacher")
     c = man["config"].get("consequences")

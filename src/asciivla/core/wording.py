@@ -6,8 +6,9 @@ languages:
 
 - "templates": the project's own templates (`scenes.compose_instruction`), the scene's instruction as
   generated;
-- "train": the training families below (and, one time in `TEMPLATE_SHARE`, the templates themselves),
-  the only wordings that may enter training data;
+- "train": the training families below (and, one time in `TEMPLATE_SHARE`, the templates themselves;
+  in one of the rest in `NONCE_SHARE`, made-up verbs and nouns), the only wordings that may enter
+  training data;
 - "held-out": the held-out families, for val and test only. Their verbs, nouns, colour phrases,
   connectors, orderings and fillers appear in no training family and in no template, so a score on them
   measures reading language the model has not seen.
@@ -42,7 +43,8 @@ VISIT = {
     "train": (
         "go over to {t}", "drive the gripper to {t}", "travel to {t}", "proceed to {t}", "make your way to {t}",
         "stop at {t}", "approach {t}", "touch {t}", "get to {t}", "bring the gripper to {t}", "drive over to {t}",
-        "go and touch {t}",
+        "go and touch {t}", "head over to {t}", "move the gripper onto {t}", "finish at {t}",
+        "pass over {t}", "find {t} and go there", "reach over to {t}", "aim for {t} and stop there",
     ),
     "held-out": (
         "swing by {t}", "hover above {t}", "pay {t} a call", "tap {t}", "check in at {t}", "roll up to {t}",
@@ -54,6 +56,9 @@ PLACE = {
         "put {o} on {t}", "set {o} down on {t}", "drop {o} onto {t}", "transfer {o} to {t}", "deliver {o} to {t}",
         "take {o} to {t}", "get {o} onto {t}", "grab {o} and leave it on {t}", "pick up {o} and drop it on {t}",
         "onto {t}, put {o}", "to {t}, bring {o}", "lift {o} and set it on {t}",
+        "slide {o} onto {t}", "carry {o} to {t}", "move {o} onto {t}", "load {o} onto {t}",
+        "make sure {t} gets {o}", "let {t} have {o}", "collect {o}, then leave it at {t}", "release {o} over {t}",
+        "place {o} at {t}", "haul {o} to {t}",
     ),
     "held-out": (
         "stack {o} on {t}", "park {o} at {t}", "lay {o} on top of {t}", "position {o} above {t}",
@@ -62,15 +67,18 @@ PLACE = {
     ),
 }
 OBJECT_NOUNS = {
-    "train": ("ball", "disk", "puck", "token", "piece", "item", "block"),
+    "train": ("ball", "disk", "puck", "token", "piece", "item", "block", "cube", "orb", "ring", "thing",
+              "object", "circle", "dot", "cylinder"),
     "held-out": ("chip", "counter", "sphere", "bead", "marble"),
 }
 TARGET_NOUNS = {
-    "train": ("cross", "mark", "goal", "spot", "zone", "x", "goal marker"),
+    "train": ("cross", "mark", "goal", "spot", "zone", "x", "goal marker", "target", "square", "area",
+              "patch", "point", "tile", "x marker", "place"),
     "held-out": ("landing pad", "destination", "pad", "bullseye", "checkpoint"),
 }
 COLOURED = {  # where the colour word goes: {c} colour, {n} noun
-    "train": ("the {c} {n}", "the {c}-coloured {n}", "that {c} {n}"),
+    "train": ("the {c} {n}", "the {c}-coloured {n}", "that {c} {n}", "the {n} coloured {c}", "the {c}-ish {n}",
+              "the {n} which is {c}", "a {c} {n}"),
     "held-out": ("the {n} that is {c}", "the {n} in {c}", "the {c}-tinted {n}", "the {c}-hued {n}"),
 }
 # forward connectors: clause order as spoken
@@ -100,6 +108,34 @@ CLOSERS = {
 }
 
 
+# Made-up words: in one training wording in `NONCE_SHARE` the verbs and nouns are pseudo-words
+# ("blick the red dax"), so a model learns to find what a clause names by its colour and the scene's
+# entity lists, not by the few verbs and nouns it has seen. They never spell a held-out word.
+NONCE_SHARE = 0.25
+NONCE_VISIT = ("{v} {t}", "{v} to {t}", "{v} over to {t}", "go {v} at {t}")
+NONCE_PLACE = ("{v} {o} on {t}", "{v} {o} to {t}", "{v} {o} onto {t}", "onto {t}, {v} {o}", "{v} {o} and drop it at {t}")
+_ONSETS = ("b", "bl", "d", "dr", "f", "fl", "g", "gr", "k", "kl", "m", "n", "p", "pr", "s", "sn", "t", "tr", "v",
+           "w", "z", "sk", "st", "j", "h")
+_VOWELS = ("a", "e", "i", "o", "u", "oo", "ee", "ai")
+_CODAS = ("", "", "b", "d", "g", "k", "m", "n", "p", "rp", "x", "sh", "ck", "nt")
+
+
+def nonce_word(rng: np.random.Generator) -> str:
+    """A pronounceable made-up word (one or two syllables) that is no held-out, colour or template word."""
+    banned = _banned_nonce()
+    while True:
+        word = "".join(_pick(rng, _ONSETS) + _pick(rng, _VOWELS) for _ in range(int(rng.integers(1, 3))))
+        word += _pick(rng, _CODAS)
+        if len(word) >= 3 and word not in banned:
+            return word
+
+
+@lru_cache(maxsize=1)
+def _banned_nonce() -> frozenset[str]:
+    return frozenset(family_words("held-out") | family_words("templates") | set(COLOUR_WORDS) | FUNCTION_WORDS
+                     | {"x", "go", "drop"})
+
+
 def check_wording(wording: str) -> str:
     if wording not in WORDINGS:
         raise ValueError(f"wording must be one of {', '.join(WORDINGS)}, got {wording!r}")
@@ -119,7 +155,19 @@ def _phrase(rng, fam: str, colour: str, nouns: dict) -> str:
     return _pick(rng, COLOURED[fam]).format(c=colour, n=_pick(rng, nouns[fam]))
 
 
-def _clause(rng, fam: str, goal: Subgoal) -> str:
+def _nonce_phrase(rng, colour: str, nouns: tuple[str, ...], made_up: bool = True) -> str:
+    noun = nonce_word(rng) if made_up and rng.random() < 0.6 else _pick(rng, nouns)
+    return _pick(rng, COLOURED["train"]).format(c=colour, n=noun)
+
+
+def _clause(rng, fam: str, goal: Subgoal, nonce: bool = False) -> str:
+    if nonce:  # a made-up verb and (mostly) made-up nouns: only the colours say what is meant
+        nouns = goal.obj != goal.target  # an object and a target of one colour: their nouns tell them apart
+        t = _nonce_phrase(rng, goal.target, TARGET_NOUNS["train"], nouns)
+        if goal.kind == "visit":
+            return _pick(rng, NONCE_VISIT).format(v=nonce_word(rng), t=t)
+        o = _nonce_phrase(rng, goal.obj, OBJECT_NOUNS["train"], nouns)
+        return _pick(rng, NONCE_PLACE).format(v=nonce_word(rng), o=o, t=t)
     t = _phrase(rng, fam, goal.target, TARGET_NOUNS)
     if goal.kind == "visit":
         return _pick(rng, VISIT[fam]).format(t=t)
@@ -137,7 +185,8 @@ def _case(rng, text: str) -> str:
 
 def compose(plan: tuple[Subgoal, ...], rng: np.random.Generator, fam: str) -> str:
     """One wording of `plan` from the families of `fam` ("train" or "held-out")."""
-    clauses = [_clause(rng, fam, g) for g in plan]
+    nonce = fam == "train" and rng.random() < NONCE_SHARE
+    clauses = [_clause(rng, fam, g, nonce and rng.random() < 0.8) for g in plan]
     n, form = len(clauses), rng.random()
     if n == 2 and form < 0.45:
         body = _pick(rng, PAIR[fam]).format(a=clauses[0], b=clauses[1])
