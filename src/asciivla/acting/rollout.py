@@ -12,14 +12,18 @@ next prompt's history shows that, so the policy sees the truth of its own episod
 With `guard`, the progress guard (`guard.py`) sees each output first: a MOVE the controller already
 proposed from the same place is replaced by its best other candidate (`raw` is then that candidate
 and the step's `guard` records what was replaced), before the shield.
+
+With `camera` (a factory of per-episode cameras, e.g. `real.camera_eval.SyntheticEpisodeCamera`) the
+policy reads what perception makes of a photo of each state instead of the simulator's raster; a frame
+perception refuses ends the episode as REFUSED, with its reason, no motion.
 """
 
 from __future__ import annotations
 
 import time
 
-from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -66,6 +70,7 @@ class StepLog:
     guard: GuardEvent | None = None  # the progress guard's replacement of the controller's first proposal
     consequence: dict | None = None  # what the simulator says of this output and others (`consequences.judge_log`)
     decide_s: float | None = None  # seconds of the lockstep pass that decided this step (policy call + guard)
+    camera: dict | None = None  # camera runs: what perception reported of this step's frame (`EpisodeCamera.info`)
 
 
 @dataclass
@@ -74,6 +79,7 @@ class EpisodeLog:
     scene: Scene
     steps: list[StepLog] = field(default_factory=list)
     final: sim.State | None = None
+    refused: str | None = None  # camera runs: why perception refused the frame that ended the episode
 
     @property
     def outcome(self) -> str:
@@ -111,6 +117,23 @@ class EpisodeLog:
                 for i, s in enumerate(self.steps)]
 
 
+class EpisodeCamera(Protocol):
+    """One episode's camera and perception (`run_episodes(camera=...)`)."""
+
+    refused: str | None  # why the last frame was refused
+    info: dict  # what perception reported of the last frame taken (timing, gripper error, ...)
+
+    def raster(self, state: sim.State, grip: str | None) -> str | None:
+        """The perceived raster of a photo of `state`, or None when perception refuses the frame;
+        `grip` is the GRIP mode that ran since the previous frame."""
+
+
+def _grip_since(log: EpisodeLog) -> str | None:
+    """The GRIP mode the episode's last step ran, if it was a GRIP (what a camera's memory needs)."""
+    last = log.steps[-1].action if log.steps else None
+    return last[5:-1] if last is not None and last.startswith("GRIP(") else None
+
+
 def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = None,
                   executed: str | None = None) -> tuple[sim.State, sim.StepResult]:
     """The simulator step of one policy output after a shield decision of `kind` (None: no shield): a
@@ -146,6 +169,7 @@ def run_episodes(
     progress: bool | str = False,
     shield: Shield | None = None,
     guard: bool = False,
+    camera: Callable[[EpisodeSpec, Scene], "EpisodeCamera"] | None = None,
 ) -> list[EpisodeLog]:
     """Roll `policy` out on every spec; returns the episode logs in spec order.
 
@@ -161,6 +185,8 @@ def run_episodes(
         progress: show a tqdm bar (a string is its description).
         shield: check every output against the raster first (detours and stops, see `shield.py`).
         guard: the progress guard (`guard.py`) before the shield: no MOVE twice from the same place.
+        camera: `camera(spec, scene)` gives each episode its camera: every observation's raster is
+            then the camera's (`EpisodeCamera.raster`), and a refused frame ends the episode.
     """
     labeller = teacher_policy(teacher) if label_with_teacher else None
     results: list[EpisodeLog | None] = [None] * len(specs)
@@ -172,6 +198,17 @@ def run_episodes(
     pending = iter(range(len(specs)))
     active: list[tuple[int, EpisodeLog, sim.State]] = []
     guards: dict[int, EpisodeGuard] = {}
+    cameras: dict[int, EpisodeCamera] = {}
+
+    def finish(i: int, log: EpisodeLog, final: sim.State) -> None:
+        guards.pop(i, None)
+        cameras.pop(i, None)
+        log.final = final
+        results[i] = log
+        if on_episode is not None:
+            on_episode(i, log)
+        if bar is not None:
+            bar.update(1)
 
     def refill():
         while len(active) < batch_size:
@@ -180,11 +217,37 @@ def run_episodes(
                 return
             sp = specs[i]
             scene = sp.scene()
+            if camera is not None:
+                cameras[i] = camera(sp, scene)
             active.append((i, EpisodeLog(sp, scene), sim.initial_state(scene)))
+
+    def photographed():
+        """The active episodes whose frame perception took, with their observations (a refused frame
+        ends its episode here); then refill the freed slots and look again."""
+        while True:
+            seen, obs = [], []
+            for i, log, st in active:
+                cam = cameras[i]
+                raster = cam.raster(st, _grip_since(log))
+                if raster is None:
+                    log.refused = cam.refused
+                    finish(i, log, replace(st, outcome=sim.Outcome.REFUSED))
+                    continue
+                seen.append((i, log, st))
+                obs.append(observe(log.scene.instruction, raster, log.steps, scene=log.scene, state=st))
+            if len(seen) == len(active):
+                return obs
+            active[:] = seen
+            refill()
 
     refill()
     while active:
-        obs = [observe_scene(log.scene, st, log.steps, rgb=want_rgb) for _, log, st in active]
+        if camera is None:
+            obs = [observe_scene(log.scene, st, log.steps, rgb=want_rgb) for _, log, st in active]
+        else:
+            obs = photographed()
+            if not active:
+                break
         labels = labeller.act(obs) if labeller is not None else [None] * len(obs)
         t0 = time.perf_counter()  # one lockstep pass: the policy call, the guard, the shield and the simulator step
         raws = policy.act(obs)
@@ -199,14 +262,10 @@ def run_episodes(
         still = []
         for (i, log, _), new in zip(active, nexts):
             log.steps[-1].decide_s = decide_s
+            if i in cameras:
+                log.steps[-1].camera = cameras[i].info
             if new.done:
-                guards.pop(i, None)
-                log.final = new
-                results[i] = log
-                if on_episode is not None:
-                    on_episode(i, log)
-                if bar is not None:
-                    bar.update(1)
+                finish(i, log, new)
             else:
                 still.append((i, log, new))
         active[:] = still

@@ -39,6 +39,7 @@ class Outcome(str, Enum):
     INVALID = "invalid"
     TIMEOUT = "timeout"
     SHIELD_STOP = "shield_stop"  # a safety shield outside the simulator refused a MOVE (see `stop`)
+    REFUSED = "refused"  # a camera run's perception refused the frame: no motion, no decision (not the controller's failure)
 
 
 class Event(str, Enum):

@@ -12,6 +12,14 @@ Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted k
 - invalid_action_rate: share of all policy outputs that were not one valid DSL action;
 - counts.<regime> and counts.episodes.
 
+Camera runs (`--camera synthetic`, named `<policy>+camera`) add, over every frame perceived:
+- camera.refused: episodes a refused frame ended (counted as failures of the run, apart from the
+  controller's: their outcome is "refused"); camera.frames; camera.tags_from_prior: frames whose hidden
+  tag came from the frame before;
+- camera.perceive_s.p50/p99: seconds of perception per frame (photo excluded);
+- camera.gripper_err_px.p50/p95: the perceived gripper's distance from the true one (canvas px, after
+  the parallax fit), and camera.gripper_within_cell: the share of frames within one raster cell (20 px).
+
 Shielded runs (`--shield`, named `<policy>+shield`, never mixed with raw rows) add:
 - reachable.shield_stop: reachable episodes the shield ended with a stop (a failure, not a collision);
 - shield.detours / shield.stops: MOVEs the shield replaced by a detour waypoint / by a stop, in all
@@ -74,6 +82,7 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
     if any(e.shielded for e in episodes):
         m["reachable.shield_stop"] = _pct(e.outcome == "shield_stop" for e in reach)
         m.update(shield_counts(episodes))
+    m.update(camera_metrics(episodes))
     guarded = sum(e.n_guarded for e in episodes)
     if guarded:
         m["guard.replaced"] = guarded  # MOVEs the progress guard replaced (runs with --guard)
@@ -84,6 +93,24 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
     m["invalid_action_rate"] = 100.0 * sum(e.n_invalid for e in episodes) / max(n_steps, 1)
     m["counts.episodes"] = len(episodes)
     m["counts.steps"] = n_steps
+    return m
+
+
+def camera_metrics(episodes: list[EpisodeLog]) -> dict:
+    """camera.* metrics (module docstring) of a camera run; empty for a run without one."""
+    frames = [s.camera for e in episodes for s in e.steps if s.camera is not None]
+    refused = sum(1 for e in episodes if e.refused is not None)
+    if not frames and not refused:
+        return {}
+    m = {"camera.refused": refused, "camera.frames": len(frames),
+         "camera.tags_from_prior": sum(1 for c in frames if c.get("tags_from_prior"))}
+    took = [c["perceive_s"] for c in frames]
+    errs = [c["gripper_err_px"] for c in frames if c.get("gripper_err_px") is not None]
+    if took:
+        m["camera.perceive_s.p50"], m["camera.perceive_s.p99"] = (round(float(v), 4) for v in np.percentile(took, [50, 99]))
+    if errs:
+        m["camera.gripper_err_px.p50"], m["camera.gripper_err_px.p95"] = (round(float(v), 1) for v in np.percentile(errs, [50, 95]))
+        m["camera.gripper_within_cell"] = round(100.0 * float(np.mean([e <= 20.0 for e in errs])), 1)
     return m
 
 
@@ -136,10 +163,12 @@ def episode_record(e: EpisodeLog) -> dict:
             {"t": s.t, "raw": s.raw, "action": s.action, "error": s.error, "event": s.event, "teacher": s.teacher,
              "gripper": [round(s.state.gripper[0], 1), round(s.state.gripper[1], 1)], "held": s.state.held,
              **({"shield": s.shield.record()} if s.shield is not None else {}),
-             **({"guard": s.guard.record()} if s.guard is not None else {})}
+             **({"guard": s.guard.record()} if s.guard is not None else {}),
+             **({"camera": {k: v for k, v in s.camera.items() if k != "perceive_s"}} if s.camera is not None else {})}
             for s in e.steps
         ],
         **({"shield_detours": e.n_detours} if e.shielded else {}),
+        **({"refused": e.refused} if e.refused is not None else {}),
     }
 
 
@@ -215,6 +244,10 @@ class EvalArgs:
     guard: bool = False
     """the progress guard: a MOVE already proposed from the same place is replaced by the model's best other
     candidate (hf: policies; acting/guard.py); reported as <policy>+guard"""
+    camera: str = "none"
+    """none: the policy reads the simulator's raster | synthetic: what perception makes of the synthetic rig's
+    photo of each state (real/camera_eval.py: the deploy path, its parallax fitted first); reported as
+    <policy>+camera"""
     ray: str | None = None
     """run the episodes as Ray tasks, sharded by seed, on this cluster address ('local' starts a local Ray);
     the same episodes.jsonl and metrics.json as a serial run but wall_s (and an hf: model's capability line,
@@ -228,6 +261,7 @@ class EvalArgs:
         check_run_args(self.policy, self.split, self.start, self.episodes_per_regime, "--episodes-per-regime")
         require(self.wording in WORDINGS, f"--wording {self.wording!r}: choose one of {', '.join(WORDINGS)}")
         require(bool(self.regimes), "--regimes: give at least one regime")
+        require(self.camera in ("none", "synthetic"), f"--camera {self.camera!r}: choose none or synthetic")
         bad = [r for r in self.regimes if r not in REGIMES]
         require(not bad, f"--regimes {' '.join(bad)}: choose from {', '.join(REGIMES)}")
         require(self.batch_size >= 1, f"--batch-size {self.batch_size}: must be at least 1")
@@ -271,7 +305,8 @@ def reported_name(spec: str, a: EvalArgs) -> str:
     with raw rows."""
     name = spec + "+constrained" if a.constrained and spec.startswith("hf:") else spec
     name = name + "+shield" if a.shield else name
-    return name + "+guard" if a.guard else name
+    name = name + "+guard" if a.guard else name
+    return name + "+camera" if a.camera != "none" else name
 
 
 @dataclass(frozen=True)
@@ -284,6 +319,16 @@ class EvalShard:
     batch_size: int
     shield: bool
     guard: bool
+    camera: str = "none"
+
+
+def episode_camera(camera: str):
+    """`run_episodes`' camera factory for `--camera` (None for "none"; the real/ package loads only then)."""
+    if camera == "none":
+        return None
+    from ..real.camera_eval import synthetic_camera
+
+    return synthetic_camera
 
 
 def run_shard(job: EvalShard) -> tuple[list[EpisodeLog], dict]:
@@ -291,7 +336,7 @@ def run_shard(job: EvalShard) -> tuple[list[EpisodeLog], dict]:
     policy = worker_policy(job.policy, **dict(job.options))
     logs = run_episodes(policy, list(job.specs), batch_size=job.batch_size,
                         want_rgb=getattr(policy, "wants_rgb", False), shield=Shield() if job.shield else None,
-                        guard=job.guard)
+                        guard=job.guard, camera=episode_camera(job.camera))
     return logs, policy_facts(policy)
 
 
@@ -302,7 +347,8 @@ def ray_rollouts(a: EvalArgs, spec: str, options: dict, specs: list[EpisodeSpec]
     from tqdm.auto import tqdm
 
     n = a.shard_episodes
-    jobs = [EvalShard(spec, tuple(sorted(options.items())), tuple(specs[i:i + n]), a.batch_size, a.shield, a.guard)
+    jobs = [EvalShard(spec, tuple(sorted(options.items())), tuple(specs[i:i + n]), a.batch_size, a.shield, a.guard,
+                      a.camera)
             for i in range(0, len(specs), n)]
     logs: list[list[EpisodeLog]] = [[] for _ in jobs]
     facts: list[dict] = [{} for _ in jobs]
@@ -330,7 +376,7 @@ def serial_rollouts(a: EvalArgs, policy, specs: list[EpisodeSpec], on_episode=No
     """All of `specs` in this process, one policy stepping `a.batch_size` episodes together."""
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
                             on_episode=on_episode, progress="eval", shield=Shield() if a.shield else None,
-                            guard=a.guard)
+                            guard=a.guard, camera=episode_camera(a.camera))
     return episodes, policy_facts(policy)
 
 
@@ -363,7 +409,8 @@ def cli_main(argv: list[str]) -> int:
     reads, cap = facts["reads"], facts["capability"]
     info = {"policy": name, "split": a.split, "wording": a.wording, "wall_s": round(wall, 1), "batch_size": a.batch_size,
             "reads": reads, "shield": a.shield,
-            "guard": a.guard, **({"capability": cap} if cap is not None else {})}
+            "guard": a.guard, **({"camera": a.camera} if a.camera != "none" else {}),
+            **({"capability": cap} if cap is not None else {})}
     m = write_results(out, episodes, name, info)
     if reads:
         print(f"the model reads {reads}; wording {a.wording}; shield {'on' if a.shield else 'off'}; guard {'on' if a.guard else 'off'}")
@@ -377,6 +424,11 @@ def cli_main(argv: list[str]) -> int:
         print(shield_table(m))
     if a.guard:
         print(f"\nprogress guard: {int(m.get('guard.replaced', 0))} repeated MOVEs replaced by the model's next candidate")
+    if "camera.frames" in m:
+        print(f"\ncamera path (synthetic rig, parallax fitted): {int(m['camera.refused'])} episodes ended by a refused frame; "
+              + (f"perception p50 {m['camera.perceive_s.p50']:.3f} s a frame; gripper off by p50 {m['camera.gripper_err_px.p50']:.1f} px, "
+                 f"p95 {m['camera.gripper_err_px.p95']:.1f} px ({m['camera.gripper_within_cell']:.1f} % of frames within one cell)"
+                 if "camera.gripper_err_px.p50" in m else ""))
     if "decision_s.p50" in m:
         print(f"\nper decision (one lockstep pass of up to {a.batch_size} episodes): p50 {m['decision_s.p50']:.3f} s, "
               f"p99 {m['decision_s.p99']:.3f} s")

@@ -137,7 +137,8 @@ class _Run:
         (self.log_dir / "meta.json").write_text(json.dumps(meta, indent=2))
         self.records = open(self.log_dir / "steps.jsonl", "w")
         self.earlier: list[Step] = []  # the steps so far: the next prompt's history
-        self.prior = None  # previous perception: static obstacles hidden by the raised gripper
+        self.prior = None  # previous perception: what the raised gripper hides, and the tags it may hide
+        self.grip_since = None  # the GRIP mode ("PICK"/"DROP") run since the previous frame
         self.stop, self.t = "horizon", 0
 
     def record(self, **kw) -> None:
@@ -164,12 +165,15 @@ class _Run:
             self.end("camera", f"camera: {e}", halt=True, event="camera_error", error=str(e))
             return None
         try:
-            per = perceive(frame, self.pcfg, prior=self.prior)
+            per = perceive(frame, self.pcfg, prior=self.prior, grip=self.grip_since)
         except PerceptionError as e:
             self.end("perception_failure", f"perception failure, no motion: {e}", halt=True,
                      event="perception_failure", error=str(e))
             return None
-        self.prior = per
+        self.prior, self.grip_since = per, None
+        if per.tags_from_prior:
+            self.log(f"[{self.t}] tag at {', '.join(per.tags_from_prior)} unreadable this frame (the raised gripper beside "
+                     "it): taken from the frame before, the other three being where they were")
         if self.cfg.save_frames:
             _write_image(self.log_dir / "frames" / f"{self.t:03d}_camera.jpg", frame)
             _write_image(self.log_dir / "frames" / f"{self.t:03d}_canvas.jpg", per.canvas)
@@ -183,7 +187,9 @@ class _Run:
                       scene=robot.scene if sim_robot else None, state=robot.state if sim_robot else None)
         raw = self.policy.act([obs])[0]
         base = dict(raster=per.raster, raw=raw, perceive_s=round(per.seconds, 4),
-                    gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre])
+                    gripper=None if per.gripper is None else [round(v, 1) for v in per.gripper.centre],
+                    **({"held": per.held.color} if per.held else {}),
+                    **({"tags_from_prior": list(per.tags_from_prior)} if per.tags_from_prior else {}))
         if self.guard is not None:
             raws = [raw if isinstance(raw, str) else ""]
             event = guard_batch(self.policy, [self.guard], [obs], raws)[0]
@@ -237,6 +243,8 @@ class _Run:
                 robot.grip()
             else:
                 robot.release()
+            if isinstance(act, dsl.Grip):
+                self.grip_since = act.mode
         self.record(event="executed" if not cfg.dry_run else "dry_run", action=text, target_base_m=target, **base)
         if self.use_robot and robot.outcome() is not None:
             self.stop = "episode_over"
@@ -261,14 +269,44 @@ class _Run:
                     break
 
 
+PARALLAX_WARNING = (
+    "warning: no parallax model in {source}: the raised gripper is seen displaced towards the image edges "
+    "(on the synthetic rig 30-100 px, 1.5-5 raster cells), so its MOVEs land off and the shield checks the wrong "
+    "place; log seen vs true gripper centres and fit one with `asciivla calibrate parallax PAIRS.csv --out "
+    "parallax.json`, then set `parallax: parallax.json` in the perception config")
+
+
+def with_parallax(pcfg, camera: Camera, robot: Robot, log=print):
+    """`pcfg` with a parallax model: its own; on the synthetic rig, one fitted as a user fits a real
+    rig's (`synthetic.fit_parallax`: seen vs true gripper centres at a grid of positions, the
+    correspondences `asciivla calibrate parallax` takes); else unchanged, with a warning."""
+    from dataclasses import replace
+
+    if pcfg.parallax is not None:
+        return pcfg
+    rig, scene = getattr(camera, "rig", None), getattr(robot, "scene", None)
+    if rig is None or scene is None:
+        log(PARALLAX_WARNING.format(source=pcfg.source))
+        return pcfg
+    from .synthetic import fit_parallax
+
+    fit = fit_parallax(rig, scene, pcfg)
+    log(f"parallax: none in {pcfg.source}; fitted on the synthetic rig from {fit.n_points} gripper positions, as "
+        f"`asciivla calibrate parallax` fits a real rig's (residual RMS {fit.rms:.1f} canvas px)")
+    return replace(pcfg, parallax=fit)
+
+
 def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | None = None, policy=None, input_fn=input, log=print) -> DeployResult:
-    """Run one closed-loop episode; `camera`/`robot`/`policy` override the ones `cfg` names."""
+    """Run one closed-loop episode; `camera`/`robot`/`policy` override the ones `cfg` names. A
+    perception config without a parallax model gets one fitted on the synthetic rig, or a warning
+    (`with_parallax`)."""
     if cfg.instruction:  # before a camera opens or a model loads
         check_instruction(cfg.instruction)
     pcfg = load_config(cfg.config)
     to_base = Transform2D.load(cfg.transform) if cfg.transform else Transform2D.identity()
     robot = robot or make_robot(cfg)
     camera = camera or open_camera(CameraConfig(cfg.camera, timeout_s=cfg.camera_timeout_s), world=robot)
+    pcfg = with_parallax(pcfg, camera, robot, log)
     run = _Run(cfg, pcfg, to_base, camera, robot, policy or load_policy(cfg.policy), input_fn, log)
     try:
         run.loop()

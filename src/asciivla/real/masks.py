@@ -118,11 +118,13 @@ def detect_gripper(white: np.ndarray, cfg: dict, parallax: Transform2D | None = 
     return Gripper(seen, r_seen, centre, r)
 
 
-def recompose(masks: dict[str, np.ndarray], gripper: Gripper | None, colors: dict, shape: tuple[int, int]) -> np.ndarray:
+def recompose(masks: dict[str, np.ndarray], gripper: Gripper | None, colors: dict, shape: tuple[int, int],
+              held: tuple[str, tuple[float, float], float] | None = None) -> np.ndarray:
     """Clean canvas in the nominal palette, drawn in the simulator's order.
 
     Background, obstacles, the redrawn gripper disk, then red/green/blue on top (the simulator draws
-    targets and objects over the gripper).
+    targets and objects over the gripper), then `held` (colour, centre, radius: a carried object, drawn
+    last, as the simulator draws it).
     """
     img = np.empty((*shape, 3), np.uint8)
     img[:] = colors["background"]
@@ -131,6 +133,9 @@ def recompose(masks: dict[str, np.ndarray], gripper: Gripper | None, colors: dic
         cv2.circle(img, (int(round(gripper.centre[0] * 16)), int(round(gripper.centre[1] * 16))), int(round(gripper.radius * 16)), tuple(int(v) for v in colors["gripper"]), -1, cv2.LINE_8, 4)
     for name in ENTITY_MASKS:
         img[masks[name]] = colors[name]
+    if held is not None:
+        name, (x, y), r = held
+        cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), tuple(int(v) for v in colors[name]), -1, cv2.LINE_8, 4)
     return img
 
 

@@ -26,11 +26,9 @@ from .transform import Transform2D
 from .workspace import (
     PerceptionError,
     WorkspaceConfig,
-    check_tags,
-    locate_tags,
     tag_mask,
     warp_workspace,
-    workspace_homography,
+    workspace_from_tags,
 )
 
 PAD = 120  # canvas px around the workspace searched for the gripper (it may hang over the edge)
@@ -92,6 +90,14 @@ def load_config(path: str | Path | None = None, **overrides) -> PerceptionConfig
     )
 
 
+@dataclass(frozen=True)
+class Held:
+    """What the gripper carries, as perception saw it picked up: its colour and radius (canvas px)."""
+
+    color: str
+    radius: float
+
+
 @dataclass
 class Perception:
     raster: str
@@ -100,15 +106,93 @@ class Perception:
     homography: np.ndarray  # image (undistorted) pixels -> canvas pixels
     stages: dict[str, np.ndarray] = field(default_factory=dict)  # only with debug=True
     seconds: float = 0.0
-    obstacles: np.ndarray | None = field(default=None, repr=False)  # denoised obstacle mask (canvas)
+    # the table as far as it is known: red/green/blue/obstacle masks (canvas), what the gripper hides
+    # taken from earlier frames; the next frame's memory
+    table: dict[str, np.ndarray] | None = field(default=None, repr=False)
+    held: Held | None = None  # the object carried (drawn at the gripper, as the simulator draws it)
+    tags: list[np.ndarray] | None = field(default=None, repr=False)  # the four tag quads used (image px)
+    tags_from_prior: tuple[str, ...] = ()  # corners whose tag, hidden this frame, came from the frame before
+
+    @property
+    def obstacles(self) -> np.ndarray | None:
+        return None if self.table is None else self.table["obstacle"]
 
 
-def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior: Perception | None = None) -> Perception:
+TABLE_MASKS = (*mk.ENTITY_MASKS, "obstacle")
+HIDDEN_MARGIN_PX = 8  # the hidden disk: the seen gripper's radius plus this
+_STROKE_KERNEL_PX = 17  # an opening this wide removes a target's bars (8-11 px) and keeps an object (30-42 px)
+MIN_SOLIDITY = 0.65  # an object is a filled disk: its area over its enclosing circle's
+MIN_OBJECT_AREA = 450  # px, a disk of radius 12 (the simulator's objects: 15-21); an X's crossing leaves less
+
+
+def _disk(shape, centre, radius: float) -> np.ndarray:
+    import cv2
+
+    m = np.zeros(shape, np.uint8)
+    cv2.circle(m, (int(round(centre[0])), int(round(centre[1]))), max(int(round(radius)), 1), 1, -1)
+    return m.astype(bool)
+
+
+def picked_object(table: dict[str, np.ndarray], grip: mk.Gripper) -> tuple[Held, np.ndarray] | None:
+    """The object a GRIP(PICK) at `grip` lifts from `table`: (what is held, its pixels), or None when
+    no filled disk of one colour lies under the gripper (a pick that misses, or one on a target)."""
+    import cv2
+
+    under = _disk(next(iter(table.values())).shape, grip.centre, grip.radius)
+    best = None
+    for color in mk.ENTITY_MASKS:
+        m = (table[color] & under).astype(np.uint8)
+        core = cv2.morphologyEx(m, cv2.MORPH_OPEN, mk._kernel(_STROKE_KERNEL_PX))  # bars of a target go
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(core, connectivity=8)
+        for k in range(1, n):
+            comp = labels == k
+            (_, _), r = cv2.minEnclosingCircle(np.argwhere(comp)[:, ::-1].astype(np.float32))
+            area = float(stats[k, cv2.CC_STAT_AREA])
+            if area < MIN_OBJECT_AREA or area / (np.pi * max(r, 1.0) ** 2) < MIN_SOLIDITY:
+                continue
+            if best is None or area > best[0]:
+                best = (area, color, tuple(cents[k]), float(np.sqrt(area / np.pi)))
+    if best is None:
+        return None
+    _, color, centre, radius = best
+    pixels = table[color] & _disk(under.shape, centre, radius + 4)
+    return Held(color, radius), pixels
+
+
+def _remember(clean: dict[str, np.ndarray], grip: mk.Gripper | None, prior: Perception | None, event: str | None,
+              shape) -> tuple[dict[str, np.ndarray], Held | None]:
+    """The frame's table masks with what the gripper hides taken from `prior`'s table, and what is held
+    after `event` (the GRIP that ran since `prior`: "PICK", "DROP" or None)."""
+    if prior is None or prior.table is None or grip is None:
+        return clean, None if prior is None else prior.held
+    memory = {k: v.copy() for k, v in prior.table.items()}
+    held = prior.held
+    if event == "PICK" and held is None and prior.gripper is not None:
+        got = picked_object(memory, prior.gripper)
+        if got is not None:
+            held, pixels = got
+            memory[held.color] &= ~pixels  # lifted off the table
+    elif event == "DROP" and held is not None:
+        memory[held.color] |= _disk(shape, grip.centre, held.radius)  # put down where the gripper is
+        held = None
+    if held is not None and prior.gripper is not None:  # where it was carried last frame is no table
+        memory[held.color] &= ~_disk(shape, prior.gripper.centre, held.radius + 6)
+    hidden = _disk(shape, grip.seen, grip.radius_seen + HIDDEN_MARGIN_PX)
+    return {k: (clean[k] & ~hidden) | (memory[k] & hidden) for k in TABLE_MASKS}, held
+
+
+def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior: Perception | None = None,
+             grip: str | None = None) -> Perception:
     """One raw RGB camera photo -> raster (and, with `debug`, each stage's image).
 
     The raised gripper hides the table under where it is SEEN, which after the parallax correction
-    is no longer where it is drawn. Obstacles are static, so with `prior` (the previous frame's
-    result) the obstacle mask inside that hidden disk is taken from the previous frame.
+    is no longer where it is drawn; the simulator draws objects and targets over its gripper, so its
+    rasters always show what lies under it. With `prior` (the previous frame's result in the same run)
+    everything inside that hidden disk (objects, targets, obstacles) is taken from the table as the
+    earlier frames showed it, until the gripper moves away; `grip` is the GRIP that ran since `prior`
+    ("PICK" or "DROP"): a PICK lifts the object under the gripper off the remembered table (it is then
+    drawn at the gripper, as the simulator draws a carried object), a DROP puts it down where the
+    gripper is. A tag the gripper hides is taken from `prior` too (`workspace_from_tags`).
 
     Raises:
         PerceptionError: tags missing, duplicated or off the configured geometry (`WorkspaceError`), or
@@ -119,9 +203,7 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior:
         raise PerceptionError(f"expected an HxWx3 uint8 RGB photo, got {getattr(rgb, 'shape', type(rgb))}")
     stages: dict[str, np.ndarray] = {}
     und = undistort(rgb, cfg.calibration)
-    corners, tags = locate_tags(und, cfg.workspace)
-    H = workspace_homography(corners, tags, cfg.workspace)
-    check_tags(corners, tags, H, cfg.workspace)
+    corners, tags, H, kept = workspace_from_tags(und, cfg.workspace, prior.tags if prior is not None else None)
     big = warp_workspace(und, H, PAD)
     ws = big[PAD:-PAD, PAD:-PAD]
     raw_big = mk.color_masks(big, cfg.masks)
@@ -130,16 +212,13 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior:
     clean["white"] = raw["white"]
     # the gripper is searched in a wider window, so that one hanging over the edge keeps its shape
     white = raw_big["white"] & ~tag_mask(tags, H, big.shape[:2], PAD)
-    grip = mk.detect_gripper(white, cfg.denoise, cfg.parallax, cfg.scale_radius_by_model, offset=(-PAD, -PAD))
-    if grip is None and cfg.require_gripper:
+    g = mk.detect_gripper(white, cfg.denoise, cfg.parallax, cfg.scale_radius_by_model, offset=(-PAD, -PAD))
+    if g is None and cfg.require_gripper:
         raise PerceptionError("no gripper: no white component large enough in the workspace")
-    if prior is not None and prior.obstacles is not None and grip is not None:
-        import cv2
-
-        hidden = np.zeros(ws.shape[:2], np.uint8)
-        cv2.circle(hidden, (int(round(grip.seen[0])), int(round(grip.seen[1]))), int(round(grip.radius_seen + 8)), 1, -1)
-        clean["obstacle"] = clean["obstacle"] | (prior.obstacles & hidden.astype(bool))
-    canvas = mk.recompose(clean, grip, cfg.colors, ws.shape[:2])
+    table, held = _remember({k: clean[k] for k in TABLE_MASKS}, g, prior, grip, ws.shape[:2])
+    clean.update(table)
+    canvas = mk.recompose(clean, g, cfg.colors, ws.shape[:2],
+                          held=None if held is None or g is None else (held.color, g.centre, held.radius))
     raster = ascii_mod.encode(canvas)
     if debug:
         stages = {
@@ -152,7 +231,7 @@ def perceive(rgb: np.ndarray, cfg: PerceptionConfig, debug: bool = False, prior:
             "7_obstacle_mask": (np.repeat(clean["obstacle"][..., None], 3, axis=2) * 200).astype(np.uint8),
             "8_recomposed": canvas,
         }
-    return Perception(raster, canvas, grip, H, stages, time.perf_counter() - t0, clean["obstacle"])
+    return Perception(raster, canvas, g, H, stages, time.perf_counter() - t0, table, held, tags, kept)
 
 
 def figure(stages: dict[str, np.ndarray], width: int = 640) -> np.ndarray:

@@ -6,7 +6,8 @@ outside the 144 cm x 81 cm region, diagonally off its corner, with one of its ow
 the workspace corner. That touching corner is found as the tag corner nearest the centre of the four
 tags, so a tag may be printed in any rotation. A missing or duplicated tag, or four tags that disagree
 with the configured geometry (`check_tags`), is a `WorkspaceError`: the caller must not move the robot
-on such a frame.
+on such a frame. Within a run, one tag hidden by the raised gripper may be taken from the frame before
+(`workspace_from_tags`), when the other three show the camera has not moved.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ MAX_SIDE_RATIO = 1.10  # longest / shortest side of a tag
 MAX_ANGLE_DEG = 5.0  # a tag's corner angles off 90 degrees, and its sides off the workspace axes
 MAX_SIZE_ERR = 0.08  # a tag's mean side against tag_size_cm, relative
 MAX_FIT_PX = 1.2  # a tag corner's distance (image px) from where the fitted layout puts it
+# A tag's corners between two frames of a still camera: the detector's own scatter on the synthetic rig
+# is up to ~1 px a corner, so two frames differ by up to ~2 px (measurements: docs/real_world.md)
+MAX_TRACK_PX = 2.0
 
 
 @dataclass
@@ -79,32 +83,92 @@ def detect_tags(rgb: np.ndarray, family: str = "tag36h11") -> list[tuple[int, np
     return [(int(i), c.reshape(4, 2).astype(np.float64)) for i, c in zip(ids.ravel(), corners)]
 
 
+def find_tags(rgb: np.ndarray, cfg: WorkspaceConfig) -> list[np.ndarray | None]:
+    """The four corner tags' quads (TL, TR, BR, BL order; None for one not found).
+
+    Raises:
+        WorkspaceError: a corner tag seen more than once.
+    """
+    found = detect_tags(rgb, cfg.tag_family)
+    by_id: dict[int, list[np.ndarray]] = {}
+    for i, c in found:
+        by_id.setdefault(i, []).append(c)
+    twice = [f"tag {i} ({name}) seen {len(by_id[i])} times" for name, i in zip(CORNERS, cfg.ids()) if len(by_id.get(i, [])) > 1]
+    if twice:
+        raise WorkspaceError("workspace tags: " + "; ".join(twice) + f" (detected ids: {sorted(i for i, _ in found)})")
+    return [by_id[i][0] if i in by_id else None for i in cfg.ids()]
+
+
+def _missing_error(quads: list[np.ndarray | None], cfg: WorkspaceConfig) -> WorkspaceError:
+    missing = [f"tag {i} ({name}) not found" for name, i, q in zip(CORNERS, cfg.ids(), quads) if q is None]
+    seen = [i for i, q in zip(cfg.ids(), quads) if q is not None]
+    return WorkspaceError("workspace tags: " + "; ".join(missing) + f" (detected ids: {sorted(seen) or 'none'})")
+
+
+def touching_corners(tags: list[np.ndarray]) -> np.ndarray:
+    """Image pixels of the four workspace corners (TL, TR, BR, BL), 4 x 2: of each tag, the corner
+    nearest the centre of the four tags (the one that touches the workspace)."""
+    centre = np.mean([t.mean(axis=0) for t in tags], axis=0)
+    return np.array([t[np.argmin(np.linalg.norm(t - centre, axis=1))] for t in tags])
+
+
 def locate_tags(rgb: np.ndarray, cfg: WorkspaceConfig) -> tuple[np.ndarray, list[np.ndarray]]:
     """Image pixels of the four workspace corners (TL, TR, BR, BL), 4 x 2, and the four tag quads.
 
     Raises:
         WorkspaceError: a corner tag is missing or seen more than once.
     """
-    found = detect_tags(rgb, cfg.tag_family)
-    want = cfg.ids()
-    by_id: dict[int, list[np.ndarray]] = {}
-    for i, c in found:
-        by_id.setdefault(i, []).append(c)
-    problems = []
-    for name, i in zip(CORNERS, want):
-        n = len(by_id.get(i, []))
-        if n == 0:
-            problems.append(f"tag {i} ({name}) not found")
-        elif n > 1:
-            problems.append(f"tag {i} ({name}) seen {n} times")
-    if problems:
-        seen = sorted(i for i, _ in found)
-        raise WorkspaceError("workspace tags: " + "; ".join(problems) + f" (detected ids: {seen or 'none'})")
-    tags = [by_id[i][0] for i in want]
-    centre = np.mean([t.mean(axis=0) for t in tags], axis=0)
-    # the corner of each tag that touches the workspace is the one nearest the workspace centre
-    out = np.array([t[np.argmin(np.linalg.norm(t - centre, axis=1))] for t in tags])
-    return out, tags
+    quads = find_tags(rgb, cfg)
+    if any(q is None for q in quads):
+        raise _missing_error(quads, cfg)
+    return touching_corners(quads), quads
+
+
+def _fitted(tags: list[np.ndarray], cfg: WorkspaceConfig) -> tuple[np.ndarray, np.ndarray]:
+    corners = touching_corners(tags)
+    H = workspace_homography(corners, tags, cfg)
+    check_tags(corners, tags, H, cfg)
+    return corners, H
+
+
+def workspace_from_tags(rgb: np.ndarray, cfg: WorkspaceConfig, prior: list[np.ndarray] | None = None
+                        ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray, tuple[str, ...]]:
+    """(workspace corners, the four tag quads used, image -> canvas homography, the corners whose tag
+    was taken from `prior`) for one frame.
+
+    The camera does not move between the frames of a run, but what stands between it and a tag does:
+    the raised gripper, seen beside a tag, hides part of the tag's black square (or all of it), and the
+    detector puts that corner a pixel or two off, or finds no tag. With `prior` (the quads the previous
+    frame of the same run used), a frame whose tags fail the check is tried again with a tag that is
+    missing or off taken from `prior`, one tag at a time, provided at least three fresh tags are where
+    they were (within `MAX_TRACK_PX`): the camera has not moved. Anything else is refused as before.
+
+    Raises:
+        WorkspaceError: a tag missing, duplicated or off the configured geometry, and no tag of the
+            previous frame that mends it.
+    """
+    quads = find_tags(rgb, cfg)
+    try:
+        if any(q is None for q in quads):
+            raise _missing_error(quads, cfg)
+        corners, H = _fitted(quads, cfg)
+        return corners, quads, H, ()
+    except WorkspaceError as first:
+        if prior is None:
+            raise
+        moved = [q is None or float(np.linalg.norm(q - p, axis=1).max()) > MAX_TRACK_PX for q, p in zip(quads, prior)]
+        if len(quads) - sum(moved) < 3:
+            raise first from None
+        # the tag to take from the previous frame: one not found or not where it was, else each in turn
+        order = [k for k in range(4) if moved[k]] or list(range(4))
+        for k in order:
+            tags = [prior[k] if j == k else q for j, q in enumerate(quads)]
+            try:
+                corners, H = _fitted(tags, cfg)
+            except WorkspaceError:
+                continue
+            return corners, tags, H, (CORNERS[k],)
+        raise first from None
 
 
 def workspace_homography(corners: np.ndarray, tags: list[np.ndarray] | None = None, cfg: WorkspaceConfig | None = None) -> np.ndarray:
