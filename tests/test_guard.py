@@ -88,3 +88,21 @@ def test_a_replacement_is_a_move_away_from_the_gripper_and_the_tried_targets():
     assert not ok(f"MOVE({x + 1},{y})")  # the gripper is there already
     assert not ok(f"MOVE({x + 21},{y})")  # next to a target tried from here
     assert ok(f"MOVE({x + 10},{y})") and ok(f"MOVE({x},{min(y + 10, 107)})")
+
+
+def test_the_search_is_bounded_and_then_the_episode_stops_without_motion():
+    """A controller that never stops repeating itself gets MAX_SEARCHES searches, then a guard stop:
+    the episode ends where it stands, short of the step limit, and the metrics count it."""
+    from asciivla.acting.guard import MAX_SEARCHES
+    from asciivla.evaluation.evaluate import compute_metrics
+
+    policy = Stuck(with_alternatives=True)
+    log = run_episodes(policy, [_spec()], guard=True)[0]
+    assert len(policy.calls) == MAX_SEARCHES and log.n_guarded == MAX_SEARCHES
+    last = log.steps[-1]
+    assert log.outcome == "guard_stop" and last.guard.stop and last.action is None and last.event == "stopped"
+    assert last.state.gripper == log.final.gripper and len(log.steps) < 30
+    assert last.guard.record()["stop"] is True and "chosen" not in last.guard.record()
+    m = compute_metrics([log])
+    assert m["guard.stops"] == 1 and m["guard.replaced"] == MAX_SEARCHES and m["reachable.guard_stop"] == 100.0
+    assert m["invalid_action_rate"] == 0.0

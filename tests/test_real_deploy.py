@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -237,3 +238,20 @@ def test_deploy_guard_replaces_a_move_repeated_from_the_same_place(tmp_path, gua
     assert [s["action"] for s in steps] == ["MOVE(100,50)", "MOVE(100,50)", "MOVE(60,60)"]
     assert guarded[0]["t"] == 2 and guarded[0]["guard"]["proposed"] == "MOVE(100,50)"
     assert any("guard: MOVE(100,50) again" in line for line in said)
+
+
+def test_deploy_without_a_parallax_model_warns_first_or_fits_one_on_the_synthetic_rig(tmp_path):
+    """A perception config with no parallax model: a real camera's run says so on its first line and
+    names the command that fits one; the synthetic rig's run fits one first, as a user would."""
+    cfg = DeployConfig(camera="synthetic", robot="sim", policy="teacher", log_dir=tmp_path / "run", seed=8)
+    lines: list[str] = []
+    res = run_deploy(cfg, camera=_BlankCamera(), robot=SimRobot(generate_scene(8)), log=lines.append)
+    assert lines[0].startswith("warning: no parallax model") and "asciivla calibrate parallax" in lines[0]
+    assert res.stop == "perception_failure"
+    lines.clear()
+    robot, cam = _robot_and_camera(cfg)
+    res = run_deploy(replace(cfg, log_dir=tmp_path / "fit"), camera=cam, robot=robot, log=lines.append)
+    assert lines[0].startswith("parallax: none in <default>; fitted on the synthetic rig from 15 gripper positions")
+    rms = float(lines[0].split("residual RMS ")[1].split()[0])
+    assert rms < 3.0, lines[0]
+    assert res.outcome == "success"

@@ -10,6 +10,11 @@ e.g. `policies.hf.HFPolicy`): its best-scoring other MOVE whose target lies at l
 gripper and from every MOVE target already tried from here. Only a MOVE: a grip offered instead re-picked
 the object just placed (val, the first version of this guard), and a MOVE a cell away changes nothing
 either. A policy without alternatives runs unguarded. The shield, after it, stays the safety layer.
+
+The search is bounded: an episode gets `MAX_SEARCHES` of them; a repeat after that ends it in a guard
+stop, no motion (a controller going round in circles waits for a person). On val (increment 20,
+deployed, held-out wording, 250 episodes) 179 of 180 successes had needed at most 3 replacements, and the
+episodes with more were timeouts that held 57 % of all steps; the bound cuts 94 of 217 searches.
 """
 
 from __future__ import annotations
@@ -25,25 +30,33 @@ from ..core.shield import find_gripper
 
 PLACE_PX = 2 * CELL_PX  # one raster cell of the 96x54 raster: the resolution at which "the same place" is read
 AWAY_PX = 2 * PLACE_PX  # how far from the gripper and from the tried targets a replacement MOVE must lead
+MAX_SEARCHES = 3  # searches for another MOVE per episode; the next repeat is a guard stop
 
 
 @dataclass(frozen=True)
 class GuardEvent:
-    """The guard replaced `proposed` (a MOVE tried from this place before) by `chosen`."""
+    """The guard replaced `proposed` (a MOVE tried from this place before) by `chosen`, or, with
+    `chosen` None, stopped the episode (its searches spent: `MAX_SEARCHES`)."""
 
     proposed: str
-    chosen: str
+    chosen: str | None
     tried: tuple[str, ...]  # every MOVE already proposed from this place
 
+    @property
+    def stop(self) -> bool:
+        return self.chosen is None
+
     def record(self) -> dict:
-        return {"proposed": self.proposed, "chosen": self.chosen, "tried": list(self.tried)}
+        return {"proposed": self.proposed, "tried": list(self.tried),
+                **({"stop": True} if self.stop else {"chosen": self.chosen})}
 
 
 @dataclass
 class EpisodeGuard:
-    """The places and MOVEs of one episode so far."""
+    """The places and MOVEs of one episode so far, and the searches it has made."""
 
     tried: dict[tuple, list[str]] = field(default_factory=dict)
+    searches: int = 0
 
     @staticmethod
     def place(raster: str, actions: tuple[str, ...]) -> tuple | None:
@@ -97,15 +110,24 @@ def _move(text: str) -> dsl.Move | None:
 
 def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) -> list[GuardEvent | None]:
     """Check every proposal of one lockstep batch; where one repeats, ask the policy for its best other
-    candidate (one batched `alternatives` call) and put it in `raws` in place. Returns each row's event."""
+    candidate (one batched `alternatives` call) and put it in `raws` in place; where the episode has
+    had its `MAX_SEARCHES`, the event is a stop (the caller ends the episode, no motion). Returns each
+    row's event."""
     events: list[GuardEvent | None] = [None] * len(raws)
     alternatives = getattr(policy, "alternatives", None)
+    if alternatives is None:
+        return events
     hits = []
     for i, (g, ob, raw) in enumerate(zip(guards, obs, raws)):
         found = g.repeated(ob.ascii, ob.actions, raw.strip() if isinstance(raw, str) else "")
-        if found is not None:
-            hits.append((i, *found))
-    if not hits or alternatives is None:
+        if found is None:
+            continue
+        if g.searches >= MAX_SEARCHES:
+            events[i] = GuardEvent(raws[i].strip(), None, tuple(found[1]))
+            continue
+        g.searches += 1
+        hits.append((i, *found))
+    if not hits:
         return events
     # the repeated proposal last: a policy that searches only the latest avoided actions searches it
     avoid = [[t for t in tried if t != raws[i].strip()] + [raws[i].strip()] for i, _, tried in hits]

@@ -103,8 +103,8 @@ class EpisodeLog:
 
     @property
     def n_guarded(self) -> int:
-        """Steps where the progress guard replaced a repeated MOVE."""
-        return sum(1 for s in self.steps if s.guard is not None)
+        """Steps where the progress guard replaced a repeated MOVE (not its stop)."""
+        return sum(1 for s in self.steps if s.guard is not None and not s.guard.stop)
 
     @property
     def n_detours(self) -> int:
@@ -148,8 +148,11 @@ def _step(log: EpisodeLog, st: sim.State, ob: Observation, raw: str, label: str 
     """Run one policy output in one episode (through the shield when there is one), log it, and
     return the next state."""
     previous = log.steps[-1].shield if log.steps else None  # a GRIP after a detour may be deferred
-    dec = shield.decide(ob.ascii, raw, previous) if shield is not None else None
-    new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
+    if guard is not None and guard.stop:  # the guard's searches are spent: the episode ends, no motion
+        dec, (new, res) = None, sim.stop(log.scene, st, sim.Outcome.GUARD_STOP)
+    else:
+        dec = shield.decide(ob.ascii, raw, previous) if shield is not None else None
+        new, res = shielded_step(log.scene, st, raw, dec.kind if dec else None, dec.executed if dec else None)
     log.steps.append(StepLog(t=st.t, raster=ob.ascii, actions_before=ob.actions, raw=raw,
                              action=dsl.format_action(res.action) if res.action is not None else None,
                              error=res.error, event=res.event.value, outcome=new.outcome.value, state=st,

@@ -60,6 +60,12 @@ class DemoArgs:
         check_run_args(self.policy, self.split, self.start, self.episodes, "--episodes")
 
 
+def _guard_note(g) -> str:
+    if g.stop:
+        return f"  (guard: {g.proposed} again from here, its searches spent: stopped)"
+    return f"  (guard: {g.proposed} again from here, ran its next candidate)"
+
+
 def print_steps(log: EpisodeLog, stream=None) -> None:
     """An episode as one line per step (for logs and pipes), then its verdict line."""
     out = sys.stdout if stream is None else stream
@@ -70,7 +76,7 @@ def print_steps(log: EpisodeLog, stream=None) -> None:
         action, event = shown_action(s)
         action = action if action is not None else f"INVALID ({s.error or 'did not parse'})"
         out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{event}]  {s.outcome}"
-                  + (f"  (guard: {s.guard.proposed} again from here, ran its next candidate)" if s.guard else "") + "\n")
+                  + (_guard_note(s.guard) if s.guard else "") + "\n")
     out.write(verdict_line(log))
     out.flush()
 
@@ -90,7 +96,8 @@ def save_episode(log: EpisodeLog, out: Path, frames: bool = True) -> None:
         "regime": log.spec.regime, "seed": log.spec.seed, "instruction": log.scene.instruction, "label": log.scene.label,
         "outcome": log.outcome, "success": log.success, "actions": [s.raw for s in log.steps],
         **({"shield": [s.shield.record() for s in log.steps]} if log.shielded else {}),
-        **({"guard": [s.guard.record() if s.guard else None for s in log.steps]} if log.n_guarded else {})}, indent=2))
+        **({"guard": [s.guard.record() if s.guard else None for s in log.steps]}
+           if any(s.guard for s in log.steps) else {})}, indent=2))
 
 
 def cli_main(argv: list[str]) -> int:

@@ -39,6 +39,7 @@ class Outcome(str, Enum):
     INVALID = "invalid"
     TIMEOUT = "timeout"
     SHIELD_STOP = "shield_stop"  # a safety shield outside the simulator refused a MOVE (see `stop`)
+    GUARD_STOP = "guard_stop"  # the progress guard ended an episode that kept repeating MOVEs (acting/guard.py)
     REFUSED = "refused"  # a camera run's perception refused the frame: no motion, no decision (not the controller's failure)
 
 
@@ -186,10 +187,11 @@ def step(scene: Scene, state: State, action: str | dsl.Action) -> tuple[State, S
     return _finish(scene, s, dict(action=act, event=Event.DROPPED, subgoal_done=progress > state.progress))
 
 
-def stop(scene: Scene, state: State) -> tuple[State, StepResult]:
+def stop(scene: Scene, state: State, outcome: Outcome = Outcome.SHIELD_STOP) -> tuple[State, StepResult]:
     """End a running episode in place, with no motion: what a safety shield does instead of a MOVE
-    it cannot make safe (`shield.py`). The step counts; the outcome is SHIELD_STOP (not a success)."""
+    it cannot make safe (`shield.py`), or the progress guard (`outcome` GUARD_STOP) instead of a MOVE
+    repeated once too often. The step counts; the outcome is not a success."""
     if state.done:
         raise ValueError("stop() on a finished episode")
-    s = replace(state, t=state.t + 1, outcome=Outcome.SHIELD_STOP)
+    s = replace(state, t=state.t + 1, outcome=outcome)
     return s, StepResult(action=None, event=Event.STOPPED, outcome=s.outcome, success=is_success(scene, s))

@@ -10,6 +10,8 @@ Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted k
 - per_regime.<regime>.success for the five regimes (unreachable: UNREACHABLE with the right subtype);
 - macro_success: unweighted mean of the per-regime successes;
 - invalid_action_rate: share of all policy outputs that were not one valid DSL action;
+- guard.replaced, guard.stops, reachable.guard_stop (runs with `--guard`): MOVEs the progress guard
+  replaced, and episodes it ended once their searches were spent (`acting/guard.py`, MAX_SEARCHES);
 - counts.<regime> and counts.episodes.
 
 Camera runs (`--camera synthetic`, named `<policy>+camera`) add, over every frame perceived:
@@ -84,8 +86,11 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
         m.update(shield_counts(episodes))
     m.update(camera_metrics(episodes))
     guarded = sum(e.n_guarded for e in episodes)
-    if guarded:
+    stops = sum(1 for e in episodes if e.outcome == "guard_stop")
+    if guarded or stops:
         m["guard.replaced"] = guarded  # MOVEs the progress guard replaced (runs with --guard)
+        m["guard.stops"] = stops  # episodes it ended after MAX_SEARCHES searches
+        m["reachable.guard_stop"] = _pct(e.outcome == "guard_stop" for e in reach)
     n_steps = sum(len(e.steps) for e in episodes)
     took = [s.decide_s for e in episodes for s in e.steps if s.decide_s is not None]
     if took:  # each step's lockstep pass (policy call, guard, shield, simulator), over the steps
@@ -423,7 +428,8 @@ def cli_main(argv: list[str]) -> int:
         print()
         print(shield_table(m))
     if a.guard:
-        print(f"\nprogress guard: {int(m.get('guard.replaced', 0))} repeated MOVEs replaced by the model's next candidate")
+        print(f"\nprogress guard: {int(m.get('guard.replaced', 0))} repeated MOVEs replaced by the model's next candidate, "
+              f"{int(m.get('guard.stops', 0))} episodes stopped with its searches spent")
     if "camera.frames" in m:
         print(f"\ncamera path (synthetic rig, parallax fitted): {int(m['camera.refused'])} episodes ended by a refused frame; "
               + (f"perception p50 {m['camera.perceive_s.p50']:.3f} s a frame; gripper off by p50 {m['camera.gripper_err_px.p50']:.1f} px, "

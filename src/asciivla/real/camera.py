@@ -257,13 +257,13 @@ class ROS2Camera(Camera):
             self.node = None
 
 
-def open_camera(cfg: CameraConfig, world=None) -> Camera:
-    """The camera class for a source string (see the module docstring)."""
+def open_camera(cfg: CameraConfig, world=None, seed: int = 0) -> Camera:
+    """The camera class for a source string (see the module docstring); `seed` poses the synthetic rig."""
     s = cfg.source
     if s == "synthetic":
         if world is None:
             raise CameraError("--camera synthetic needs the simulated robot (--robot sim)")
-        return SyntheticCamera(world)
+        return SyntheticCamera(world, seed=seed)
     if s.startswith("ros2:"):
         return ROS2Camera(cfg)
     if s.isdigit() or "://" in s:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..acting.guard import EpisodeGuard, guard_batch
+from ..acting.guard import MAX_SEARCHES, EpisodeGuard, guard_batch
 from ..acting.observation import Step, history, observe
 from ..core import dsl
 from ..core.cli_args import run_dir
@@ -193,6 +193,12 @@ class _Run:
         if self.guard is not None:
             raws = [raw if isinstance(raw, str) else ""]
             event = guard_batch(self.policy, [self.guard], [obs], raws)[0]
+            if event is not None and event.stop:
+                base["guard"] = event.record()
+                self.earlier.append(Step(per.raster, raw))
+                self.end("guard_stop", f"guard stop, no motion: {event.proposed} proposed again from this place, after "
+                         f"{MAX_SEARCHES} searches for another MOVE this run", halt=True, event="guard_stop", action=None, **base)
+                return None, base
             if event is not None:
                 raw = base["raw"] = raws[0]
                 base["guard"] = event.record()
@@ -305,7 +311,7 @@ def run_deploy(cfg: DeployConfig, camera: Camera | None = None, robot: Robot | N
     pcfg = load_config(cfg.config)
     to_base = Transform2D.load(cfg.transform) if cfg.transform else Transform2D.identity()
     robot = robot or make_robot(cfg)
-    camera = camera or open_camera(CameraConfig(cfg.camera, timeout_s=cfg.camera_timeout_s), world=robot)
+    camera = camera or open_camera(CameraConfig(cfg.camera, timeout_s=cfg.camera_timeout_s), world=robot, seed=cfg.seed)
     pcfg = with_parallax(pcfg, camera, robot, log)
     run = _Run(cfg, pcfg, to_base, camera, robot, policy or load_policy(cfg.policy), input_fn, log)
     try:
