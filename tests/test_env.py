@@ -88,7 +88,8 @@ def test_make_imports_the_module_itself():
 
 
 def test_prompt_of_a_profile_that_reads_earlier_rasters_takes_them_from_the_caller():
-    """The shipped profile (slots-goal) tracks the instruction over the episode's rasters: `env.prompt`
+    """A profile that reads the episode's earlier rasters (slots-goal: its Next line tracks the instruction
+    over them; the shipped slots-facts reads them for its Events line): `env.prompt`
     builds it from the observations the caller kept, as eval builds it in process, and refuses without."""
     from asciivla.acting import prompts
     from asciivla.env import prompt
