@@ -10,6 +10,7 @@ import pytest
 
 from asciivla.core import ascii as A
 from asciivla.core import sim
+from asciivla.core.errors import InputError
 from asciivla.core.scenes import generate_scene
 from asciivla.real.pipeline import load_config, perceive
 from asciivla.real.synthetic import SyntheticRig
@@ -140,10 +141,13 @@ def test_eval_through_the_synthetic_camera_reports_the_camera_path(tmp_path, cap
     """`asciivla eval --camera synthetic`: the same metrics, named +camera, with perception's figures."""
     import json
 
+    from asciivla.cli import eval_main
     from asciivla.evaluation.evaluate import cli_main
 
     out = tmp_path / "ev"
-    assert cli_main(["--policy", "teacher", "--split", "val", "--episodes-per-regime", "1", "--regimes", "simple",
+    with pytest.raises(InputError, match="no camera path"):
+        cli_main(["--policy", "teacher", "--camera", "synthetic", "--out", str(out)])  # evaluation alone has none
+    assert eval_main(["--policy", "teacher", "--split", "val", "--episodes-per-regime", "1", "--regimes", "simple",
                      "undefined", "--camera", "synthetic", "--shield", "--out", str(out)]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["policy"] == "teacher+shield+camera" and m["camera"] == "synthetic"

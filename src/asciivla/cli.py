@@ -18,7 +18,7 @@ COMMANDS = {
     "render": ("asciivla.apps.scene_commands:render_main", "render a scene to a PNG frame"),
     "encode": ("asciivla.apps.scene_commands:encode_main", "print the ASCII raster of any image file"),
     "demo": ("asciivla.apps.demo:cli_main", "closed-loop episodes across the regimes, shown in the terminal"),
-    "eval": ("asciivla.evaluation.evaluate:cli_main", "closed-loop evaluation with the paper's metric suite"),
+    "eval": ("asciivla.cli:eval_main", "closed-loop evaluation with the paper's metric suite"),
     "generate": ("asciivla.data.generate:cli_main", "teacher rollouts -> versioned Parquet dataset (stage 0)"),
     "data": ("asciivla.data.dataset:data_main", "dataset checks: `data verify DIR` (manifest, format version, every shard's sha256)"),
     "tokens": ("asciivla.apps.tokens:cli_main", "prompt+completion token statistics of a dataset"),
@@ -36,6 +36,20 @@ COMMANDS = {
     "perceive": ("asciivla.real.cli:perceive_main", "raw camera photo -> 96x54 raster (with debug stages)"),
     "deploy": ("asciivla.real.cli:deploy_main", "closed loop on a camera and a robot (sim, ROS 2, Flexiv)"),
 }
+
+
+def _synthetic_camera(spec, scene):
+    """`eval --camera synthetic`'s factory: the synthetic rig and perception (real/, loaded only then)."""
+    from .real.camera_eval import synthetic_camera
+
+    return synthetic_camera(spec, scene)
+
+
+def eval_main(argv: list[str]) -> int:
+    """`asciivla eval`, with the camera paths of the real-world layer, which evaluation sits below."""
+    from .evaluation.evaluate import cli_main
+
+    return cli_main(argv, cameras={"synthetic": _synthetic_camera})
 
 
 def usage() -> str:

@@ -38,6 +38,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from typing import Callable
 from pathlib import Path
 
 import numpy as np
@@ -324,16 +325,7 @@ class EvalShard:
     batch_size: int
     shield: bool
     guard: bool
-    camera: str = "none"
-
-
-def episode_camera(camera: str):
-    """`run_episodes`' camera factory for `--camera` (None for "none"; the real/ package loads only then)."""
-    if camera == "none":
-        return None
-    from ..real.camera_eval import synthetic_camera
-
-    return synthetic_camera
+    camera: Callable | None = None  # `run_episodes`' camera factory (`--camera`), None for the simulator's raster
 
 
 def run_shard(job: EvalShard) -> tuple[list[EpisodeLog], dict]:
@@ -341,11 +333,11 @@ def run_shard(job: EvalShard) -> tuple[list[EpisodeLog], dict]:
     policy = worker_policy(job.policy, **dict(job.options))
     logs = run_episodes(policy, list(job.specs), batch_size=job.batch_size,
                         want_rgb=getattr(policy, "wants_rgb", False), shield=Shield() if job.shield else None,
-                        guard=job.guard, camera=episode_camera(job.camera))
+                        guard=job.guard, camera=job.camera)
     return logs, policy_facts(policy)
 
 
-def ray_rollouts(a: EvalArgs, spec: str, options: dict, specs: list[EpisodeSpec], on_episode=None
+def ray_rollouts(a: EvalArgs, spec: str, options: dict, specs: list[EpisodeSpec], on_episode=None, camera=None
                  ) -> tuple[list[EpisodeLog], dict]:
     """`specs` cut into shards of `a.shard_episodes` and run as Ray tasks; the logs come back in spec
     order, with the first shard's policy facts. One progress bar over all shards."""
@@ -353,7 +345,7 @@ def ray_rollouts(a: EvalArgs, spec: str, options: dict, specs: list[EpisodeSpec]
 
     n = a.shard_episodes
     jobs = [EvalShard(spec, tuple(sorted(options.items())), tuple(specs[i:i + n]), a.batch_size, a.shield, a.guard,
-                      a.camera)
+                      camera)
             for i in range(0, len(specs), n)]
     logs: list[list[EpisodeLog]] = [[] for _ in jobs]
     facts: list[dict] = [{} for _ in jobs]
@@ -377,16 +369,22 @@ def checked_policy(spec: str, options: dict):
     return policy
 
 
-def serial_rollouts(a: EvalArgs, policy, specs: list[EpisodeSpec], on_episode=None) -> tuple[list[EpisodeLog], dict]:
+def serial_rollouts(a: EvalArgs, policy, specs: list[EpisodeSpec], on_episode=None, camera=None
+                    ) -> tuple[list[EpisodeLog], dict]:
     """All of `specs` in this process, one policy stepping `a.batch_size` episodes together."""
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
                             on_episode=on_episode, progress="eval", shield=Shield() if a.shield else None,
-                            guard=a.guard, camera=episode_camera(a.camera))
+                            guard=a.guard, camera=camera)
     return episodes, policy_facts(policy)
 
 
-def cli_main(argv: list[str]) -> int:
+def cli_main(argv: list[str], cameras: dict[str, Callable] | None = None) -> int:
+    """`asciivla eval`; `cameras` maps each `--camera` name but "none" to its `run_episodes` camera factory
+    (the real-world layer's, which `asciivla.cli` hands in: evaluation sits below it)."""
     a = parse_args(EvalArgs, argv, "eval")
+    camera = None if a.camera == "none" else (cameras or {}).get(a.camera)
+    require(a.camera == "none" or camera is not None,
+            f"--camera {a.camera}: this entry point has no camera path (run it as `asciivla eval`)")
     kw = (dict(model=a.model, profile=a.profile, history=a.history, concurrency=a.concurrency,
                thinking_off=a.thinking_off) if a.policy.startswith("openai:") else {})
     if a.constrained:
@@ -408,8 +406,8 @@ def cli_main(argv: list[str]) -> int:
     specs = episode_specs(a.split, a.episodes_per_regime, a.regimes, a.start, a.wording)
     t0 = time.time()
     # with --ray, wall_s counts Ray's start and the workers' loads
-    episodes, facts = (ray_rollouts(a, spec, kw, specs, on_episode) if a.ray
-                       else serial_rollouts(a, policy, specs, on_episode))
+    episodes, facts = (ray_rollouts(a, spec, kw, specs, on_episode, camera) if a.ray
+                       else serial_rollouts(a, policy, specs, on_episode, camera))
     wall = time.time() - t0
     reads, cap = facts["reads"], facts["capability"]
     info = {"policy": name, "split": a.split, "wording": a.wording, "wall_s": round(wall, 1), "batch_size": a.batch_size,
