@@ -130,8 +130,8 @@ class EpisodeCamera(Protocol):
 
 def _grip_since(log: EpisodeLog) -> str | None:
     """The GRIP mode the episode's last step ran, if it was a GRIP (what a camera's memory needs)."""
-    last = log.steps[-1].action if log.steps else None
-    return last[5:-1] if last is not None and last.startswith("GRIP(") else None
+    act, _ = dsl.try_parse(log.steps[-1].action) if log.steps and log.steps[-1].action else (None, None)
+    return act.mode if isinstance(act, dsl.Grip) else None
 
 
 def shielded_step(scene: Scene, state: sim.State, raw: str, kind: str | None = None,
@@ -226,10 +226,10 @@ def run_episodes(
 
     def photographed():
         """The active episodes whose frame perception took, with their observations (a refused frame
-        ends its episode here); then refill the freed slots and look again."""
-        while True:
-            seen, obs = [], []
-            for i, log, st in active:
+        ends its episode here); the freed slots are refilled and only the new episodes photographed."""
+        seen, obs, todo = [], [], list(active)
+        while todo:
+            for i, log, st in todo:
                 cam = cameras[i]
                 raster = cam.raster(st, _grip_since(log))
                 if raster is None:
@@ -238,10 +238,10 @@ def run_episodes(
                     continue
                 seen.append((i, log, st))
                 obs.append(observe(log.scene.instruction, raster, log.steps, scene=log.scene, state=st))
-            if len(seen) == len(active):
-                return obs
             active[:] = seen
             refill()
+            todo = active[len(seen):]
+        return obs
 
     refill()
     while active:
