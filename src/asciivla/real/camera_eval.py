@@ -28,7 +28,6 @@ from .synthetic import SyntheticRig, fit_parallax
 from .workspace import PerceptionError
 
 RIG_POSES = 8
-CAMERAS = ("none", "synthetic")
 
 
 @lru_cache(maxsize=RIG_POSES)

@@ -113,10 +113,6 @@ class Perception:
     tags: list[np.ndarray] | None = field(default=None, repr=False)  # the four tag quads used (image px)
     tags_from_prior: tuple[str, ...] = ()  # corners whose tag, hidden this frame, came from the frame before
 
-    @property
-    def obstacles(self) -> np.ndarray | None:
-        return None if self.table is None else self.table["obstacle"]
-
 
 TABLE_MASKS = (*mk.ENTITY_MASKS, "obstacle")
 HIDDEN_MARGIN_PX = 8  # the hidden disk: the seen gripper's radius plus this
