@@ -14,10 +14,9 @@ configuration in its own process so its peak RSS and system time are its own):
   +dtype     the capability's dtype (bf16 base weights under autocast with bf16 units, else fp32)
   +labels    the LM head only at label positions
   +nomask    right padding without an attention mask (exact under causal attention)
-  +compact   no system prompt (the "compact" profile)
-  +sparse    the "sparse" profile (row-labelled class runs)
-  +blobs     the "blobs" profile (the raster read as a list of entities with grid coordinates)
-  recipe/fp32  the shipped controller's recipe (blobs, batch 8 length-grouped, r=16) in plain fp32,
+  +ways      no system prompt: the "ways" profile (the class raster and its entity list with way points)
+  +facts     the "slots-facts" profile (the entity list read from the raster, events, ways; no raster)
+  recipe/fp32  the shipped controller's recipe (slots-facts, batch 8 length-grouped, r=16) in plain fp32,
              default malloc: what a CPU without bf16 units ran before
   new        the shipped recipe as `asciivla train --engine fast` runs it here (capability dtype,
              kept memory)
@@ -78,15 +77,14 @@ TRAIN_CONFIGS = {
     "+dtype": dict(dtype="auto", profile="paper", labels_only=False, mask=True, batch=4, r=16),
     "+labels": dict(dtype="auto", profile="paper", labels_only=True, mask=True, batch=4, r=16),
     "+nomask": dict(dtype="auto", profile="paper", labels_only=True, mask=False, batch=4, r=16),
-    "+compact": dict(dtype="auto", profile="compact", labels_only=True, mask=False, batch=4, r=16),
-    "+sparse": dict(dtype="auto", profile="sparse", labels_only=True, mask=False, batch=4, r=16),
-    "+blobs": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=4, r=16),
-    "recipe/fp32": dict(dtype="fp32", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True,
+    "+ways": dict(dtype="auto", profile="ways", labels_only=True, mask=False, batch=4, r=16),
+    "+facts": dict(dtype="auto", profile="slots-facts", labels_only=True, mask=False, batch=4, r=16),
+    "recipe/fp32": dict(dtype="fp32", profile="slots-facts", labels_only=True, mask=False, batch=8, r=16, grouped=True,
                         keepmem=False),
-    "new": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True),
-    "unlikelihood": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True,
+    "new": dict(dtype="auto", profile="slots-facts", labels_only=True, mask=False, batch=8, r=16, grouped=True),
+    "unlikelihood": dict(dtype="auto", profile="slots-facts", labels_only=True, mask=False, batch=8, r=16, grouped=True,
                          objective="unlikelihood"),
-    "dpo": dict(dtype="auto", profile="blobs", labels_only=True, mask=False, batch=8, r=16, grouped=True, objective="dpo"),
+    "dpo": dict(dtype="auto", profile="slots-facts", labels_only=True, mask=False, batch=8, r=16, grouped=True, objective="dpo"),
 }
 QUICK = ("baseline", "+keepmem", "+labels", "recipe/fp32", "new", "unlikelihood", "dpo")
 # the AVX2 path on an AVX-512/AMX machine: torch's kernels, oneDNN and MKL all capped at AVX2 (bf16 off)
@@ -254,12 +252,12 @@ def _texts(tok, n: int, adapter: str | None, new: bool, seed0: int = 10_000,
     if adapter:
         profile = json.loads(open(os.path.join(adapter, "meta.json")).read()).get("profile", "paper")
     else:
-        profile = "blobs" if new else "paper"
+        profile = "slots-facts" if new else "paper"
     rows = rows if rows is not None else real_rows(n, seed0=seed0, split="val")
     return [ft.prompt_text(tok, r["obs"], "actions", profile) for r in rows], profile
 
 
-def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots", ranges: list | None = None,
+def product_decoder(model, tok, cap, prefix_cache_mb: float = 512, profile: str = "slots-facts", ranges: list | None = None,
                     engine: str | None = None):
     """The CPU decoder `HFPolicy` builds on this machine: llama.cpp on a GGUF export of the merged
     model where the capability picks that engine, int8 with the float referee where it picks int8

@@ -3,7 +3,7 @@
     python benchmarks/bench_trl.py [--steps 4] [--json out.json]
 
 Both train smollm2-135m with a fresh LoRA (r=16, all linear layers) on the same 8 x (steps + 1) pairs:
-real teacher states of the "blobs" prompt profile, each with the teacher's action as chosen and the first
+real teacher states of the "slots-facts" prompt profile, each with the teacher's action as chosen and the first
 bad alternative the simulator finds (`consequences.Judge.proposals`) as rejected; batch 8, the
 capability's dtype (bf16 only with bf16 units). Each runs in its own process (its peak RSS is its own);
 examples/s over all steps but the first (warm-up); the reference log-probs are computed before the timed
@@ -45,7 +45,7 @@ def fast_dpo(steps: int) -> dict:
     hardware.keep_freed_memory()
     model, tok = _model("auto", 16)
     rows = _pairs(8 * (steps + 1))
-    ex = ft.encode_rows(tok, rows, "actions", "blobs", pairs=True)
+    ex = ft.encode_rows(tok, rows, "actions", "slots-facts", pairs=True)
     dt = _dtype("auto")
     autocast = dt if dt != torch.float32 else None
     model.eval()
@@ -85,7 +85,7 @@ def trl_dpo(steps: int) -> dict:
     hardware.keep_freed_memory()
     model, tok = _model("auto", 16)
     rows = _pairs(8 * (steps + 1))
-    data = Dataset.from_list([{"prompt": ft.prompt_text(tok, r["obs"], "actions", "blobs"), "chosen": r["action"],
+    data = Dataset.from_list([{"prompt": ft.prompt_text(tok, r["obs"], "actions", "slots-facts"), "chosen": r["action"],
                                "rejected": r["rejected"]} for r in rows])
     dt = _dtype("auto")
     times: list[float] = []

@@ -11,7 +11,7 @@
 # BLOCK: seed block of the fresh teacher data (generate --stage BLOCK: blocks never share seeds; the
 #        first increment trained on block 0).
 # Once the model reaches states worth relabelling, the next increments are DAgger stages:
-#   asciivla dagger --engine fast --profile slots-via --teacher via --init-adapter models/$NAME --model smollm2-135m ...
+#   asciivla dagger --engine fast --profile slots-facts --teacher via --init-adapter models/$NAME --model smollm2-135m ...
 # (increment 10 was one: asciivla dagger-collect, then train on the mixture; models/$NAME/README.md)
 # Everything lands under runs/increment_$BLOCK; nothing outside the repository is needed afterwards.
 set -euo pipefail

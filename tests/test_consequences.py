@@ -205,7 +205,7 @@ def pairs_data(cache, tmp_path_factory):
     base = loading.resolve_model("tiny-qwen3")
     tok = AutoTokenizer.from_pretrained(base)
     model = AutoModelForCausalLM.from_pretrained(base, dtype=torch.float32).eval()
-    texts = [fast.prompt_text(tok, r["obs"], "actions", "sparse") for r in fast.read_rows([judged])]
+    texts = [fast.prompt_text(tok, r["obs"], "actions", "slots-facts") for r in fast.read_rows([judged])]
     own = greedy_texts(model, tok, texts, max_new_tokens=6)
     records = list(dataset.read_records(judged))
     assert len(records) == len(own)
@@ -218,7 +218,7 @@ def pairs_data(cache, tmp_path_factory):
 def _cfg(data, out, **kw):
     from asciivla.training.trainer import TrainConfig
 
-    base = dict(model="tiny-qwen3", data=data, out=out, engine="fast", profile="sparse", batch_size=4, lr=5e-3,
+    base = dict(model="tiny-qwen3", data=data, out=out, engine="fast", profile="slots-facts", batch_size=4, lr=5e-3,
                 progress=False, save_minutes=1e9, dtype="fp32", epochs=4)
     base.update(kw)
     return TrainConfig(**base)
@@ -240,7 +240,7 @@ def _pair_logps(run_dir, data):
     if run_dir is not None:
         model = PeftModel.from_pretrained(model, str(run_dir))
     model.eval()
-    ex = fast.encode_rows(tok, fast.read_rows([data]), "actions", "sparse", pairs=True)
+    ex = fast.encode_rows(tok, fast.read_rows([data]), "actions", "slots-facts", pairs=True)
     ex = [e for e in ex if e[2] is not None and fast.first_divergence(e[0][len(e[0]) - e[1]:], e[2]) is not None]
     rows, pos, good, bad = fast.divergence_index(ex)
     idx, rej = fast.rejected_examples(ex)

@@ -187,10 +187,10 @@ def test_stages_train_with_the_chosen_engine_and_profile(tmp_path, monkeypatch):
 
     seen = []
     monkeypatch.setattr(trainer, "train", lambda tc: seen.append(tc) or tc)
-    cfg = DaggerConfig(out=tmp_path, model="tiny-qwen3", engine="fast", profile="sparse", init_adapter=tmp_path / "a")
+    cfg = DaggerConfig(out=tmp_path, model="tiny-qwen3", engine="fast", profile="slots-facts", init_adapter=tmp_path / "a")
     dagger._train(cfg, tmp_path / "d0", tmp_path / "s0", None)
     dagger._train(cfg, tmp_path / "d1", tmp_path / "s1", tmp_path / "s0")
-    assert [(t.engine, t.profile) for t in seen] == [("fast", "sparse")] * 2
+    assert [(t.engine, t.profile) for t in seen] == [("fast", "slots-facts")] * 2
     assert [t.init_adapter for t in seen] == [tmp_path / "a", tmp_path / "s0"]
 
 

@@ -252,7 +252,7 @@ def test_no_test_seed_reaches_training_data(tiny, tmp_path):
 
 def test_via_teacher_data_records_the_listed_via_points(tmp_path):
     """`generate --teacher via`: the manifest names the teacher, and the complex rows' detours are the
-    via points of the Ways line that the slots-via prompt of the same record shows."""
+    via points of the Ways line that the slots-facts prompt of the same record shows."""
     from asciivla.acting import prompts
 
     man = _gen(tmp_path / "via", mix="complex=3", teacher="via")

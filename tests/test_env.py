@@ -88,8 +88,8 @@ def test_make_imports_the_module_itself():
 
 
 def test_prompt_of_a_profile_that_reads_earlier_rasters_takes_them_from_the_caller():
-    """A profile that reads the episode's earlier rasters (slots-goal: its Next line tracks the instruction
-    over them; the shipped slots-facts reads them for its Events line): `env.prompt`
+    """A profile that reads the episode's earlier rasters (the shipped slots-facts reads them for its
+    Events and Holding lines): `env.prompt`
     builds it from the observations the caller kept, as eval builds it in process, and refuses without."""
     from asciivla.acting import prompts
     from asciivla.env import prompt
@@ -101,17 +101,18 @@ def test_prompt_of_a_profile_that_reads_earlier_rasters_takes_them_from_the_call
             break
     teacher, rasters, nexts, done = TeacherPolicy(), [], [], False
     while not done:
-        msgs = prompt(obs, "actions", "slots-goal", earlier_rasters=rasters)
+        msgs = prompt(obs, "actions", "slots-facts", earlier_rasters=rasters)
         assert msgs == prompts.messages(obs["instruction"], obs["ascii"], "actions", tuple(obs["actions"].split()),
-                                        tuple(rasters), "slots-goal")
-        nexts.append(next(ln for ln in msgs[-1]["content"].split("\n") if ln.startswith("Next: ")))
+                                        tuple(rasters), "slots-facts")
+        nexts.append(next(ln for ln in msgs[-1]["content"].split("\n") if ln.startswith("Events: ")))
         a = teacher.act([Observation(obs["instruction"], obs["ascii"], scene=info["scene"], state=info["state"])])[0]
         rasters.append(obs["ascii"])
         obs, _, term, trunc, info = env.step(a)
         done = term or trunc
-    n = len(info["scene"].plan)
-    assert f"(1 of {n})" in nexts[0] and f"({n} of {n})" in nexts[-1], nexts
+    first = info["scene"].plan[0]
+    said = f"at {first.target} target" if first.kind == "visit" else f"put {first.obj} on {first.target} target"
+    assert nexts[0] == "Events: none" and nexts[-1].startswith(f"Events: {said}"), nexts
     with pytest.raises(ValueError, match="earlier_rasters"):
-        prompt(obs, "actions", "slots-goal")
+        prompt(obs, "actions", "slots-facts")
     with pytest.raises(ValueError, match="one per previous action"):
-        prompt(obs, "actions", "slots-goal", earlier_rasters=rasters[:-1])
+        prompt(obs, "actions", "slots-facts", earlier_rasters=rasters[:-1])

@@ -22,46 +22,18 @@ from test_train import cache, make_dataset  # noqa: E402,F401 - the shared fixtu
 
 from asciivla.acting import prompts
 from asciivla.core import render, sim  # noqa: E402
-from asciivla.core.ascii import CLASS_CHARS, EDGE_CHARS  # noqa: E402
 from asciivla.core.scenes import generate_scene  # noqa: E402
-
-
-def _from_sparse(text: str, cols: int = 96, rows: int = 54) -> list[str]:
-    """Invert `sparse_raster` into the class map (edge characters as blanks)."""
-    grid = [[" "] * cols for _ in range(rows)]
-    if text == "(empty)":
-        return ["".join(r) for r in grid]
-    for line in text.split("\n"):
-        label, _, runs = line.partition(": ")
-        r = int(label[1:]) // 2
-        for run in runs.split(" "):
-            x, _, chars = run.partition("=")
-            c = int(x) // 2
-            for k, ch in enumerate(chars):
-                grid[r][c + k] = ch
-    return ["".join(r) for r in grid]
-
-
-@pytest.mark.parametrize("regime,seed", [("simple", 0), ("complex", 5), ("blocked", 7), ("narrow", 3), ("undefined", 2)])
-def test_sparse_profile_is_lossless_on_classes(regime, seed):
-    scene = generate_scene(seed, regime)
-    raster = render.encode_scene(scene, sim.initial_state(scene))
-    classes = ["".join(ch if ch in CLASS_CHARS else " " for ch in line) for line in raster.split("\n")]
-    sparse = prompts.sparse_raster(raster)
-    assert set(raster) & set(EDGE_CHARS)  # the raster has edge characters, and the sparse view drops them:
-    assert set(sparse) - set("y:= \n0123456789") == set(raster) - set(EDGE_CHARS) - {" ", "\n"}
-    assert _from_sparse(sparse) == classes
 
 
 def test_profiles_share_one_builder():
     scene = generate_scene(1, "simple")
     raster = render.encode_scene(scene)
     paper = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",))
-    compact = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="compact")
-    sparse = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="sparse")
-    assert paper[0] == {"role": "system", "content": prompts.SYSTEM_PROMPT} and paper[1] == compact[0]
-    assert len(sparse) == 1 and prompts.sparse_raster(raster) in sparse[0]["content"]
-    assert "Previous actions: MOVE(1,2)" in sparse[0]["content"]
+    facts = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-facts")
+    assert paper[0] == {"role": "system", "content": prompts.SYSTEM_PROMPT} and len(paper) == 2
+    assert paper[1]["content"].startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
+    assert len(facts) == 1 and prompts.slot_view(raster).split("\n")[1] in facts[0]["content"]
+    assert "Previous actions: MOVE(1,2)" in facts[0]["content"]
     with pytest.raises(ValueError, match="profile"):
         prompts.messages(scene.instruction, raster, profile="bogus")
 
@@ -74,7 +46,7 @@ def data(cache, tmp_path_factory):
 def _cfg(data, out, **kw):
     from asciivla.training.trainer import TrainConfig
 
-    base = dict(model="tiny-qwen3", data=data, out=out, engine="fast", profile="sparse", batch_size=4, lr=5e-3,
+    base = dict(model="tiny-qwen3", data=data, out=out, engine="fast", profile="slots-facts", batch_size=4, lr=5e-3,
                 progress=False, save_minutes=1e9, dtype="fp32", epochs=3)
     base.update(kw)
     return TrainConfig(**base)
@@ -91,7 +63,7 @@ def test_label_loss_matches_full_logits_loss(data):
     path = loading.resolve_model("tiny-qwen3")
     tok = AutoTokenizer.from_pretrained(path)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
-    ex = ft.encode_rows(tok, ft.read_rows([data])[:4], "actions", "sparse")
+    ex = ft.encode_rows(tok, ft.read_rows([data])[:4], "actions", "slots-facts")
     assert len({len(i) for i, _ in ex}) > 1, "the batch must need padding for this test to mean anything"
     ids, mask, rows, pos, tgt = ft.collate(ex, tok.pad_token_id)
     labels = torch.full_like(ids, -100)
@@ -113,7 +85,7 @@ def test_greedy_decoder_matches_generate_one_at_a_time(data):
     tok = AutoTokenizer.from_pretrained(path)
     model = AutoModelForCausalLM.from_pretrained(path, dtype=torch.float32).eval()
     rows = ft.read_rows([data])[:6]
-    texts = [ft.prompt_text(tok, r["obs"], "actions", "sparse") for r in rows]
+    texts = [ft.prompt_text(tok, r["obs"], "actions", "slots-facts") for r in rows]
     texts[1] = texts[1][:len(texts[1]) // 3]  # very different lengths in one batch
     ref = []
     for t in texts:
@@ -135,7 +107,7 @@ def test_fast_engine_trains_probes_and_resumes_exactly(data, tmp_path):
     assert [r["step"] for r in probes] == [0, 3, 6] and all(r["probe/n"] == 12 for r in probes)
     assert {"probe/type_acc", "probe/move_err_median", "probe/move_err_p90", "probe/unreachable_acc"} <= set(probes[0])
     meta = json.loads((tmp_path / "full" / "meta.json").read_text())
-    assert meta["profile"] == "sparse" and meta["engine"] == "fast"
+    assert meta["profile"] == "slots-facts" and meta["engine"] == "fast"
     assert meta["examples_seen"] == [r for r in log if "loss" in r][-1]["examples"] > 18  # a second epoch started
     assert (tmp_path / "full" / "probe.png").stat().st_size > 0 and not (tmp_path / "full" / "state.pt").exists()
 
@@ -228,7 +200,7 @@ def test_a_landed_run_without_optimizer_state_goes_on_from_its_adapter(data, tmp
     assert json.loads((tmp_path / "run" / "meta.json").read_text())["restarts"] == [2]
     # on the command line a run that cannot go on is one line and exit 2
     args = ["train", "--engine", "fast", "--model", "tiny-qwen3", "--data", str(data), "--out", str(tmp_path / "run"),
-            "--profile", "sparse", "--no-progress", "--dtype", "fp32", "--resume-adapter", "--fresh"]
+            "--profile", "slots-facts", "--no-progress", "--dtype", "fp32", "--resume-adapter", "--fresh"]
     capsys.readouterr()
     assert cli.main(args) == 2
     err = capsys.readouterr().err.strip()
@@ -244,10 +216,10 @@ def test_hf_policy_applies_the_run_profile(data, tmp_path):
 
     train(_cfg(data, tmp_path / "run", max_steps=2))
     pol = load_policy(f"hf:{tmp_path / 'run'}")
-    assert pol.profile == "sparse"
+    assert pol.profile == "slots-facts"
     scene = generate_scene(0, "simple")
     ob = Observation(scene.instruction, render.encode_scene(scene), ("MOVE(3,4)",))
-    assert pol.messages(ob) == prompts.messages(scene.instruction, ob.ascii, "actions", ("MOVE(3,4)",), profile="sparse")
+    assert pol.messages(ob) == prompts.messages(scene.instruction, ob.ascii, "actions", ("MOVE(3,4)",), profile="slots-facts")
     out = pol.act([ob, ob])
     assert len(out) == 2 and out[0] == out[1] and isinstance(out[0], str)
 

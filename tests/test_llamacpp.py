@@ -112,7 +112,7 @@ def _prompts(tok, steps: int = 3):
              for k, r in enumerate(("simple", "complex", "blocked", "narrow", "undefined", "simple"))]
     texts = []
     for log in run_episodes(TeacherPolicy(), specs, batch_size=len(specs)):
-        texts += [ft.prompt_text(tok, ob, "actions", "slots") for ob in list(log.observations())[:steps]]
+        texts += [ft.prompt_text(tok, ob, "actions", "slots-facts") for ob in list(log.observations())[:steps]]
     return texts
 
 

@@ -74,7 +74,7 @@ def fake(request):
 
 
 TWO = [{"id": "base"}, {"id": "asciivla"}]
-CARD = [{"id": "asciivla", "profile": "slots-tail", "history": "actions"}]
+CARD = [{"id": "asciivla", "profile": "slots-facts", "history": "actions"}]
 SPECS = dict(split="test", per_regime=1, regimes=("simple",))
 
 
@@ -108,8 +108,8 @@ def test_several_models_need_model(fake, tmp_path, capsys):
 
 @pytest.mark.parametrize("fake", [TWO], indirect=True)
 def test_every_request_carries_model_thinking_off_and_the_profile(fake, tmp_path):
-    assert run_eval(fake.url, tmp_path, "--model", "asciivla", "--profile", "slots-tail") == 0
-    want = [prompt(ob, "actions", "slots-tail") for ob in rollout_observations(ACTION)]
+    assert run_eval(fake.url, tmp_path, "--model", "asciivla", "--profile", "slots-facts") == 0
+    want = [prompt(ob, "actions", "slots-facts") for ob in rollout_observations(ACTION)]
     assert fake.requests and len(fake.requests) == len(want)
     for body in fake.requests:
         assert body["model"] == "asciivla"
@@ -117,7 +117,7 @@ def test_every_request_carries_model_thinking_off_and_the_profile(fake, tmp_path
         assert body["temperature"] == 0
     # one episode: one request per step, in step order
     assert [body["messages"] for body in fake.requests] == want
-    assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["reads"] == READS["slots-tail"]
+    assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["reads"] == READS["slots-facts"]
 
 
 @pytest.mark.parametrize("fake", [TWO], indirect=True)
@@ -133,10 +133,10 @@ def test_no_thinking_off_sends_no_chat_template_kwargs(fake):
 def test_the_served_card_gives_profile_and_history(fake):
     policy = load_policy(f"openai:{fake.url}")
     policy.check_endpoint()
-    assert (policy.model, policy.profile, policy.history) == ("asciivla", "slots-tail", "actions")
+    assert (policy.model, policy.profile, policy.history) == ("asciivla", "slots-facts", "actions")
     ob = rollout_observations(STOP)[0]
     policy.act([ob])
-    assert fake.requests[0]["messages"] == prompt(ob, "actions", "slots-tail")
+    assert fake.requests[0]["messages"] == prompt(ob, "actions", "slots-facts")
 
 
 @pytest.mark.parametrize("fake", [CARD], indirect=True)
@@ -150,7 +150,7 @@ def test_a_flag_the_card_contradicts_is_refused(fake, flags, named, tmp_path, ca
     assert fake.requests == []
 
 
-@pytest.mark.parametrize("flags,named", [(["--policy", "teacher", "--profile", "slots-tail"], "--profile"),
+@pytest.mark.parametrize("flags,named", [(["--policy", "teacher", "--profile", "slots-facts"], "--profile"),
                                          (["--profile", "bogus"], "--profile bogus"),
                                          (["--history", "frames:x"], "--history frames:x"),
                                          (["--concurrency", "0"], "--concurrency 0")])
@@ -171,7 +171,7 @@ def test_serve_lists_its_profile_and_history():
 
     from asciivla.apps.serve import make_app
 
-    stub = SimpleNamespace(profile="slots-tail", history="actions", vision=False, max_new_tokens=12)
+    stub = SimpleNamespace(profile="slots-facts", history="actions", vision=False, max_new_tokens=12)
     card = TestClient(make_app(stub, "asciivla")).get("/v1/models").json()["data"]
     assert card == [{"id": "asciivla", "object": "model", "created": 0, "owned_by": "asciivla",
-                     "profile": "slots-tail", "history": "actions"}]
+                     "profile": "slots-facts", "history": "actions"}]

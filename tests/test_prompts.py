@@ -1,4 +1,5 @@
-"""The prompt views: the "blobs" profile reads the raster into entities that match the scene."""
+"""The prompt's parts: the entity lines read the raster into entities that match the scene; each profile is
+its parts in order, every part naming what it derives from."""
 
 from __future__ import annotations
 
@@ -22,10 +23,14 @@ TOL = 2.0  # action-grid cells: one raster column is 2 cells, so a centre is kno
 
 
 def _listed(view: str) -> dict[str, list[tuple[str, int, int]]]:
+    """The slot lines' entities as (colour, x, y), by heading; obstacle boxes as their text."""
     out = {}
     for line in view.split("\n"):
         head, body = line.split(": ", 1)
-        out[head] = [(w, int(a), int(b)) for w, a, b in re.findall(r"(\w+) (\d+),(\d+)", body)]
+        if head in ("Objects", "Targets"):
+            out[head] = sorted((w, x, y) for w, pts in _slots(line).items() for x, y in pts)
+        else:
+            out[head] = [] if body in ("none", "not seen") else body.split("; ")
     return out
 
 
@@ -36,11 +41,11 @@ def _near(truth, listed) -> bool:
 
 
 @pytest.mark.parametrize("regime", REGIMES)
-def test_blob_view_lists_the_scene_entities_where_they_are(regime):
+def test_slot_view_lists_the_scene_entities_where_they_are(regime):
     hits = 0
     for k in range(20):
         scene = generate_scene(split_seed("test", 4100 + k), regime)
-        view = prompts.blob_view(encode_scene(scene))
+        view = prompts.slot_view(encode_scene(scene))
         got = _listed(view)
         assert list(got) == ["Gripper", "Objects", "Targets", "Obstacles"]
         gx, gy = map(int, re.match(r"Gripper: (\d+),(\d+)\n", view).groups())
@@ -51,14 +56,14 @@ def test_blob_view_lists_the_scene_entities_where_they_are(regime):
     assert hits >= 19  # a target clipped at the border may sit a little more than TOL off
 
 
-def test_blob_view_follows_a_teacher_episode():
+def test_slot_view_follows_a_teacher_episode():
     """Along a whole episode the carried object stays an object at the gripper, and a placed
     object on a target of another colour stays visible."""
     scene = generate_scene(split_seed("test", 4200), "simple")
     teacher, state = Teacher(scene), initial_state(scene)
     held = 0
     while not state.done:
-        view = prompts.blob_view(encode_scene(scene, state))
+        view = prompts.slot_view(encode_scene(scene, state))
         got = _listed(view)
         gx, gy = map(int, re.match(r"Gripper: (\d+),(\d+)\n", view).groups())
         assert math.dist((state.gripper[0] / CELL_PX, state.gripper[1] / CELL_PX), (gx, gy)) <= TOL, view
@@ -70,56 +75,50 @@ def test_blob_view_follows_a_teacher_episode():
     assert held >= 2 and state.objects != initial_state(scene).objects  # carried, then placed
 
 
-def test_blob_view_of_an_empty_raster_says_so():
+def test_slot_view_of_an_empty_raster_says_so():
     blank = "\n".join(" " * 96 for _ in range(54))
-    assert prompts.blob_view(blank) == "Gripper: not seen\nObjects: none\nTargets: none\nObstacles: none"
+    assert prompts.slot_view(blank) == ("Gripper: not seen\nObjects: red none; green none; blue none\n"
+                                        "Targets: red none; green none; blue none\nObstacles: none")
 
 
 def test_every_profile_builds_from_the_same_fields():
     scene = generate_scene(split_seed("test", 4300), "complex")
     raster = encode_scene(scene)
+    assert prompts.PROFILES == ("paper", "ways", "slots-facts") and set(prompts.READS) == set(prompts.PROFILES)
     for profile in prompts.PROFILES:
         msgs = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile=profile)
         user = msgs[-1]["content"]
-        if profile == "slots-tail":  # the same lines as "slots", what changes each step last
-            plain = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots")
+        if profile == "slots-facts":  # the fixed lines first, the facts of the rasters, then what moves
             grip, objects, targets, obstacles = prompts.slot_view(raster).split("\n")
             assert user.split("\n") == [f"Instruction: {scene.instruction}", obstacles, targets,
-                                         "Previous actions: MOVE(1,2)", objects, grip]
-            assert sorted(user.split("\n")) == sorted(set(plain[-1]["content"].split("\n")) - {"Image:"})
-        elif profile == "slots-placed":  # slots-tail with the Placed line before the objects
-            tail = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-tail")
-            lines = tail[-1]["content"].split("\n")
-            assert user.split("\n") == lines[:4] + ["Placed: none"] + lines[4:]
-        elif profile == "slots-via":  # slots-tail with the Ways line before the gripper
-            tail = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-tail")
-            lines = tail[-1]["content"].split("\n")
-            assert user.split("\n") == lines[:-1] + [prompts.via_view(raster)] + lines[-1:]
-        elif profile == "slots-next":  # slots-via with the Next line after the history
-            via = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-via")
-            lines = via[-1]["content"].split("\n")
-            assert user.split("\n") == lines[:4] + ["Next: unknown"] + lines[4:]  # no raster of MOVE(1,2)'s step
-            started = prompts.messages(scene.instruction, raster, "actions", profile="slots-next")[-1]["content"]
-            assert f"\nNext: {'visit' if scene.plan[0].kind == 'visit' else 'put'} " in started
-            assert f"(1 of {len(scene.plan)})\n" in started
-        elif profile == "slots-goal":  # slots-next with the goal cell and what cuts a way off
-            nxt = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-next")
-            lines = nxt[-1]["content"].split("\n")
-            ways = lines.index(prompts.via_view(raster))
-            assert user.split("\n") == lines[:ways] + [prompts.via_view(raster, gaps=True)] + lines[ways + 1:]
-            started = prompts.messages(scene.instruction, raster, "actions", profile="slots-goal")[-1]["content"]
-            assert re.search(r"\nNext: .* \(1 of \d\), to \w+ (object|target) \d+,\d+\n", started), started
-        elif profile == "slots-facts":  # slots-goal less its Next line, with the Events and Holding lines
-            goal = prompts.messages(scene.instruction, raster, "actions", ("MOVE(1,2)",), profile="slots-goal")
-            lines = goal[-1]["content"].split("\n")
-            assert user.split("\n") == lines[:4] + ["Events: unknown", "Holding: unknown"] + lines[5:]  # no raster of MOVE(1,2)'s step
-            started = prompts.messages(scene.instruction, raster, "actions", profile="slots-facts")[-1]["content"]
+                                         "Previous actions: MOVE(1,2)", "Events: unknown", "Holding: unknown",
+                                         objects, prompts.via_view(raster, gaps=True), grip]  # no raster of MOVE(1,2)'s step
+            started = prompts.messages(scene.instruction, raster, "actions", profile=profile)[-1]["content"]
             assert "\nEvents: none\nHolding: nothing\n" in started
         else:
-            assert user.startswith(f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n")
+            shown = raster if profile == "paper" else prompts.ways_view(raster)
+            assert user == f"Instruction: {scene.instruction}\nPrevious actions: MOVE(1,2)\nImage:\n{shown}"
         assert (msgs[0]["role"] == "system") == (profile == "paper")
+        framed = prompts.user_message(scene.instruction, raster, "frames:1", ("MOVE(1,2)",), (raster,), profile)
+        view = prompts.PROFILE_SPECS[profile].view
+        assert f"\nEarlier image 1:\n{view(raster)}\n" in framed
+        assert prompts.user_message(scene.instruction, raster, "none", profile=profile).count("Previous actions") == 0
     with pytest.raises(ValueError, match="prompt profile"):
         prompts.messages("x", raster, profile="bogus")
+
+
+def test_only_the_instruction_part_reads_the_instruction():
+    """Every part says what it derives from, and the instruction's words reach a prompt through one part,
+    copied verbatim: a different instruction changes that line and nothing else, in every profile."""
+    assert set(prompts.SOURCES) >= {s for part in prompts.PARTS.values() for s in part.sources}
+    assert [n for n, part in prompts.PARTS.items() if "instruction verbatim" in part.sources] == ["instruction"]
+    assert prompts.EARLIER_RASTERS == ("slots-facts",)
+    scene = generate_scene(split_seed("test", 4302), "simple")
+    raster = encode_scene(scene)
+    for profile in prompts.PROFILES:
+        a = prompts.user_message(scene.instruction, raster, "actions", profile=profile).split("\n")
+        b = prompts.user_message("Do something else entirely.", raster, "actions", profile=profile).split("\n")
+        assert a[0] != b[0] and a[1:] == b[1:], profile
 
 
 def test_history_entry_canonicalises_parsable_actions_only():
@@ -139,18 +138,19 @@ def _slots(line: str) -> dict[str, list[tuple[int, int]]]:
 
 
 @pytest.mark.parametrize("regime", REGIMES)
-def test_slot_view_has_a_slot_per_colour_and_the_blob_views_entities(regime):
+def test_slot_view_has_a_slot_per_colour_and_every_blob_of_the_raster(regime):
     for k in range(20):
         scene = generate_scene(split_seed("test", 4400 + k), regime)
         raster = encode_scene(scene)
-        blobs, view = _listed(prompts.blob_view(raster)), prompts.slot_view(raster)
+        grip, objects, targets, _, _ = prompts._read_blobs(raster)
+        view = prompts.slot_view(raster)
         lines = view.split("\n")
         assert [ln.split(":")[0] for ln in lines] == ["Gripper", "Objects", "Targets", "Obstacles"]
-        assert lines[0] == prompts.blob_view(raster).split("\n")[0]
-        for head, line in (("Objects", lines[1]), ("Targets", lines[2])):
+        assert lines[0] == f"Gripper: {grip[0]},{grip[1]}"
+        for line, found in ((lines[1], objects), (lines[2], targets)):
             slots = _slots(line)
             assert list(slots) == ["red", "green", "blue"], line
-            assert sorted((w, x, y) for w, pts in slots.items() for x, y in pts) == sorted(blobs[head])
+            assert sorted((w, x, y) for w, pts in slots.items() for x, y in pts) == sorted((w, x, y) for y, x, w in found)
         missing = scene.meta.get("missing", []) if regime == "undefined" else []
         for name in missing:  # "red object" / "blue target": the instruction names it, the raster has none
             colour, kind = name.split(" ")
@@ -206,18 +206,6 @@ def test_full_raster_refuses_a_view_of_another_size():
         prompts.full_raster(view.replace("\n", "\n" + " " * 97, 1))
 
 
-def test_slots_and_raster_shows_the_picture_then_the_slot_lines():
-    scene = generate_scene(split_seed("test", 4420), "complex")
-    raster = encode_scene(scene)
-    user = prompts.user_message(scene.instruction, raster, profile="slots+raster")
-    shown = user.split("Image:\n", 1)[1]
-    assert shown == prompts.class_raster(raster) + "\n" + prompts.slot_view(raster)
-    rows = [r for r in prompts.class_raster(raster).split("\n") if r.strip()]
-    assert rows and all(r in shown.split("\n") for r in rows)  # every non-blank row verbatim
-    assert prompts.user_message(scene.instruction, raster, profile="raster").endswith(prompts.class_raster(raster))
-    assert set(prompts.READS) == set(prompts.PROFILES)
-
-
 def test_ways_profile_shows_the_raster_then_slots_with_way_points():
     scene = generate_scene(split_seed("test", 4421), "complex")
     raster = encode_scene(scene)
@@ -267,10 +255,9 @@ def test_blocked_marks_the_entities_behind_an_obstacle_only():
     assert not ways.straight_way_blocked(cells, (40, 34), (130, 34))  # 65 px above them: clear
 
 
-def test_slots_tail_keeps_an_episodes_fixed_part_as_a_shared_prefix():
-    """What the profile is for: two consecutive steps of a teacher episode differ only after the
-    targets line (a prefix cache then skips the obstacles and targets), where "slots" differs from
-    the previous actions on."""
+def test_slots_facts_keeps_an_episodes_fixed_part_as_a_shared_prefix():
+    """Two consecutive steps of a teacher episode differ only after the targets line (a prefix cache then
+    skips the instruction, obstacles and targets), where "paper" differs from the previous actions on."""
     from asciivla.core.teacher import Teacher
 
     scene = generate_scene(split_seed("test", 4301), "complex")
@@ -279,72 +266,13 @@ def test_slots_tail_keeps_an_episodes_fixed_part_as_a_shared_prefix():
     nxt, _ = step(scene, st, action)
     before, after = encode_scene(scene, st), encode_scene(scene, nxt)
 
-    def user(raster, actions, profile):
-        return prompts.messages(scene.instruction, raster, "actions", actions, profile=profile)[-1]["content"]
+    def user(raster, actions, frames, profile):
+        return prompts.messages(scene.instruction, raster, "actions", actions, frames, profile=profile)[-1]["content"]
 
-    for profile, fixed in (("slots-tail", 3), ("slots", 1)):
-        a, b = user(before, (), profile), user(after, (action,), profile)
+    for profile, fixed in (("slots-facts", 3), ("paper", 1)):
+        a, b = user(before, (), (), profile), user(after, (action,), (before,), profile)
         shared = len(os.path.commonprefix([a, b]))
         assert a[:shared].count("\n") == fixed, profile  # the lines both steps share, whole
-
-
-def _placed_truth(scene, state) -> list[tuple[str, str]]:
-    """(object, target) colours of every object the simulator has on a target and not in the gripper."""
-    from asciivla.core.scene import PLACE_THRESHOLD
-
-    return sorted((c, t.color) for c, p in state.objects for t in scene.targets
-                  if c != state.held and math.dist(p, (t.x, t.y)) <= PLACE_THRESHOLD)
-
-
-def _placed_read(line: str) -> list[tuple[str, str]]:
-    assert line.startswith("Placed: ")
-    body = line[len("Placed: "):]
-    return [] if body == "none" else sorted(tuple(part.split(" on ")) for part in body.split("; "))
-
-
-def test_placed_line_agrees_with_the_simulator_along_teacher_rollouts():
-    """The Placed line is read from the rasters and the episode's own actions; along teacher rollouts of
-    multi-clause val scenes it names what the simulator has placed, same-colour placements included."""
-    from asciivla.core import dsl
-
-    agree = total = 0
-    kinds = {"same": 0, "other": 0}
-    for i in range(60):
-        scene = generate_scene(split_seed("val", 7_000 + i), ("simple", "complex")[i % 2])
-        if sum(g.kind == "place" for g in scene.plan) < 2:
-            continue
-        teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
-        while not state.done:
-            truth = _placed_truth(scene, state)
-            raster = encode_scene(scene, state)
-            got = _placed_read(prompts.placed_view(raster, tuple(acts), tuple(frames)))
-            frames.append(raster)
-            agree += got == truth
-            total += 1
-            for o, t in truth:
-                kinds["same" if o == t else "other"] += 1
-            action = teacher.act(state)
-            acts.append(dsl.format_action(dsl.parse(action)))
-            state = step(scene, state, action)[0]
-    assert total >= 100 and min(kinds.values()) >= 10, (total, kinds)
-    assert agree / total >= 0.95, (agree, total)
-
-
-def test_placed_line_leaves_out_what_the_gripper_carries():
-    """Carried onto a target the object is not placed yet; after the DROP it is."""
-    scene = next(s for s in (generate_scene(split_seed("val", 7_000 + i), "simple") for i in range(200))
-                 if s.plan[0].kind == "place" and s.plan[0].obj != s.plan[0].target)
-    teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
-    seen = []
-    while not seen or seen[-1][0] != "GRIP(DROP)":  # to the object, PICK, on to the target (detours too), DROP
-        action = teacher.act(state)
-        acts.append(action)
-        frames.append(encode_scene(scene, state))
-        state = step(scene, state, action)[0]
-        seen.append((action, _placed_read(prompts.placed_view(encode_scene(scene, state), tuple(acts), tuple(frames)))))
-    goal = (scene.plan[0].obj, scene.plan[0].target)
-    assert seen[-2][0].startswith("MOVE") and "GRIP(PICK)" in acts, seen
-    assert all(goal not in placed for _, placed in seen[:-1]) and goal in seen[-1][1], seen
 
 
 def _via_states(n_scenes: int = 12):
@@ -380,20 +308,6 @@ def test_via_line_lists_the_shields_detour_for_each_entity_the_straight_way_miss
     assert clear >= 0.98 * kinds["via"], (clear, kinds)  # 583 of 587 on these scenes: the via teacher checks
 
 
-def test_slots_via_prompt_is_slots_tail_with_the_ways_before_the_gripper():
-    scene = generate_scene(split_seed("val", 7_401), "complex")
-    raster = encode_scene(scene)
-    tail = prompts.user_message(scene.instruction, raster, "actions", ("MOVE(3,4)",), profile="slots-tail").split("\n")
-    via = prompts.user_message(scene.instruction, raster, "actions", ("MOVE(3,4)",), profile="slots-via").split("\n")
-    assert via[:-2] == tail[:-1] and via[-1] == tail[-1] and via[-2] == prompts.via_view(raster)
-    entries = prompts.route_entries(raster)
-    listed = [e for e in entries if e[4] != "straight"]
-    body = via[-2][len("Ways: "):]
-    assert body == "all straight" if not listed else body.count(";") == len(listed) - 1
-    for colour, kind, x, y, way, v in listed:
-        assert f"{colour} {kind} {x},{y} " + (f"via {v[0]},{v[1]}" if way == "via" else "no way") in body
-
-
 def test_via_line_without_a_gripper_in_the_raster_routes_nothing():
     scene = generate_scene(split_seed("val", 7_402), "complex")
     raster = encode_scene(scene).replace("@", " ")
@@ -419,7 +333,6 @@ def test_template_grammar_reads_every_template_and_connector():
             (g.kind, g.obj, g.target) for g in plan), text
     assert len(seen_connectors) == len(CONNECTORS) and len(seen_templates) >= 10
     assert template_clauses("Dance.") is None  # a clause with no colour: not followed
-    assert prompts.next_view("Dance.", encode_scene(generate_scene(split_seed("val", 1), "simple"))) == "Next: unknown"
 
 
 def _erring_step(rnd, scene, teacher, state, raster, frames, acts):
@@ -437,76 +350,48 @@ def _erring_step(rnd, scene, teacher, state, raster, frames, acts):
     return step(scene, state, action)[0]
 
 
-def test_next_line_follows_the_simulators_progress_through_mistakes():
-    """The tracked clause is read from the rasters and the previous actions only; along val rollouts of
-    multi-clause scenes by a teacher that a third of the time does something else (a MOVE to a random
-    entity, a grip) it agrees with the simulator's own progress, out-of-order visits and wrong drops
-    included."""
+def test_holding_and_put_events_follow_the_simulator_through_mistakes():
+    """Along teacher episodes that err a third of the time (MOVEs to random entities, grips anywhere), the
+    Holding line names the object the simulator's gripper holds, and each DROP adds the event the
+    simulator's state shows: "put" on the target the object now sits on, else "dropped"."""
     import random
 
-    rnd = random.Random(0)
-    agree = total = advanced = 0
+    from asciivla.core.scene import PLACE_THRESHOLD
+
+    rnd, checked, wrong = random.Random(0), 0, []
     for i in range(40):
-        scene = generate_scene(split_seed("val", 7_100 + i), ("simple", "complex")[i % 2])
-        if len(scene.plan) < 2:
-            continue
-        teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
-        while not state.done:
+        scene = generate_scene(split_seed("val", 7_500 + i), ("simple", "complex")[i % 2])
+        teacher, state, frames, acts = Teacher(scene), initial_state(scene), [], []
+        while not state.done and len(acts) < 30:
             raster = encode_scene(scene, state)
-            got = prompts.clause_progress(scene.instruction, raster, tuple(acts), tuple(frames))
-            agree += got == state.progress
-            total += 1
-            advanced += state.progress > 0
             state = _erring_step(rnd, scene, teacher, state, raster, frames, acts)
-    assert total >= 150 and advanced >= 50, (total, advanced)
-    assert agree / total >= 0.98, (agree, total)
-    assert prompts.clause_progress(scene.instruction, raster, tuple(acts), ()) is None  # rasters missing
+            now = encode_scene(scene, state)
+            events, held = prompts.episode_events(now, tuple(acts), tuple(frames))
+            checked += 1
+            if held != state.held:
+                wrong.append((scene.seed, acts[-1], held, state.held))
+            if acts[-1] == "GRIP(DROP)" and events and events[-1][0] in ("put", "dropped"):
+                obj = events[-1][1]
+                pos = dict(state.objects).get(obj)
+                on = [t.color for t in scene.targets if pos is not None and math.dist(pos, (t.x, t.y)) <= PLACE_THRESHOLD]
+                if (events[-1][0] == "put") != bool(on) or (on and events[-1][2] not in on):
+                    wrong.append((scene.seed, events[-1], on))
+    assert checked >= 300 and len(wrong) <= checked // 50, wrong
 
 
-def test_goal_line_names_the_cell_the_simulators_next_subgoal_needs():
-    """The "slots-goal" Next line's entity and cell, read from the rasters and the previous actions only,
-    is the one the simulator's state needs next (the clause's object until it is held, then its target)
-    along val rollouts of a teacher that a third of the time does something else."""
-    import random
+def _erring_step(rnd, scene, teacher, state, raster, frames, acts):
+    """One step of a teacher that a third of the time does something else (a MOVE to a random entity, a
+    grip); the raster and the canonical action are appended to the episode's `frames` and `acts`."""
+    from asciivla.core import dsl
 
-    rnd = random.Random(1)
-    agree = total = 0
-    for i in range(30):
-        scene = generate_scene(split_seed("val", 7_300 + i), ("simple", "complex")[i % 2])
-        teacher, state, acts, frames = Teacher(scene), initial_state(scene), [], []
-        while not state.done:
-            raster = encode_scene(scene, state)
-            line = prompts.next_view(scene.instruction, raster, tuple(acts), tuple(frames), goal=True)
-            if state.progress < len(scene.plan):
-                goal = scene.plan[state.progress]
-                if goal.kind == "place" and state.held != goal.obj:
-                    word, (x, y) = f"{goal.obj} object", state.object_pos(goal.obj)
-                else:
-                    word = f"{goal.target} target"
-                    x, y = next((t.x, t.y) for t in scene.targets if t.color == goal.target)
-                m = re.search(r", to (\w+ \w+) (\d+),(\d+)$", line)
-                total += 1
-                agree += bool(m) and m.group(1) == word and \
-                    math.dist((x / CELL_PX, y / CELL_PX), (int(m.group(2)), int(m.group(3)))) <= TOL
-            state = _erring_step(rnd, scene, teacher, state, raster, frames, acts)
-    assert total >= 150, total
-    assert agree / total >= 0.95, (agree, total)
-
-
-def test_goal_line_says_when_the_clauses_entity_is_not_seen():
-    """On undefined scenes the line says "not seen" exactly when the entity the first clause needs first
-    is missing from the scene (an absent target of a place clause only shows once its object is held)."""
-    missing = 0
-    for i in range(30):
-        scene = generate_scene(split_seed("val", 7_500 + i), "undefined")
-        clause = template_clauses(scene.instruction)[0]
-        kind, obj, tgt = clause
-        want = obj if kind == "place" else tgt
-        there = [o.color for o in scene.objects] if kind == "place" else [t.color for t in scene.targets]
-        line = prompts.next_view(scene.instruction, encode_scene(scene, initial_state(scene)), goal=True)
-        assert line.endswith(" not seen") == (want not in there), (scene.instruction, line)
-        missing += want not in there
-    assert missing >= 5, missing
+    if rnd.random() < 1 / 3:
+        e = rnd.choice([*scene.objects, *scene.targets])
+        action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
+    else:
+        action = teacher.act(state)
+    frames.append(raster)
+    acts.append(dsl.format_action(dsl.parse(action)))
+    return step(scene, state, action)[0]
 
 
 def test_ways_line_tells_a_narrow_gap_from_a_wall():
@@ -524,12 +409,3 @@ def test_ways_line_tells_a_narrow_gap_from_a_wall():
     assert "no way" not in prompts.via_view(encode_scene(reach, initial_state(reach)), gaps=True)
 
 
-def test_slots_goal_prompt_is_slots_next_with_the_goal_and_the_gap():
-    scene = generate_scene(split_seed("val", 7_700), "narrow")
-    raster = encode_scene(scene, initial_state(scene))
-    nxt = prompts.user_message(scene.instruction, raster, profile="slots-next").split("\n")
-    goal = prompts.user_message(scene.instruction, raster, profile="slots-goal").split("\n")
-    assert len(nxt) == len(goal)
-    diff = [(a, b) for a, b in zip(nxt, goal) if a != b]
-    assert [a.split(":")[0] for a, _ in diff] == ["Next", "Ways"], diff
-    assert diff[0][1].startswith(diff[0][0] + ", ") and "narrow gap" in diff[1][1]

@@ -182,7 +182,7 @@ def test_ways_teacher_is_the_astar_teacher_without_obstacles():
 
 
 def test_via_teacher_moves_to_the_listed_via_point_and_still_succeeds():
-    """The "via" teacher (the labels of the slots-via profile's data) heads for the Ways line's via point
+    """The "via" teacher (the labels of the slots-facts profile's data) heads for the Ways line's via point
     of the entity it is after whenever the prompt lists one and that move is safe, else it is the A*
     teacher; along complex val rollouts it still succeeds without collisions."""
     import math

@@ -46,10 +46,10 @@ def test_counts_follow_the_chat_template(dataset, qwen3):
     from asciivla.training import fast
 
     row = fast.read_rows([dataset])[0]
-    sparse = tokens.token_lengths(dataset, qwen3, profile="sparse")
-    text = fast.prompt_text(qwen3, row["obs"], read_manifest(dataset)["history"], "sparse") + fast.completion_text(qwen3, row["action"])
-    assert len(sparse) == len(lengths) and sparse[0] == len(qwen3(text, add_special_tokens=False)["input_ids"])
-    assert sparse[0] < lengths[0]  # the sparse view is shorter than the paper's raster prompt
+    facts = tokens.token_lengths(dataset, qwen3, profile="slots-facts")
+    text = fast.prompt_text(qwen3, row["obs"], read_manifest(dataset)["history"], "slots-facts") + fast.completion_text(qwen3, row["action"])
+    assert len(facts) == len(lengths) and facts[0] == len(qwen3(text, add_special_tokens=False)["input_ids"])
+    assert facts[0] < lengths[0]  # the entity list is shorter than the paper's raster prompt
     # later steps carry earlier rasters (frames:2), so they are longer, and all fit the paper's budget
     assert lengths.max() > lengths[0] and lengths.max() <= tokens.PAPER_MAX_LENGTH
 

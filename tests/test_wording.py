@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import pytest
@@ -87,10 +88,11 @@ def _teacher_prompts(regime: str, seed: int, w: str) -> list[str]:
 
 
 @pytest.mark.parametrize("regime", REGIMES)
-def test_slots_facts_prompt_differs_between_wordings_only_in_the_instruction_line(regime):
+def test_slots_facts_prompt_differs_between_wordings_only_in_the_instruction_line(regime, monkeypatch):
     """Nothing in the default profile's prompt is computed from the instruction's words: two wordings of
     the same plan and scene give prompts that differ only in the Instruction line, at every step of a
-    teacher episode. The same check fails for "slots-goal", whose Next line parses the instruction."""
+    teacher episode. The same check fails for a profile with one part more that parses the instruction
+    (the retired "slots-goal" had one, its Next line)."""
     for k in range(3):
         seed = split_seed("val", 9_300 + k)
         base, other = _teacher_prompts(regime, seed, "templates"), _teacher_prompts(regime, seed, "held-out")
@@ -105,9 +107,13 @@ def test_slots_facts_prompt_differs_between_wordings_only_in_the_instruction_lin
     from asciivla.core.sim import initial_state
 
     raster = encode_scene(scene, initial_state(scene))
-    goal = [prompts.user_message(reword(scene, w).instruction, raster, profile="slots-goal").split("\n")[1:]
-            for w in ("templates", "held-out")]
-    assert goal[0] != goal[1]  # the legacy profile reads the words: the test can tell
+    parsed = prompts.Part("clauses", ("instruction verbatim",), lambda st: [f"Next: {template_clauses(st.instruction)}"])
+    facts = prompts.PROFILE_SPECS["slots-facts"]
+    monkeypatch.setitem(prompts.PARTS, "clauses", parsed)
+    monkeypatch.setitem(prompts.PROFILE_SPECS, "leaky", dataclasses.replace(facts, name="leaky", parts=facts.parts + ("clauses",)))
+    leaky = [prompts.user_message(reword(scene, w).instruction, raster, profile="leaky").split("\n")[1:]
+             for w in ("templates", "held-out")]
+    assert leaky[0] != leaky[1]  # a line parsed from the words: the test can tell
 
 
 def test_events_line_reports_visits_and_placements_in_order():

@@ -132,7 +132,7 @@ def prompt(obs: dict, history_mode: str = "actions", profile: str = "paper",
     profile (its meta.json): the same messages `observation.prompt` gives eval, serve and deploy.
 
     `earlier_rasters`: the episode's earlier observations' `ascii`, oldest first (one per previous action),
-    which the profiles in `prompts.EARLIER_RASTERS` ("slots-goal", the shipped default's, among them) read;
+    which the profiles in `prompts.EARLIER_RASTERS` ("slots-facts", the shipped default's) read;
     the observation itself holds only the current raster."""
     from .acting.observation import observe
     from .acting.observation import prompt as _prompt

@@ -70,7 +70,7 @@ VIA_MATCH = 4  # grid cells between the teacher's goal and the raster-read entit
 
 
 def via_move(teacher, ob: Observation, move: dsl.Move) -> dsl.Move:
-    """The "via" teacher's MOVE: where the teacher heads for an entity that the "slots-via" prompt lists
+    """The "via" teacher's MOVE: where the teacher heads for an entity that the prompt's Ways line lists
     with a via point (`prompts.route_entries` of the raster the policy sees), the MOVE to that point when
     it is collision-free in the simulator; else the A* teacher's own `move`. The detours of its data are
     then the numbers the prompt shows."""

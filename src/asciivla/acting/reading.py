@@ -1,6 +1,6 @@
 """The reading task: what a language model can read from an ASCII raster, scored against the simulator.
 
-A reading lists what the "slots" prompt profile (`prompts.slot_view`) lists, in its vocabulary: the
+A reading lists what the prompt's entity lines (`prompts.slot_view`) list, in their vocabulary: the
 gripper's cell, each object and each target with its colour word and its centre, and each obstacle with
 its box, all in action-grid cells (192x108; one raster column or row is 2 cells):
 

@@ -182,7 +182,7 @@ def run_episodes(
         batch_size: how many episodes step together (one policy call per lockstep step).
         label_with_teacher: also record the teacher's action for every visited state (DAgger).
         teacher: which teacher labels them: "astar", "ways" (detours through listed way points) or "via"
-            (detours through the "slots-via" prompt's via points).
+            (detours through the via points of the "slots-facts" prompt's Ways line).
         want_rgb: also give policies (and logs) the 54x96 RGB frame.
         on_episode: called with (index, log) as each episode finishes (e.g. to stream to disk).
         progress: show a tqdm bar (a string is its description).

@@ -112,7 +112,7 @@ class DaggerConfig:
     init_adapter: Path | None = None
     """continue this LoRA adapter in stage 0 instead of starting a fresh one (e.g. models/smollm2-135m-ascii)"""
     teacher: str = "astar"
-    """which teacher makes stage 0's data and labels the rollouts: astar, ways (detours through the way points of --profile ways) or via (detours through the via points of --profile slots-via)"""
+    """which teacher makes stage 0's data and labels the rollouts: astar, ways (detours through the way points of --profile ways) or via (detours through the via points of the Ways line of --profile slots-facts)"""
 
     def __post_init__(self):
         self.out = Path(self.out)
@@ -529,7 +529,7 @@ class CollectConfig:
     shard_episodes: int = 250
     """episodes per shard (the unit of resume)"""
     teacher: str = "astar"
-    """which teacher labels the states: astar, ways (detours through the "ways" profile's way points) or via (through the "slots-via" profile's via points)"""
+    """which teacher labels the states: astar, ways (detours through the "ways" profile's way points) or via (through the via points of the "slots-facts" profile's Ways line)"""
     wording: str = "templates"
     """the instructions' language (docs/wording.md): templates | train (the training families, and the
     templates one time in three); held-out families never enter training data"""

@@ -9,7 +9,7 @@ kind, how well each obstacle box was read (IoU), what is missing and what was ma
   (`reading.reading_prompt`) of the raster in `--encoding`: by default the one a reading run
   (`asciivla train --task reading`) was trained on, from its meta.json; another is refused;
 - `truth`: the ground truth written back (scores 100 %: a check of the scorer);
-- `slots`: the "slots" profile's parser of the raster (`prompts.slot_view`), what the controller's entity
+- `slots`: the entity lines' parser of the raster (`prompts.slot_view`), what the controller's entity
   list shows: the bound a reading model has to meet to replace it.
 
 Writes metrics.json (all states, by regime, by obstacle count) and readings.jsonl (per state: id,

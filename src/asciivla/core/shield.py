@@ -262,7 +262,7 @@ class Shield:
         """How the gripper shown in `raster` gets to grid cell (x, y): "pass" when the straight MOVE is
         clear or the gripper is within `reach` px of the cell already, "detour" with the first waypoint
         (`executed`) of the raster path, "stop" when the raster holds no way. The decision the shield would
-        take on MOVE(x,y), with the goal allowed `reach` px from the cell (the "slots-via" prompt's `Ways:`)."""
+        take on MOVE(x,y), with the goal allowed `reach` px from the cell (the "slots-facts" prompt's `Ways:`)."""
         rm = _raster_map(raster)
         move = dsl.Move(int(x), int(y))
         if rm.gripper is not None and math.dist(rm.gripper, grid_to_px(x, y)) <= reach:

@@ -49,7 +49,7 @@ class GenerateConfig:
     rgb: bool = True
     """also store the 96x54 RGB frame as PNG bytes (for VLM training)"""
     teacher: str = "astar"
-    """astar: the A* teacher's waypoints; ways: detours through the way points the "ways" prompt profile lists; via: detours through the via points the "slots-via" profile lists"""
+    """astar: the A* teacher's waypoints; ways: detours through the way points the "ways" prompt profile lists; via: detours through the via points the "slots-facts" profile's Ways line lists"""
     wording: str = "templates"
     """the instructions' language (docs/wording.md): templates (the project's own) | train (the training
     families, and the templates one time in three); held-out families never enter training data"""

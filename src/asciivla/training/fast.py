@@ -6,7 +6,7 @@ What it does differently from the Hugging Face `Trainer` path (`--engine trainer
   LoRA weights and the optimizer kept in fp32 (autocast);
 - the LM head runs only at the positions whose next token is a label (the action), not over the whole
   prompt: over a 49k vocabulary that head is about a fifth of the forward FLOPs and most of the memory;
-- a prompt profile without the constant system prompt (`--profile compact|sparse|blobs|slots`), recorded in the
+- a prompt profile without the constant system prompt (`--profile ways|slots-facts`), recorded in the
   run's meta.json and applied the same way by eval, serve, play and deploy;
 - batches grouped by length (little padding), examples tokenized once up front;
 - learning probes: every `--probe-every` optimizer steps, greedy decoding on a fixed set of held-out
@@ -393,7 +393,7 @@ def objective_loss(model, batch: list[tuple], pad_id: int, autocast_dtype, devic
 
 # --- probes -----------------------------------------------------------------------------------------
 
-PROFILE_TEACHER = {"ways": "ways", "slots-via": "via", "slots-next": "via", "slots-goal": "via", "slots-facts": "via"}  # the teacher whose labels a profile's probe compares with
+PROFILE_TEACHER = {"ways": "ways", "slots-facts": "via"}  # the teacher whose labels a profile's probe compares with
 
 def probe_states(n: int = 300, start: int = PROBE_START, teacher: str = "astar") -> list[dict]:
     """A fixed set of >= n held-out teacher states: every step of teacher episodes on val seeds (the split every choice is made on),

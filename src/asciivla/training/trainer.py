@@ -103,19 +103,10 @@ class TrainConfig:
     regimes in turn (default 2000; ~40 ms each to generate at the start, and again on resume); --epochs
     passes over them"""
     profile: str = prompts.DEFAULT_PROFILE
-    """prompt profile (fast engine): paper (system prompt + raster), compact (raster, no system prompt),
-    sparse (labelled rows of class runs, no system prompt), blobs (the raster read as a list of gripper, objects,
-    targets and obstacle boxes with their grid coordinates, no system prompt), slots (blobs with one slot
-    per colour for objects and targets, and obstacles with the borders they touch and whether they close
-    off floor), slots-tail (the slots lines with what changes each step last, for the prefix cache),
-    slots-placed (slots-tail and a Placed line: which objects sit on a target, read from the rasters),
-    slots-via (slots-tail and a Ways line: the first waypoint of a raster-planned path to each entity the
-    straight way misses; train it on --teacher via data), slots-next (slots-via and a Next line: the
-    instruction's clause still to do, tracked over the episode's rasters),
-    slots-goal (slots-next whose Next line names the entity and cell the clause needs next and whose Ways
-    line says whether a narrow gap or a wall cuts an entity off; the shipped default's),
-    raster (the class raster, no system prompt), slots+raster (both), ways (slots+raster with way-round
-    points and blocked marks); recorded in meta.json for eval/serve/deploy"""
+    """prompt profile (fast engine): paper (system prompt + the raster, the paper's), ways (the class raster
+    and its entity list with way-round points and blocked marks; train it on --teacher ways data) or
+    slots-facts (the shipped default's: the entity list, what the rasters show happened, and each entity's
+    way or gap verdict; train it on --teacher via data); recorded in meta.json for eval/serve/deploy"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
     later_steps: float = 1.0
