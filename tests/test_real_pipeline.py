@@ -115,6 +115,21 @@ def test_color_masks_classify_nominal_palette(cfg):
     assert not any(v[5:45, :].any() for v in m.values())  # background is nothing
 
 
+def test_a_dark_obstacle_tinted_blue_is_an_obstacle_not_a_blue_entity(cfg):
+    """A black obstacle drawn with a cyan-blue tint ((34, 54, 58): a test scene's, after the scene's colour
+    jitter) has the blue band's hue and nearly its saturation; on a dim, noisy photo part of it passed as
+    blue, and the recomposed raster showed a blue object inside the obstacle (a phantom the controller
+    then named). Dark is an obstacle whatever its hue."""
+    img = np.zeros((120, 240, 3), np.uint8)
+    img[:] = (128, 128, 120)
+    img[20:100, 20:100] = (34, 54, 58)
+    img[20:100, 60:100, 2] = 66  # bluer still: HSV (101, 124, 66), inside the blue band (hue 95-132, S >= 110, V >= 50)
+    img[20:100, 140:220] = (50, 90, 215)  # a real blue object beside it
+    m = mk.color_masks(img, cfg.masks)
+    assert m["obstacle"][20:100, 20:100].all() and not m["blue"][20:100, 20:100].any()
+    assert m["blue"][20:100, 140:220].all() and not m["obstacle"][20:100, 140:220].any()
+
+
 def test_denoise_drops_speckle_keeps_entities(cfg):
     rng = np.random.default_rng(0)
     mask = rng.random((400, 400)) < 0.02  # salt noise

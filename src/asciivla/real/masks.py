@@ -52,14 +52,16 @@ def color_masks(rgb: np.ndarray, cfg: dict) -> dict[str, np.ndarray]:
     if cfg.get("flatten_light"):
         v = flatten_light(v, cfg.get("background_v", 128))
     out = {}
+    # a dark pixel is an obstacle's whatever its hue: a black obstacle tinted towards cyan or blue reaches
+    # the blue band's hue and saturation at a V no object or target has (they are bright, V >= ~150)
+    dark = v <= cfg["dark"]["v_max"]
     taken = np.zeros(h.shape, bool)
     for name in ENTITY_MASKS:
         c = cfg[name]
-        out[name] = _hue_in(h, c["h"]) & (s >= c["s_min"]) & (v >= c["v_min"])
+        out[name] = _hue_in(h, c["h"]) & (s >= c["s_min"]) & (v >= c["v_min"]) & ~dark
         taken |= out[name]
     w = cfg["white"]
     out["white"] = (s <= w["s_max"]) & (v >= w["v_min"])
-    dark = v <= cfg["dark"]["v_max"]
     o = cfg["other"]
     out["obstacle"] = dark | ((s >= o["s_min"]) & (v >= o["v_min"]) & ~taken)
     return out
