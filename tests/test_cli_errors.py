@@ -132,3 +132,18 @@ def test_undefined_rates_are_null_not_nan(tmp_path):
     assert m["unreachable.detect"] is None and m["unreachable.subtype_acc"] is None
     assert m["reachable.success"] == 100.0
     assert Path(tmp_path / "ev" / "metrics.md").exists()
+
+
+def test_an_adapter_of_a_retired_profile_is_refused_in_one_line(tmp_path, capsys):
+    """An adapter trained on a profile retired in increment 22 (its meta.json says "slots-goal") is refused
+    before its model loads, in one line naming what to do, with exit 2."""
+    from asciivla.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    old = tmp_path / "old"
+    shutil.copytree(root / "models" / "smollm2-135m-ascii", old)
+    meta = json.loads((old / "meta.json").read_text())
+    (old / "meta.json").write_text(json.dumps({**meta, "profile": "slots-goal"}))
+    assert main(["eval", "--policy", f"hf:{old}", "--episodes-per-regime", "1", "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'slots-goal' is retired" in err[0] and "commit that shipped it" in err[0], err

@@ -105,6 +105,8 @@ def test_every_profile_builds_from_the_same_fields():
         assert prompts.user_message(scene.instruction, raster, "none", profile=profile).count("Previous actions") == 0
     with pytest.raises(ValueError, match="prompt profile"):
         prompts.messages("x", raster, profile="bogus")
+    with pytest.raises(ValueError, match="'slots-goal' is retired .* the asciivla commit that shipped it"):
+        prompts.messages("x", raster, profile="slots-goal")  # an old adapter's meta.json: told what to do
 
 
 def test_only_the_instruction_part_reads_the_instruction():

@@ -499,7 +499,14 @@ EARLIER_RASTERS = tuple(name for name, p in PROFILE_SPECS.items()
                         if any("earlier rasters" in PARTS[n].sources for n in p.parts if n != "earlier images"))
 
 
+RETIRED = ("compact", "sparse", "blobs", "slots", "slots-tail", "slots-placed", "slots-via", "slots-next", "slots-goal",
+           "raster", "slots+raster")
+
+
 def check_profile(profile: str) -> str:
+    if profile in RETIRED:
+        raise ValueError(f"prompt profile {profile!r} is retired (increment 22): an adapter trained on it runs with the "
+                         f"asciivla commit that shipped it (docs/results.md, 'Reproduce'); profiles now: {', '.join(PROFILES)}")
     if profile not in PROFILE_SPECS:
         raise ValueError(f"prompt profile must be one of {', '.join(PROFILES)}, got {profile!r}")
     return profile

@@ -109,7 +109,12 @@ class HFPolicy:
         self.wants_rgb = self.vision
         self.history = history or self.meta.get("history") or prompts.DEFAULT_HISTORY
         prompts.HistorySpec.parse(self.history)
-        self.profile = prompts.check_profile(profile or self.meta.get("profile") or prompts.DEFAULT_PROFILE)
+        try:
+            self.profile = prompts.check_profile(profile or self.meta.get("profile") or prompts.DEFAULT_PROFILE)
+        except ValueError as e:  # an adapter of a retired profile, or a meta.json edited by hand: the user's input
+            from ..core.errors import InputError
+
+            raise InputError(f"hf:{path}: {e}") from None
 
         model, proc = loading.load_base(base, self.vision, dtype=dtype)
         if adapter:
