@@ -22,13 +22,13 @@ def test_shipped_adapter_loads_offline_and_acts():
     from asciivla.policies.shipped import default_policy, missed_bars, not_ready, shipped_rows, summary
 
     spec, why = default_policy()
-    # the shipped adapter (increment 21) passes every bar, so it is the default; a shipped adapter that
+    # the shipped adapter (increment 22) passes every bar, so it is the default; a shipped adapter that
     # does not is the teacher with a line naming each bar (test_a_measured_but_not_shipped_row_is_history_only)
     assert not_ready(d) is None and missed_bars(shipped_rows(d / "ledger.jsonl")[-1]["closed_loop"]) == []
     assert spec == default_policy_spec() == f"hf:{d}" and why is None
-    assert summary(d) == ("shipped controller: increment 21, 63,734 training examples; on 250 held-out episodes "
+    assert summary(d) == ("shipped controller: increment 22, 68,446 training examples; on 250 held-out episodes "
                           "with instructions in templates wording (docs/wording.md), "
-                          f"the model alone (no shield): reachable success 82%, collisions 8%, UNREACHABLE detected 99% (details: {d / 'README.md'})")
+                          f"the model alone (no shield): reachable success 85%, collisions 4%, UNREACHABLE detected 100% (details: {d / 'README.md'})")
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package
     card = (d / "README.md").read_text()
