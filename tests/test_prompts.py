@@ -381,21 +381,6 @@ def test_holding_and_put_events_follow_the_simulator_through_mistakes():
     assert checked >= 300 and len(wrong) <= checked // 50, wrong
 
 
-def _erring_step(rnd, scene, teacher, state, raster, frames, acts):
-    """One step of a teacher that a third of the time does something else (a MOVE to a random entity, a
-    grip); the raster and the canonical action are appended to the episode's `frames` and `acts`."""
-    from asciivla.core import dsl
-
-    if rnd.random() < 1 / 3:
-        e = rnd.choice([*scene.objects, *scene.targets])
-        action = rnd.choice([f"MOVE({int(e.x // CELL_PX)},{int(e.y // CELL_PX)})", "GRIP(PICK)", "GRIP(DROP)"])
-    else:
-        action = teacher.act(state)
-    frames.append(raster)
-    acts.append(dsl.format_action(dsl.parse(action)))
-    return step(scene, state, action)[0]
-
-
 def test_ways_line_tells_a_narrow_gap_from_a_wall():
     """ "no way (narrow gap)" on the narrow regime's scenes, "no way (blocked)" on the blocked regime's:
     a point's way over the raster's free floor tells them apart."""

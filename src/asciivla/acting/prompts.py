@@ -468,10 +468,6 @@ class Profile:
     system: bool
     reads: str
 
-    @property
-    def sources(self) -> tuple[str, ...]:
-        return tuple(dict.fromkeys(src for name in self.parts for src in PARTS[name].sources))
-
 
 def _as_is(raster: str) -> str:
     return raster
