@@ -279,3 +279,36 @@ def test_later_steps_keeps_every_first_step_and_a_fixed_share_of_the_rest(data):
     with pytest.raises(ValueError):
         read_rows([data], 1.5)
 
+
+
+def test_a_noting_run_labels_each_step_with_its_plan_clause_and_its_policy_decodes_note_then_action(data, tmp_path):
+    from asciivla.core import dsl
+    from asciivla.core.notes import NOTE_TOKENS, clause_note
+    from asciivla.policies import Observation, load_policy
+    from asciivla.training.fast import read_rows
+    from asciivla.training.trainer import train
+
+    plain, noted = read_rows([data]), read_rows([data], notes=True)
+    assert len(plain) == len(noted)
+    for p, n in zip(plain, noted):
+        note, action = n["action"].split("\n")
+        assert note in dsl.NOTES and action == p["action"]
+    firsts = [n for n in noted if not n["obs"].actions]
+    assert all(n["action"].split("\n")[0] == clause_note(generate_scene(s, r).plan[0])
+               for n, (r, s) in zip(firsts, [(r, s) for r in ("simple", "blocked", "undefined") for s in (0, 1, 2, 3)]))
+
+    train(_cfg(data, tmp_path / "run", max_steps=2, notes=True))
+    assert json.loads((tmp_path / "run" / "meta.json").read_text())["notes"] is True
+    pol = load_policy(f"hf:{tmp_path / 'run'}", constrained=True)
+    assert pol.notes and pol.max_new_tokens == 12 + NOTE_TOKENS
+    scene = generate_scene(0, "simple")
+    ob = Observation(scene.instruction, render.encode_scene(scene), ())
+    out = pol.act([ob])[0]
+    note, _ = dsl.split_note(out)  # the grammar makes the untrained model write a note, then an action
+    assert note in dsl.NOTES and dsl.try_parse(out)[0] is not None
+    # a run without notes keeps its resume fingerprint from before notes existed
+    from asciivla.training.fast import resume_fingerprint
+
+    meta = {"data_manifests": {"d": "x"}, "config": {"model": "m"}}
+    assert resume_fingerprint(meta) == resume_fingerprint({**meta, "config": {"model": "m", "notes": False}})
+    assert resume_fingerprint(meta) != resume_fingerprint({**meta, "config": {"model": "m", "notes": True}})

@@ -9,7 +9,11 @@ What the parser accepts, exactly:
 - spaces or tabs may stand right after "(", on either side of ",", and right before ")";
   none between the keyword and "(";
 - keywords and arguments are upper case; integers are plain decimal digits (no sign), at most 4;
-- nothing else: no trailing text, no second command, at most 64 characters in all.
+- nothing else: no trailing text, no second command, at most 64 characters in all;
+- one exception: a model may write one note line before its command, the clause it is working on
+  (`NOTES`, e.g. "Now: put blue on green target"), as a chain-of-thought step trained from the teacher's
+  plan (`core.notes`). `split_note` takes it off; the note is the model's reading, never input to code
+  that acts, and a text whose first line starts "Now:" but is no note is malformed.
 Every rejection is a `DSLError` subclass; the parser never raises anything else.
 The canonical form (what `format_action` writes) has no spaces: `MOVE(12,40)`.
 """
@@ -19,7 +23,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from .scene import GRID_H, GRID_W
+from .scene import COLORS, GRID_H, GRID_W
 
 MAX_LEN = 64
 
@@ -61,16 +65,35 @@ Action = Move | Grip | Unreachable
 GRIP_MODES = ("PICK", "DROP")
 REASONS = ("BLOCKED", "NARROW", "UNDEFINED")
 
+NOTE_PREFIX = "Now: "
+# every note a model may write: the clause of the plan it works on, in the words of the Events line
+NOTES = tuple(f"{NOTE_PREFIX}visit {t} target" for t in COLORS) + tuple(
+    f"{NOTE_PREFIX}put {o} on {t} target" for o in COLORS for t in COLORS)
+
 _WS = r"[ \t]*"
 _CALL = re.compile(rf"([A-Za-z_]+)\({_WS}([^()]*?){_WS}\)")
 _MOVE_ARGS = re.compile(rf"([0-9]{{1,4}}){_WS},{_WS}([0-9]{{1,4}})")
 
 
+def split_note(text: str) -> tuple[str | None, str]:
+    """(note, the rest) of a model output: the note line (one of `NOTES`) when the text starts with
+    one, else (None, text). A first line that starts like a note but is none raises `MalformedAction`."""
+    s = text.lstrip(" \t\r\n")
+    if not s.startswith(NOTE_PREFIX.rstrip()):
+        return None, text
+    line, _, rest = s.partition("\n")
+    line = line.rstrip(" \t\r")
+    if line not in NOTES:
+        raise MalformedAction(f"not a note: {line[:40]!r}")
+    return line, rest
+
+
 def parse(text: object) -> Action:
-    """Parse one action; raise a `DSLError` subclass if `text` is not exactly one valid command."""
+    """Parse one action (after an optional note line, `split_note`); raise a `DSLError` subclass if
+    `text` is not exactly one valid command."""
     if not isinstance(text, str):
         raise MalformedAction(f"expected a string, got {type(text).__name__}")
-    s = text.strip(" \t\r\n")
+    s = split_note(text)[1].strip(" \t\r\n")
     if len(s) > MAX_LEN:
         raise MalformedAction(f"longer than {MAX_LEN} characters")
     m = _CALL.fullmatch(s)

@@ -12,6 +12,9 @@ Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted k
 - invalid_action_rate: share of all policy outputs that were not one valid DSL action;
 - guard.replaced, guard.stops, reachable.guard_stop (runs with `--guard`): MOVEs the progress guard
   replaced, and episodes it ended once their searches were spent (`acting/guard.py`, MAX_SEARCHES);
+- notes.steps, notes.match (a model trained with notes, `core.notes`): the steps of the episodes whose
+  outputs carried notes, and the share of them whose note names the clause the teacher's plan was on at
+  that state (the model's reading of which clause is next, scored; a step without a note is no match);
 - counts.<regime> and counts.episodes.
 
 Camera runs (`--camera synthetic`, named `<policy>+camera`) add, over every frame perceived:
@@ -44,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from ..acting.rollout import EpisodeLog, EpisodeSpec, run_episodes
+from ..core import dsl, notes
 from ..core.cli_args import parse_args, run_dir
 from ..core.errors import require
 from ..core.scene import REGIMES
@@ -92,6 +96,7 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
         m["guard.replaced"] = guarded  # MOVEs the progress guard replaced (runs with --guard)
         m["guard.stops"] = stops  # episodes it ended after MAX_SEARCHES searches
         m["reachable.guard_stop"] = _pct(e.outcome == "guard_stop" for e in reach)
+    m.update(note_metrics(episodes))
     n_steps = sum(len(e.steps) for e in episodes)
     took = [s.decide_s for e in episodes for s in e.steps if s.decide_s is not None]
     if took:  # each step's lockstep pass (policy call, guard, shield, simulator), over the steps
@@ -100,6 +105,26 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
     m["counts.episodes"] = len(episodes)
     m["counts.steps"] = n_steps
     return m
+
+
+def note_metrics(episodes: list[EpisodeLog]) -> dict:
+    """notes.steps / notes.match (see the module doc); nothing when no output carried a note."""
+    said, match = 0, 0
+    for e in episodes:
+        wrote = [_note(s.raw) for s in e.steps]
+        if not any(wrote):
+            continue
+        truth = notes.episode_notes(e.scene, [s.action for s in e.steps])
+        said += len(wrote)
+        match += sum(w == t for w, t in zip(wrote, truth))
+    return {"notes.steps": said, "notes.match": 100.0 * match / said} if said else {}
+
+
+def _note(raw: str) -> str | None:
+    try:
+        return dsl.split_note(raw)[0]
+    except dsl.DSLError:
+        return None
 
 
 def camera_metrics(episodes: list[EpisodeLog]) -> dict:
@@ -328,11 +353,18 @@ class EvalShard:
     camera: Callable | None = None  # `run_episodes`' camera factory (`--camera`), None for the simulator's raster
 
 
+def _shield(on: bool, camera) -> Shield | None:
+    """The run's shield: none, the simulator raster's, or a camera's perceived raster's (wider margins)."""
+    if not on:
+        return None
+    return Shield.perceived() if camera is not None else Shield()
+
+
 def run_shard(job: EvalShard) -> tuple[list[EpisodeLog], dict]:
     """One shard's episodes and the facts of the policy that ran them (`policy_facts`)."""
     policy = worker_policy(job.policy, **dict(job.options))
     logs = run_episodes(policy, list(job.specs), batch_size=job.batch_size,
-                        want_rgb=getattr(policy, "wants_rgb", False), shield=Shield() if job.shield else None,
+                        want_rgb=getattr(policy, "wants_rgb", False), shield=_shield(job.shield, job.camera),
                         guard=job.guard, camera=job.camera)
     return logs, policy_facts(policy)
 
@@ -373,7 +405,7 @@ def serial_rollouts(a: EvalArgs, policy, specs: list[EpisodeSpec], on_episode=No
                     ) -> tuple[list[EpisodeLog], dict]:
     """All of `specs` in this process, one policy stepping `a.batch_size` episodes together."""
     episodes = run_episodes(policy, specs, batch_size=a.batch_size, want_rgb=getattr(policy, "wants_rgb", False),
-                            on_episode=on_episode, progress="eval", shield=Shield() if a.shield else None,
+                            on_episode=on_episode, progress="eval", shield=_shield(a.shield, camera),
                             guard=a.guard, camera=camera)
     return episodes, policy_facts(policy)
 
@@ -433,6 +465,8 @@ def cli_main(argv: list[str], cameras: dict[str, Callable] | None = None) -> int
               + (f"perception p50 {m['camera.perceive_s.p50']:.3f} s a frame; gripper off by p50 {m['camera.gripper_err_px.p50']:.1f} px, "
                  f"p95 {m['camera.gripper_err_px.p95']:.1f} px ({m['camera.gripper_within_cell']:.1f} % of frames within one cell)"
                  if "camera.gripper_err_px.p50" in m else ""))
+    if "notes.match" in m:
+        print(f"\nnotes: {m['notes.match']:.1f} % of {int(m['notes.steps'])} steps name the clause the plan was on")
     if "decision_s.p50" in m:
         print(f"\nper decision (one lockstep pass of up to {a.batch_size} episodes): p50 {m['decision_s.p50']:.3f} s, "
               f"p99 {m['decision_s.p99']:.3f} s")

@@ -10,7 +10,9 @@ answer is exactly the greedy one whatever the guess (a wrong guess only costs th
 - the grammar: text no other action could continue with (`MO` -> `VE(`, `GRIP(P` -> `ICK)`,
   `UN` -> `REACHABLE(`);
 - the prompt: inside `MOVE(`, the first `x,y` pair written in the prompt's image part that extends
-  the digits so far (a move to an entity copies its coordinates).
+  the digits so far (a move to an entity copies its coordinates);
+- the note a noting model writes first (`dsl.NOTES`): what every note starting with the text so far
+  continues with (`Now: ` at the start, ` target` and the newline after the last colour word).
 """
 
 from __future__ import annotations
@@ -18,21 +20,18 @@ from __future__ import annotations
 import re
 from typing import Sequence
 
-from ..core.dsl import GRIP_MODES, REASONS
+from ..core.dsl import GRIP_MODES, NOTES, REASONS
 
 # every argument-free action of the DSL, spelt from its own word lists
 _FIXED = tuple(f"GRIP({m})" for m in GRIP_MODES) + tuple(f"UNREACHABLE({r})" for r in REASONS)
 _MOVE = "MOVE("
 _PAIR = re.compile(r"(?<![\d,-])(\d{1,3},\d{1,3})(?![\d,-])")  # not the ends of "86-97,38-49" ranges
+_NOTE_LINES = tuple(n + "\n" for n in NOTES)
 _IN_MOVE = re.compile(r"MOVE\((\d{0,3}(?:,\d{0,3})?)$")
 
 
-def forced_text(prefix: str) -> str:
-    """The text every DSL action that starts with `prefix` continues with (empty when they differ, and
-    inside a MOVE's digits)."""
-    if not prefix:
-        return ""
-    ends = [a[len(prefix):] for a in (_MOVE,) + _FIXED if a.startswith(prefix) and len(a) > len(prefix)]
+def _common(prefix: str, texts) -> str:
+    ends = [a[len(prefix):] for a in texts if a.startswith(prefix) and len(a) > len(prefix)]
     if not ends:
         return ""
     common = ends[0]
@@ -42,6 +41,18 @@ def forced_text(prefix: str) -> str:
             n += 1
         common = common[:n]
     return common
+
+
+def forced_text(prefix: str) -> str:
+    """The text every DSL action that starts with `prefix` continues with (empty when they differ, and
+    inside a MOVE's digits); inside a note (`dsl.NOTES`), what every note line starting so continues with,
+    and after a note line, the action's forced text."""
+    if not prefix:
+        return ""
+    line = prefix.rpartition("\n")[2]
+    if "\n" in prefix:
+        return _common(line, (_MOVE,) + _FIXED) if line else ""
+    return _common(prefix, (_MOVE,) + _FIXED) or _common(prefix, _NOTE_LINES)
 
 
 class DSLDraft:
@@ -57,7 +68,7 @@ class DSLDraft:
         if text != text.lstrip():
             return []
         more = forced_text(text)
-        m = _IN_MOVE.match(text)
+        m = _IN_MOVE.match(text.rpartition("\n")[2])
         if m is not None and not more:
             digits = m.group(1)
             more = next((p[len(digits):] + ")" for p in self.pairs if p.startswith(digits)), "")

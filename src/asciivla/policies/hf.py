@@ -65,7 +65,9 @@ class HFPolicy:
     Args:
         path: an `asciivla train` run directory or one of its checkpoints (meta.json + LoRA adapter),
             a bare adapter directory, a plain model path, a hub ID or a short name (`smollm2-135m`).
-        max_new_tokens: generation budget per action (the longest action is 14 characters).
+        max_new_tokens: generation budget per action (the longest action is 14 characters); a model trained
+            with notes (meta.json `notes`: it writes the clause it is on before the action, `core.notes`)
+            gets `NOTE_TOKENS` more.
         constrained: grammar-constrained decoding (always a valid action).
         history: prompt history mode; default: the run's meta.json, else "actions".
         batch_size: most observations per `generate` call (larger batches are split).
@@ -109,6 +111,11 @@ class HFPolicy:
         self.wants_rgb = self.vision
         self.history = history or self.meta.get("history") or prompts.DEFAULT_HISTORY
         prompts.HistorySpec.parse(self.history)
+        self.notes = bool(self.meta.get("notes", False))
+        if self.notes:
+            from ..core.notes import NOTE_TOKENS
+
+            self.max_new_tokens += NOTE_TOKENS
         try:
             self.profile = prompts.check_profile(profile or self.meta.get("profile") or prompts.DEFAULT_PROFILE)
         except ValueError as e:  # an adapter of a retired profile, or a meta.json edited by hand: the user's input
@@ -243,9 +250,26 @@ class HFPolicy:
         accept = list(accept) if accept is not None else [None] * len(batch)
         out: list[str | None] = []
         for c in range(0, len(batch), GUARD_CHUNK):  # a chunk's prompts stay in the prefix cache until completed
-            out += self._best_others([loading.chat_prompt(self.tok, self.messages(ob)) for ob in batch[c:c + GUARD_CHUNK]],
-                                     [list(av) for av in avoid[c:c + GUARD_CHUNK]], accept[c:c + GUARD_CHUNK],
+            texts = [loading.chat_prompt(self.tok, self.messages(ob)) for ob in batch[c:c + GUARD_CHUNK]]
+            if self.notes:
+                texts = self._with_notes(texts)
+            out += self._best_others(texts, [list(av) for av in avoid[c:c + GUARD_CHUNK]], accept[c:c + GUARD_CHUNK],
                                      branches, tries)
+        return out
+
+    def _with_notes(self, texts: list[str]) -> list[str]:
+        """A noting model's prompts followed by the note it writes there (greedy), so the other actions
+        are searched after the model's own reading of which clause it is on (a prompt whose output has
+        no note is left as it was)."""
+        from ..core import dsl
+
+        out = []
+        for text, (said, _, _) in zip(texts, self._generate_fast(texts, self.max_new_tokens)):
+            try:
+                note, _ = dsl.split_note(said)
+            except dsl.DSLError:
+                note = None
+            out.append(text + note + "\n" if note else text)
         return out
 
     def _best_others(self, texts: list[str], avoid: list[list[str]], accept: list, branches: int,
@@ -385,7 +409,7 @@ class HFPolicy:
         from ..inference.constrained import DSLLogitsProcessor
 
         if not hasattr(self, "_dsl"):
-            self._dsl = DSLLogitsProcessor(self.tok, prompt_len)
+            self._dsl = DSLLogitsProcessor(self.tok, prompt_len, notes=self.notes)
         self._dsl.prompt_len = prompt_len
         return self._dsl
 

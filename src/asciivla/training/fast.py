@@ -43,6 +43,8 @@ from ..acting import prompts, reading
 from ..acting.observation import Observation, Step, observe, prompt
 from ..core.errors import InputError
 from ..core.jsonl import read_jsonl
+from ..core.notes import NOTE_TOKENS, episode_notes, with_note
+from ..core.scenes import generate_scene
 from ..data import dataset
 from ..inference import hardware, loading
 from ..inference.greedy import body_and_head
@@ -77,19 +79,21 @@ def keep_row(episode_id: str, step: int, later_steps: float, seed: int = 0) -> b
     return zlib.crc32(f"{seed}/{episode_id}/{step}".encode()) / 2**32 < later_steps
 
 
-def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) -> list[dict]:
+def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0, notes: bool = False) -> list[dict]:
     """Training rows of one or more datasets (their demonstrations): each step's observation rebuilt
     from the dataset's columns (instruction, raster, and the episode's earlier steps: what they output
     and the rasters they saw), so any prompt profile and history mode, frames:K included, can be built
     from it; and the label. With `later_steps` < 1 only that fraction of the rows after each episode's
-    first step (`keep_row`). An episode with a step missing is refused: its history cannot be rebuilt."""
+    first step (`keep_row`). An episode with a step missing is refused: its history cannot be rebuilt.
+    With `notes`, the label is the note of the clause the teacher's plan is on at that step, then the
+    action (`core.notes`: the episode replayed from its seed and what ran)."""
     if not 0.0 <= later_steps <= 1.0:
         raise ValueError(f"later_steps must be in [0, 1], got {later_steps}")
     rows = []
     for d in data_dirs:
         episodes: dict[str, list[dict]] = {}  # in the order the dataset stores them
-        for r in dataset.read_records(d, ["episode_id", "step", "instruction", "ascii", "policy_action", "action",
-                                          "rejected"], demonstrations=True):
+        for r in dataset.read_records(d, ["episode_id", "step", "seed", "regime", "instruction", "ascii", "policy_action",
+                                          "action", "rejected"], demonstrations=True):
             episodes.setdefault(r["episode_id"], []).append(r)
         for eid, steps in episodes.items():
             steps.sort(key=lambda r: int(r["step"]))
@@ -98,11 +102,21 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0) ->
                 raise ValueError(f"{d}: episode {eid} has steps {found}, not 0..n-1: "
                                  "the history of its later steps cannot be rebuilt")
             earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # what ran, under a shield too
+            said = _notes(steps) if notes else None
             for i, r in enumerate(steps):
                 if keep_row(eid, i, later_steps, seed):
-                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": r["action"],
-                                 "rejected": r["rejected"]})
+                    label = with_note(said[i], r["action"]) if said else r["action"]
+                    rejected = with_note(said[i], r["rejected"]) if said and r["rejected"] else r["rejected"]
+                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": label,
+                                 "rejected": rejected})
     return rows
+
+
+def _notes(steps: list[dict]) -> list[str]:
+    """The teacher-plan note at each step of one episode's rows (its scene rebuilt from seed and regime:
+    the plan is the seed's whatever the wording)."""
+    scene = generate_scene(int(steps[0]["seed"]), steps[0]["regime"])
+    return episode_notes(scene, [r["policy_action"] for r in steps])
 
 
 def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096,
@@ -674,7 +688,7 @@ def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
     indices: length-grouped, one shuffle per epoch, cut to a fractional `--epochs`."""
     import numpy as np
 
-    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed)
+    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed, notes=getattr(cfg, "notes", False))
     pairs = cfg.objective != "sft"
     if pairs and not any(r["rejected"] for r in rows):
         raise ValueError(f"--objective {cfg.objective} needs rows with a rejected action (the consequence columns of "
@@ -729,12 +743,15 @@ RESUME_KEYS = ("model", "profile", "history", "objective", "ul_weight", "dpo_bet
 def resume_fingerprint(meta: dict) -> str:
     """sha256 over the settings of `RESUME_KEYS` and the manifests of every dataset trained on; for the
     reading task also over its examples (meta.json's `reading`: split, start, count, encoding and the
-    sha256 of the generated records), an act run's fingerprint being what it was before the task existed."""
+    sha256 of the generated records), an act run's fingerprint being what it was before the task existed;
+    and whether the run writes notes (`--notes`)."""
     import hashlib
 
     what = {"data": meta.get("data_manifests"), "config": {k: meta["config"].get(k) for k in RESUME_KEYS}}
     if meta.get("task", "act") != "act":
         what["reading"] = meta.get("reading")
+    if meta["config"].get("notes"):  # only where on: a run without notes keeps the fingerprint it had before them
+        what["notes"] = True
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -962,10 +979,11 @@ def train_fast(cfg) -> shared.TrainResult:
             return [{"truth": reading.format_reading(t), "prediction": p} for p, t in zip(preds, truths)]
     else:
         meta = shared.run_meta(cfg, "fast", base_path, data_dirs, history, vision=False, task="act", profile=profile,
-                               dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
+                               notes=bool(getattr(cfg, "notes", False)), dtype=str(dtype).replace("torch.", ""), capability=hardware.capability(device).as_dict())
         states = probe_states(n_probe, teacher=PROFILE_TEACHER.get(profile, "astar")) if on else []
         texts = [prompt_text(tok, s["obs"], history, profile) for s in states]
-        score, budget, dump = (lambda preds: probe_metrics(preds, states)), 12, None
+        budget = 12 + (NOTE_TOKENS if getattr(cfg, "notes", False) else 0)
+        score, dump = (lambda preds: probe_metrics(preds, states)), None
     ckpt = _Checkpointer(out, model, tok, opt, meta, len(batches), tag, cfg.keep_state)
     probe = _Prober(model, tok, texts, score, autocast, ckpt, max_new_tokens=budget, dump=dump)
     step, seen, prior_seconds = ckpt.resume(cfg.fresh, getattr(cfg, "resume_adapter", False))

@@ -107,6 +107,10 @@ class TrainConfig:
     and its entity list with way-round points and blocked marks; train it on --teacher ways data) or
     slots-facts (the shipped default's: the entity list, what the rasters show happened, and each entity's
     way or gap verdict; train it on --teacher via data); recorded in meta.json for eval/serve/deploy"""
+    notes: bool = False
+    """fast engine: the model writes the clause it is working on before each action ("Now: put blue on green
+    target", `core.notes`), a chain-of-thought step whose label is the teacher's plan at that step (replayed
+    from the dataset's seed and what ran); recorded in meta.json, and the policy then decodes it"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
     later_steps: float = 1.0
