@@ -268,3 +268,26 @@ def test_what_runs_is_the_one_rule_for_sim_and_robot():
     assert what_runs("MOVE(3,4)", "stop", None) is None
     with pytest.raises(ValueError, match="waypoint"):
         what_runs("MOVE(3,4)", "detour", None)
+
+
+@pytest.mark.parametrize("seed, ran, move", [(2000000025, ("MOVE(116,40)", "GRIP(PICK)"), "MOVE(148,41)"),
+                                             (2000000040, ("MOVE(101,45)", "MOVE(108,53)"), "MOVE(113,66)")])
+def test_on_a_perceived_raster_the_wider_margin_turns_a_grazing_move_into_a_clear_detour(seed, ran, move):
+    """Two states of increment 22's camera eval (test, complex) where the MOVE grazed an obstacle by 1-3 px
+    that the perceived raster's squares did not cover: the raster shield passes it, the perceived-raster
+    shield detours to a waypoint that clears the true obstacle."""
+    pytest.importorskip("cv2")
+    from asciivla.real.camera_eval import SyntheticEpisodeCamera
+
+    scene = generate_scene(seed, "complex")
+    cam = SyntheticEpisodeCamera(seed, scene)
+    state, grip = sim.initial_state(scene), None
+    for act in ran:
+        cam.raster(state, grip)
+        state, _ = sim.step(scene, state, act)
+        grip = act[5:-1] if act.startswith("GRIP") else None
+    perceived = cam.raster(state, grip)
+    assert sim.step(scene, state, move)[1].outcome == sim.Outcome.COLLISION
+    assert Shield().decide(perceived, move).kind == "pass"
+    wide = Shield.perceived().decide(perceived, move)
+    assert wide.kind == "detour" and sim.step(scene, state, wide.executed)[1].outcome != sim.Outcome.COLLISION

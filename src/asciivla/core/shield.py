@@ -39,6 +39,13 @@ exactly against the squares (shapely). Two margins use that band:
   4-10 px) become detours, and in 1 of 100 complex test scenes the teacher loops between two
   detours round a gap the squares close but the teacher plans through (docs/results.md).
 
+Perceived rasters (a camera's frame through `perceive`: `eval --camera`, `deploy`) get `PERCEIVED_MARGIN`
+for both margins (`Shield.perceived`). A photo moves obstacle edges by blur, lighting and the tag fit, so a
+cell at the threshold turns either way: with 5 px, 4 of 100 reachable test episodes of increment 22
+collided through the synthetic camera, each a MOVE that grazed an obstacle by 0.6-3.3 px, against 2
+from ideal rasters; at the three of them the simulator did not also hit from its own raster, 10 px turns
+the MOVE into a detour whose waypoint clears the true obstacle (docs/real_world.md).
+
 A gripper already closer than a margin (the gripper estimate is off by a few px; mean 3, p95 10 on
 teacher states) may move on as long as its clearance shrinks by no more than `SLACK`.
 """
@@ -60,6 +67,7 @@ from .scene import CELL_PX, GRID_H, GRID_W, GRIPPER_RADIUS, HEIGHT, WIDTH, grid_
 
 QUANT_MARGIN = 5.0  # px: how far a straight obstacle edge can reach past the '#' squares (25 % of 20 px)
 PASS_MARGIN = QUANT_MARGIN  # px: the same margin for the policy's own MOVE (0 px let random collide)
+PERCEIVED_MARGIN = 10.0  # px: both margins on a camera's perceived raster (see the module doc)
 SLACK = 2.0  # px: how much closer than it already is a gripper inside the margin may move
 GOAL_TOL = 20.0  # px: a detour may end this far from a target cell that the squares do not clear
 _WIN = 7  # gripper template window, in raster cells (the 90 px disk spans at most 6)
@@ -240,6 +248,11 @@ class Shield:
 
     def __init__(self, radius: float = GRIPPER_RADIUS, margin: float = QUANT_MARGIN, pass_margin: float = PASS_MARGIN):
         self.radius, self.margin, self.pass_margin = radius, margin, pass_margin
+
+    @classmethod
+    def perceived(cls) -> "Shield":
+        """The shield for rasters perceived from a camera: `PERCEIVED_MARGIN` for both margins."""
+        return cls(margin=PERCEIVED_MARGIN, pass_margin=PERCEIVED_MARGIN)
 
     def decide(self, raster: str, raw: object, previous: Decision | None = None) -> Decision:
         """The shield's decision for one policy output `raw` at the state shown by `raster`; `previous`:

@@ -123,7 +123,7 @@ class _Run:
     def __init__(self, cfg: DeployConfig, pcfg, to_base: Transform2D, camera: Camera, robot: Robot, policy, input_fn, log):
         self.cfg, self.pcfg, self.to_base, self.camera, self.robot = cfg, pcfg, to_base, camera, robot
         self.policy, self.input_fn, self.log = policy, input_fn, log
-        self.shield = Shield() if cfg.shield else None
+        self.shield = Shield.perceived() if cfg.shield else None  # every raster here is a camera's
         self.last_decision = None  # the shield's decision at the step before (a GRIP after a detour may wait)
         self.guard = EpisodeGuard() if cfg.guard else None
         self.sim_robot = isinstance(robot, SimRobot)
