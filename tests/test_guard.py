@@ -106,3 +106,23 @@ def test_the_search_is_bounded_and_then_the_episode_stops_without_motion():
     m = compute_metrics([log])
     assert m["guard.stops"] == 1 and m["guard.replaced"] == MAX_SEARCHES and m["reachable.guard_stop"] == 100.0
     assert m["invalid_action_rate"] == 0.0
+
+
+class StuckWithNotes(Stuck):
+    """The same loop from a model that writes a note before each action (`core.notes`)."""
+
+    NOTE = "Now: visit red target"
+
+    def act(self, batch):
+        return [f"{self.NOTE}\n{raw}" for raw in super().act(batch)]
+
+
+def test_a_noting_models_repeated_move_is_replaced_and_keeps_its_note():
+    policy = StuckWithNotes(with_alternatives=True)
+    log = run_episodes(policy, [_spec()], guard=True)[0]
+    first, second = log.steps[0], log.steps[1]
+    assert first.guard is None and second.guard is not None
+    assert second.guard.proposed == first.action  # the actions are compared, not the notes
+    assert policy.calls[0] == [[first.action]]
+    assert second.raw == f"{policy.NOTE}\n{second.guard.chosen}" and second.action == second.guard.chosen
+    assert log.n_guarded >= 1

@@ -118,25 +118,38 @@ def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) 
     if alternatives is None:
         return events
     hits = []
-    for i, (g, ob, raw) in enumerate(zip(guards, obs, raws)):
-        found = g.repeated(ob.ascii, ob.actions, raw.strip() if isinstance(raw, str) else "")
+    said = [_split(raw) for raw in raws]  # (the model's note or None, the action text)
+    for i, (g, ob) in enumerate(zip(guards, obs)):
+        found = g.repeated(ob.ascii, ob.actions, said[i][1])
         if found is None:
             continue
         if g.searches >= MAX_SEARCHES:
-            events[i] = GuardEvent(raws[i].strip(), None, tuple(found[1]))
+            events[i] = GuardEvent(said[i][1], None, tuple(found[1]))
             continue
         g.searches += 1
         hits.append((i, *found))
     if not hits:
         return events
     # the repeated proposal last: a policy that searches only the latest avoided actions searches it
-    avoid = [[t for t in tried if t != raws[i].strip()] + [raws[i].strip()] for i, _, tried in hits]
+    avoid = [[t for t in tried if t != said[i][1]] + [said[i][1]] for i, _, tried in hits]
     others = alternatives([obs[i] for i, _, _ in hits], avoid,
                           [EpisodeGuard.acceptable(obs[i].ascii, tried) for i, _, tried in hits])
     for (i, key, tried), other in zip(hits, others):
         if other is None:
             continue
         guards[i].chose(key, other)
-        events[i] = GuardEvent(raws[i].strip(), other, tuple(tried))
-        raws[i] = other
+        events[i] = GuardEvent(said[i][1], other, tuple(tried))
+        note = said[i][0]
+        raws[i] = f"{note}\n{other}" if note else other  # the model's note stays with the action that runs
     return events
+
+
+def _split(raw) -> tuple[str | None, str]:
+    """(note, action text) of a proposal: a noting model's note comes off (`dsl.split_note`), so the guard
+    compares actions; a text that is no valid note and action stays whole (the simulator judges it)."""
+    text = raw.strip() if isinstance(raw, str) else ""
+    try:
+        note, rest = dsl.split_note(text)
+    except dsl.DSLError:
+        return None, text
+    return note, rest.strip()
