@@ -199,7 +199,8 @@ def make_app(policy, model_name: str, max_batch: int = 16, batch_wait_ms: float 
     async def list_models():
         # the prompt the model was trained on, beside OpenAI's fields: `openai:URL` clients build it from these
         return {"object": "list", "data": [{"id": model_name, "object": "model", "created": 0, "owned_by": "asciivla",
-                                            "profile": policy.profile, "history": policy.history}]}
+                                            "profile": policy.profile, "history": policy.history,
+                                            "notes": bool(getattr(policy, "notes", False))}]}
 
     @app.post("/v1/chat/completions")
     async def chat_completions(request: Request):

@@ -66,7 +66,8 @@ class OpenAIPolicy:
         model: model name to send; default: the one model the server lists (several: an error).
         api_key: default `$OPENAI_API_KEY`, else "EMPTY" (local servers ignore it).
         timeout: seconds per request; max_retries: retries on connection errors, 408/409/429/5xx.
-        max_tokens: completion budget per action.
+        max_tokens: completion budget per action (default 24: the longest action and a note, `core.notes`,
+            which a model trained with `--notes` writes first; a model that writes none stops earlier).
         history: prompt history mode the served model was trained with; default: the server's card,
             else "actions".
         vision: send the 96x54 frame as an image part instead of the ASCII raster.
@@ -78,7 +79,7 @@ class OpenAIPolicy:
     """
 
     def __init__(self, url: str, *, model: str | None = None, api_key: str | None = None, timeout: float = 60.0,
-                 max_retries: int = 3, max_tokens: int = 12, history: str | None = None, vision: bool = False,
+                 max_retries: int = 3, max_tokens: int = 24, history: str | None = None, vision: bool = False,
                  concurrency: int = 16, profile: str | None = None, thinking_off: bool = True):
         import openai
 
