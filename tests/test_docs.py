@@ -153,8 +153,8 @@ def test_the_cards_wording_and_rule_rows_are_their_metrics_files():
     """The model card's held-out-wording and prompt-rule rows show the figures of the metrics files that
     results.md's first table links (the same files, the same figures)."""
     rows = _card_test_rows()
-    for starts, name in (("smollm2-135m-ascii on held-out wording (", "inc22_test_held-out"),
-                         ("smollm2-135m-ascii on held-out wording +shield+guard", "inc22_test_held-out_deployed"),
+    for starts, name in (("smollm2-135m-ascii on held-out wording (", "inc23_test_held-out"),
+                         ("smollm2-135m-ascii on held-out wording +shield+guard", "inc23_test_held-out_deployed"),
                          ("prompt-rule baseline (", "rule_test_templates"),
                          ("prompt-rule baseline on held-out wording", "rule_test_held-out")):
         (row,) = [r for n, r in rows.items() if n.startswith(starts)]

@@ -22,13 +22,13 @@ def test_shipped_adapter_loads_offline_and_acts():
     from asciivla.policies.shipped import default_policy, missed_bars, not_ready, shipped_rows, summary
 
     spec, why = default_policy()
-    # the shipped adapter (increment 22) passes every bar, so it is the default; a shipped adapter that
+    # the shipped adapter (increment 23) passes every bar, so it is the default; a shipped adapter that
     # does not is the teacher with a line naming each bar (test_a_measured_but_not_shipped_row_is_history_only)
     assert not_ready(d) is None and missed_bars(shipped_rows(d / "ledger.jsonl")[-1]["closed_loop"]) == []
     assert spec == default_policy_spec() == f"hf:{d}" and why is None
-    assert summary(d) == ("shipped controller: increment 22, 68,446 training examples; on 250 held-out episodes "
+    assert summary(d) == ("shipped controller: increment 23, 72,926 training examples; on 250 held-out episodes "
                           "with instructions in templates wording (docs/wording.md), "
-                          f"the model alone (no shield): reachable success 85%, collisions 4%, UNREACHABLE detected 100% (details: {d / 'README.md'})")
+                          f"the model alone (no shield): reachable success 82%, collisions 5%, UNREACHABLE detected 100% (details: {d / 'README.md'})")
     meta = json.loads((d / "meta.json").read_text())
     assert meta["model"] == "smollm2-135m" and "base_path" not in meta  # resolved from the embedded package
     card = (d / "README.md").read_text()
@@ -48,9 +48,11 @@ def test_shipped_adapter_loads_offline_and_acts():
         st = sim.initial_state(scene)
         obs.append(Observation(scene.instruction, render.encode_scene(scene, st), scene=scene, state=st))
     outs = policy.act(obs)
-    # increment 10's answers, the same in bf16 and fp32 (the teacher: MOVE(97,13), UNREACHABLE(BLOCKED));
+    # increment 23's answers, each the clause it is on and then the action, the same in bf16 (Zen 5) and fp32
+    # (the teacher: MOVE(97,13), UNREACHABLE(BLOCKED); the plan's first clause: put green on the blue target);
     # the base model alone answers in free text. A newly shipped increment updates them.
-    assert outs == ["MOVE(98,14)", "UNREACHABLE(BLOCKED)"]
+    assert meta.get("notes") is True
+    assert outs == ["Now: put green on blue target\nMOVE(98,14)", "Now: put green on blue target\nUNREACHABLE(BLOCKED)"]
 
 
 def test_missed_bars_name_each_bar_a_row_misses():
