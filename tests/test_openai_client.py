@@ -174,4 +174,15 @@ def test_serve_lists_its_profile_and_history():
     stub = SimpleNamespace(profile="slots-facts", history="actions", vision=False, max_new_tokens=12)
     card = TestClient(make_app(stub, "asciivla")).get("/v1/models").json()["data"]
     assert card == [{"id": "asciivla", "object": "model", "created": 0, "owned_by": "asciivla",
-                     "profile": "slots-facts", "history": "actions"}]
+                     "profile": "slots-facts", "history": "actions", "notes": False}]
+
+
+@pytest.mark.parametrize("fake, budget", [([{**CARD[0], "notes": True}], 24), ([{**CARD[0], "notes": False}], 12),
+                                          (CARD, 24)], indirect=["fake"])
+def test_the_budget_holds_a_note_unless_the_card_says_the_model_writes_none(fake, budget):
+    policy = load_policy(f"openai:{fake.url}")
+    policy.act([rollout_observations(STOP)[0]])
+    assert fake.requests[0]["max_tokens"] == budget
+    given = load_policy(f"openai:{fake.url}", max_tokens=7)
+    given.act([rollout_observations(STOP)[0]])
+    assert fake.requests[1]["max_tokens"] == 7

@@ -60,14 +60,18 @@ def check_options(policy: str, model: str | None, profile: str | None, history: 
     require(concurrency >= 1, f"--concurrency {concurrency}: must be at least 1")
 
 
+ACTION_TOKENS = 12  # the completion budget of one action (the HF policy's own default)
+
+
 class OpenAIPolicy:
     """Args:
         url: server URL (`http://127.0.0.1:8000` or `.../v1`).
         model: model name to send; default: the one model the server lists (several: an error).
         api_key: default `$OPENAI_API_KEY`, else "EMPTY" (local servers ignore it).
         timeout: seconds per request; max_retries: retries on connection errors, 408/409/429/5xx.
-        max_tokens: completion budget per action (default 24: the longest action and a note, `core.notes`,
-            which a model trained with `--notes` writes first; a model that writes none stops earlier).
+        max_tokens: completion budget per action; default 12 (the longest action is 10 SmolLM2 tokens), and
+            12 more (`core.notes.NOTE_TOKENS`) where the server's card says the model writes a note first or
+            the server has no card to say (vLLM, llama.cpp: a model that writes none stops earlier).
         history: prompt history mode the served model was trained with; default: the server's card,
             else "actions".
         vision: send the 96x54 frame as an image part instead of the ASCII raster.
@@ -79,7 +83,7 @@ class OpenAIPolicy:
     """
 
     def __init__(self, url: str, *, model: str | None = None, api_key: str | None = None, timeout: float = 60.0,
-                 max_retries: int = 3, max_tokens: int = 24, history: str | None = None, vision: bool = False,
+                 max_retries: int = 3, max_tokens: int | None = None, history: str | None = None, vision: bool = False,
                  concurrency: int = 16, profile: str | None = None, thinking_off: bool = True):
         import openai
 
@@ -146,6 +150,11 @@ class OpenAIPolicy:
                     self.history = str(prompts.HistorySpec.parse(value))
             except ValueError as e:  # a card from a newer asciivla, say
                 raise InputError(f"{self.name}: model {self._model}: {e}") from None
+        if self.max_tokens is None:
+            from ..core.notes import NOTE_TOKENS
+
+            notes = getattr(card, "notes", None)
+            self.max_tokens = ACTION_TOKENS + (0 if notes is False else NOTE_TOKENS)
         self._resolved = True
 
     @property
@@ -169,8 +178,9 @@ class OpenAIPolicy:
         """One greedy chat completion's text ("" when the server returns no content)."""
         import openai
 
+        model = self.model  # resolved first: the card settles the budget too
         try:
-            r = self.client.chat.completions.create(model=self.model, messages=messages, temperature=0,
+            r = self.client.chat.completions.create(model=model, messages=messages, temperature=0,
                                                     max_tokens=self.max_tokens, extra_body=self.extra_body)
         except (openai.BadRequestError, openai.UnprocessableEntityError) as e:
             # The server refused this prompt (e.g. too long for its context): a failed step, not a crash.
