@@ -101,3 +101,17 @@ def test_the_eval_scores_a_noting_models_notes_against_the_plan():
     logs[0].steps[0].raw = wrong + "\n" + logs[0].steps[0].raw.split("\n")[1]
     logs[1].steps[0].raw = logs[1].steps[0].raw.split("\n")[1]  # no note: no match
     assert compute_metrics(logs)["notes.match"] == pytest.approx(100.0 * (n - 2) / n)
+
+
+def test_the_demo_shows_a_note_apart_from_the_action():
+    import io
+
+    from asciivla.apps.demo import print_steps
+
+    log = _teacher_logs(1)[0]
+    act = log.steps[0].raw
+    log.steps[0].raw = f"Now: visit red target\n{act}"
+    buf = io.StringIO()
+    print_steps(log, buf)
+    line = buf.getvalue().split("\n")[1]
+    assert line.startswith(f"step  0  [visit red target] {act!r} -> {act}")

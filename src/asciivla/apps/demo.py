@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..acting.rollout import EpisodeLog, run_episodes
+from ..core import dsl
 from ..core.cli_args import parse_args, run_dir
 from ..core.scene import REGIME_NAMES, REGIMES
 from ..core.shield import Shield
@@ -66,17 +67,26 @@ def _guard_note(g) -> str:
     return f"  (guard: {g.proposed} again from here, ran its next candidate)"
 
 
+def _note_and_rest(raw: str) -> tuple[str | None, str]:
+    """A model's note (shown apart, in brackets) and the rest of its output, one line."""
+    try:
+        note, rest = dsl.split_note(raw)
+    except dsl.DSLError:
+        note, rest = None, raw
+    return note, rest.strip().replace("\n", "\\n")
+
+
 def print_steps(log: EpisodeLog, stream=None) -> None:
     """An episode as one line per step (for logs and pipes), then its verdict line."""
     out = sys.stdout if stream is None else stream
     head = f"{REGIME_NAMES[log.spec.regime]} seed {log.spec.seed}"
     out.write(f"--- {head}: {log.scene.instruction}\n")
     for s in log.steps:
-        raw = (s.raw or "").strip().replace("\n", "\\n")
+        note, raw = _note_and_rest(s.raw or "")
         action, event = shown_action(s)
         action = action if action is not None else f"INVALID ({s.error or 'did not parse'})"
-        out.write(f"step {s.t:>2}  {raw[:40]!r} -> {action}  [{event}]  {s.outcome}"
-                  + (_guard_note(s.guard) if s.guard else "") + "\n")
+        out.write(f"step {s.t:>2}  " + (f"[{note[len(dsl.NOTE_PREFIX):]}] " if note else "")
+                  + f"{raw[:40]!r} -> {action}  [{event}]  {s.outcome}" + (_guard_note(s.guard) if s.guard else "") + "\n")
     out.write(verdict_line(log))
     out.flush()
 
