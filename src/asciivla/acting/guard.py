@@ -118,7 +118,7 @@ def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) 
     if alternatives is None:
         return events
     hits = []
-    said = [_split(raw) for raw in raws]  # (the model's note or None, the action text)
+    said = [dsl.note_and_action(raw) for raw in raws]  # (the model's note or None, the action text)
     for i, (g, ob) in enumerate(zip(guards, obs)):
         found = g.repeated(ob.ascii, ob.actions, said[i][1])
         if found is None:
@@ -143,13 +143,3 @@ def guard_batch(policy, guards: list[EpisodeGuard], obs: list, raws: list[str]) 
         raws[i] = f"{note}\n{other}" if note else other  # the model's note stays with the action that runs
     return events
 
-
-def _split(raw) -> tuple[str | None, str]:
-    """(note, action text) of a proposal: a noting model's note comes off (`dsl.split_note`), so the guard
-    compares actions; a text that is no valid note and action stays whole (the simulator judges it)."""
-    text = raw.strip() if isinstance(raw, str) else ""
-    try:
-        note, rest = dsl.split_note(text)
-    except dsl.DSLError:
-        return None, text
-    return note, rest.strip()

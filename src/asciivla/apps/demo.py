@@ -67,22 +67,14 @@ def _guard_note(g) -> str:
     return f"  (guard: {g.proposed} again from here, ran its next candidate)"
 
 
-def _note_and_rest(raw: str) -> tuple[str | None, str]:
-    """A model's note (shown apart, in brackets) and the rest of its output, one line."""
-    try:
-        note, rest = dsl.split_note(raw)
-    except dsl.DSLError:
-        note, rest = None, raw
-    return note, rest.strip().replace("\n", "\\n")
-
-
 def print_steps(log: EpisodeLog, stream=None) -> None:
     """An episode as one line per step (for logs and pipes), then its verdict line."""
     out = sys.stdout if stream is None else stream
     head = f"{REGIME_NAMES[log.spec.regime]} seed {log.spec.seed}"
     out.write(f"--- {head}: {log.scene.instruction}\n")
     for s in log.steps:
-        note, raw = _note_and_rest(s.raw or "")
+        note, raw = dsl.note_and_action(s.raw)  # the note shown apart, in brackets
+        raw = raw.replace("\n", "\\n")
         action, event = shown_action(s)
         action = action if action is not None else f"INVALID ({s.error or 'did not parse'})"
         out.write(f"step {s.t:>2}  " + (f"[{note[len(dsl.NOTE_PREFIX):]}] " if note else "")

@@ -88,6 +88,18 @@ def split_note(text: str) -> tuple[str | None, str]:
     return line, rest
 
 
+def note_and_action(text: object) -> tuple[str | None, str]:
+    """(note, the rest stripped) of any model output, never raising: (None, the text stripped) when it
+    carries no valid note (what the guard, the eval's note score and the demo read)."""
+    if not isinstance(text, str):
+        return None, ""
+    try:
+        note, rest = split_note(text)
+    except MalformedAction:
+        return None, text.strip()
+    return note, rest.strip()
+
+
 def parse(text: object) -> Action:
     """Parse one action (after an optional note line, `split_note`); raise a `DSLError` subclass if
     `text` is not exactly one valid command."""

@@ -111,20 +111,13 @@ def note_metrics(episodes: list[EpisodeLog]) -> dict:
     """notes.steps / notes.match (see the module doc); nothing when no output carried a note."""
     said, match = 0, 0
     for e in episodes:
-        wrote = [_note(s.raw) for s in e.steps]
+        wrote = [dsl.note_and_action(s.raw)[0] for s in e.steps]
         if not any(wrote):
             continue
         truth = notes.episode_notes(e.scene, [s.action for s in e.steps])
         said += len(wrote)
         match += sum(w == t for w, t in zip(wrote, truth))
     return {"notes.steps": said, "notes.match": 100.0 * match / said} if said else {}
-
-
-def _note(raw: str) -> str | None:
-    try:
-        return dsl.split_note(raw)[0]
-    except dsl.DSLError:
-        return None
 
 
 def camera_metrics(episodes: list[EpisodeLog]) -> dict:

@@ -263,14 +263,8 @@ class HFPolicy:
         no note is left as it was)."""
         from ..core import dsl
 
-        out = []
-        for text, (said, _, _) in zip(texts, self._generate_fast(texts, self.max_new_tokens)):
-            try:
-                note, _ = dsl.split_note(said)
-            except dsl.DSLError:
-                note = None
-            out.append(text + note + "\n" if note else text)
-        return out
+        notes = [dsl.note_and_action(said)[0] for said, _, _ in self._generate_fast(texts, self.max_new_tokens)]
+        return [text + note + "\n" if note else text for text, note in zip(texts, notes)]
 
     def _best_others(self, texts: list[str], avoid: list[list[str]], accept: list, branches: int,
                      tries: int) -> list[str | None]:
