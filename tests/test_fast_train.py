@@ -312,3 +312,40 @@ def test_a_noting_run_labels_each_step_with_its_plan_clause_and_its_policy_decod
     meta = {"data_manifests": {"d": "x"}, "config": {"model": "m"}}
     assert resume_fingerprint(meta) == resume_fingerprint({**meta, "config": {"model": "m", "notes": False}})
     assert resume_fingerprint(meta) != resume_fingerprint({**meta, "config": {"model": "m", "notes": True}})
+
+
+def test_reword_trains_each_row_again_under_other_training_wordings_of_its_plan(data):
+    """`--reword K`: every row K more times, the same label and scene state, the instruction another
+    training wording of the seed's plan (no held-out word, every clause's colours named); fixed by --seed."""
+    import re
+
+    from asciivla.core import wording
+    from asciivla.training.fast import read_rows, resume_fingerprint
+
+    plain = read_rows([data], notes=True)
+    again = read_rows([data], notes=True, reword=2)
+    assert again == read_rows([data], notes=True, reword=2) and len(again) == 3 * len(plain)
+    held = wording.family_words("held-out")
+    changed = 0
+    for i, p in enumerate(plain):
+        trio = again[3 * i: 3 * i + 3]
+        assert trio[0] == p  # the collected wording first, as without --reword
+        for r in trio[1:]:
+            assert (r["action"], r["obs"].ascii, r["obs"].actions, r["obs"].frames) == (p["action"], p["obs"].ascii, p["obs"].actions, p["obs"].frames)
+            assert not held & set(re.findall(r"[a-z']+", r["obs"].instruction.lower()))
+        changed += len({r["obs"].instruction for r in trio}) > 1
+    assert changed >= len(plain) // 3  # not one wording copied three times (test_wording: how often a variant differs)
+    firsts = [r for r in again if not r["obs"].actions]  # three per episode, in the dataset's order
+    episodes = [(r, s) for r in ("simple", "blocked", "undefined") for s in (0, 1, 2, 3)]
+    assert len(firsts) == 3 * len(episodes)
+    for k, r in enumerate(firsts):  # each names the colours of its own seed's plan, no other
+        plan = generate_scene(episodes[k // 3][1], episodes[k // 3][0]).plan
+        want = {g.target for g in plan} | {g.obj for g in plan if g.obj}
+        assert set(re.findall(r"\b(red|green|blue)\b", r["obs"].instruction.lower())) == want
+    other = read_rows([data], notes=True, reword=2, seed=1)
+    assert [r["obs"].instruction for r in other] != [r["obs"].instruction for r in again]
+    with pytest.raises(ValueError):
+        read_rows([data], reword=-1)
+    meta = {"data_manifests": {"d": "x"}, "config": {"model": "m"}}
+    assert resume_fingerprint(meta) == resume_fingerprint({**meta, "config": {"model": "m", "reword": 0}})
+    assert resume_fingerprint(meta) != resume_fingerprint({**meta, "config": {"model": "m", "reword": 2}})

@@ -76,6 +76,22 @@ def test_train_wording_keeps_the_templates_a_share_of_the_time():
     assert 0.15 * len(scenes) <= same <= 0.45 * len(scenes), same
 
 
+def test_a_variant_is_another_training_wording_of_the_same_plan():
+    """`variant` (the training data's re-wording) draws again from the training families: variant 0 is
+    the seed's own wording, others mostly differ from it and keep the templates' share; held-out
+    wordings have only their one draw, so no variant of one can enter training data."""
+    scenes = _scenes(200)
+    own = [word_plan(s.plan, s.seed, "train", s.instruction) for s in scenes]
+    assert own == [word_plan(s.plan, s.seed, "train", s.instruction, variant=0) for s in scenes]
+    for v in (1, 2):
+        again = [word_plan(s.plan, s.seed, "train", s.instruction, variant=v) for s in scenes]
+        assert again == [word_plan(s.plan, s.seed, "train", s.instruction, variant=v) for s in scenes]
+        assert sum(a != o for a, o in zip(again, own)) >= 0.5 * len(scenes)
+        assert 0.15 * len(scenes) <= sum(a == s.instruction for a, s in zip(again, scenes)) <= 0.45 * len(scenes)
+    with pytest.raises(ValueError, match="held-out"):
+        word_plan(scenes[0].plan, scenes[0].seed, "held-out", variant=1)
+
+
 def test_unknown_wording_is_refused():
     with pytest.raises(ValueError, match="wording must be one of"):
         word_plan(_scenes(1)[0].plan, 1, "poetry")

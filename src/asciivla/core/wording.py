@@ -45,6 +45,11 @@ VISIT = {
         "stop at {t}", "approach {t}", "touch {t}", "get to {t}", "bring the gripper to {t}", "drive over to {t}",
         "go and touch {t}", "head over to {t}", "move the gripper onto {t}", "finish at {t}",
         "pass over {t}", "find {t} and go there", "reach over to {t}", "aim for {t} and stop there",
+        "visit {t} with the gripper", "move the arm to {t}", "send the arm to {t}", "guide the gripper to {t}",
+        "arrive at {t}", "wind up at {t}", "make for {t}", "hurry over to {t}", "zip over to {t}", "wait at {t}",
+        "pause over {t}", "linger at {t}", "sit over {t}", "show up at {t}", "point the gripper at {t}",
+        "put the gripper on {t}", "get the gripper over {t}", "run over to {t}", "glide to {t}",
+        "{t} is where you stop", "your stop is {t}", "make a stop at {t}", "look in at {t}", "cruise to {t}",
     ),
     "held-out": (
         "swing by {t}", "hover above {t}", "pay {t} a call", "tap {t}", "check in at {t}", "roll up to {t}",
@@ -59,6 +64,12 @@ PLACE = {
         "slide {o} onto {t}", "carry {o} to {t}", "move {o} onto {t}", "load {o} onto {t}",
         "make sure {t} gets {o}", "let {t} have {o}", "collect {o}, then leave it at {t}", "release {o} over {t}",
         "place {o} at {t}", "haul {o} to {t}",
+        "bring {o} to {t}", "drag {o} to {t}", "leave {o} on {t}", "push {o} onto {t}", "give {t} {o}",
+        "{o} goes on {t}", "{o} belongs on {t}", "{o} needs to go to {t}", "have {o} sit on {t}",
+        "get {o} over to {t}", "take {o} and put it on {t}", "grab {o}, carry it to {t}", "at {t}, leave {o}",
+        "over {t}, release {o}", "{t} needs {o}", "hand {o} over to {t}", "dump {o} on {t}", "ferry {o} to {t}",
+        "lug {o} over to {t}", "nab {o} and leave it at {t}", "put down {o} on {t}", "into {t}, drop {o}",
+        "pick {o} up and put it down on {t}", "toss {o} onto {t}", "seize {o}, then drop it on {t}",
     ),
     "held-out": (
         "stack {o} on {t}", "park {o} at {t}", "lay {o} on top of {t}", "position {o} above {t}",
@@ -68,42 +79,56 @@ PLACE = {
 }
 OBJECT_NOUNS = {
     "train": ("ball", "disk", "puck", "token", "piece", "item", "block", "cube", "orb", "ring", "thing",
-              "object", "circle", "dot", "cylinder"),
+              "object", "circle", "dot", "cylinder", "coin", "pebble", "stone", "blob", "nugget", "pellet",
+              "gem", "widget", "bit", "cap", "pill", "button", "toy", "knob"),
     "held-out": ("chip", "counter", "sphere", "bead", "marble"),
 }
 TARGET_NOUNS = {
     "train": ("cross", "mark", "goal", "spot", "zone", "x", "goal marker", "target", "square", "area",
-              "patch", "point", "tile", "x marker", "place"),
+              "patch", "point", "tile", "x marker", "place", "base", "slot", "dock", "drop zone", "plate", "mat",
+              "tray", "region", "cell", "box", "nest", "flag", "bay", "hub", "cross mark", "home"),
     "held-out": ("landing pad", "destination", "pad", "bullseye", "checkpoint"),
 }
 COLOURED = {  # where the colour word goes: {c} colour, {n} noun
     "train": ("the {c} {n}", "the {c}-coloured {n}", "that {c} {n}", "the {n} coloured {c}", "the {c}-ish {n}",
-              "the {n} which is {c}", "a {c} {n}"),
+              "the {n} which is {c}", "a {c} {n}",
+              "the {c}-colored {n}", "the {n} colored {c}", "the {n} painted {c}", "the {c}-toned {n}",
+              "the {n} that's {c}", "this {c} {n}", "your {c} {n}", "the {c} coloured {n}"),
     "held-out": ("the {n} that is {c}", "the {n} in {c}", "the {c}-tinted {n}", "the {c}-hued {n}"),
 }
 # forward connectors: clause order as spoken
 JOIN = {
     "train": (", and after that ", "; then ", ". Afterwards, ", ", subsequently ", ". Then ", " and next ",
-              ", and once that is done ", "; after this, "),
+              ", and once that is done ", "; after this, ",
+              ", then ", "; next, ", ". After that, ", ", and afterwards ", ". Once done, ", " and, when done, ",
+              ". Next up: ", "; once that's over, ", " - then ", ". Once you've done that, ", " and also ",
+              ". Also, ", "; secondly, ", ", followed by this: "),
     "held-out": (", having finished that, ", ". When that is finished, ", " and later on ", ". With that complete, ",
                  "; later, ", ", following that, "),
 }
 # whole-instruction orderings; "{a}", "{b}": the first and the second clause of the plan
 PAIR = {
-    "train": ("first {a}, then {b}", "before you {b}, {a}", "{b}, but first {a}", "after you {a}, {b}"),
+    "train": ("first {a}, then {b}", "before you {b}, {a}", "{b}, but first {a}", "after you {a}, {b}",
+              "{b}; before that, {a}", "{b}, though first {a}", "once you {a}, {b}", "{a} and only then {b}",
+              "{a} before you {b}", "begin with this: {a}; finish with this: {b}", "{a} at first, {b} afterwards",
+              "{b}, but before that {a}", "{a} first and {b} second", "{b} - do this before it: {a}"),
     "held-out": ("{b}, yet {a} beforehand", "start by doing this: {a}; end with this: {b}",
                  "prior to when you {b}, {a}", "{a} initially, {b} later"),
 }
 ORDINALS = {  # three or more clauses said with ordinals: (opening, middle, last)
-    "train": (("First, ", ". Second, ", ". Lastly, "), ("To begin, ", ", then ", ", and finally ")),
+    "train": (("First, ", ". Second, ", ". Lastly, "), ("To begin, ", ", then ", ", and finally "),
+              ("Firstly, ", "; secondly, ", "; finally, "), ("Begin with: ", "; next: ", "; last: "),
+              ("At first, ", ", after which ", ", and at last ")),
     "held-out": (("Step one: ", ". Step two: ", ". Closing step: "), ("Kick off by doing this: ", "; following on, ", "; to wrap up, ")),
 }
 OPENERS = {
-    "train": ("", "", "Please ", "Kindly ", "Now ", "Robot, ", "Your task: ", "Could you "),
+    "train": ("", "", "Please ", "Kindly ", "Now ", "Robot, ", "Your task: ", "Could you ", "Hi, ", "Okay, ",
+              "Alright, ", "Go ahead and ", "Task: ", "I need you to ", "I want you to ", "Would you ", "Do this: "),
     "held-out": ("", "Hey there, ", "I'd like you to ", "If you can, ", "Here's the job: ", "Be so good as to "),
 }
 CLOSERS = {
-    "train": ("", "", "", " please", ", thanks", " when ready"),
+    "train": ("", "", "", " please", ", thanks", " when ready", " now", ", ok?", " - thanks a lot", ", if possible",
+              " carefully", " quickly"),
     "held-out": ("", " - thank you!", ", cheers", " at your convenience"),
 }
 
@@ -142,9 +167,9 @@ def check_wording(wording: str) -> str:
     return wording
 
 
-def _rng(plan: tuple[Subgoal, ...], seed: int, wording: str) -> np.random.Generator:
+def _rng(plan: tuple[Subgoal, ...], seed: int, wording: str, variant: int = 0) -> np.random.Generator:
     key = zlib.crc32(f"{wording}|{plan}".encode())  # stable across processes (str hash is salted)
-    return np.random.default_rng([int(seed) % (2**32), key])
+    return np.random.default_rng([int(seed) % (2**32), key] + ([int(variant)] if variant else []))
 
 
 def _pick(rng: np.random.Generator, forms):
@@ -203,15 +228,20 @@ def compose(plan: tuple[Subgoal, ...], rng: np.random.Generator, fam: str) -> st
     return _case(rng, text) + ("" if text[-1] in ".!?" else end)
 
 
-def word_plan(plan: tuple[Subgoal, ...], seed: int, wording: str, template: str | None = None) -> str:
+def word_plan(plan: tuple[Subgoal, ...], seed: int, wording: str, template: str | None = None,
+              variant: int = 0) -> str:
     """The instruction for `plan` in `wording` (see the module docstring); `template` is the scene's own
-    templated instruction, returned for "templates" (and for "train" one time in `TEMPLATE_SHARE`)."""
+    templated instruction, returned for "templates" (and for "train" one time in `TEMPLATE_SHARE`).
+    `variant` > 0 draws another wording of the same plan and family set (the training data's
+    re-wording: `train --reword`); 0 is the seed's own wording, the one every eval uses."""
     check_wording(wording)
     if wording == "templates":
         if template is None:
             raise ValueError("the templates wording is the scene's own instruction: pass template")
         return template
-    rng = _rng(plan, seed, wording)
+    if variant and wording != "train":
+        raise ValueError("only training wordings are drawn again (variant > 0): held-out words stay out of training data")
+    rng = _rng(plan, seed, wording, variant)
     if wording == "train" and template is not None and rng.random() < TEMPLATE_SHARE:
         return template
     return compose(plan, rng, "train" if wording == "train" else "held-out")

@@ -45,6 +45,7 @@ from ..core.errors import InputError
 from ..core.jsonl import read_jsonl
 from ..core.notes import NOTE_TOKENS, episode_notes, with_note
 from ..core.scenes import generate_scene
+from ..core.wording import word_plan
 from ..data import dataset
 from ..inference import hardware, loading
 from ..inference.greedy import body_and_head
@@ -79,16 +80,22 @@ def keep_row(episode_id: str, step: int, later_steps: float, seed: int = 0) -> b
     return zlib.crc32(f"{seed}/{episode_id}/{step}".encode()) / 2**32 < later_steps
 
 
-def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0, notes: bool = False) -> list[dict]:
+def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0, notes: bool = False,
+              reword: int = 0) -> list[dict]:
     """Training rows of one or more datasets (their demonstrations): each step's observation rebuilt
     from the dataset's columns (instruction, raster, and the episode's earlier steps: what they output
     and the rasters they saw), so any prompt profile and history mode, frames:K included, can be built
     from it; and the label. With `later_steps` < 1 only that fraction of the rows after each episode's
     first step (`keep_row`). An episode with a step missing is refused: its history cannot be rebuilt.
     With `notes`, the label is the note of the clause the teacher's plan is on at that step, then the
-    action (`core.notes`: the episode replayed from its seed and what ran)."""
+    action (`core.notes`: the episode replayed from its seed and what ran). With `reword` K > 0 each
+    kept row appears K more times, its instruction another training-family wording of the episode's plan
+    (`wording.word_plan` variants, fixed by `seed`): the teacher's label does not depend on the words, so
+    the states one collection visited meet the whole training vocabulary, never a held-out word."""
     if not 0.0 <= later_steps <= 1.0:
         raise ValueError(f"later_steps must be in [0, 1], got {later_steps}")
+    if reword < 0:
+        raise ValueError(f"reword must be >= 0, got {reword}")
     rows = []
     for d in data_dirs:
         episodes: dict[str, list[dict]] = {}  # in the order the dataset stores them
@@ -102,21 +109,18 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0, no
                 raise ValueError(f"{d}: episode {eid} has steps {found}, not 0..n-1: "
                                  "the history of its later steps cannot be rebuilt")
             earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # what ran, under a shield too
-            said = _notes(steps) if notes else None
+            scene = generate_scene(int(steps[0]["seed"]), steps[0]["regime"]) if notes or reword else None
+            said = episode_notes(scene, [r["policy_action"] for r in steps]) if notes else None
+            again = [word_plan(scene.plan, scene.seed, "train", scene.instruction, variant=1 + k + 1000 * seed)
+                     for k in range(reword)]
             for i, r in enumerate(steps):
                 if keep_row(eid, i, later_steps, seed):
                     label = with_note(said[i], r["action"]) if said else r["action"]
                     rejected = with_note(said[i], r["rejected"]) if said and r["rejected"] else r["rejected"]
-                    rows.append({"obs": observe(r["instruction"], r["ascii"], earlier[:i]), "action": label,
-                                 "rejected": rejected})
+                    for text in [r["instruction"], *again]:
+                        rows.append({"obs": observe(text, r["ascii"], earlier[:i]), "action": label,
+                                     "rejected": rejected})
     return rows
-
-
-def _notes(steps: list[dict]) -> list[str]:
-    """The teacher-plan note at each step of one episode's rows (its scene rebuilt from seed and regime:
-    the plan is the seed's whatever the wording)."""
-    scene = generate_scene(int(steps[0]["seed"]), steps[0]["regime"])
-    return episode_notes(scene, [r["policy_action"] for r in steps])
 
 
 def encode_rows(tok, rows: list[dict], history: str, profile: str, max_length: int = 4096,
@@ -688,7 +692,8 @@ def _batches(cfg, tok, data_dirs: list[Path], history: str, profile: str):
     indices: length-grouped, one shuffle per epoch, cut to a fractional `--epochs`."""
     import numpy as np
 
-    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed, notes=getattr(cfg, "notes", False))
+    rows = read_rows(data_dirs, cfg.later_steps, cfg.seed, notes=getattr(cfg, "notes", False),
+                     reword=int(getattr(cfg, "reword", 0) or 0))
     pairs = cfg.objective != "sft"
     if pairs and not any(r["rejected"] for r in rows):
         raise ValueError(f"--objective {cfg.objective} needs rows with a rejected action (the consequence columns of "
@@ -744,7 +749,7 @@ def resume_fingerprint(meta: dict) -> str:
     """sha256 over the settings of `RESUME_KEYS` and the manifests of every dataset trained on; for the
     reading task also over its examples (meta.json's `reading`: split, start, count, encoding and the
     sha256 of the generated records), an act run's fingerprint being what it was before the task existed;
-    and whether the run writes notes (`--notes`)."""
+    and whether the run writes notes (`--notes`) and re-words its data (`--reword`)."""
     import hashlib
 
     what = {"data": meta.get("data_manifests"), "config": {k: meta["config"].get(k) for k in RESUME_KEYS}}
@@ -752,6 +757,8 @@ def resume_fingerprint(meta: dict) -> str:
         what["reading"] = meta.get("reading")
     if meta["config"].get("notes"):  # only where on: a run without notes keeps the fingerprint it had before them
         what["notes"] = True
+    if meta["config"].get("reword"):  # likewise
+        what["reword"] = int(meta["config"]["reword"])
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
 
 

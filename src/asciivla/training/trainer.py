@@ -111,6 +111,11 @@ class TrainConfig:
     """fast engine: the model writes the clause it is working on before each action ("Now: put blue on green
     target", `core.notes`), a chain-of-thought step whose label is the teacher's plan at that step (replayed
     from the dataset's seed and what ran); recorded in meta.json, and the policy then decodes it"""
+    reword: int = 0
+    """fast engine: K > 0 trains each row K more times, its instruction another training-family wording of
+    the episode's plan (its seed's plan is the same whatever the words, and so is the teacher's label), so
+    data collected under one wording meets the whole training vocabulary; held-out families never enter.
+    Fixed by --seed; recorded in meta.json. 0 (default) keeps the wording each dataset was collected under"""
     extra_data: tuple[Path, ...] = ()
     """more dataset directories trained on together with --data (fast engine), e.g. DAgger stages"""
     later_steps: float = 1.0
