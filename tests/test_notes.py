@@ -96,11 +96,19 @@ def test_the_eval_scores_a_noting_models_notes_against_the_plan():
             st.raw = f"{note}\n{st.raw}"
     m = compute_metrics(logs)
     n = sum(len(log.steps) for log in logs)
-    assert m["notes.steps"] == n and m["notes.match"] == 100.0
+    assert m["notes.steps"] == n and m["notes.match"] == m["notes.first"] == m["notes.later"] == 100.0
     wrong = next(n for n in dsl.NOTES if n != notes.clause_note(logs[0].scene.plan[0]))
     logs[0].steps[0].raw = wrong + "\n" + logs[0].steps[0].raw.split("\n")[1]
     logs[1].steps[0].raw = logs[1].steps[0].raw.split("\n")[1]  # no note: no match
-    assert compute_metrics(logs)["notes.match"] == pytest.approx(100.0 * (n - 2) / n)
+    m = compute_metrics(logs)
+    assert m["notes.match"] == pytest.approx(100.0 * (n - 2) / n)
+    assert m["notes.first"] == pytest.approx(100.0 * (len(logs) - 2) / len(logs)) and m["notes.later"] == 100.0
+    later = next(i for i, log in enumerate(logs) if len(log.steps) > 1)  # a wrong note after the first step
+    st = logs[later].steps[1]
+    st.raw = next(x for x in dsl.NOTES if x != dsl.note_and_action(st.raw)[0]) + "\n" + st.raw.split("\n")[1]
+    m = compute_metrics(logs)
+    n_later = sum(len(log.steps) - 1 for log in logs)
+    assert m["notes.later"] == pytest.approx(100.0 * (n_later - 1) / n_later)
 
 
 def test_the_demo_shows_a_note_apart_from_the_action():

@@ -15,6 +15,9 @@ Metrics (percentages are 0-100 floats, like the paper's table), as flat dotted k
 - notes.steps, notes.match (a model trained with notes, `core.notes`): the steps of the episodes whose
   outputs carried notes, and the share of them whose note names the clause the teacher's plan was on at
   that state (the model's reading of which clause is next, scored; a step without a note is no match);
+  notes.first, notes.later: the same share over each episode's first step (the instruction read before
+  anything is done: which clause comes first and what it names) and over the steps after it (which
+  clauses the rasters show done: keeping track), so a reader sees which of the two fails;
 - counts.<regime> and counts.episodes.
 
 Camera runs (`--camera synthetic`, named `<policy>+camera`) add, over every frame perceived:
@@ -108,16 +111,24 @@ def compute_metrics(episodes: list[EpisodeLog]) -> dict:
 
 
 def note_metrics(episodes: list[EpisodeLog]) -> dict:
-    """notes.steps / notes.match (see the module doc); nothing when no output carried a note."""
-    said, match = 0, 0
+    """notes.steps / notes.match / notes.first / notes.later (see the module doc); nothing when no output
+    carried a note."""
+    hits: list[list[bool]] = []
     for e in episodes:
         wrote = [dsl.note_and_action(s.raw)[0] for s in e.steps]
         if not any(wrote):
             continue
         truth = notes.episode_notes(e.scene, [s.action for s in e.steps])
-        said += len(wrote)
-        match += sum(w == t for w, t in zip(wrote, truth))
-    return {"notes.steps": said, "notes.match": 100.0 * match / said} if said else {}
+        hits.append([w == t for w, t in zip(wrote, truth)])
+    if not hits:
+        return {}
+    every = [h for ep in hits for h in ep]
+    later = [h for ep in hits for h in ep[1:]]
+    m = {"notes.steps": len(every), "notes.match": 100.0 * sum(every) / len(every),
+         "notes.first": 100.0 * sum(ep[0] for ep in hits) / len(hits)}
+    if later:
+        m["notes.later"] = 100.0 * sum(later) / len(later)
+    return m
 
 
 def camera_metrics(episodes: list[EpisodeLog]) -> dict:
@@ -459,7 +470,8 @@ def cli_main(argv: list[str], cameras: dict[str, Callable] | None = None) -> int
                  f"p95 {m['camera.gripper_err_px.p95']:.1f} px ({m['camera.gripper_within_cell']:.1f} % of frames within one cell)"
                  if "camera.gripper_err_px.p50" in m else ""))
     if "notes.match" in m:
-        print(f"\nnotes: {m['notes.match']:.1f} % of {int(m['notes.steps'])} steps name the clause the plan was on")
+        print(f"\nnotes: {m['notes.match']:.1f} % of {int(m['notes.steps'])} steps name the clause the plan was on "
+              f"(first steps {m['notes.first']:.1f} %, later steps {m.get('notes.later', float('nan')):.1f} %)")
     if "decision_s.p50" in m:
         print(f"\nper decision (one lockstep pass of up to {a.batch_size} episodes): p50 {m['decision_s.p50']:.3f} s, "
               f"p99 {m['decision_s.p99']:.3f} s")
