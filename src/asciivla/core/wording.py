@@ -247,13 +247,14 @@ def word_plan(plan: tuple[Subgoal, ...], seed: int, wording: str, template: str 
     return compose(plan, rng, "train" if wording == "train" else "held-out")
 
 
-def reword(scene, wording: str):
-    """`scene` with its instruction in `wording` (the same scene for "templates")."""
+def reword(scene, wording: str, variant: int = 0):
+    """`scene` with its instruction in `wording` (the same scene for "templates"); `variant` as in
+    `word_plan`."""
     from dataclasses import replace
 
     if check_wording(wording) == "templates":
         return scene
-    return replace(scene, instruction=word_plan(scene.plan, scene.seed, wording, scene.instruction))
+    return replace(scene, instruction=word_plan(scene.plan, scene.seed, wording, scene.instruction, variant))
 
 
 # words that carry no verb, noun or connector of their own (shared by every family)

@@ -45,7 +45,7 @@ from ..core.errors import InputError
 from ..core.jsonl import read_jsonl
 from ..core.notes import NOTE_TOKENS, episode_notes, with_note
 from ..core.scenes import generate_scene
-from ..core.wording import word_plan
+from ..core.wording import reword as reword_scene
 from ..data import dataset
 from ..inference import hardware, loading
 from ..inference.greedy import body_and_head
@@ -111,8 +111,7 @@ def read_rows(data_dirs: list[Path], later_steps: float = 1.0, seed: int = 0, no
             earlier = [Step(r["ascii"], r["policy_action"]) for r in steps]  # what ran, under a shield too
             scene = generate_scene(int(steps[0]["seed"]), steps[0]["regime"]) if notes or reword else None
             said = episode_notes(scene, [r["policy_action"] for r in steps]) if notes else None
-            again = [word_plan(scene.plan, scene.seed, "train", scene.instruction, variant=1 + k + 1000 * seed)
-                     for k in range(reword)]
+            again = [reword_scene(scene, "train", variant=1 + k + 1000 * seed).instruction for k in range(reword)]
             for i, r in enumerate(steps):
                 if keep_row(eid, i, later_steps, seed):
                     label = with_note(said[i], r["action"]) if said else r["action"]
